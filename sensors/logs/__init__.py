@@ -1,0 +1,1 @@
+"""Readers and writers of robot logs: the project's run log, CARMEN, TUM trajectories."""

@@ -1,0 +1,1 @@
+"""GUIEX: visualisation sinks (rerun live, web, .rrd) and the static figures."""
