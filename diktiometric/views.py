@@ -12,18 +12,18 @@ metres and radians. These types are the contract between Model (features), Match
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import StrEnum
 
 import numpy as np
 
 
-class CornerKind(str, Enum):
+class CornerKind(StrEnum):
     CONVEX = "convex"  # the object's interior angle is under 180°: it points at the sensor
     CONCAVE = "concave"  # the interior angle is over 180°: a room's corner seen from inside
     ENDING = "ending"  # the end of a chain: the second edge is unseen
 
 
-class EndingReason(str, Enum):
+class EndingReason(StrEnum):
     OCCLUDED = "occluded"  # a nearer surface hides the rest of the boundary
     NO_ECHO = "no_echo"  # the next beams had no return (out of range, absorbing, grazing)
     FIELD_OF_VIEW = "field_of_view"  # the scan ends there (a 180° scanner)
