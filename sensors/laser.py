@@ -1,9 +1,10 @@
 """LASER: a laser range finder on a rotary table, turned a full 360° at each position.
 
 The table turns about the robot's centre. Echoes come only from ``wall`` and ``absorber``
-(the laser passes through glass). A beam that meets nothing within ``max_range_m`` reads ``inf`` (no return). Noise: Gaussian on the range
-(``range_sigma_m``) and on the bearing the table reports (``angle_sigma_rad``): the beam really
-goes along ``angle + e``, while the scan records the nominal angle.
+(the laser passes through glass). A beam that meets nothing within ``max_range_m`` reads
+``inf`` (no return). Noise: Gaussian on the range (``range_sigma_m``) and on the bearing the
+table reports (``angle_sigma_rad``): the beam really goes along ``angle + e``, while the scan
+records the nominal angle.
 """
 
 from __future__ import annotations

@@ -71,11 +71,18 @@ class SimRobot:
         collided = travelled < translate_m - 1e-12
         if collided:
             self.collisions += 1
-            log.info("collision at (%.2f, %.2f) after %.3f of %.3f m", *before[:2],
-                     travelled, translate_m)
+            log.info(
+                "collision at (%.2f, %.2f) after %.3f of %.3f m",
+                *before[:2],
+                travelled,
+                translate_m,
+            )
         self.true_pose = np.array(
-            [before[0] + travelled * math.cos(heading), before[1] + travelled * math.sin(heading),
-             heading]
+            [
+                before[0] + travelled * math.cos(heading),
+                before[1] + travelled * math.sin(heading),
+                heading,
+            ]
         )
         self.odometry.update(between(before, self.true_pose), self.rng)
         self.distance_m += travelled

@@ -129,7 +129,10 @@ class World:
         return e / np.linalg.norm(e, axis=1, keepdims=True)
 
     def line_of_sight(
-        self, origin_xy: np.ndarray, targets_xy: np.ndarray, materials: Iterable[str],
+        self,
+        origin_xy: np.ndarray,
+        targets_xy: np.ndarray,
+        materials: Iterable[str],
         tolerance_m: float = 1e-6,
     ) -> np.ndarray:
         """True for each target (N, 2) that no segment of the given materials hides from origin.

@@ -18,13 +18,21 @@ def run(args: argparse.Namespace) -> int:
     for name in builtin_world_names():
         w = resolve_world(name)
         x0, y0, x1, y1 = w.bounds()
-        rows.append({"name": name, "size_m": [round(x1 - x0, 2), round(y1 - y0, 2)],
-                     "obstacles": len(w.obstacles), "waypoints": len(w.route_xy),
-                     "description": w.description})
+        rows.append(
+            {
+                "name": name,
+                "size_m": [round(x1 - x0, 2), round(y1 - y0, 2)],
+                "obstacles": len(w.obstacles),
+                "waypoints": len(w.route_xy),
+                "description": w.description,
+            }
+        )
     if args.json:
         print(json.dumps(rows, indent=2))
     else:
         for r in rows:
-            print(f"{r['name']:<10} {r['size_m'][0]:>5.1f} x {r['size_m'][1]:<5.1f} m  "
-                  f"{r['obstacles']:>2} obstacles  {r['description']}")
+            print(
+                f"{r['name']:<10} {r['size_m'][0]:>5.1f} x {r['size_m'][1]:<5.1f} m  "
+                f"{r['obstacles']:>2} obstacles  {r['description']}"
+            )
     return 0
