@@ -1,0 +1,23 @@
+"""LASMAP Match: self-location by matching corners (paper, section 2.1), and ICP beside it.
+
+``match_views`` is the paper's method (hypothesis generation, EKF verification, odometry for
+symmetric ties, refusal where information lacks); ``icp_register`` is the scan-registration
+baseline (open3d point-to-plane with 2D normals). See docs/matching.md.
+"""
+
+from diktiometric.matching.ekf import estimate_displacement, estimate_displacement_sequential
+from diktiometric.matching.icp import IcpConfig, IcpResult, icp_register
+from diktiometric.matching.matcher import MATCHED, REFUSED, MatchConfig, MatchResult, match_views
+
+__all__ = [
+    "MATCHED",
+    "REFUSED",
+    "IcpConfig",
+    "IcpResult",
+    "MatchConfig",
+    "MatchResult",
+    "estimate_displacement",
+    "estimate_displacement_sequential",
+    "icp_register",
+    "match_views",
+]

@@ -1,0 +1,159 @@
+"""The displacement D between two views from corner correspondences: the Ayache–Faugeras EKF.
+
+Ayache and Faugeras estimate a parameter vector ``x`` from *implicit* measurement equations
+``f(x, a) = 0`` whose measurement ``a`` is noisy with covariance ``Λ``. Here ``x`` is
+``D = T_place_view = [x, y, theta]`` (metres, radians) and one correspondence ``(p, v)`` of a
+corner seen at ``p`` in the place frame and at ``v`` in the view frame gives
+
+    f(D; p, v) = p - R(theta) v - t = 0                      (2 equations)
+
+    M = df/dD = -[I | R'(theta) v]      W = df/da Λ df/da^T = Σ_p + R Σ_v R^T.
+
+Each correspondence updates ``(D, P)`` with the EKF of an implicit equation, linearised at the
+current estimate: ``K = P M^T (W + M P M^T)^-1``, ``D <- D - K f(D)``, ``P <- (I - K M) P``.
+``estimate_displacement`` runs the same filter on all correspondences stacked at once, in
+information form, re-linearising a few times (the iterated EKF); stacking is what the sequential
+filter gives for a linearised model and is what makes a diffuse prior (P0 = None) well posed.
+``estimate_displacement_sequential`` is the literal one-correspondence-at-a-time filter.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sensors.geometry import wrap_angle
+
+DIFFUSE_SIGMA = 1e3  # metres and radians: a prior that carries no information
+
+
+def residuals(
+    D: np.ndarray, place_xy: np.ndarray, view_xy: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """f(D) (N, 2), M = df/dD (N, 2, 3) and R (2, 2) for corresponding points."""
+    c, s = np.cos(D[2]), np.sin(D[2])
+    R = np.array([[c, -s], [s, c]])
+    pred = view_xy @ R.T + D[:2]
+    f = place_xy - pred
+    M = np.zeros((len(view_xy), 2, 3))
+    M[:, 0, 0] = -1.0
+    M[:, 1, 1] = -1.0
+    # R'(theta) v
+    M[:, 0, 2] = -(-s * view_xy[:, 0] - c * view_xy[:, 1])
+    M[:, 1, 2] = -(c * view_xy[:, 0] - s * view_xy[:, 1])
+    return f, M, R
+
+
+def measurement_covs(place_cov: np.ndarray, view_cov: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """W (N, 2, 2) = Σ_p + R Σ_v R^T."""
+    return place_cov + np.einsum("ij,njk,lk->nil", R, view_cov, R)
+
+
+def _inv2(W: np.ndarray) -> np.ndarray:
+    """Inverses of a stack of 2×2 matrices (faster than np.linalg.inv for tiny blocks)."""
+    a, b, c, d = W[:, 0, 0], W[:, 0, 1], W[:, 1, 0], W[:, 1, 1]
+    det = a * d - b * c
+    out = np.empty_like(W)
+    out[:, 0, 0] = d / det
+    out[:, 0, 1] = -b / det
+    out[:, 1, 0] = -c / det
+    out[:, 1, 1] = a / det
+    return out
+
+
+def information(
+    D: np.ndarray,
+    place_xy: np.ndarray,
+    place_cov: np.ndarray,
+    view_xy: np.ndarray,
+    view_cov: np.ndarray,
+) -> np.ndarray:
+    """The 3×3 information about D that the correspondences carry (without any prior)."""
+    _, M, R = residuals(D, place_xy, view_xy)
+    Winv = _inv2(measurement_covs(place_cov, view_cov, R))
+    return np.einsum("nji,njk,nkl->il", M, Winv, M)
+
+
+def estimate_displacement(
+    place_xy: np.ndarray,
+    place_cov: np.ndarray,
+    view_xy: np.ndarray,
+    view_cov: np.ndarray,
+    pairs_idx: np.ndarray | list[tuple[int, int]],
+    T0: np.ndarray,
+    P0: np.ndarray | None = None,
+    iterations: int = 5,
+) -> tuple[np.ndarray, np.ndarray]:
+    """D = T_place_view and its 3×3 covariance from corresponding corners (iterated EKF).
+
+    ``place_xy`` (Np, 2) and ``place_cov`` (Np, 2, 2) are corners in the place frame,
+    ``view_xy``/``view_cov`` in the view frame (metres); ``pairs_idx`` rows are
+    ``(place index, view index)``. ``T0`` is the initial estimate (the prior mean when ``P0``
+    is given, else only the linearisation point: P0 = None is a diffuse prior).
+    """
+    pairs = np.asarray(pairs_idx, dtype=int).reshape(-1, 2)
+    T0 = np.asarray(T0, dtype=float)
+    p_xy, p_cov = place_xy[pairs[:, 0]], place_cov[pairs[:, 0]]
+    v_xy, v_cov = view_xy[pairs[:, 1]], view_cov[pairs[:, 1]]
+    prior_info = (
+        np.eye(3) / DIFFUSE_SIGMA**2 if P0 is None else np.linalg.inv(np.asarray(P0, float))
+    )
+    D = T0.copy()
+    info = prior_info
+    for _ in range(iterations):
+        f, M, R = residuals(D, p_xy, v_xy)
+        Winv = _inv2(measurement_covs(p_cov, v_cov, R))
+        MtW = np.einsum("nji,njk->nik", M, Winv)  # (N, 3, 2)
+        info = prior_info + np.einsum("nik,nkl->il", MtW, M)
+        dx = D - T0
+        dx[2] = wrap_angle(dx[2])
+        # Gauss–Newton step of the stacked implicit EKF: f(D + d) ≈ f + M d = 0.
+        grad = np.einsum("nik,nk->i", MtW, f) + prior_info @ dx
+        step = -np.linalg.solve(info, grad)
+        D = D + step
+        D[2] = float(wrap_angle(D[2]))
+        if np.abs(step).max() < 1e-10:
+            break
+    cov = np.linalg.inv(info)
+    return D, 0.5 * (cov + cov.T)
+
+
+def estimate_displacement_sequential(
+    place_xy: np.ndarray,
+    place_cov: np.ndarray,
+    view_xy: np.ndarray,
+    view_cov: np.ndarray,
+    pairs_idx: np.ndarray | list[tuple[int, int]],
+    T0: np.ndarray,
+    P0: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The paper's filter literally: one correspondence at a time, each linearised at the
+    current estimate (Ayache–Faugeras). Same arguments as ``estimate_displacement``."""
+    pairs = np.asarray(pairs_idx, dtype=int).reshape(-1, 2)
+    D = np.asarray(T0, dtype=float).copy()
+    P = np.eye(3) * DIFFUSE_SIGMA**2 if P0 is None else np.asarray(P0, float).copy()
+    for ip, iv in pairs:
+        f, M, R = residuals(D, place_xy[ip : ip + 1], view_xy[iv : iv + 1])
+        W = measurement_covs(place_cov[ip : ip + 1], view_cov[iv : iv + 1], R)[0]
+        M = M[0]
+        S = W + M @ P @ M.T
+        K = P @ M.T @ np.linalg.inv(S)
+        D = D - K @ f[0]
+        D[2] = float(wrap_angle(D[2]))
+        P = (np.eye(3) - K @ M) @ P
+        P = 0.5 * (P + P.T)
+    return D, P
+
+
+def mahalanobis2(
+    D: np.ndarray,
+    P: np.ndarray,
+    place_xy: np.ndarray,
+    place_cov: np.ndarray,
+    view_xy: np.ndarray,
+    view_cov: np.ndarray,
+) -> np.ndarray:
+    """Squared Mahalanobis distances (N,) of candidate correspondences given D ~ (D, P):
+    ``f^T (W + M P M^T)^-1 f`` — the gate of the verification step (χ², 2 dof)."""
+    f, M, R = residuals(D, place_xy, view_xy)
+    S = measurement_covs(place_cov, view_cov, R) + np.einsum("nij,jk,nlk->nil", M, P, M)
+    return np.einsum("ni,nij,nj->n", f, _inv2(S), f)

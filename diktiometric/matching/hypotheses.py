@@ -1,0 +1,257 @@
+"""Hypothesis generation: which corners of a new view may be which corners of a place.
+
+The search is *constrained seed-and-extend* (hypothesise-and-test in the manner of Grimson's
+interpretation tree, cut at depth two):
+
+1. **Unary compatibility** (the tree's node test): a view corner may be a place corner only if
+   they are of the same kind and, for real corners, their angular widths agree within a gate
+   and so do the lengths of their adjacent edges — exactly where both ends of an edge are real
+   corners, as a lower bound where an end is an ending corner (the edge may go on unseen).
+2. **Seeds** (the tree's depth-two nodes): pairs of real view corners ``(a, b)`` against pairs
+   of place corners ``(p, q)`` that are unary-compatible and keep the internal relation
+   ``|a - b| = |p - q|`` within its gate. Each seed fixes one displacement D.
+3. **Support** (extension of the branch): every view corner is predicted into the place with
+   that D and counted if a compatible place corner lies within a small radius (a k-d tree).
+
+Why not the full interpretation tree or joint compatibility (JCBB): their cost grows with the
+number of corners in the worst case exponentially, and in the rectilinear scenes of buildings
+(all corners 90°, many equal distances) the pruning is weak. A depth-two seed fixes D, after
+which extension is a nearest-neighbour query: the work is (seeds × view corners × log place
+corners), all vectorised; seeds are capped by choosing a few distinctive view pairs (edges
+with both ends real first, then long baselines). Seeds that give the same D are merged.
+The few best-supported branches then go to the verification of ``matcher.py`` (EKF and
+Mahalanobis gating), which is where the paper's one-to-one, consistent hypothesis is decided.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from diktiometric.views import CornerKind, LocalView
+
+KIND_CODE = {CornerKind.CONVEX: 0, CornerKind.CONCAVE: 1, CornerKind.ENDING: 2}
+
+
+@dataclass(frozen=True, eq=False)
+class CornerTable:
+    """A view's corners as arrays, ready for matching (all in the view's frame, metres).
+
+    ``cov`` includes the configured floor and, for an ending corner, a large variance along
+    its edge: an ending corner is the last point seen of an edge, so it says where the edge's
+    line is, not where along it the corner lies.
+    """
+
+    ids: np.ndarray  # (N,) corner ids
+    xy: np.ndarray  # (N, 2)
+    cov: np.ndarray  # (N, 2, 2)
+    kind: np.ndarray  # (N,) KIND_CODE
+    width_rad: np.ndarray  # (N,) nan for ending corners
+    width_var: np.ndarray  # (N,)
+    edge_len_m: np.ndarray  # (N, 2) lengths of the edges before/after (nan: no edge)
+    edge_end_real: np.ndarray  # (N, 2) bool: the other end of that edge is a real corner
+    real: np.ndarray  # (N,) bool
+    nb_rows: np.ndarray  # (N, 2) rows of the neighbours before/after along the chain, -1: none
+    usable: np.ndarray  # (N,) bool: real, or ending with a known edge direction
+
+    def __len__(self) -> int:
+        return int(self.ids.shape[0])
+
+
+def corner_table(
+    view: LocalView, floor_sigma_m: float, ending_along_sigma_m: float, width_sigma_rad: float
+) -> CornerTable:
+    """Arrays of a view's corners for matching (cached on the view per parameter set)."""
+    key = ("_corner_table", floor_sigma_m, ending_along_sigma_m, width_sigma_rad)
+    cache = view.__dict__.get("_match_cache")
+    if cache is None:
+        cache = {}
+        object.__setattr__(view, "_match_cache", cache)
+    if key in cache:
+        return cache[key]
+    n = len(view.corners)
+    ids = np.array([c.id for c in view.corners], dtype=int)
+    xy = view.corners_xy.reshape(n, 2).astype(float)
+    cov = view.corner_covs.reshape(n, 2, 2).astype(float) + floor_sigma_m**2 * np.eye(2)
+    kind = np.array([KIND_CODE[c.kind] for c in view.corners], dtype=int)
+    real = kind != KIND_CODE[CornerKind.ENDING]
+    width = np.array([c.width_rad for c in view.corners], dtype=float)
+    wvar = np.array([c.width_var for c in view.corners], dtype=float)
+    wvar = np.where(np.isfinite(wvar), wvar, width_sigma_rad**2)
+    edge_len = np.full((n, 2), np.nan)
+    edge_real = np.zeros((n, 2), dtype=bool)
+    nb_rows = np.full((n, 2), -1, dtype=int)
+    usable = real.copy()
+    row = {int(cid): k for k, cid in enumerate(ids)}
+    for k, c in enumerate(view.corners):
+        nbrs = view.neighbours(c.id)
+        for side, nb in enumerate(nbrs):
+            if nb is None or nb not in row:
+                continue
+            j = row[nb]
+            nb_rows[k, side] = j
+            edge_len[k, side] = float(np.hypot(*(xy[j] - xy[k])))
+            edge_real[k, side] = bool(real[j])
+        if not real[k]:
+            # Direction of the ending corner's edge, from its neighbour along the chain.
+            nb = next((b for b in nbrs if b is not None and b in row), None)
+            if nb is None:
+                continue
+            d = xy[k] - xy[row[nb]]
+            norm = float(np.hypot(*d))
+            if norm < 1e-6:
+                continue
+            u = d / norm
+            cov[k] = cov[k] + ending_along_sigma_m**2 * np.outer(u, u)
+            usable[k] = True
+    table = CornerTable(ids, xy, cov, kind, width, wvar, edge_len, edge_real, real, nb_rows, usable)
+    cache[key] = table
+    return table
+
+
+def _edge_ok(lv, rv, lp, rp, tol):
+    """Edge lengths compatible: equal where both ends are real in both views, else the seen
+    part no longer than the complete edge (an unseen continuation only lengthens it)."""
+    both = rv & rp
+    ok = np.ones(np.broadcast(lv, lp).shape, dtype=bool)
+    known = np.isfinite(lv) & np.isfinite(lp)
+    eq = np.abs(lv - lp) <= tol
+    v_partial = ~rv & rp  # the view's edge may be cut short
+    p_partial = rv & ~rp
+    ok &= ~known | np.where(both, eq, True)
+    ok &= ~known | ~v_partial | (lv <= lp + tol)
+    ok &= ~known | ~p_partial | (lp <= lv + tol)
+    return ok
+
+
+def unary_compatibility(
+    view: CornerTable, place: CornerTable, width_gate: float, length_tol_m: float
+) -> np.ndarray:
+    """(Nv, Np) bool: view corner i may correspond to place corner j."""
+    C = (view.kind[:, None] == place.kind[None, :]) & view.usable[:, None] & place.usable[None, :]
+    both_real = view.real[:, None] & place.real[None, :]
+    dw = np.abs(view.width_rad[:, None] - place.width_rad[None, :])
+    tol_w = width_gate * np.sqrt(view.width_var[:, None] + place.width_var[None, :])
+    C &= ~both_real | (dw <= tol_w)
+    # Adjacent edges, in either order (chains of different views may run either way).
+    lv0, lv1 = view.edge_len_m[:, 0, None], view.edge_len_m[:, 1, None]
+    rv0, rv1 = view.edge_end_real[:, 0, None], view.edge_end_real[:, 1, None]
+    lp0, lp1 = place.edge_len_m[None, :, 0], place.edge_len_m[None, :, 1]
+    rp0, rp1 = place.edge_end_real[None, :, 0], place.edge_end_real[None, :, 1]
+    straight = _edge_ok(lv0, rv0, lp0, rp0, length_tol_m) & _edge_ok(
+        lv1, rv1, lp1, rp1, length_tol_m
+    )
+    crossed = _edge_ok(lv0, rv0, lp1, rp1, length_tol_m) & _edge_ok(
+        lv1, rv1, lp0, rp0, length_tol_m
+    )
+    C &= ~both_real | straight | crossed
+    return C
+
+
+def choose_seed_pairs(view: CornerTable, min_baseline_m: float, max_pairs: int) -> np.ndarray:
+    """(S, 2) row indices of real view corners to seed hypotheses with.
+
+    Edges with both ends real come first (their length is the most distinctive relation and
+    both ends are likely seen from the place too), then the longest baselines (they fix the
+    rotation best); no corner seeds more than twice so one bad corner cannot spoil them all.
+    """
+    rows = np.flatnonzero(view.real)
+    if rows.size < 2:
+        return np.zeros((0, 2), dtype=int)
+    a, b = np.triu_indices(rows.size, 1)
+    ia, ib = rows[a], rows[b]
+    d = np.hypot(*(view.xy[ia] - view.xy[ib]).T)
+    keep = d >= min_baseline_m
+    ia, ib, d = ia[keep], ib[keep], d[keep]
+    adjacent = (view.nb_rows[ia] == ib[:, None]).any(axis=1)
+    order = np.lexsort((-d, ~adjacent))
+    used: dict[int, int] = {}
+    chosen = []
+    for k in order:
+        x, y = int(ia[k]), int(ib[k])
+        if used.get(x, 0) >= 2 or used.get(y, 0) >= 2:
+            continue
+        chosen.append((x, y))
+        used[x] = used.get(x, 0) + 1
+        used[y] = used.get(y, 0) + 1
+        if len(chosen) >= max_pairs:
+            break
+    return np.array(chosen, dtype=int).reshape(-1, 2)
+
+
+@dataclass(frozen=True, eq=False)
+class Seeds:
+    """Hypotheses of depth two: view rows (a, b) ↔ place rows (p, q), each with its D."""
+
+    view_rows: np.ndarray  # (H, 2)
+    place_rows: np.ndarray  # (H, 2)
+    D: np.ndarray  # (H, 3) T_place_view
+    support: np.ndarray  # (H,) corners predicted onto a compatible place corner
+
+
+def seed_hypotheses(
+    view: CornerTable,
+    place: CornerTable,
+    C: np.ndarray,
+    seed_pairs: np.ndarray,
+    distance_gate: float,
+    support_radius_m: float,
+    place_tree: cKDTree | None,
+    place_real_rows: np.ndarray,
+) -> Seeds:
+    """All seeds of the chosen view pairs, their displacements and their support."""
+    empty = Seeds(np.zeros((0, 2), int), np.zeros((0, 2), int), np.zeros((0, 3)), np.zeros(0))
+    if seed_pairs.size == 0 or place_real_rows.size < 2 or place_tree is None:
+        return empty
+    pr = place_real_rows
+    pxy = place.xy[pr]
+    DP = np.hypot(pxy[:, None, 0] - pxy[None, :, 0], pxy[:, None, 1] - pxy[None, :, 1])
+    psig2 = 0.5 * np.trace(place.cov[pr], axis1=1, axis2=2)
+    vsig2 = 0.5 * np.trace(view.cov, axis1=1, axis2=2)
+    a, b = seed_pairs[:, 0], seed_pairs[:, 1]
+    dv = np.hypot(*(view.xy[a] - view.xy[b]).T)
+    tol = distance_gate * np.sqrt(
+        vsig2[a, None, None] + vsig2[b, None, None] + psig2[None, :, None] + psig2[None, None, :]
+    )
+    Cr = C[:, pr]
+    mask = Cr[a][:, :, None] & Cr[b][:, None, :] & (np.abs(DP[None] - dv[:, None, None]) <= tol)
+    s, p, q = np.nonzero(mask)
+    if s.size == 0:
+        return empty
+    va, vb = view.xy[a[s]], view.xy[b[s]]
+    pa, pb = pxy[p], pxy[q]
+    dvec, dpvec = vb - va, pb - pa
+    theta = np.arctan2(dpvec[:, 1], dpvec[:, 0]) - np.arctan2(dvec[:, 1], dvec[:, 0])
+    theta = (theta + np.pi) % (2 * np.pi) - np.pi
+    c, sn = np.cos(theta), np.sin(theta)
+    vm, pm = 0.5 * (va + vb), 0.5 * (pa + pb)
+    t = pm - np.column_stack([c * vm[:, 0] - sn * vm[:, 1], sn * vm[:, 0] + c * vm[:, 1]])
+    D = np.column_stack([t, theta])
+    # Merge seeds that agree on D (several seeds of one true hypothesis are common).
+    cell = np.column_stack(
+        [np.round(D[:, 0] / 0.05), np.round(D[:, 1] / 0.05), np.round(theta / np.deg2rad(1.0))]
+    )
+    _, first = np.unique(cell, axis=0, return_index=True)
+    first = np.sort(first)
+    D, s, p, q = D[first], s[first], p[first], q[first]
+    # Support: predict every real view corner into the place and look for a compatible corner.
+    vr = np.flatnonzero(view.real)
+    c, sn = np.cos(D[:, 2]), np.sin(D[:, 2])
+    vx, vy = view.xy[vr, 0], view.xy[vr, 1]
+    px = c[:, None] * vx[None] - sn[:, None] * vy[None] + D[:, 0, None]
+    py = sn[:, None] * vx[None] + c[:, None] * vy[None] + D[:, 1, None]
+    dist, idx = place_tree.query(
+        np.column_stack([px.ravel(), py.ravel()]), k=1, distance_upper_bound=support_radius_m
+    )
+    found = np.isfinite(dist)
+    idx = np.where(found, idx, 0)
+    ok = found & Cr[np.tile(vr, D.shape[0]), idx]
+    support = ok.reshape(D.shape[0], vr.size).sum(axis=1).astype(float)
+    return Seeds(
+        view_rows=np.column_stack([a[s], b[s]]),
+        place_rows=np.column_stack([pr[p], pr[q]]),
+        D=D,
+        support=support,
+    )

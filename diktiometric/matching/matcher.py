@@ -1,0 +1,312 @@
+"""LASMAP Match (paper, section 2.1): self-location of a new local view in a place.
+
+``match_views`` follows the paper's two parts. *Hypothesis generation* (``hypotheses.py``)
+proposes one-to-one correspondences from the corners' kinds, widths, adjacent edges and
+internal distances. *Hypothesis verification*: for the best-supported hypotheses, the EKF of
+Ayache and Faugeras (``ekf.py``) estimates D from the hypothesis' seed subset; every other
+corner is accepted only if it passes the Mahalanobis gate against that estimate (one-to-one,
+best first); a validated hypothesis re-estimates D and its covariance from all of its
+correspondences. When several hypotheses validate with comparable support (a symmetric
+scene), the odometric estimate and its covariance choose; the ambiguity is reported. When the
+information about D is too small in some direction (a corridor), the matcher refuses.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from diktiometric.matching.ekf import estimate_displacement, information, mahalanobis2
+from diktiometric.matching.hypotheses import (
+    CornerTable,
+    choose_seed_pairs,
+    corner_table,
+    seed_hypotheses,
+    unary_compatibility,
+)
+from diktiometric.views import LocalView
+from sensors.errors import ConfigError
+from sensors.geometry import wrap_angle
+
+log = logging.getLogger(__name__)
+
+MATCHED = "matched"
+REFUSED = "refused"
+
+
+@dataclass(frozen=True)
+class MatchConfig:
+    """Gates, priors and thresholds of the matcher (metres, radians).
+
+    Defaults suit the simulated laser (σ 1 cm) and real 2D scanners of a few cm alike.
+    """
+
+    floor_sigma_m: float = 0.02  # added to every corner's σ: model error of corner extraction
+    ending_along_sigma_m: float = 5.0  # an ending corner is free along its edge
+    width_sigma_rad: float = float(np.deg2rad(3.0))  # width σ where the view gives none
+    width_gate: float = 3.0  # widths agree within this many σ
+    length_tol_m: float = 0.15  # adjacent edge lengths agree within this
+    distance_gate: float = 3.0  # internal distances agree within this many σ
+    min_seed_baseline_m: float = 0.3  # seed pairs closer than this fix the rotation poorly
+    max_seed_pairs: int = 12  # view pairs that seed hypotheses
+    support_radius_m: float = 0.3  # a predicted corner supports a seed within this radius
+    max_verified: int = 6  # best-supported distinct hypotheses that go to the EKF
+    gate_chi2: float = 9.21  # Mahalanobis gate, χ²(2) at 99 %
+    min_pairs: int = 3  # real-corner correspondences of a validated hypothesis (2 + 1 checked)
+    ending_weight: float = 0.5  # support of an ending-corner correspondence
+    comparable_support: float = 0.75  # rivals within this fraction of the best are "comparable"
+    distinct_m: float = 0.25  # hypotheses further apart than this are different
+    distinct_rad: float = float(np.deg2rad(5.0))
+    prior_margin_chi2: float = 4.0  # the prior must prefer one rival by this much of d²
+    max_sigma_xy_m: float = 0.10  # refuse if D is less certain than this in some direction
+    max_sigma_theta_rad: float = float(np.deg2rad(2.0))
+
+    def __post_init__(self) -> None:
+        for name in ("floor_sigma_m", "ending_along_sigma_m", "support_radius_m", "gate_chi2"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"MatchConfig.{name} must be > 0, got {getattr(self, name)}")
+        if self.min_pairs < 2:
+            raise ConfigError(f"MatchConfig.min_pairs must be >= 2, got {self.min_pairs}")
+
+
+@dataclass(frozen=True)
+class MatchResult:
+    """The outcome of matching a view against a place.
+
+    ``T_place_view`` is D, the new view's pose in the place's frame ``[x, y, theta]``; ``cov``
+    its 3×3 covariance; ``pairs`` are ``(place corner id, view corner id)``, one-to-one.
+    """
+
+    status: str  # "matched" | "refused"
+    T_place_view: np.ndarray | None
+    cov: np.ndarray | None
+    pairs: tuple[tuple[int, int], ...]
+    reason: str = ""
+    ambiguous: bool = False
+    n_hypotheses: int = 0
+
+    @property
+    def matched(self) -> bool:
+        return self.status == MATCHED
+
+
+@dataclass(frozen=True)
+class _Verified:
+    D: np.ndarray
+    P: np.ndarray
+    pairs_rows: np.ndarray  # (K, 2) place row, view row
+    support: float
+    n_real: int
+
+
+def _refuse(reason: str, n_hyp: int = 0, ambiguous: bool = False) -> MatchResult:
+    return MatchResult(REFUSED, None, None, (), reason, ambiguous, n_hyp)
+
+
+def _sigmas(P: np.ndarray) -> tuple[float, np.ndarray, float]:
+    """Largest translational σ, its direction, and σ of theta."""
+    w, V = np.linalg.eigh(P[:2, :2])
+    return float(np.sqrt(max(w[-1], 0.0))), V[:, -1], float(np.sqrt(max(P[2, 2], 0.0)))
+
+
+def _lacks_information(info: np.ndarray, config: MatchConfig) -> str:
+    """A reason if the information matrix cannot support D, else ''."""
+    if np.linalg.eigvalsh(info)[0] <= 1e-9:
+        return "singular information (a direction of D is not observed at all)"
+    sxy, u, sth = _sigmas(np.linalg.inv(info))
+    if sxy > config.max_sigma_xy_m:
+        return (
+            f"σ {sxy:.2f} m along ({u[0]:+.2f}, {u[1]:+.2f}) exceeds {config.max_sigma_xy_m:.2f} m"
+        )
+    if sth > config.max_sigma_theta_rad:
+        return f"σθ {np.rad2deg(sth):.1f}° exceeds {np.rad2deg(config.max_sigma_theta_rad):.1f}°"
+    return ""
+
+
+def _gate_and_assign(
+    D: np.ndarray,
+    P: np.ndarray,
+    view: CornerTable,
+    place: CornerTable,
+    cand_v: np.ndarray,
+    cand_p: np.ndarray,
+    config: MatchConfig,
+) -> np.ndarray:
+    """One-to-one correspondences passing the Mahalanobis gate, best first: (K, 2) rows."""
+    d2 = mahalanobis2(D, P, place.xy[cand_p], place.cov[cand_p], view.xy[cand_v], view.cov[cand_v])
+    ok = d2 <= config.gate_chi2
+    order = np.argsort(d2[ok], kind="stable")
+    cv, cp = cand_v[ok][order], cand_p[ok][order]
+    used_v: set[int] = set()
+    used_p: set[int] = set()
+    out = []
+    for v, p in zip(cv.tolist(), cp.tolist(), strict=True):
+        if v in used_v or p in used_p:
+            continue
+        used_v.add(v)
+        used_p.add(p)
+        out.append((p, v))
+    return np.array(out, dtype=int).reshape(-1, 2)
+
+
+def _verify(
+    seed_v: np.ndarray,
+    seed_p: np.ndarray,
+    D_seed: np.ndarray,
+    view: CornerTable,
+    place: CornerTable,
+    C: np.ndarray,
+    config: MatchConfig,
+) -> _Verified | None:
+    """The paper's verification: EKF on the seed subset, gate the others, re-estimate."""
+    pairs = np.column_stack([seed_p, seed_v])
+    D, P = estimate_displacement(place.xy, place.cov, view.xy, view.cov, pairs, D_seed)
+    # Candidates: compatible pairs not absurdly far under the seed's D (cheap pre-filter).
+    cv, cp = np.nonzero(C)
+    c, s = np.cos(D[2]), np.sin(D[2])
+    pred = view.xy[cv] @ np.array([[c, s], [-s, c]]) + D[:2]
+    near = np.hypot(*(pred - place.xy[cp]).T) <= 1.0 + 3.0 * np.sqrt(np.trace(P[:2, :2]))
+    near |= ~view.real[cv]  # ending corners may lie far along their edge
+    cv, cp = cv[near], cp[near]
+    for _ in range(2):
+        pairs = _gate_and_assign(D, P, view, place, cv, cp, config)
+        n_real = int(view.real[pairs[:, 1]].sum()) if pairs.size else 0
+        if n_real < config.min_pairs:
+            return None
+        D, P = estimate_displacement(place.xy, place.cov, view.xy, view.cov, pairs, D)
+    n_end = pairs.shape[0] - n_real
+    return _Verified(D, P, pairs, n_real + config.ending_weight * n_end, n_real)
+
+
+def _distinct(a: np.ndarray, b: np.ndarray, config: MatchConfig) -> bool:
+    return bool(
+        np.hypot(*(a[:2] - b[:2])) > config.distinct_m
+        or abs(wrap_angle(a[2] - b[2])) > config.distinct_rad
+    )
+
+
+def _prior_d2(h: _Verified, prior: np.ndarray, prior_cov: np.ndarray) -> float:
+    e = h.D - prior
+    e[2] = float(wrap_angle(e[2]))
+    return float(e @ np.linalg.solve(h.P + prior_cov, e))
+
+
+def match_views(
+    view: LocalView,
+    place: LocalView,
+    prior_T_place_view: np.ndarray | None = None,
+    prior_cov: np.ndarray | None = None,
+    config: MatchConfig = MatchConfig(),
+) -> MatchResult:
+    """Self-locate ``view`` in ``place``: D = T_place_view with covariance, or a refusal.
+
+    ``place`` is a local or extended view in the place's frame. The optional odometric prior
+    (``prior_T_place_view`` [x, y, theta] with 3×3 ``prior_cov``) is used only to choose
+    between hypotheses of comparable support, as the paper does; it never creates a match.
+    """
+    if (prior_T_place_view is None) != (prior_cov is None):
+        raise ConfigError("match_views: give both prior_T_place_view and prior_cov, or neither")
+    tv = corner_table(
+        view, config.floor_sigma_m, config.ending_along_sigma_m, config.width_sigma_rad
+    )
+    tp = corner_table(
+        place, config.floor_sigma_m, config.ending_along_sigma_m, config.width_sigma_rad
+    )
+    if len(tv) == 0 or len(tp) == 0:
+        return _refuse("no corners in the view" if len(tv) == 0 else "no corners in the place")
+    # Can this view locate at all? The information D would have if every usable corner found
+    # its twin (covariance counted twice, once per view): a corridor fails here, whatever
+    # the number of its corners, because nothing fixes the position along it.
+    u = tv.usable
+    best_info = information(np.zeros(3), tv.xy[u], tv.cov[u], tv.xy[u], tv.cov[u])
+    why = _lacks_information(best_info, config)
+    if why:
+        return _refuse(f"the view lacks information to self-locate: {why}")
+    C = unary_compatibility(tv, tp, config.width_gate, config.length_tol_m)
+    place_real = np.flatnonzero(tp.real)
+    tree = _place_tree(place, tp, place_real)
+    seeds = seed_hypotheses(
+        tv,
+        tp,
+        C,
+        choose_seed_pairs(tv, config.min_seed_baseline_m, config.max_seed_pairs),
+        config.distance_gate,
+        config.support_radius_m,
+        tree,
+        place_real,
+    )
+    n_hyp = int(seeds.D.shape[0])
+    if n_hyp == 0:
+        return _refuse("no hypothesis: no pair of view corners is compatible with the place")
+    # Verify the best-supported distinct hypotheses (stable order: support, then seed order).
+    order = np.argsort(-seeds.support, kind="stable")
+    verified: list[_Verified] = []
+    tried: list[np.ndarray] = []
+    for k in order:
+        if seeds.support[k] < config.min_pairs:
+            break
+        if any(not _distinct(seeds.D[k], t, config) for t in tried):
+            continue
+        tried.append(seeds.D[k])
+        h = _verify(seeds.view_rows[k], seeds.place_rows[k], seeds.D[k], tv, tp, C, config)
+        if h is not None and all(_distinct(h.D, g.D, config) for g in verified):
+            verified.append(h)
+        if len(tried) >= config.max_verified:
+            break
+    if not verified:
+        return _refuse(
+            f"no hypothesis validated ({len(tried)} verified of {n_hyp}): fewer than "
+            f"{config.min_pairs} consistent correspondences",
+            n_hyp,
+        )
+    verified.sort(key=lambda h: -h.support)
+    best = verified[0]
+    rivals = [h for h in verified if h.support >= config.comparable_support * best.support]
+    reason = f"validated with {best.n_real} corners ({len(best.pairs_rows)} correspondences)"
+    ambiguous = len(rivals) > 1
+    if ambiguous:
+        if prior_T_place_view is None:
+            return _refuse(
+                f"ambiguous: {len(rivals)} hypotheses with comparable support "
+                f"({', '.join(f'{h.support:g}' for h in rivals)}) and no odometric prior",
+                n_hyp,
+                ambiguous=True,
+            )
+        prior = np.asarray(prior_T_place_view, float)
+        pcov = np.asarray(prior_cov, float)
+        d2 = np.array([_prior_d2(h, prior, pcov) for h in rivals])
+        order2 = np.argsort(d2, kind="stable")
+        if d2[order2[1]] - d2[order2[0]] < config.prior_margin_chi2:
+            return _refuse(
+                f"ambiguous: {len(rivals)} hypotheses with comparable support and the "
+                f"odometric prior does not separate them (d² {d2[order2[0]]:.1f} vs "
+                f"{d2[order2[1]]:.1f})",
+                n_hyp,
+                ambiguous=True,
+            )
+        best = rivals[order2[0]]
+        reason = (
+            f"ambiguous: {len(rivals)} hypotheses with comparable support; the odometric "
+            f"prior chose one (d² {d2[order2[0]]:.1f} vs next {d2[order2[1]]:.1f}); "
+            f"{best.n_real} corners"
+        )
+    why = _lacks_information(np.linalg.inv(best.P), config)
+    if why:
+        return _refuse(f"the correspondences cannot support D: {why}", n_hyp, ambiguous)
+    pairs = tuple((int(tp.ids[p]), int(tv.ids[v])) for p, v in best.pairs_rows.tolist())
+    log.debug("matched: %s", reason)
+    return MatchResult(MATCHED, best.D, best.P, pairs, reason, ambiguous, n_hyp)
+
+
+def _place_tree(place: LocalView, tp: CornerTable, rows: np.ndarray) -> cKDTree | None:
+    """k-d tree of the place's real corners, cached on the place (matched many times)."""
+    if rows.size == 0:
+        return None
+    cache = place.__dict__.setdefault("_match_cache", {})
+    key = ("_tree", id(tp))
+    if key not in cache:
+        cache[key] = cKDTree(tp.xy[rows])
+    return cache[key]
