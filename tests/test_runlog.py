@@ -228,7 +228,7 @@ def test_truncated_gzip_reads_every_whole_record_before_the_cut(tmp_path: Path) 
         cut_path.write_bytes(data[: int(len(data) * fraction)])
         log = read_run_log(cut_path)
         assert 0 < len(log) < len(observations) and not log.complete
-        for a, b in zip(observations, log):
+        for a, b in zip(observations, log, strict=False):
             assert_same_observation(a, b)
         seen.append(len(log))
     assert seen == sorted(seen) and len(set(seen)) == 3
