@@ -142,3 +142,116 @@ class LocalView:
                 after = ids[(k + 1) % n] if (k < n - 1 or chain.closed) else None
                 return before, after
         return None, None
+
+
+# --- building views and their internal relations -----------------------------------------
+
+
+def _line_jacobians(view_chains: tuple[Chain, ...]) -> dict[int, dict[tuple[int, int], np.ndarray]]:
+    """For every corner, the Jacobian (2×2) of its position wrt (alpha, rho) of each edge line
+    it depends on, keyed by (chain index, edge index)."""
+    import math
+
+    def n_t(line: Line) -> tuple[np.ndarray, np.ndarray]:
+        a = line.alpha_rad
+        return np.array([math.cos(a), math.sin(a)]), np.array([-math.sin(a), math.cos(a)])
+
+    def meet(la: Line, lb: Line) -> tuple[np.ndarray, np.ndarray]:
+        (na, ta), (nb, tb) = n_t(la), n_t(lb)
+        N = np.vstack([na, nb])
+        Ninv = np.linalg.inv(N)
+        p = Ninv @ np.array([la.rho_m, lb.rho_m])
+        return np.outer(Ninv[:, 0], [-(ta @ p), 1.0]), np.outer(Ninv[:, 1], [-(tb @ p), 1.0])
+
+    out: dict[int, dict[tuple[int, int], np.ndarray]] = {}
+    for ci, chain in enumerate(view_chains):
+        ids, edges = chain.corner_ids, chain.edges
+        m = len(edges)
+        if m == 0:
+            continue
+        for k, cid in enumerate(ids):
+            before = k - 1 if (k > 0 or chain.closed) else None
+            after = k if k < m else None
+            if before is not None:
+                before %= m
+            if before is not None and after is not None:
+                Ja, Jb = meet(edges[before], edges[after])
+                out[cid] = {(ci, before): Ja, (ci, after): Jb}
+            else:
+                e = after if after is not None else before
+                n, t = n_t(edges[e])
+                out[cid] = {(ci, e): (n, t)}  # an ending corner: finished by the caller
+    return out
+
+
+def internal_relations(
+    corners: tuple[Corner, ...] | list[Corner], chains: tuple[Chain, ...], pairs: str = "all"
+) -> tuple[InternalRelation, ...]:
+    """The internal relations of a view (paper, section 2.2): the angular width of every real
+    corner and the distance between pairs of real corners, each with its variance.
+
+    The variances come from the corners' covariances and, for two corners that share an edge,
+    the cross-covariance through that edge's line (consecutive corners are correlated), so they
+    are affected only by the sensor's noise. ``pairs`` is ``"all"`` (every pair of real corners
+    of the view), ``"chain"`` (pairs within one chain) or ``"none"`` (widths only).
+    """
+    if pairs not in ("all", "chain", "none"):
+        raise ValueError(f"pairs must be all, chain or none, not {pairs!r}")
+    by_id = {c.id: c for c in corners}
+    jac = _line_jacobians(chains)
+    # Ending corners depend on their line through the projection of a fixed point.
+    for cid, d in jac.items():
+        for key, val in list(d.items()):
+            if isinstance(val, tuple):
+                n, t = val
+                d[key] = np.outer(n, [-(t @ by_id[cid].xy), 1.0])
+    line_cov = {(ci, ei): e.cov for ci, ch in enumerate(chains) for ei, e in enumerate(ch.edges)}
+    chain_of = {cid: ci for ci, ch in enumerate(chains) for cid in ch.corner_ids}
+    rel: list[InternalRelation] = []
+    real = [c for c in corners if c.is_real]
+    for c in real:
+        rel.append(InternalRelation("width", (c.id,), float(c.width_rad), float(c.width_var)))
+    if pairs == "none":
+        return tuple(rel)
+    for a in range(len(real)):
+        ca = real[a]
+        for b in range(a + 1, len(real)):
+            cb = real[b]
+            if pairs == "chain" and chain_of.get(ca.id) != chain_of.get(cb.id):
+                continue
+            d_vec = cb.xy - ca.xy
+            dist = float(np.hypot(*d_vec))
+            if dist < 1e-9:
+                continue
+            g = d_vec / dist
+            var = float(g @ ca.cov @ g + g @ cb.cov @ g)
+            ja, jb = jac.get(ca.id, {}), jac.get(cb.id, {})
+            for key in ja.keys() & jb.keys():
+                cross = ja[key] @ line_cov[key] @ jb[key].T
+                var -= 2.0 * float(g @ cross @ g)
+            rel.append(InternalRelation("distance", (ca.id, cb.id), dist, max(var, 0.0)))
+    return tuple(rel)
+
+
+def build_local_view(
+    corners: list[Corner] | tuple[Corner, ...],
+    chains: list[Chain] | tuple[Chain, ...],
+    index: int = -1,
+    stamp_s: float = float("nan"),
+    points_xy: np.ndarray | None = None,
+    relations: str = "all",
+) -> LocalView:
+    """A LocalView from corners and chains, with its internal relations computed."""
+    corners, chains = tuple(corners), tuple(chains)
+    for k, c in enumerate(corners):
+        if c.id != k:
+            raise ValueError(f"corner ids must be 0..N-1 in order; corner {k} has id {c.id}")
+    rel = internal_relations(corners, chains, relations)
+    return LocalView(
+        corners=corners,
+        chains=chains,
+        relations=rel,
+        index=index,
+        stamp_s=stamp_s,
+        points_xy=np.zeros((0, 2)) if points_xy is None else points_xy,
+    )

@@ -1,0 +1,667 @@
+"""LASMAP Model: a laser scan becomes a local view of corners (paper, section 2).
+
+The pipeline, all in the scan's sensor frame (the robot frame for the simulator), metres and
+radians:
+
+1. **Chains.** Echo points in beam order are split wherever a beam has no echo or two
+   consecutive points are further apart than a range-dependent threshold (the adaptive
+   breakpoint of Borges & Aldon, 2004: ``r sin(dphi) / sin(lambda - dphi) + 3 sigma_r``).
+2. **Edges.** Each chain is cut by split-and-merge (iterative end-point fit, then merging of
+   neighbours whose joint total-least-squares fit passes a chi-square test), the cut points are
+   moved to the point that fits best, and every edge is refitted by total least squares. Each
+   line ``(alpha, rho)`` gets the covariance of that estimator under the scan's noise model:
+   a point's error is ``range_sigma_m`` along its beam and ``r * angle_sigma_rad`` across it,
+   projected onto the line's normal (first-order sandwich formula).
+3. **Corners.** Consecutive edges of a chain meet at a corner: the intersection of their lines,
+   with the covariance propagated from both lines, and the angular width on the side of free
+   space (the side the sensor sees) with variance ``var(alpha_1) + var(alpha_2)``.
+   *Convex* (the obstacle's interior angle is under 180°, free-space width over 180°) and
+   *concave* (interior over 180°, free-space width under 180°) are from the obstacle's point
+   of view; :mod:`diktiometric.evaluation.corners` uses the same definition.
+4. **Ending corners.** The two ends of an open chain are ending corners: ``xy`` is the last
+   point seen, projected onto its edge's line; the reason is ``field_of_view`` (the scan ends),
+   ``no_echo`` (the next beam has no return), ``occluded`` (the next echo is nearer: a nearer
+   surface hides the rest) or ``depth_jump`` (the next echo is further: this surface is the
+   nearer one and its boundary turns away). Their covariance is the line's across the edge and,
+   along it, the point's own noise plus ``gap² / 3``: the edge's visible end lies somewhere in
+   the unseen stretch of length ``gap`` up to where the next beam would have met the line
+   (capped at ``ending_gap_cap_m``), and ``gap² / 3`` is the mean square of a uniform offset
+   over it.
+
+The public entry point is :func:`extract_local_view`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from diktiometric.views import (
+    Chain,
+    Corner,
+    CornerKind,
+    EndingReason,
+    Line,
+    LocalView,
+    build_local_view,
+)
+from sensors.errors import ConfigError
+from sensors.types import LaserScan
+
+log = logging.getLogger(__name__)
+
+_TWO_PI = 2.0 * math.pi
+
+
+@dataclass(frozen=True)
+class FeatureConfig:
+    """Tuning of the Model step; lengths in metres, angles in radians.
+
+    ``range_sigma_m`` / ``angle_sigma_rad`` override the scan's own noise figures when set
+    (real logs do not carry them); ``*_floor`` values are lower bounds on the noise used for
+    the thresholds only, never for the covariances.
+    """
+
+    jump_lambda_rad: float = math.radians(10.0)  # Borges–Aldon worst incidence angle
+    jump_sigmas: float = 3.0
+    jump_min_m: float = 0.05
+    split_sigmas: float = 4.0
+    split_min_m: float = 0.02
+    merge_z: float = 3.09  # one-sided normal quantile of the merge chi-square test (99.9 %)
+    min_points: int = 5  # fewest points of an edge
+    min_edge_length_m: float = 0.05
+    min_turn_rad: float = math.radians(15.0)  # edges meeting at less are one bent edge
+    refine_window: int = 3  # how far a cut between two edges may move, in points
+    ending_gap_cap_m: float = 1.0
+    max_range_m: float | None = None  # None: the scan's max range
+    range_sigma_m: float | None = None
+    angle_sigma_rad: float | None = None
+    relations: str = "all"  # "all" corner pairs, "chain" pairs only, or "none"
+
+    def __post_init__(self) -> None:
+        if self.min_points < 3:
+            raise ConfigError(f"features: min_points must be >= 3, got {self.min_points}")
+        for name in ("jump_lambda_rad", "split_sigmas", "jump_sigmas", "merge_z"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"features: {name} must be positive")
+        if not 0 < self.jump_lambda_rad < math.pi / 2:
+            raise ConfigError("features: jump_lambda_rad must be in (0, pi/2)")
+        if self.relations not in ("all", "chain", "none"):
+            raise ConfigError(
+                f"features: relations must be all, chain or none, not {self.relations!r}"
+            )
+
+
+def _chi2_upper(dof: np.ndarray, z: float) -> np.ndarray:
+    """Wilson–Hilferty approximation of the chi-square quantile at normal quantile ``z``."""
+    k = np.maximum(np.asarray(dof, dtype=float), 1.0)
+    a = 2.0 / (9.0 * k)
+    return k * (1.0 - a + z * np.sqrt(a)) ** 3
+
+
+class _Points:
+    """Ordered echo points of one scan with prefix sums for O(1) line fits of any run."""
+
+    def __init__(self, xy: np.ndarray, r: np.ndarray, phi: np.ndarray, var_r, var_a) -> None:
+        self.xy = xy
+        self.r = r
+        self.phi = phi
+        self.var_r = var_r  # range variance, m²
+        self.var_t = var_a * r * r  # across-beam variance, m²
+        x, y = xy[:, 0], xy[:, 1]
+        cols = np.column_stack(
+            [np.ones_like(x), x, y, x * x, x * y, y * y, self.var_r + self.var_t]
+        )
+        self.S = np.vstack([np.zeros((1, 7)), np.cumsum(cols, axis=0)])
+
+    def fit(self, i: np.ndarray, j: np.ndarray):
+        """TLS lines of runs ``[i, j)``: alpha, rho (rho >= 0), RSS, n, mean isotropic var."""
+        s = self.S[j] - self.S[i]
+        n = s[..., 0]
+        mx, my = s[..., 1] / n, s[..., 2] / n
+        cxx = s[..., 3] / n - mx * mx
+        cxy = s[..., 4] / n - mx * my
+        cyy = s[..., 5] / n - my * my
+        alpha = 0.5 * np.arctan2(-2.0 * cxy, cyy - cxx)
+        rho = mx * np.cos(alpha) + my * np.sin(alpha)
+        flip = rho < 0
+        rho = np.where(flip, -rho, rho)
+        alpha = np.where(flip, alpha + math.pi, alpha)
+        lam = 0.5 * (cxx + cyy) - np.sqrt(0.25 * (cxx - cyy) ** 2 + cxy * cxy)
+        rss = np.maximum(n * lam, 0.0)
+        return alpha, rho, rss, n, s[..., 6] / n
+
+
+def _chains(
+    r: np.ndarray,
+    phi: np.ndarray,
+    valid: np.ndarray,
+    cfg: FeatureConfig,
+    sigma_r: float,
+    full: bool,
+) -> tuple[list[tuple[int, int]], bool]:
+    """Runs ``[i, j)`` of beam indices (possibly past ``n`` when wrapping round a full turn)
+    that form chains, and whether a single chain closes all round."""
+    n = r.shape[0]
+    dphi = np.abs(np.diff(phi, append=phi[0] + _TWO_PI if full else phi[-1]))
+    nxt = np.roll(np.arange(n), -1)
+    r_min = np.minimum(r, r[nxt])
+    with np.errstate(invalid="ignore"):
+        dphi_c = np.minimum(dphi, cfg.jump_lambda_rad * 0.5)
+        d_max = r_min * np.sin(dphi_c) / np.sin(cfg.jump_lambda_rad - dphi_c)
+        d_max = np.maximum(d_max + cfg.jump_sigmas * sigma_r, cfg.jump_min_m)
+        dx = r * np.cos(phi) - r[nxt] * np.cos(phi[nxt])
+        dy = r * np.sin(phi) - r[nxt] * np.sin(phi[nxt])
+        linked = valid & valid[nxt] & (dx * dx + dy * dy <= d_max * d_max)
+    if not full:
+        linked[-1] = False
+    if linked.all():
+        return [(0, n)], True
+    # Start after a break so that no run wraps, except through the end of the arrays.
+    breaks = np.flatnonzero(~linked)
+    start = int(breaks[-1] + 1) % n if full else 0
+    runs = []
+    i = start
+    for b in np.concatenate([breaks[breaks >= start], breaks[breaks < start] + n]):
+        b = int(b)
+        if valid[i % n]:
+            runs.append((i, b + 1))
+        i = b + 1
+    return runs, False
+
+
+def _split(P: _Points, thr: np.ndarray, i0: int, i1: int, min_pts: int) -> list[int]:
+    """Iterative end-point fit of run ``[i0, i1)``: the sorted cut indices inside it."""
+    cuts = []
+    stack = [(i0, i1)]
+    xy = P.xy
+    while stack:
+        i, j = stack.pop()
+        if j - i < 3:
+            continue
+        a, b = xy[i], xy[j - 1]
+        d = b - a
+        L = math.hypot(d[0], d[1])
+        seg = xy[i:j]
+        if L < 1e-9:
+            dist = np.hypot(seg[:, 0] - a[0], seg[:, 1] - a[1])
+        else:
+            dist = np.abs((seg[:, 0] - a[0]) * d[1] - (seg[:, 1] - a[1]) * d[0]) / L
+        excess = dist - thr[i:j]
+        k = int(np.argmax(excess))
+        if excess[k] <= 0.0 or k == 0 or k == j - i - 1:
+            continue
+        c = i + k + 1  # the farthest point closes the first piece; refinement may move it
+        cuts.append(c)
+        stack.append((i, c))
+        stack.append((c, j))
+    cuts.sort()
+    return cuts
+
+
+def _merge(P: _Points, bounds: list[int], cfg: FeatureConfig) -> list[int]:
+    """Merge neighbouring pieces whose joint TLS fit is consistent with the noise."""
+    changed = True
+    while changed and len(bounds) > 2:
+        changed = False
+        b = np.asarray(bounds)
+        i, j = b[:-2], b[2:]
+        _, _, rss, n, var = P.fit(i, j)
+        stat = rss / np.maximum(var, 1e-18)
+        ok = stat <= _chi2_upper(n - 2, cfg.merge_z)
+        if ok.any():
+            # Merge the best pair first, then look again.
+            k = int(np.argmin(np.where(ok, stat / np.maximum(n - 2, 1), np.inf)))
+            del bounds[k + 1]
+            changed = True
+    return bounds
+
+
+def _refine(P: _Points, bounds: list[int], cfg: FeatureConfig) -> list[int]:
+    """Move each inner cut to where the two neighbouring lines fit their points best."""
+    w = cfg.refine_window
+    for k in range(1, len(bounds) - 1):
+        lo, c, hi = bounds[k - 1], bounds[k], bounds[k + 1]
+        if c - lo < 3 or hi - c < 3:
+            continue
+        a1, r1, *_ = P.fit(np.array([lo]), np.array([c]))
+        a2, r2, *_ = P.fit(np.array([c]), np.array([hi]))
+        s, e = max(lo + 2, c - w), min(hi - 2, c + w)
+        if e <= s:
+            continue
+        pts = P.xy[s:e]
+        d1 = (pts[:, 0] * math.cos(a1[0]) + pts[:, 1] * math.sin(a1[0]) - r1[0]) ** 2
+        d2 = (pts[:, 0] * math.cos(a2[0]) + pts[:, 1] * math.sin(a2[0]) - r2[0]) ** 2
+        # Cost of cutting before point s+m: the first m points on line 1, the rest on line 2.
+        cost = np.concatenate([[0.0], np.cumsum(d1)]) + np.concatenate(
+            [np.cumsum(d2[::-1])[::-1], [0.0]]
+        )
+        bounds[k] = s + int(np.argmin(cost))
+    return bounds
+
+
+def _line_covs(P: _Points, starts: np.ndarray, ends: np.ndarray, alpha, rho) -> np.ndarray:
+    """(K, 2, 2) covariances of (alpha, rho) of TLS fits of runs [starts, ends)."""
+    lengths = ends - starts
+    seg = np.repeat(np.arange(starts.shape[0]), lengths)
+    idx = np.concatenate([np.arange(s, e) for s, e in zip(starts, ends, strict=True)])
+    ca, sa = np.cos(alpha)[seg], np.sin(alpha)[seg]
+    x, y = P.xy[idx, 0], P.xy[idx, 1]
+    s_along = -x * sa + y * ca
+    cos_in = np.cos(P.phi[idx] - alpha[seg])  # beam direction · line normal
+    var_p = P.var_r[idx] * cos_in**2 + P.var_t[idx] * (1.0 - cos_in**2)
+    K = starts.shape[0]
+
+    def total(v):
+        return np.bincount(seg, weights=v, minlength=K)
+
+    # Sums about the segment's mean along-coordinate, for conditioning.
+    n = lengths.astype(float)
+    s_mean = total(s_along) / n
+    sc = s_along - s_mean[seg]
+    A = np.zeros((K, 2, 2))  # normal matrix of (d_alpha, d_rho'), rho' at the mean
+    A[:, 0, 0] = total(sc * sc)
+    A[:, 1, 1] = n
+    B = np.zeros((K, 2, 2))
+    B[:, 0, 0] = total(var_p * sc * sc)
+    B[:, 0, 1] = B[:, 1, 0] = -total(var_p * sc)
+    B[:, 1, 1] = total(var_p)
+    Ainv = np.zeros_like(A)
+    with np.errstate(divide="ignore"):
+        Ainv[:, 0, 0] = 1.0 / A[:, 0, 0]
+    Ainv[:, 1, 1] = 1.0 / n
+    C = Ainv @ B @ Ainv
+    # d rho = d rho' + s_mean d alpha: back from the mean point to the Hessian rho.
+    T = np.zeros((K, 2, 2))
+    T[:, 0, 0] = 1.0
+    T[:, 1, 0] = s_mean
+    T[:, 1, 1] = 1.0
+    return T @ C @ np.transpose(T, (0, 2, 1))
+
+
+def _intersect(a1, r1, a2, r2):
+    """Intersection of two Hessian lines and its 2×2 Jacobians wrt (alpha, rho) of each."""
+    N = np.array([[math.cos(a1), math.sin(a1)], [math.cos(a2), math.sin(a2)]])
+    det = N[0, 0] * N[1, 1] - N[0, 1] * N[1, 0]
+    Ninv = np.array([[N[1, 1], -N[0, 1]], [-N[1, 0], N[0, 0]]]) / det
+    p = Ninv @ np.array([r1, r2])
+    t1 = np.array([-math.sin(a1), math.cos(a1)])
+    t2 = np.array([-math.sin(a2), math.cos(a2)])
+    J1 = np.outer(Ninv[:, 0], [-(t1 @ p), 1.0])
+    J2 = np.outer(Ninv[:, 1], [-(t2 @ p), 1.0])
+    return p, J1, J2
+
+
+def ending_jacobian(alpha: float, xy: np.ndarray) -> np.ndarray:
+    """Jacobian wrt (alpha, rho) of a point's projection onto a line, at the projection."""
+    n = np.array([math.cos(alpha), math.sin(alpha)])
+    t = np.array([-math.sin(alpha), math.cos(alpha)])
+    return np.outer(n, [-(t @ xy), 1.0])
+
+
+def intersection_jacobians(line_a: Line, line_b: Line) -> tuple[np.ndarray, np.ndarray]:
+    """Jacobians of the intersection of two lines wrt (alpha, rho) of each."""
+    _, J1, J2 = _intersect(line_a.alpha_rad, line_a.rho_m, line_b.alpha_rad, line_b.rho_m)
+    return J1, J2
+
+
+def _empty(scan_points: np.ndarray, index: int, stamp_s: float) -> LocalView:
+    return LocalView(corners=(), index=index, stamp_s=stamp_s, points_xy=scan_points)
+
+
+def extract_local_view(
+    scan: LaserScan,
+    config: FeatureConfig = FeatureConfig(),
+    index: int = -1,
+    stamp_s: float = float("nan"),
+) -> LocalView:
+    """The local view of one scan: corners, chains and internal relations in the scan's frame.
+
+    Degenerate scans (no echo, a few points, NaN ranges) give an empty or partial view.
+    Corner ids are ``0..N-1`` in chain order.
+    """
+    cfg = config
+    phi_all = np.asarray(scan.angles_rad, dtype=float)
+    r_all = np.asarray(scan.ranges_m, dtype=float)
+    max_r = cfg.max_range_m if cfg.max_range_m is not None else scan.max_range_m
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(r_all) & np.isfinite(phi_all) & (r_all > 0.0)
+        if max_r is not None and math.isfinite(max_r):
+            valid &= r_all < max_r * (1.0 - 1e-6)
+    n = r_all.shape[0]
+    points_all = np.column_stack(
+        [
+            np.where(valid, r_all, np.nan) * np.cos(phi_all),
+            np.where(valid, r_all, np.nan) * np.sin(phi_all),
+        ]
+    )
+    points_xy = points_all[valid]
+    if int(valid.sum()) < cfg.min_points or n < cfg.min_points:
+        return _empty(points_xy, index, stamp_s)
+    sigma_r = cfg.range_sigma_m if cfg.range_sigma_m is not None else scan.range_sigma_m
+    sigma_a = cfg.angle_sigma_rad if cfg.angle_sigma_rad is not None else scan.angle_sigma_rad
+    sigma_r = float(sigma_r) if math.isfinite(sigma_r) and sigma_r > 0 else 0.01
+    sigma_a = float(sigma_a) if math.isfinite(sigma_a) and sigma_a >= 0 else 0.0
+    step = float(np.median(np.abs(np.diff(phi_all)))) if n > 1 else 0.0
+    span = float(phi_all[-1] - phi_all[0]) + step
+    full = span >= _TWO_PI - 0.5 * step
+
+    r_safe = np.where(valid, r_all, np.inf)
+    runs, closed_all = _chains(np.where(valid, r_all, 0.0), phi_all, valid, cfg, sigma_r, full)
+
+    # Beam-ordered arrays, unrolled twice for a full turn so that runs past n are contiguous.
+    order = np.concatenate([np.arange(n), np.arange(n)]) if full else np.arange(n)
+    r_o = np.where(valid, r_all, 1.0)[order]
+    phi_o = phi_all[order] + np.where(order != np.arange(order.shape[0]), _TWO_PI, 0.0)
+    xy_o = np.column_stack([r_o * np.cos(phi_o), r_o * np.sin(phi_o)])
+    P = _Points(xy_o, r_o, phi_o, np.full(r_o.shape, sigma_r**2), sigma_a**2)
+    thr = np.maximum(cfg.split_sigmas * np.sqrt(sigma_r**2 + (sigma_a * r_o) ** 2), cfg.split_min_m)
+
+    pieces: list[list[tuple[int, int]]] = []  # per chain, the runs [i, j) that are edges
+    for i0, i1 in runs:
+        if i1 - i0 < cfg.min_points:
+            continue
+        bounds = [i0, *_split(P, thr, i0, i1, cfg.min_points), i1]
+        bounds = _merge(P, bounds, cfg)
+        bounds = _refine(P, bounds, cfg)
+        bounds = _merge_shallow(P, bounds, cfg)
+        # A piece too small to be an edge breaks its chain (clutter, a mixed reading).
+        group: list[tuple[int, int]] = []
+        for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+            if b - a >= cfg.min_points and _length(P, a, b) >= cfg.min_edge_length_m:
+                group.append((a, b))
+            elif group:
+                pieces.append(group)
+                group = []
+        if group:
+            pieces.append(group)
+    if not pieces:
+        return _empty(points_xy, index, stamp_s)
+
+    flat = [p for g in pieces for p in g]
+    starts = np.array([p[0] for p in flat])
+    ends = np.array([p[1] for p in flat])
+    alpha, rho, rss, npts, _ = P.fit(starts, ends)
+    covs = _line_covs(P, starts, ends, alpha, rho)
+    # A piece that does not fit a line as well as the noise says (a slightly bent wall, which
+    # was merged because its cut was too shallow to be a corner) gets its covariance scaled by
+    # its a-posteriori variance factor; a consistent fit keeps the a-priori covariance.
+    exp_var = _expected_rss(P, starts, ends, alpha)
+    factor = rss / np.maximum(exp_var, 1e-18)
+    bad = factor > _chi2_upper(npts - 2, cfg.merge_z) / np.maximum(npts - 2, 1)
+    scale = np.where(bad, factor / np.maximum(npts - 2, 1), 1.0)
+    covs = covs * scale[:, None, None]
+    lines = [
+        Line(float(a), float(r), c, int(m))
+        for a, r, c, m in zip(alpha, rho, covs, npts, strict=True)
+    ]
+
+    builder = _ViewBuilder()
+    k = 0
+    for g in pieces:
+        group_lines = lines[k : k + len(g)]
+        k += len(g)
+        _emit_chains(
+            builder,
+            P,
+            g,
+            group_lines,
+            cfg,
+            full,
+            closed_all and len(pieces) == 1,
+            n,
+            r_safe,
+            valid,
+            phi_all,
+            sigma_r,
+            sigma_a,
+        )
+    return build_local_view(
+        builder.corners,
+        builder.chains,
+        index=index,
+        stamp_s=stamp_s,
+        points_xy=points_xy,
+        relations=cfg.relations,
+    )
+
+
+def _length(P: _Points, a: int, b: int) -> float:
+    d = P.xy[b - 1] - P.xy[a]
+    return math.hypot(d[0], d[1])
+
+
+def _expected_rss(P: _Points, starts, ends, alpha) -> np.ndarray:
+    """Expected residual sum of squares of each TLS fit under the noise model (per-point
+    variance across the line summed, less two degrees of freedom on average)."""
+    out = np.empty(starts.shape[0])
+    for k, (s, e) in enumerate(zip(starts, ends, strict=True)):
+        c = np.cos(P.phi[s:e] - alpha[k]) ** 2
+        v = P.var_r[s:e] * c + P.var_t[s:e] * (1.0 - c)
+        out[k] = v.sum() * (e - s - 2) / (e - s)
+    return out
+
+
+def _merge_shallow(P: _Points, bounds: list[int], cfg: FeatureConfig) -> list[int]:
+    """Merge neighbouring pieces whose lines meet at under ``min_turn_rad``: not a corner."""
+    k = 1
+    while k < len(bounds) - 1:
+        lo, c, hi = bounds[k - 1], bounds[k], bounds[k + 1]
+        if c - lo >= 3 and hi - c >= 3:
+            a, *_ = P.fit(np.array([lo, c]), np.array([c, hi]))
+            turn = abs(float((a[1] - a[0] + math.pi) % _TWO_PI - math.pi))
+            turn = min(turn, math.pi - turn)
+            if turn < cfg.min_turn_rad:
+                del bounds[k]
+                continue
+        k += 1
+    return bounds
+
+
+class _ViewBuilder:
+    def __init__(self) -> None:
+        self.corners: list[Corner] = []
+        self.chains: list[Chain] = []
+
+    def add(self, **kw) -> int:
+        cid = len(self.corners)
+        self.corners.append(Corner(id=cid, **kw))
+        return cid
+
+
+def _turn(line_a: Line, line_b: Line, pa_end: np.ndarray, pb_start: np.ndarray) -> float:
+    """Signed turn (radians) from edge a to edge b, walking along the chain."""
+    ta = np.array([-math.sin(line_a.alpha_rad), math.cos(line_a.alpha_rad)])
+    tb = np.array([-math.sin(line_b.alpha_rad), math.cos(line_b.alpha_rad)])
+    # Walking in beam order (counter-clockwise round the sensor) with rho >= 0 goes along +t.
+    del pa_end, pb_start
+    return math.atan2(ta[0] * tb[1] - ta[1] * tb[0], ta @ tb)
+
+
+def _emit_chains(
+    builder, P, group, lines, cfg, full, closed, n, r_safe, valid, phi_all, sigma_r, sigma_a
+) -> None:
+    """Turn one run of edges into corners and chains; a corner whose intersection lies far
+    from its edges' ends (a depth step the chaining did not break) splits the chain."""
+    m = len(group)
+    # Decide which consecutive pairs make a real corner.
+    joins = []
+    for k in range(m - 1 + (1 if closed and m > 1 else 0)):
+        a, b = k, (k + 1) % m
+        joins.append(_corner_between(P, group[a], group[b], lines[a], lines[b], cfg, sigma_r))
+    # Cut the run into chains at failed joins.
+    if closed and m > 1 and all(j is not None for j in joins):
+        ids = [_add_real(builder, j) for j in joins]
+        ids = ids[-1:] + ids[:-1]  # corner k sits at the start of edge k
+        builder.chains.append(Chain(tuple(ids), tuple(lines), closed=True))
+        return
+    if closed and m > 1:
+        # Rotate so that the run starts just after a failed join.
+        f = max(k for k, j in enumerate(joins) if j is None)
+        rot = (f + 1) % m
+        group = group[rot:] + group[:rot]
+        lines = lines[rot:] + lines[:rot]
+        joins = joins[rot:] + joins[:rot]
+        joins = joins[:-1]
+    sub = [0]
+    for k, j in enumerate(joins[: m - 1]):
+        if j is None:
+            _emit_open(
+                builder,
+                P,
+                group,
+                lines,
+                joins,
+                sub[0],
+                k,
+                n,
+                r_safe,
+                valid,
+                phi_all,
+                full,
+                cfg,
+                sigma_r,
+                sigma_a,
+            )
+            sub = [k + 1]
+    _emit_open(
+        builder,
+        P,
+        group,
+        lines,
+        joins,
+        sub[0],
+        m - 1,
+        n,
+        r_safe,
+        valid,
+        phi_all,
+        full,
+        cfg,
+        sigma_r,
+        sigma_a,
+    )
+
+
+def _corner_between(P, piece_a, piece_b, la: Line, lb: Line, cfg, sigma_r):
+    """The real corner joining two consecutive edges, or None if they do not meet there."""
+    turn = _turn(la, lb, None, None)
+    if abs(turn) < cfg.min_turn_rad or abs(turn) > math.pi - cfg.min_turn_rad:
+        return None
+    p, J1, J2 = _intersect(la.alpha_rad, la.rho_m, lb.alpha_rad, lb.rho_m)
+    end_a, start_b = P.xy[piece_a[1] - 1], P.xy[piece_b[0]]
+    r = max(math.hypot(*end_a), math.hypot(*start_b))
+    step = abs(P.phi[piece_b[0]] - P.phi[piece_a[1] - 1])
+    # The corner must lie within reach of both edges' end points: a beam spacing at that range
+    # (at the worst incidence the chaining accepts) plus the noise.
+    gap = r * math.sin(max(step, 1e-3)) / math.sin(cfg.jump_lambda_rad) + 3.0 * sigma_r + 0.02
+    if np.hypot(*(p - end_a)) > gap or np.hypot(*(p - start_b)) > gap:
+        return None
+    cov = J1 @ la.cov @ J1.T + J2 @ lb.cov @ J2.T
+    width = math.pi - turn  # free-space side: concave corners turn towards the sensor
+    kind = CornerKind.CONCAVE if width < math.pi else CornerKind.CONVEX
+    width_var = float(la.cov[0, 0] + lb.cov[0, 0])
+    return dict(xy=p, cov=0.5 * (cov + cov.T), kind=kind, width_rad=width, width_var=width_var)
+
+
+def _add_real(builder, j) -> int:
+    return builder.add(**j)
+
+
+def _emit_open(
+    builder,
+    P,
+    group,
+    lines,
+    joins,
+    first,
+    last,
+    n,
+    r_safe,
+    valid,
+    phi_all,
+    full,
+    cfg,
+    sigma_r,
+    sigma_a,
+) -> None:
+    """An open chain of edges ``first..last``: an ending corner, the real corners, another
+    ending corner."""
+    ids = [
+        _add_ending(
+            builder,
+            P,
+            group[first],
+            lines[first],
+            -1,
+            n,
+            r_safe,
+            valid,
+            phi_all,
+            full,
+            cfg,
+            sigma_r,
+            sigma_a,
+        )
+    ]
+    for k in range(first, last):
+        ids.append(_add_real(builder, joins[k]))
+    ids.append(
+        _add_ending(
+            builder,
+            P,
+            group[last],
+            lines[last],
+            +1,
+            n,
+            r_safe,
+            valid,
+            phi_all,
+            full,
+            cfg,
+            sigma_r,
+            sigma_a,
+        )
+    )
+    builder.chains.append(Chain(tuple(ids), tuple(lines[first : last + 1]), closed=False))
+
+
+def _add_ending(
+    builder, P, piece, line: Line, side: int, n, r_safe, valid, phi_all, full, cfg, sigma_r, sigma_a
+) -> int:
+    """The ending corner at the start (side -1) or end (+1) of an edge."""
+    i = piece[0] if side < 0 else piece[1] - 1
+    beam = i % n
+    q = P.xy[i]
+    nrm = np.array([math.cos(line.alpha_rad), math.sin(line.alpha_rad)])
+    tan = np.array([-nrm[1], nrm[0]])
+    xy = q - (nrm @ q - line.rho_m) * nrm
+    nb = beam + side
+    if not full and (nb < 0 or nb >= n):
+        reason = EndingReason.FIELD_OF_VIEW
+        nb_phi = phi_all[beam] + side * (abs(phi_all[1] - phi_all[0]) if n > 1 else 0.0)
+    else:
+        nb %= n
+        nb_phi = phi_all[nb]
+        if not valid[nb]:
+            reason = EndingReason.NO_ECHO
+        elif r_safe[nb] < r_safe[beam]:
+            reason = EndingReason.OCCLUDED
+        else:
+            reason = EndingReason.DEPTH_JUMP
+    # Where the next beam's ray would meet the edge's line: the stretch up to there is unseen.
+    u = np.array([math.cos(nb_phi), math.sin(nb_phi)])
+    denom = u @ nrm
+    gap = cfg.ending_gap_cap_m
+    if denom > 1e-9:
+        hit = u * (line.rho_m / denom)
+        gap = min(float(np.hypot(*(hit - xy))), cfg.ending_gap_cap_m)
+    J = ending_jacobian(line.alpha_rad, xy)
+    cos_in = math.cos(P.phi[i] - line.alpha_rad)
+    r = P.r[i]
+    var_along_pt = sigma_r**2 * (1 - cos_in**2) + (sigma_a * r) ** 2 * cos_in**2
+    cov = J @ line.cov @ J.T + (var_along_pt + gap * gap / 3.0) * np.outer(tan, tan)
+    return builder.add(xy=xy, cov=0.5 * (cov + cov.T), kind=CornerKind.ENDING, ending_reason=reason)
