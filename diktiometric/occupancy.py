@@ -1,0 +1,647 @@
+"""SONMAP's world model: an occupancy grid built from the sonar ring (paper, section 3, after
+Elfes).
+
+Every cell starts at probability 0.5 (log-odds 0, maximum uncertainty). A sonar reading
+updates the cells inside its beam by Bayes' rule in log-odds form,
+``l_cell += log(p(occ | z) / (1 - p(occ | z)))`` (the prior is 0.5, so its log-odds is 0), and
+the sum is clamped to ``[-clamp_logodds, clamp_logodds]`` so that the grid can still change its
+mind after many readings.
+
+The inverse sensor model (:class:`SonarModel`) takes the extent of the beam into account, as in
+Elfes (1987). For a transducer at ``s`` pointing along ``u`` with half-angle ``beta``, a cell
+centre at distance ``rho`` and off-axis angle ``phi`` is inside the beam when ``|phi| <= beta``.
+Off-axis angles are measured as ``t = tan(phi) / tan(beta)`` (no arctan per cell; for a 12.5°
+beam it differs from ``phi / beta`` by under 2 %). Angular weight ``A = 1 - t**2``.
+
+* **Echo at range R.** The arc half-width is ``eps = max(2 sigma_r, resolution)``.
+  Free cone, ``rho < R - eps``: ``dl = l_free * A * (1 - (rho / (R - eps))**2)`` (firm near the
+  transducer, fading towards the arc). Occupied arc, ``|rho - R| <= eps``:
+  ``dl = l_occupied * k * A * (1 - ((rho - R) / eps)**2)``, with the dilution
+  ``k = min(1, arc_reference_m / (2 beta R))``: the echo came from one point of the arc, so a
+  wide (far) arc says less about each of its cells than a narrow (near) one.
+* **No echo** (``inf``: nothing in range, or a surface seen beyond the incidence limit that
+  reflected the sound away — glass at a steep angle does this). It clears only up to
+  ``no_echo_clear_m``, with the weaker ``l_free_no_echo``, because a specular surface further
+  away would otherwise be erased by every reading that slid off it.
+
+The grid frame is a :class:`GridSpec` in the frame of the poses given to the update (the
+simulator's world frame, odometry, or later the explorer's estimate). Arrays are indexed
+``[row, col]`` with ``row`` along +y and ``col`` along +x.
+
+The module also rasterises a true world into the same grid (for evaluation), computes cell
+entropy, and exports the grid as a ROS ``map_server`` pair (``map.yaml`` + PGM) and as a PNG.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import struct
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from sensors.errors import ConfigError, DiktiometricError
+from sensors.types import SonarRing
+from sensors.world import World
+
+log = logging.getLogger(__name__)
+
+
+class MapFormatError(DiktiometricError):
+    """A map.yaml or map image that cannot be read; the message names the file and field."""
+
+
+# --- the grid's geometry ----------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class GridSpec:
+    """Where the grid lies: ``origin_xy`` is the outer corner of cell (0, 0) (its minimum x and
+    y), in metres in the frame of the poses fed to the grid; cells are squares of
+    ``resolution_m``; ``shape`` is ``(rows, cols)`` = (cells along y, cells along x)."""
+
+    origin_xy: tuple[float, float]
+    resolution_m: float
+    shape: tuple[int, int]
+
+    def __post_init__(self) -> None:
+        if not (self.resolution_m > 0 and math.isfinite(self.resolution_m)):
+            raise ConfigError(f"grid: resolution_m must be positive, got {self.resolution_m}")
+        rows, cols = self.shape
+        if rows < 1 or cols < 1:
+            raise ConfigError(f"grid: shape must be at least 1 x 1, got {self.shape}")
+        object.__setattr__(self, "origin_xy", (float(self.origin_xy[0]), float(self.origin_xy[1])))
+        object.__setattr__(self, "shape", (int(rows), int(cols)))
+
+    @classmethod
+    def around(
+        cls,
+        bounds_xy: tuple[float, float, float, float],
+        resolution_m: float,
+        margin_m: float = 0.5,
+    ) -> GridSpec:
+        """A grid covering ``(xmin, ymin, xmax, ymax)`` plus a margin. The origin is put half a
+        cell off the resolution lattice so that walls on round coordinates (whole metres) fall
+        in the middle of a cell row or column rather than on the edge between two."""
+        xmin, ymin, xmax, ymax = bounds_xy
+        r = float(resolution_m)
+        x0 = math.floor((xmin - margin_m) / r) * r - r / 2
+        y0 = math.floor((ymin - margin_m) / r) * r - r / 2
+        cols = int(math.ceil((xmax + margin_m - x0) / r))
+        rows = int(math.ceil((ymax + margin_m - y0) / r))
+        return cls((x0, y0), r, (rows, cols))
+
+    @classmethod
+    def for_world(cls, world: World, resolution_m: float = 0.05, margin_m: float = 0.5) -> GridSpec:
+        return cls.around(world.bounds(), resolution_m, margin_m)
+
+    @property
+    def size(self) -> int:
+        return self.shape[0] * self.shape[1]
+
+    def cell_of(self, points_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(rows, cols) int arrays of the cells holding the points (N, 2); may lie outside."""
+        p = np.asarray(points_xy, dtype=float).reshape(-1, 2)
+        cols = np.floor((p[:, 0] - self.origin_xy[0]) / self.resolution_m).astype(np.int64)
+        rows = np.floor((p[:, 1] - self.origin_xy[1]) / self.resolution_m).astype(np.int64)
+        return rows, cols
+
+    def inside(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        return (rows >= 0) & (rows < self.shape[0]) & (cols >= 0) & (cols < self.shape[1])
+
+    def centre_of(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """Centres (N, 2) of the given cells, metres."""
+        r = self.resolution_m
+        return np.column_stack(
+            [
+                self.origin_xy[0] + (np.asarray(cols) + 0.5) * r,
+                self.origin_xy[1] + (np.asarray(rows) + 0.5) * r,
+            ]
+        )
+
+    def centres_xy(self) -> tuple[np.ndarray, np.ndarray]:
+        """x (cols,) and y (rows,) of the cell centres."""
+        r = self.resolution_m
+        xs = self.origin_xy[0] + (np.arange(self.shape[1]) + 0.5) * r
+        ys = self.origin_xy[1] + (np.arange(self.shape[0]) + 0.5) * r
+        return xs, ys
+
+    def extent_xy(self) -> tuple[float, float, float, float]:
+        """(xmin, xmax, ymin, ymax) of the grid, for plotting."""
+        x0, y0 = self.origin_xy
+        return (
+            x0,
+            x0 + self.shape[1] * self.resolution_m,
+            y0,
+            y0 + self.shape[0] * self.resolution_m,
+        )
+
+
+# --- the sensor model -------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SonarModel:
+    """Parameters of the inverse sonar model (see the module docstring), log-odds units.
+
+    ``l_occupied`` 0.9 ≈ p 0.71 at the arc peak of a near echo; ``l_free`` -0.4 ≈ p 0.40 at
+    the transducer; ``l_free_no_echo`` -0.2 ≈ p 0.45. Occupied evidence is stronger than free
+    evidence because a wall cell is seen by few readings at a good incidence, while free space
+    is swept by many. ``arc_reference_m`` is the arc width (metres) under which an echo's
+    evidence is not diluted. ``no_echo_clear_m`` is how far a reading with no echo clears,
+    from the transducer (metres). ``min_range_m`` ignores cells nearer than that to the
+    transducer (the ring's own blind zone).
+    """
+
+    l_occupied: float = 0.9
+    l_free: float = -0.4
+    l_free_no_echo: float = -0.2
+    no_echo_clear_m: float = 0.8
+    arc_reference_m: float = 0.3
+    min_range_m: float = 0.0
+    clamp_logodds: float = 4.0
+
+    def __post_init__(self) -> None:
+        if not self.l_occupied > 0:
+            raise ConfigError(f"sonar model: l_occupied must be > 0, got {self.l_occupied}")
+        if not (self.l_free <= 0 and self.l_free_no_echo <= 0):
+            raise ConfigError("sonar model: l_free and l_free_no_echo must be <= 0")
+        if not (self.no_echo_clear_m >= 0 and self.arc_reference_m > 0):
+            raise ConfigError("sonar model: no_echo_clear_m >= 0 and arc_reference_m > 0")
+        if not self.clamp_logodds > 0:
+            raise ConfigError(f"sonar model: clamp_logodds must be > 0, got {self.clamp_logodds}")
+
+
+def logodds_to_probability(logodds: np.ndarray) -> np.ndarray:
+    return 1.0 / (1.0 + np.exp(-np.asarray(logodds, dtype=float)))
+
+
+def probability_to_logodds(p: np.ndarray) -> np.ndarray:
+    p = np.clip(np.asarray(p, dtype=float), 1e-9, 1 - 1e-9)
+    return np.log(p / (1.0 - p))
+
+
+def entropy_bits(p: np.ndarray) -> np.ndarray:
+    """Cell entropy H(p) = -p log2 p - (1-p) log2 (1-p), bits (1 at p = 0.5, 0 at 0 or 1)."""
+    p = np.clip(np.asarray(p, dtype=float), 1e-12, 1 - 1e-12)
+    return -(p * np.log2(p) + (1.0 - p) * np.log2(1.0 - p))
+
+
+def _sector_strips(
+    spec: GridSpec, apex_xy: np.ndarray, axis_rad: np.ndarray, half_angle: float, reach: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Row strips covering circular sectors: for every sector and every grid row its centres
+    cross, the first column and the count of cells whose centres may lie in the sector.
+
+    Each sector is over-approximated by a convex polygon (apex and an arc of ``K`` points pushed
+    out so that the polygon contains the arc); its intersection with the line through a row's
+    cell centres is an x interval. Returns ``(sector, row, first_col, n_cols)``, one per strip.
+    """
+    k_arc = 6
+    step = 2.0 * half_angle / (k_arc - 1)
+    a = axis_rad[:, None] + np.linspace(-half_angle, half_angle, k_arc)[None, :]
+    out = reach[:, None] / math.cos(step / 2.0)
+    ax, ay = apex_xy[:, :1], apex_xy[:, 1:]
+    px = np.concatenate([ax, ax + out * np.cos(a)], axis=1)  # (S, K + 1), a closed polygon
+    py = np.concatenate([ay, ay + out * np.sin(a)], axis=1)
+    res = spec.resolution_m
+    ox, oy = spec.origin_xy
+    rows_n, cols_n = spec.shape
+    r_lo = np.clip(np.ceil((py.min(axis=1) - oy) / res - 0.5), 0, rows_n).astype(np.int64)
+    r_hi = np.clip(np.floor((py.max(axis=1) - oy) / res - 0.5), -1, rows_n - 1).astype(np.int64)
+    n_rows = np.maximum(r_hi - r_lo + 1, 0)
+    sector = np.repeat(np.arange(apex_xy.shape[0]), n_rows)
+    row = r_lo[sector] + (np.arange(sector.size) - np.repeat(np.cumsum(n_rows) - n_rows, n_rows))
+    yc = oy + (row + 0.5) * res
+    # Crossings of the row line with every polygon edge (p -> q).
+    qx, qy = np.roll(px, -1, axis=1)[sector], np.roll(py, -1, axis=1)[sector]
+    ex, ey = px[sector], py[sector]
+    y = yc[:, None]
+    crosses = (ey - y) * (qy - y) <= 0.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        frac = np.where(qy != ey, (y - ey) / (qy - ey), 0.0)
+    xcross = ex + frac * (qx - ex)
+    x_min = np.where(crosses, xcross, np.inf).min(axis=1)
+    x_max = np.where(crosses, xcross, -np.inf).max(axis=1)
+    c_lo = np.clip(np.ceil((x_min - ox) / res - 0.5), 0, cols_n).astype(np.int64)
+    c_hi = np.clip(np.floor((x_max - ox) / res - 0.5), -1, cols_n - 1).astype(np.int64)
+    n_cols = np.maximum(c_hi - c_lo + 1, 0)
+    keep = n_cols > 0
+    return sector[keep], row[keep], c_lo[keep], n_cols[keep]
+
+
+def sonar_logodds_update(
+    spec: GridSpec,
+    T_grid_robot: np.ndarray,
+    ring: SonarRing,
+    model: SonarModel = SonarModel(),
+) -> tuple[np.ndarray, np.ndarray]:
+    """The inverse-model evidence of one ring reading: ``(flat_cell_index, delta_logodds)``.
+
+    Only the cells of row strips covering each beam's sector are touched, all beams in one
+    vectorised pass (no loop over cells or beams). A cell may appear several times
+    (overlapping beams); the caller sums. ``T_grid_robot`` is the robot pose [x, y, theta] in
+    the grid's frame. Flat index = ``row * cols + col``.
+    """
+    x, y, th = (float(v) for v in np.asarray(T_grid_robot, dtype=float))
+    c, s = math.cos(th), math.sin(th)
+    off = np.asarray(ring.offsets_robot_xy, dtype=float)
+    apex = np.column_stack([x + c * off[:, 0] - s * off[:, 1], y + s * off[:, 0] + c * off[:, 1]])
+    axis = th + np.asarray(ring.angles_rad, dtype=float)
+    ranges = np.asarray(ring.ranges_m, dtype=float)
+    beta = float(ring.half_angle_rad)
+    eps = max(2.0 * float(ring.range_sigma_m), spec.resolution_m)
+    echo = np.isfinite(ranges)
+    reach = np.where(echo, ranges + eps, min(model.no_echo_clear_m, float(ring.max_range_m)))
+    use = reach > model.min_range_m
+    empty = np.zeros(0, dtype=np.int64), np.zeros(0)
+    if not np.any(use):
+        return empty
+    apex, axis, ranges, echo, reach = apex[use], axis[use], ranges[use], echo[use], reach[use]
+    sector, row, c_lo, n_cols = _sector_strips(spec, apex, axis, beta, reach)
+    total = int(n_cols.sum())
+    if total == 0:
+        return empty
+
+    res = spec.resolution_m
+    ux, uy = np.cos(axis), np.sin(axis)
+    # Per strip: along/across of its first cell, and their change per cell step in +x.
+    dx0 = spec.origin_xy[0] + (c_lo + 0.5) * res - apex[sector, 0]
+    dy = spec.origin_xy[1] + (row + 0.5) * res - apex[sector, 1]
+    along0 = dx0 * ux[sector] + dy * uy[sector]
+    across0 = dy * ux[sector] - dx0 * uy[sector]
+    start = np.cumsum(n_cols) - n_cols
+    k = (np.arange(total) - np.repeat(start, n_cols)).astype(np.float32)
+    along = np.repeat(along0.astype(np.float32), n_cols) + k * np.repeat(
+        (res * ux[sector]).astype(np.float32), n_cols
+    )
+    across = np.repeat(across0.astype(np.float32), n_cols) - k * np.repeat(
+        (res * uy[sector]).astype(np.float32), n_cols
+    )
+    flat = np.arange(total) + np.repeat(row * spec.shape[1] + c_lo - start, n_cols)
+
+    # Per beam constants, expanded to cells through the strips.
+    free_end = np.where(echo, ranges - eps, reach)
+    l_free = np.where(echo, model.l_free, model.l_free_no_echo)
+    safe_r = np.where(echo, ranges, 1.0)
+    dilution = np.minimum(1.0, model.arc_reference_m / (2.0 * beta * np.maximum(safe_r, 1e-6)))
+    l_occ = np.where(echo, model.l_occupied * dilution, 0.0)
+    # A non-positive free end (an echo nearer than the arc half-width) leaves no free cone.
+    inv_free2 = np.where(free_end > 0, 1.0 / np.maximum(free_end, 1e-6) ** 2, 1e12)
+
+    def per_cell(v: np.ndarray) -> np.ndarray:
+        return np.repeat(v[sector].astype(np.float32), n_cols)
+
+    rho2 = along * along + across * across
+    rho = np.sqrt(rho2)
+    tan_beta = np.float32(math.tan(beta))
+    # Angular weight 1 - t^2 with t = tan(phi) / tan(beta); outside the cone it is negative.
+    lim = along * tan_beta
+    ang = 1.0 - (across * across) / np.maximum(lim * lim, np.float32(1e-12))
+    inside = (along > 0) & (ang > 0) & (rho >= np.float32(model.min_range_m))
+    radial_free = np.maximum(1.0 - rho2 * per_cell(inv_free2), 0.0)
+    z = (rho - per_cell(np.where(echo, ranges, 0.0))) * np.float32(1.0 / eps)
+    radial_occ = np.maximum(1.0 - z * z, 0.0)
+    # Free and occupied parts exclude each other: the free cone ends before the arc begins.
+    delta = ang * (per_cell(l_free) * radial_free + per_cell(l_occ) * radial_occ)
+    nz = inside & (delta != 0.0)
+    return flat[nz], delta[nz].astype(float)
+
+
+# --- the grid ---------------------------------------------------------------------------------
+
+
+class OccupancyGrid:
+    """Log-odds occupancy grid. ``logodds[row, col]`` starts at 0 (p = 0.5)."""
+
+    def __init__(self, spec: GridSpec, model: SonarModel = SonarModel()) -> None:
+        self.spec = spec
+        self.model = model
+        self.logodds = np.zeros(spec.shape, dtype=float)
+        self.n_updates = 0
+
+    def update_sonar(self, T_grid_robot: np.ndarray, ring: SonarRing) -> None:
+        """Fuse one reading of the whole ring taken at ``T_grid_robot`` (grid frame).
+
+        The evidence of the ring's readings is summed, then the grid is clamped once.
+        """
+        flat, delta = sonar_logodds_update(self.spec, T_grid_robot, ring, self.model)
+        self.n_updates += 1
+        if flat.size == 0:
+            return
+        acc = np.bincount(flat, weights=delta, minlength=self.spec.size)
+        lo, hi = int(flat.min()), int(flat.max()) + 1
+        view = self.logodds.reshape(-1)[lo:hi]
+        view += acc[lo:hi]
+        np.clip(view, -self.model.clamp_logodds, self.model.clamp_logodds, out=view)
+
+    def clear_footprint(self, T_grid_robot: np.ndarray, radius_m: float, l_free: float = -2.0):
+        """Mark the robot's own disk free: the robot stands there, so nothing else does. The
+        sonar never sees this disk (the transducers sit on its rim and look outwards)."""
+        x, y = float(T_grid_robot[0]), float(T_grid_robot[1])
+        res = self.spec.resolution_m
+        (r0, r1), (c0, c1) = self.spec.cell_of(
+            np.array([[x - radius_m, y - radius_m], [x + radius_m, y + radius_m]])
+        )
+        r0, r1 = max(int(r0), 0), min(int(r1), self.spec.shape[0] - 1)
+        c0, c1 = max(int(c0), 0), min(int(c1), self.spec.shape[1] - 1)
+        if r0 > r1 or c0 > c1:
+            return
+        rr, cc = np.mgrid[r0 : r1 + 1, c0 : c1 + 1]
+        cx = self.spec.origin_xy[0] + (cc + 0.5) * res
+        cy = self.spec.origin_xy[1] + (rr + 0.5) * res
+        inside = np.hypot(cx - x, cy - y) <= radius_m
+        win = self.logodds[r0 : r1 + 1, c0 : c1 + 1]
+        win[inside] = np.maximum(win[inside] + l_free, -self.model.clamp_logodds)
+
+    def probability(self) -> np.ndarray:
+        return logodds_to_probability(self.logodds)
+
+    def entropy_bits(self) -> np.ndarray:
+        return entropy_bits(self.probability())
+
+    def observed(self, threshold_logodds: float = 0.5) -> np.ndarray:
+        """Cells whose evidence exceeds the threshold either way."""
+        return np.abs(self.logodds) > threshold_logodds
+
+
+# --- the true world in the grid (for evaluation) ---------------------------------------------
+
+
+def _points_in_polygon(px: np.ndarray, py: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Even-odd rule, vectorised over points."""
+    inside = np.zeros(px.shape, dtype=bool)
+    xj, yj = poly[-1]
+    for xi, yi in poly:
+        crosses = (yi > py) != (yj > py)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x_at = (xj - xi) * (py - yi) / (yj - yi) + xi
+        inside ^= crosses & (px < x_at)
+        xj, yj = xi, yi
+    return inside
+
+
+def rasterise_world(world: World, spec: GridSpec) -> np.ndarray:
+    """True occupancy (bool, grid shape): every cell an obstacle boundary of any material passes
+    through, plus the interior of every closed obstacle that does not enclose the robot's start
+    (a pillar is solid; the outer wall's polygon encloses the free space)."""
+    truth = rasterise_segments(spec, world.seg_a, world.seg_b)
+    xs, ys = spec.centres_xy()
+    gx, gy = np.meshgrid(xs, ys)
+    start = np.asarray(world.start_pose[:2], dtype=float)
+    for ob in world.obstacles:
+        if not ob.closed:
+            continue
+        if _points_in_polygon(np.array([start[0]]), np.array([start[1]]), ob.vertices_xy)[0]:
+            continue
+        truth |= _points_in_polygon(gx, gy, ob.vertices_xy)
+    return truth
+
+
+def rasterise_segments(spec: GridSpec, seg_a: np.ndarray, seg_b: np.ndarray) -> np.ndarray:
+    """Bool mask of the cells the given segments pass through."""
+    mask = np.zeros(spec.shape, dtype=bool)
+    res = spec.resolution_m
+    for a, b in zip(np.asarray(seg_a), np.asarray(seg_b), strict=True):
+        n = max(int(math.ceil(np.linalg.norm(b - a) / (res / 4))), 1)
+        pts = a + np.linspace(0.0, 1.0, n + 1)[:, None] * (b - a)
+        rows, cols = spec.cell_of(pts)
+        ok = spec.inside(rows, cols)
+        mask[rows[ok], cols[ok]] = True
+    return mask
+
+
+@dataclass(frozen=True)
+class Agreement:
+    """How the grid's observed cells agree with the truth.
+
+    ``observed`` cells have |log-odds| > ``threshold_logodds``. A cell's verdict is occupied
+    when p > 0.5. ``strict`` counts exact agreement cell by cell. ``tolerant`` forgives one
+    cell at boundaries: an occupied verdict agrees when a true obstacle lies in its 3 x 3
+    neighbourhood, a free verdict agrees when a truly free cell lies in it.
+    """
+
+    n_observed: int
+    strict: float
+    tolerant: float
+    threshold_logodds: float
+    n_observed_occupied: int
+    n_observed_free: int
+
+
+def agreement(grid: OccupancyGrid, truth: np.ndarray, threshold_logodds: float = 0.5) -> Agreement:
+    from scipy import ndimage
+
+    obs = grid.observed(threshold_logodds)
+    occ = grid.logodds > 0
+    n = int(obs.sum())
+    if n == 0:
+        return Agreement(0, float("nan"), float("nan"), threshold_logodds, 0, 0)
+    strict = float(((occ == truth) & obs).sum() / n)
+    near_obstacle = ndimage.binary_dilation(truth, np.ones((3, 3), bool))
+    near_free = ndimage.binary_dilation(~truth, np.ones((3, 3), bool))
+    ok = np.where(occ, near_obstacle, near_free)
+    tolerant = float((ok & obs).sum() / n)
+    return Agreement(
+        n, strict, tolerant, threshold_logodds, int((obs & occ).sum()), int((obs & ~occ).sum())
+    )
+
+
+# --- exports ----------------------------------------------------------------------------------
+
+OCCUPIED_THRESH = 0.65  # map_server defaults
+FREE_THRESH = 0.196
+PGM_OCCUPIED, PGM_FREE, PGM_UNKNOWN = 0, 254, 205
+
+
+def trinary_image(
+    probability: np.ndarray,
+    occupied_thresh: float = OCCUPIED_THRESH,
+    free_thresh: float = FREE_THRESH,
+) -> np.ndarray:
+    """uint8 image in map_server's trinary convention, top row = highest y (image order)."""
+    img = np.full(probability.shape, PGM_UNKNOWN, dtype=np.uint8)
+    img[probability > occupied_thresh] = PGM_OCCUPIED
+    img[probability < free_thresh] = PGM_FREE
+    return np.ascontiguousarray(img[::-1])
+
+
+def pgm_bytes(image: np.ndarray) -> bytes:
+    """Binary PGM (P5) of a uint8 image."""
+    img = np.ascontiguousarray(image, dtype=np.uint8)
+    h, w = img.shape
+    return f"P5\n{w} {h}\n255\n".encode() + img.tobytes()
+
+
+def png_bytes(image: np.ndarray) -> bytes:
+    """8-bit greyscale PNG of a uint8 image (zlib, no dependency)."""
+    img = np.ascontiguousarray(image, dtype=np.uint8)
+    h, w = img.shape
+    raw = b"".join(b"\x00" + img[r].tobytes() for r in range(h))
+
+    def chunk(tag: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data))
+
+    ihdr = struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0)
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + chunk(b"IHDR", ihdr)
+        + chunk(b"IDAT", zlib.compress(raw, 6))
+        + (chunk(b"IEND", b""))
+    )
+
+
+def probability_image(probability: np.ndarray) -> np.ndarray:
+    """uint8 image, black = occupied, white = free, grey = 0.5; top row = highest y."""
+    return np.ascontiguousarray(np.round(255.0 * (1.0 - probability[::-1])).astype(np.uint8))
+
+
+def map_yaml_text(
+    spec: GridSpec,
+    image_name: str,
+    occupied_thresh: float = OCCUPIED_THRESH,
+    free_thresh: float = FREE_THRESH,
+) -> str:
+    ox, oy = spec.origin_xy
+    return (
+        f"image: {image_name}\n"
+        f"resolution: {spec.resolution_m:.6g}\n"
+        f"origin: [{ox:.6g}, {oy:.6g}, 0.0]\n"
+        "negate: 0\n"
+        f"occupied_thresh: {occupied_thresh:.6g}\n"
+        f"free_thresh: {free_thresh:.6g}\n"
+        "mode: trinary\n"
+    )
+
+
+def write_map_server(grid: OccupancyGrid, folder: str | Path, stem: str = "map") -> Path:
+    """Write ``stem.yaml`` + ``stem.pgm`` (ROS map_server); returns the yaml path."""
+    from diktiometric.results import write_bytes, write_text
+
+    folder = Path(folder)
+    write_bytes(folder / f"{stem}.pgm", pgm_bytes(trinary_image(grid.probability())))
+    return write_text(folder / f"{stem}.yaml", map_yaml_text(grid.spec, f"{stem}.pgm"))
+
+
+def write_png(grid: OccupancyGrid, path: str | Path) -> Path:
+    """The grid's probabilities as a greyscale PNG (black occupied, white free)."""
+    from diktiometric.results import write_bytes
+
+    return write_bytes(path, png_bytes(probability_image(grid.probability())))
+
+
+@dataclass(frozen=True)
+class LoadedMap:
+    spec: GridSpec
+    image: np.ndarray  # uint8, image order (top row = highest y)
+    occupied_thresh: float
+    free_thresh: float
+    negate: bool
+
+    def occupancy(self) -> np.ndarray:
+        """int8 grid [row, col] (row along +y): 1 occupied, 0 free, -1 unknown, after
+        map_server's trinary rule p = (255 - v) / 255 (or v / 255 when negated)."""
+        v = self.image[::-1].astype(float)
+        p = v / 255.0 if self.negate else (255.0 - v) / 255.0
+        out = np.full(p.shape, -1, dtype=np.int8)
+        out[p > self.occupied_thresh] = 1
+        out[p < self.free_thresh] = 0
+        return out
+
+
+def _read_pgm(path: Path) -> np.ndarray:
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise MapFormatError(f"{path}: cannot read the image: {exc.strerror}") from None
+    tokens: list[bytes] = []
+    i = 0
+    while len(tokens) < 4:
+        while i < len(data) and data[i : i + 1].isspace():
+            i += 1
+        if i < len(data) and data[i : i + 1] == b"#":
+            while i < len(data) and data[i : i + 1] not in (b"\n", b"\r"):
+                i += 1
+            continue
+        j = i
+        while j < len(data) and not data[j : j + 1].isspace():
+            j += 1
+        if j == i:
+            raise MapFormatError(f"{path}: header: truncated PGM header")
+        tokens.append(data[i:j])
+        i = j
+    if tokens[0] != b"P5":
+        raise MapFormatError(f"{path}: header: expected a binary PGM (P5), got {tokens[0]!r}")
+    try:
+        w, h, maxval = (int(t) for t in tokens[1:])
+    except ValueError:
+        raise MapFormatError(f"{path}: header: width, height and maxval must be integers") from None
+    if maxval != 255 or w < 1 or h < 1:
+        raise MapFormatError(f"{path}: header: need 8-bit (maxval 255) and a positive size")
+    pixels = data[i + 1 : i + 1 + w * h]
+    if len(pixels) != w * h:
+        raise MapFormatError(f"{path}: data: {len(pixels)} pixel bytes, expected {w * h}")
+    return np.frombuffer(pixels, dtype=np.uint8).reshape(h, w)
+
+
+def read_map_server(yaml_path: str | Path) -> LoadedMap:
+    """Read a map_server pair written by :func:`write_map_server` (flat ``key: value`` YAML,
+    PGM image). Errors name the file and the field."""
+    yaml_path = Path(yaml_path)
+    try:
+        lines = yaml_path.read_text().splitlines()
+    except OSError as exc:
+        raise MapFormatError(f"{yaml_path}: cannot read: {exc.strerror}") from None
+    doc: dict[str, str] = {}
+    for n, line in enumerate(lines, 1):
+        text = line.split("#", 1)[0].strip()
+        if not text:
+            continue
+        if ":" not in text:
+            raise MapFormatError(f"{yaml_path}:{n}: expected 'key: value', got {line!r}")
+        key, value = (part.strip() for part in text.split(":", 1))
+        doc[key] = value
+    for key in ("image", "resolution", "origin"):
+        if key not in doc:
+            raise MapFormatError(f"{yaml_path}: field '{key}': missing")
+
+    def number(key: str, default: float | None = None) -> float:
+        if key not in doc:
+            if default is None:
+                raise MapFormatError(f"{yaml_path}: field '{key}': missing")
+            return default
+        try:
+            return float(doc[key])
+        except ValueError:
+            raise MapFormatError(
+                f"{yaml_path}: field '{key}': not a number: {doc[key]!r}"
+            ) from None
+
+    origin_text = doc["origin"]
+    if not (origin_text.startswith("[") and origin_text.endswith("]")):
+        raise MapFormatError(f"{yaml_path}: field 'origin': must be [x, y, yaw]")
+    try:
+        origin = [float(v) for v in origin_text[1:-1].split(",")]
+    except ValueError:
+        raise MapFormatError(f"{yaml_path}: field 'origin': must be [x, y, yaw] numbers") from None
+    if len(origin) != 3:
+        raise MapFormatError(f"{yaml_path}: field 'origin': must be [x, y, yaw]")
+    if origin[2] != 0.0:
+        raise MapFormatError(
+            f"{yaml_path}: field 'origin': a rotated map (yaw != 0) is not supported"
+        )
+    resolution = number("resolution")
+    if not resolution > 0:
+        raise MapFormatError(f"{yaml_path}: field 'resolution': must be positive")
+    image = _read_pgm(yaml_path.parent / doc["image"])
+    spec = GridSpec((origin[0], origin[1]), resolution, image.shape)
+    return LoadedMap(
+        spec,
+        image,
+        number("occupied_thresh", OCCUPIED_THRESH),
+        number("free_thresh", FREE_THRESH),
+        doc.get("negate", "0").strip() not in ("0", "false", "False"),
+    )
