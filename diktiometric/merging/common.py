@@ -1,0 +1,126 @@
+"""What the three merges share: the merge result, the starting estimate, the output view."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from diktiometric.merging.topology import MergeTopology
+from diktiometric.views import Corner, InternalRelation, LocalView
+from sensors.errors import ConfigError
+from sensors.geometry import transform_points
+
+
+@dataclass(frozen=True, eq=False)
+class MergeResult:
+    """A new extended view (place frame) and how it was obtained.
+
+    ``cov_place`` is the full (2k, 2k) covariance of the corners in ``view.corners`` order
+    when the method computes one (the WLS does; the classical fusion reports only per-corner
+    blocks, which are in the corners themselves).
+    """
+
+    view: LocalView
+    topology: MergeTopology
+    method: str
+    iterations: int = 1
+    cov_place: np.ndarray | None = None
+    info: dict = field(default_factory=dict)
+
+
+def check_displacement(T_place_view: np.ndarray, cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    T = np.asarray(T_place_view, dtype=float).reshape(-1)
+    C = np.asarray(cov, dtype=float)
+    if T.shape != (3,) or not np.all(np.isfinite(T)):
+        raise ConfigError(f"T_place_view must be 3 finite numbers [x, y, theta], got {T}")
+    if C.shape != (3, 3) or not np.all(np.isfinite(C)):
+        raise ConfigError(f"displacement covariance must be a finite 3x3 matrix, got {C.shape}")
+    if not np.allclose(C, C.T, atol=1e-12) or np.min(np.linalg.eigvalsh(C)) < -1e-12:
+        raise ConfigError("displacement covariance must be symmetric positive semi-definite")
+    return T, C
+
+
+def rotation(theta_rad: float) -> np.ndarray:
+    c, s = np.cos(theta_rad), np.sin(theta_rad)
+    return np.array([[c, -s], [s, c]])
+
+
+def view_in_place(
+    view: LocalView, view_id: int, T: np.ndarray, cov_T: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """A view corner in the place frame, ``R L + t``, and its covariance through D (first order).
+
+    ``∂/∂θ (R L) = S R L`` with ``S`` the 90° rotation.
+    """
+    c = view.corner(view_id)
+    R = rotation(T[2])
+    xy = R @ c.xy + T[:2]
+    J_D = np.column_stack([np.eye(2), np.array([[0.0, -1.0], [1.0, 0.0]]) @ R @ c.xy])
+    return xy, R @ c.cov @ R.T + J_D @ cov_T @ J_D.T
+
+
+def initial_estimate(
+    topology: MergeTopology, place: LocalView, view: LocalView, T: np.ndarray
+) -> np.ndarray:
+    """(k, 2) starting positions: the old extended view's where it has one, else D(L)."""
+    xy = np.zeros((len(topology.corners), 2))
+    for k, mc in enumerate(topology.corners):
+        if mc.place_id is not None:
+            xy[k] = place.corner(mc.place_id).xy
+        else:
+            xy[k] = transform_points(T, view.corner(mc.view_id).xy)[0]
+    return xy
+
+
+def assemble_view(
+    topology: MergeTopology,
+    place: LocalView,
+    view: LocalView,
+    corners_place_xy: np.ndarray,
+    corner_covs: np.ndarray,
+) -> LocalView:
+    """The new extended view: estimated corners, widths carried over, chains, relations.
+
+    A corner's width is the more precise of its two measured widths (the estimators do not
+    estimate widths; they constrain positions with them). Relations of both views are kept,
+    renamed to the new ids, as the record of what was measured.
+    """
+    corners = []
+    for k, mc in enumerate(topology.corners):
+        src = []
+        if mc.place_id is not None:
+            src.append(place.corner(mc.place_id))
+        if mc.view_id is not None:
+            src.append(view.corner(mc.view_id))
+        real = [c for c in src if c.is_real and np.isfinite(c.width_var)]
+        best = min(real, key=lambda c: c.width_var) if real else src[0]
+        cov = 0.5 * (corner_covs[k] + corner_covs[k].T)
+        corners.append(
+            Corner(
+                id=mc.id,
+                xy=np.array(corners_place_xy[k], dtype=float),
+                cov=cov,
+                kind=mc.kind,
+                width_rad=best.width_rad if mc.kind.value != "ending" else float("nan"),
+                width_var=best.width_var if mc.kind.value != "ending" else float("nan"),
+                ending_reason=src[-1].ending_reason if mc.kind.value == "ending" else None,
+            )
+        )
+    relations = []
+    for rels, to_new in (
+        (place.relations, topology.place_to_new),
+        (view.relations, topology.view_to_new),
+    ):
+        for r in rels:
+            ids = tuple(to_new.get(i) for i in r.ids)
+            if None in ids or len(set(ids)) != len(ids):
+                continue
+            relations.append(InternalRelation(r.kind, ids, r.value, r.var))
+    return LocalView(
+        corners=tuple(corners),
+        chains=topology.chains,
+        relations=tuple(relations),
+        index=view.index,
+        stamp_s=view.stamp_s,
+    )

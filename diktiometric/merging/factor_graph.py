@@ -1,0 +1,159 @@
+"""The factor-graph merge: a place kept as a ``graph.place.PlaceGraph`` and updated by iSAM2.
+
+Every view merged into the place stays in the graph as its own measurements (external factors
+in the view's frame, its internal relations), and its pose D is a variable estimated jointly
+with the corners — unlike the paper, where D is fixed by the matcher and the old extended view
+is compressed into per-corner covariances. The topology (corners, ids, chains) is the same as the
+paper's (``topology.py``).
+
+Graph variables are not the extended view's corner ids one for one: when an ending corner is
+replaced by the real corner, the real corner gets a fresh variable (the old ending's
+measurements were of the last point seen of an edge, not of that corner).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import numpy as np
+
+from diktiometric.merging.common import (
+    MergeResult,
+    assemble_view,
+    check_displacement,
+    rotation,
+)
+from diktiometric.merging.relations import view_distances
+from diktiometric.merging.topology import build_topology
+from diktiometric.views import LocalView
+from graph.place import PlaceGraph
+from sensors.errors import ConfigError
+from sensors.geometry import transform_points
+
+# The first view fixes the place frame: its pose is the identity to this standard deviation.
+FRAME_SIGMA = 1e-6
+
+
+class FactorGraphPlace:
+    """A place estimated by a factor graph; ``view`` is its current extended view."""
+
+    def __init__(self, *, relinearize_threshold: float = 1e-3, extra_iterations: int = 2) -> None:
+        self.graph = PlaceGraph(relinearize_threshold, extra_iterations)
+        self.view = LocalView(corners=())
+        self._var_of: dict[int, int] = {}  # extended-view corner id -> graph corner variable
+        self._next_var = 0
+
+    def _new_var(self, corner_id: int, xy_place: np.ndarray) -> int:
+        var = self._next_var
+        self._next_var += 1
+        self.graph.add_corner(var, xy_place)
+        self._var_of[corner_id] = var
+        return var
+
+    @classmethod
+    def from_extended_view(cls, extended: LocalView, **kwargs) -> FactorGraphPlace:
+        """A place whose prior knowledge is an extended view: a prior factor on each corner."""
+        place = cls(**kwargs)
+        for c in extended.corners:
+            var = place._new_var(c.id, c.xy)
+            place.graph.add_corner_prior(var, c.xy, c.cov)
+        place.graph.update()
+        place.view = extended
+        return place
+
+    def merge(
+        self,
+        view: LocalView,
+        pairs: Iterable[tuple[int, int]],
+        T_place_view: np.ndarray,
+        *,
+        view_index: int,
+        cov_T: np.ndarray | None = None,
+        odometry: tuple[int, np.ndarray, np.ndarray] | None = None,
+        relations: bool = True,
+        place_relations: bool = False,
+    ) -> MergeResult:
+        """Add a local view to the place and re-estimate it incrementally.
+
+        ``T_place_view`` (``[x, y, theta]``) is the starting value of the view's pose; with
+        ``cov_T`` it is also a prior on it (the matcher's D). ``odometry = (previous view
+        index, T_prev_this, cov)`` adds a relative-motion factor instead of (or besides) the
+        prior. The first view of an empty place fixes the frame (its pose is the identity).
+        """
+        T = np.asarray(T_place_view, dtype=float)
+        first = not self.graph.view_ids and not self.view.corners
+        if first:
+            T = np.zeros(3)
+        elif cov_T is None and odometry is None:
+            raise ConfigError("a view merged into a place needs cov_T (a D prior) or odometry")
+        check_displacement(T, np.zeros((3, 3)) if cov_T is None else cov_T)
+        topology = build_topology(self.view, view, pairs, T)
+        g = self.graph
+        g.add_view(view_index, T)
+        if first:
+            g.add_view_prior(view_index, np.zeros(3), np.eye(3) * FRAME_SIGMA**2)
+        if cov_T is not None and not first:
+            # D's covariance is over [a, b, θ] in the place frame; a Pose2 prior's is in the
+            # pose's own (body) tangent frame: rotate the translation block by Rᵀ
+            A = np.eye(3)
+            A[:2, :2] = rotation(T[2]).T
+            g.add_view_prior(view_index, T, A @ np.asarray(cov_T, float) @ A.T)
+        if odometry is not None and not first:
+            prev, T_prev_this, cov = odometry
+            g.add_view_between(prev, view_index, T_prev_this, cov)
+        replaced = set(topology.replaced_endings)
+        for mc in topology.corners:
+            if mc.view_id is None:
+                continue
+            c = view.corner(mc.view_id)
+            if mc.id not in self._var_of or mc.id in replaced:
+                self._new_var(mc.id, transform_points(T, c.xy)[0])
+            g.add_corner_measurement(view_index, self._var_of[mc.id], c.xy, c.cov)
+        n_rel = 0
+        if relations:
+            measured = view_distances(view, topology.view_measured())
+            if place_relations:
+                measured += view_distances(self.view, topology.place_measured())
+            for m in measured:
+                g.add_distance(self._var_of[m.a], self._var_of[m.b], m.distance_m, m.var_m2)
+                n_rel += 1
+        g.update()
+        ids = [mc.id for mc in topology.corners]
+        vars_ = [self._var_of[i] for i in ids]
+        xy = g.corners_xy(vars_)
+        covs = g.corner_covariances(vars_)
+        self.view = assemble_view(topology, self.view, view, xy, covs)
+        return MergeResult(
+            self.view,
+            topology,
+            method="factor-graph",
+            info={
+                "relations": n_rel,
+                "factors": g.n_factors,
+                "T_place_view": g.view_pose(view_index),
+            },
+        )
+
+
+def merge_factor_graph(
+    place: LocalView,
+    view: LocalView,
+    pairs: Iterable[tuple[int, int]],
+    T_place_view: np.ndarray,
+    cov_T: np.ndarray,
+    *,
+    relations: bool = True,
+    place_relations: bool = False,
+) -> MergeResult:
+    """One merge with the same inputs as ``merge_wls``: the old extended view as corner priors,
+    D as a pose variable under the matcher's prior, the local view's factors."""
+    fg = FactorGraphPlace.from_extended_view(place)
+    return fg.merge(
+        view,
+        pairs,
+        T_place_view,
+        view_index=0,
+        cov_T=cov_T,
+        relations=relations,
+        place_relations=place_relations,
+    )
