@@ -117,6 +117,17 @@ class _Points:
         )
         self.S = np.vstack([np.zeros((1, 7)), np.cumsum(cols, axis=0)])
 
+    def fit1(self, i: int, j: int) -> tuple[float, float]:
+        """(alpha, rho) of the TLS line of run ``[i, j)``, in plain floats (no array overhead)."""
+        n, sx, sy, sxx, sxy, syy, _ = (self.S[j] - self.S[i]).tolist()
+        mx, my = sx / n, sy / n
+        cxx, cxy, cyy = sxx / n - mx * mx, sxy / n - mx * my, syy / n - my * my
+        alpha = 0.5 * math.atan2(-2.0 * cxy, cyy - cxx)
+        rho = mx * math.cos(alpha) + my * math.sin(alpha)
+        if rho < 0:
+            return alpha + math.pi, -rho
+        return alpha, rho
+
     def fit(self, i: np.ndarray, j: np.ndarray):
         """TLS lines of runs ``[i, j)``: alpha, rho (rho >= 0), RSS, n, mean isotropic var."""
         s = self.S[j] - self.S[i]
@@ -227,14 +238,14 @@ def _refine(P: _Points, bounds: list[int], cfg: FeatureConfig) -> list[int]:
         lo, c, hi = bounds[k - 1], bounds[k], bounds[k + 1]
         if c - lo < 3 or hi - c < 3:
             continue
-        a1, r1, *_ = P.fit(np.array([lo]), np.array([c]))
-        a2, r2, *_ = P.fit(np.array([c]), np.array([hi]))
+        a1, r1 = P.fit1(lo, c)
+        a2, r2 = P.fit1(c, hi)
         s, e = max(lo + 2, c - w), min(hi - 2, c + w)
         if e <= s:
             continue
         pts = P.xy[s:e]
-        d1 = (pts[:, 0] * math.cos(a1[0]) + pts[:, 1] * math.sin(a1[0]) - r1[0]) ** 2
-        d2 = (pts[:, 0] * math.cos(a2[0]) + pts[:, 1] * math.sin(a2[0]) - r2[0]) ** 2
+        d1 = (pts[:, 0] * math.cos(a1) + pts[:, 1] * math.sin(a1) - r1) ** 2
+        d2 = (pts[:, 0] * math.cos(a2) + pts[:, 1] * math.sin(a2) - r2) ** 2
         # Cost of cutting before point s+m: the first m points on line 1, the rest on line 2.
         cost = np.concatenate([[0.0], np.cumsum(d1)]) + np.concatenate(
             [np.cumsum(d2[::-1])[::-1], [0.0]]
@@ -243,8 +254,9 @@ def _refine(P: _Points, bounds: list[int], cfg: FeatureConfig) -> list[int]:
     return bounds
 
 
-def _line_covs(P: _Points, starts: np.ndarray, ends: np.ndarray, alpha, rho) -> np.ndarray:
-    """(K, 2, 2) covariances of (alpha, rho) of TLS fits of runs [starts, ends)."""
+def _line_covs(P: _Points, starts: np.ndarray, ends: np.ndarray, alpha, rho):
+    """(K, 2, 2) covariances of (alpha, rho) of TLS fits of runs [starts, ends), and (K,) the
+    expected residual sum of squares of each fit under the noise model."""
     lengths = ends - starts
     seg = np.repeat(np.arange(starts.shape[0]), lengths)
     idx = np.concatenate([np.arange(s, e) for s, e in zip(starts, ends, strict=True)])
@@ -279,20 +291,23 @@ def _line_covs(P: _Points, starts: np.ndarray, ends: np.ndarray, alpha, rho) -> 
     T[:, 0, 0] = 1.0
     T[:, 1, 0] = s_mean
     T[:, 1, 1] = 1.0
-    return T @ C @ np.transpose(T, (0, 2, 1))
+    expected_rss = B[:, 1, 1] * (n - 2.0) / n
+    return T @ C @ np.transpose(T, (0, 2, 1)), expected_rss
 
 
 def _intersect(a1, r1, a2, r2):
     """Intersection of two Hessian lines and its 2×2 Jacobians wrt (alpha, rho) of each."""
-    N = np.array([[math.cos(a1), math.sin(a1)], [math.cos(a2), math.sin(a2)]])
-    det = N[0, 0] * N[1, 1] - N[0, 1] * N[1, 0]
-    Ninv = np.array([[N[1, 1], -N[0, 1]], [-N[1, 0], N[0, 0]]]) / det
-    p = Ninv @ np.array([r1, r2])
-    t1 = np.array([-math.sin(a1), math.cos(a1)])
-    t2 = np.array([-math.sin(a2), math.cos(a2)])
-    J1 = np.outer(Ninv[:, 0], [-(t1 @ p), 1.0])
-    J2 = np.outer(Ninv[:, 1], [-(t2 @ p), 1.0])
-    return p, J1, J2
+    c1, s1, c2, s2 = math.cos(a1), math.sin(a1), math.cos(a2), math.sin(a2)
+    det = c1 * s2 - s1 * c2
+    # Columns of N^-1 for N = [[c1, s1], [c2, s2]].
+    u0, u1 = s2 / det, -c2 / det
+    v0, v1 = -s1 / det, c1 / det
+    px, py = u0 * r1 + v0 * r2, u1 * r1 + v1 * r2
+    k1 = -(-s1 * px + c1 * py)
+    k2 = -(-s2 * px + c2 * py)
+    J1 = np.array([[u0 * k1, u0], [u1 * k1, u1]])
+    J2 = np.array([[v0 * k2, v0], [v1 * k2, v1]])
+    return np.array([px, py]), J1, J2
 
 
 def ending_jacobian(alpha: float, xy: np.ndarray) -> np.ndarray:
@@ -385,11 +400,10 @@ def extract_local_view(
     starts = np.array([p[0] for p in flat])
     ends = np.array([p[1] for p in flat])
     alpha, rho, rss, npts, _ = P.fit(starts, ends)
-    covs = _line_covs(P, starts, ends, alpha, rho)
+    covs, exp_var = _line_covs(P, starts, ends, alpha, rho)
     # A piece that does not fit a line as well as the noise says (a slightly bent wall, which
     # was merged because its cut was too shallow to be a corner) gets its covariance scaled by
     # its a-posteriori variance factor; a consistent fit keeps the a-priori covariance.
-    exp_var = _expected_rss(P, starts, ends, alpha)
     factor = rss / np.maximum(exp_var, 1e-18)
     bad = factor > _chi2_upper(npts - 2, cfg.merge_z) / np.maximum(npts - 2, 1)
     scale = np.where(bad, factor / np.maximum(npts - 2, 1), 1.0)
@@ -434,25 +448,15 @@ def _length(P: _Points, a: int, b: int) -> float:
     return math.hypot(d[0], d[1])
 
 
-def _expected_rss(P: _Points, starts, ends, alpha) -> np.ndarray:
-    """Expected residual sum of squares of each TLS fit under the noise model (per-point
-    variance across the line summed, less two degrees of freedom on average)."""
-    out = np.empty(starts.shape[0])
-    for k, (s, e) in enumerate(zip(starts, ends, strict=True)):
-        c = np.cos(P.phi[s:e] - alpha[k]) ** 2
-        v = P.var_r[s:e] * c + P.var_t[s:e] * (1.0 - c)
-        out[k] = v.sum() * (e - s - 2) / (e - s)
-    return out
-
-
 def _merge_shallow(P: _Points, bounds: list[int], cfg: FeatureConfig) -> list[int]:
     """Merge neighbouring pieces whose lines meet at under ``min_turn_rad``: not a corner."""
     k = 1
     while k < len(bounds) - 1:
         lo, c, hi = bounds[k - 1], bounds[k], bounds[k + 1]
         if c - lo >= 3 and hi - c >= 3:
-            a, *_ = P.fit(np.array([lo, c]), np.array([c, hi]))
-            turn = abs(float((a[1] - a[0] + math.pi) % _TWO_PI - math.pi))
+            a0, _ = P.fit1(lo, c)
+            a1, _ = P.fit1(c, hi)
+            turn = abs((a1 - a0 + math.pi) % _TWO_PI - math.pi)
             turn = min(turn, math.pi - turn)
             if turn < cfg.min_turn_rad:
                 del bounds[k]
@@ -635,17 +639,17 @@ def _add_ending(
     """The ending corner at the start (side -1) or end (+1) of an edge."""
     i = piece[0] if side < 0 else piece[1] - 1
     beam = i % n
-    q = P.xy[i]
-    nrm = np.array([math.cos(line.alpha_rad), math.sin(line.alpha_rad)])
-    tan = np.array([-nrm[1], nrm[0]])
-    xy = q - (nrm @ q - line.rho_m) * nrm
+    qx, qy = P.xy[i].tolist()
+    ca, sa = math.cos(line.alpha_rad), math.sin(line.alpha_rad)
+    off = ca * qx + sa * qy - line.rho_m
+    x, y = qx - off * ca, qy - off * sa
     nb = beam + side
     if not full and (nb < 0 or nb >= n):
         reason = EndingReason.FIELD_OF_VIEW
-        nb_phi = phi_all[beam] + side * (abs(phi_all[1] - phi_all[0]) if n > 1 else 0.0)
+        nb_phi = float(phi_all[beam]) + side * (abs(phi_all[1] - phi_all[0]) if n > 1 else 0.0)
     else:
         nb %= n
-        nb_phi = phi_all[nb]
+        nb_phi = float(phi_all[nb])
         if not valid[nb]:
             reason = EndingReason.NO_ECHO
         elif r_safe[nb] < r_safe[beam]:
@@ -653,15 +657,21 @@ def _add_ending(
         else:
             reason = EndingReason.DEPTH_JUMP
     # Where the next beam's ray would meet the edge's line: the stretch up to there is unseen.
-    u = np.array([math.cos(nb_phi), math.sin(nb_phi)])
-    denom = u @ nrm
+    ux, uy = math.cos(nb_phi), math.sin(nb_phi)
+    denom = ux * ca + uy * sa
     gap = cfg.ending_gap_cap_m
     if denom > 1e-9:
-        hit = u * (line.rho_m / denom)
-        gap = min(float(np.hypot(*(hit - xy))), cfg.ending_gap_cap_m)
-    J = ending_jacobian(line.alpha_rad, xy)
+        k = line.rho_m / denom
+        gap = min(math.hypot(k * ux - x, k * uy - y), cfg.ending_gap_cap_m)
+    # Across the edge: the line's uncertainty at that point (J = n [-(t.xy), 1]); along it: the
+    # point's own noise plus the unseen stretch.
+    s_along = -sa * x + ca * y
+    C = line.cov
+    var_across = s_along * s_along * C[0, 0] - 2.0 * s_along * C[0, 1] + C[1, 1]
     cos_in = math.cos(P.phi[i] - line.alpha_rad)
-    r = P.r[i]
-    var_along_pt = sigma_r**2 * (1 - cos_in**2) + (sigma_a * r) ** 2 * cos_in**2
-    cov = J @ line.cov @ J.T + (var_along_pt + gap * gap / 3.0) * np.outer(tan, tan)
-    return builder.add(xy=xy, cov=0.5 * (cov + cov.T), kind=CornerKind.ENDING, ending_reason=reason)
+    var_along = sigma_r**2 * (1 - cos_in**2) + (sigma_a * P.r[i]) ** 2 * cos_in**2 + gap * gap / 3.0
+    nn = np.array([[ca * ca, ca * sa], [ca * sa, sa * sa]])
+    tt = np.array([[sa * sa, -ca * sa], [-ca * sa, ca * ca]])
+    cov = var_across * nn + var_along * tt
+    xy = np.array([x, y])
+    return builder.add(xy=xy, cov=cov, kind=CornerKind.ENDING, ending_reason=reason)

@@ -158,8 +158,8 @@ def _line_jacobians(view_chains: tuple[Chain, ...]) -> dict[int, dict[tuple[int,
 
     def meet(la: Line, lb: Line) -> tuple[np.ndarray, np.ndarray]:
         (na, ta), (nb, tb) = n_t(la), n_t(lb)
-        N = np.vstack([na, nb])
-        Ninv = np.linalg.inv(N)
+        det = na[0] * nb[1] - na[1] * nb[0]
+        Ninv = np.array([[nb[1], -na[1]], [-nb[0], na[0]]]) / det
         p = Ninv @ np.array([la.rho_m, lb.rho_m])
         return np.outer(Ninv[:, 0], [-(ta @ p), 1.0]), np.outer(Ninv[:, 1], [-(tb @ p), 1.0])
 
