@@ -147,7 +147,7 @@ class GridSpec:
 class SonarModel:
     """Parameters of the inverse sonar model (see the module docstring), log-odds units.
 
-    ``l_occupied`` 0.9 ≈ p 0.71 at the arc peak of a near echo; ``l_free`` -0.4 ≈ p 0.40 at
+    ``l_occupied`` 1.5 ≈ p 0.82 at the arc peak of a near echo; ``l_free`` -0.4 ≈ p 0.40 at
     the transducer; ``l_free_no_echo`` -0.2 ≈ p 0.45. Occupied evidence is stronger than free
     evidence because a wall cell is seen by few readings at a good incidence, while free space
     is swept by many. ``arc_reference_m`` is the arc width (metres) under which an echo's
@@ -156,11 +156,11 @@ class SonarModel:
     transducer (the ring's own blind zone).
     """
 
-    l_occupied: float = 0.9
+    l_occupied: float = 1.5
     l_free: float = -0.4
     l_free_no_echo: float = -0.2
     no_echo_clear_m: float = 0.8
-    arc_reference_m: float = 0.3
+    arc_reference_m: float = 0.5
     min_range_m: float = 0.0
     clamp_logodds: float = 4.0
 
@@ -387,7 +387,8 @@ def _points_in_polygon(px: np.ndarray, py: np.ndarray, poly: np.ndarray) -> np.n
 def rasterise_world(world: World, spec: GridSpec) -> np.ndarray:
     """True occupancy (bool, grid shape): every cell an obstacle boundary of any material passes
     through, plus the interior of every closed obstacle that does not enclose the robot's start
-    (a pillar is solid; the outer wall's polygon encloses the free space)."""
+    (a pillar is solid) and the exterior of every one that does (the outer wall encloses the
+    free space; beyond it is not space the robot can be in)."""
     truth = rasterise_segments(spec, world.seg_a, world.seg_b)
     xs, ys = spec.centres_xy()
     gx, gy = np.meshgrid(xs, ys)
@@ -395,9 +396,11 @@ def rasterise_world(world: World, spec: GridSpec) -> np.ndarray:
     for ob in world.obstacles:
         if not ob.closed:
             continue
+        inside = _points_in_polygon(gx, gy, ob.vertices_xy)
         if _points_in_polygon(np.array([start[0]]), np.array([start[1]]), ob.vertices_xy)[0]:
-            continue
-        truth |= _points_in_polygon(gx, gy, ob.vertices_xy)
+            truth |= ~inside  # beyond the enclosing wall is no space the robot can be in
+        else:
+            truth |= inside
     return truth
 
 
