@@ -198,7 +198,12 @@ def _parse_flaser(tokens: list[str], s: _Settings) -> tuple[float, Observation]:
         range_sigma_m=DEFAULT_RANGE_SIGMA_M,
         T_robot_sensor=T_robot_sensor,
     )
-    true_pose = compose(T_odom_laser, inverse(T_robot_sensor)) if s.reference else None
+    true_pose = None
+    if s.reference:
+        # Composing with a zero offset would re-wrap theta: keep the logged floats as they are.
+        true_pose = (
+            T_odom_laser if s.offset_m == 0 else compose(T_odom_laser, inverse(T_robot_sensor))
+        )
     return stamp, Observation(0, stamp, odom, scan=scan, true_pose=true_pose)
 
 
