@@ -7,16 +7,19 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from diktiometric.results import write_json
+from diktiometric.sink import GridLike, Sink, feed_grid, log_local_view, log_observation, send_grid
+from diktiometric.views import LocalView
 from sensors.errors import ConfigError
 from sensors.geometry import transform_points
 from sensors.robot import RobotConfig, SimRobot, drive_route
-from sensors.types import Observation, SonarRing
+from sensors.types import LaserScan, Observation, SonarRing
 from sensors.world import MATERIALS, World
 
 log = logging.getLogger(__name__)
@@ -88,14 +91,20 @@ def simulate_run(
     step_m: float = 0.5,
     figure: bool = True,
     progress: bool = False,
-    sink=None,
+    sink: Sink | None = None,
+    model: Callable[[LaserScan], LocalView] | None = None,
+    grid: GridLike | None = None,
+    grid_every: int = 10,
 ) -> SimulationResult:
     """Drive ``world``'s route (or ``route_xy``) and write the run log and summary.
 
     ``figure`` only names ``run.png`` in the summary: the caller draws it from the result
     (``viz.figures.plot_simulated_run``), keeping the runner free of plotting.
 
-    ``sink`` receives what the robot senses, step by step (see ``diktiometric.sink``).
+    ``sink`` receives what the robot senses, step by step (see ``diktiometric.sink``); with a
+    sink, ``model`` (e.g. ``diktiometric.features.extract_local_view``) computes each scan's
+    local view for it and ``grid`` (an ``OccupancyGrid`` in the world frame) fuses each sonar
+    ring at the true pose, handed to the sink every ``grid_every`` steps and at the end.
     """
     from sensors.logs.runlog import RunLogHeader, RunLogWriter
 
@@ -136,7 +145,11 @@ def simulate_run(
         for obs, _move in drive_route(robot, route, step_m=step_m):
             writer.write(obs)
             if sink is not None:
-                sink.observation(obs)
+                log_observation(sink, obs)
+                if model is not None and obs.scan is not None:
+                    log_local_view(sink, model(obs.scan))
+                if grid is not None:
+                    feed_grid(sink, grid, obs, robot.radius_m, send=steps % grid_every == 0)
             steps += 1
             true_xy.append(obs.true_pose[:2])
             odom_xy.append(obs.odom_pose[:2])
@@ -148,6 +161,8 @@ def simulate_run(
                 sonar_pts.append(sonar_echoes_world_xy(obs.true_pose, obs.sonar))
             bar.update(1)
     bar.close()
+    if sink is not None and grid is not None and steps:
+        send_grid(sink, grid)
     final_err = float(np.hypot(*(robot.odometry.pose[:2] - robot.true_pose[:2])))
     laser_all = np.vstack(laser_pts) if laser_pts else np.zeros((0, 2))
     result = SimulationResult(

@@ -36,3 +36,14 @@ def save_figure(fig, path) -> None:
     with atomic_path(path) as tmp:
         fig.savefig(tmp, bbox_inches="tight")
     plt.close(fig)
+
+
+# rerun live views use the same look: the same colours as 8-bit RGB
+ROBOT_COLOURS = {"true": PATH_COLOURS["true"], "odometry": PATH_COLOURS["odometry"]}
+EDGE_COLOUR = "#444444"
+
+
+def rgb(hex_colour: str) -> tuple[int, int, int]:
+    """'#rrggbb' -> (r, g, b) in 0..255."""
+    h = hex_colour.lstrip("#")
+    return int(h[0:2], 16), int(h[2:4], 16), int(h[4:6], 16)

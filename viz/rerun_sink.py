@@ -1,0 +1,657 @@
+"""GUIEX live views: a ``diktiometric.sink.Sink`` that logs to rerun (viewer, web, .rrd, memory).
+
+Entity-path tree (one tree; the map and negotiation issues extend it under ``map/`` and
+``negotiation/``). All 2D content is in metres in the world frame unless it says otherwise.
+
+```
+/                                 AnnotationContext: corner kinds (class ids 1 convex,
+                                  2 concave, 3 ending) — static
+world                             y-up mirror (rerun's 2D views draw y down) — static
+world/obstacles/{material}        LineStrips2D of the obstacle segments (wall, glass,
+                                  absorber) — static, simulation only
+world/laser                       Points2D: the current scan's hits
+world/sonar/cones                 LineStrips2D: the beam cone of each echoing transducer,
+                                  out to its echo
+world/sonar/echoes                Points2D: the echo points on the cone axes
+world/local_view/corners          Points2D: the current local view's corners placed at the
+                                  robot's (true, else odometric) pose, by kind
+robot                             y-up mirror — static
+robot/true                        Transform3D T_world_robot (simulation only)
+robot/true/body                   LineStrips2D: disk and heading (robot frame) — static
+robot/odometry                    Transform3D T_odom_robot
+robot/odometry/body               LineStrips2D — static
+robot/paths/true                  LineStrip2D: the true path so far
+robot/paths/odometry              LineStrip2D: the odometric path so far
+local_view                        y-up mirror — static. Everything below: the view frame
+                                  (the robot frame at the scan)
+local_view/robot                  LineStrips2D: the robot's disk — static
+local_view/scan                   Points2D: the current scan's points
+local_view/edges                  LineStrips2D: one strip per chain through its corners
+local_view/corners                Points2D by kind (class ids), every corner
+local_view/ending                 Points2D: ending corners, larger, labelled with the reason
+local_view/covariances            LineStrips2D: 2-sigma ellipses of the corners
+grid                              y-up mirror — static
+grid/occupancy                    Transform3D (origin, cell size) + Image: occupied black,
+                                  free white, unknown grey
+grid/entropy                      Transform3D + DepthImage of the cells' entropy [bits]
+stats/{name}                      Scalars per cycle (laser/points, sonar/echoes, ...)
+log                               TextLog
+map/places/{id}/...               (reserved for the diktiometric map)
+negotiation/...                   (reserved for the proposal mechanism)
+```
+
+Timelines: ``cycle`` (sequence) and ``sim_time`` (duration, the observation's stamp).
+
+Speed: per-cycle data is buffered and sent in columns (``send_columns``) every
+``flush_every`` cycles or ``max_latency_s`` of wall time, whichever comes first; one columnar
+call costs about as much as one ``log`` call, so batching is what keeps the sink cheap. A live
+viewer lags by at most that latency.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import rerun as rr
+
+from diktiometric.views import CornerKind, LocalView
+from sensors.geometry import between, transform_points
+from viz.blueprint import build_blueprint
+from viz.style import (
+    CORNER_COLOURS,
+    EDGE_COLOUR,
+    LASER_COLOUR,
+    MATERIAL_COLOURS,
+    ROBOT_COLOURS,
+    SONAR_COLOUR,
+    rgb,
+)
+
+log = logging.getLogger(__name__)
+
+APP_ID = "diktiometric"
+CORNER_CLASS_IDS = {CornerKind.CONVEX: 1, CornerKind.CONCAVE: 2, CornerKind.ENDING: 3}
+MAX_PATH_POINTS = 2000  # longer paths are thinned per row (a row holds the whole path)
+CONE_ARC_POINTS = 7
+ELLIPSE_POINTS = 17
+ROOTS_2D = ("world", "robot", "local_view", "grid", "map")
+_Y_UP = rr.Transform3D(mat3x3=np.diag([1.0, -1.0, 1.0]))
+
+
+@dataclass
+class _Rows:
+    """Rows of one entity waiting to be sent in one columnar call."""
+
+    cycles: list[int] = field(default_factory=list)
+    stamps_s: list[float] = field(default_factory=list)
+    data: list = field(default_factory=list)
+
+    def add(self, cycle: int, stamp_s: float, item) -> None:
+        if self.cycles and self.cycles[-1] == cycle:
+            # a second value in the same cycle replaces the first (latest wins)
+            self.data[-1] = item
+            return
+        self.cycles.append(cycle)
+        self.stamps_s.append(stamp_s)
+        self.data.append(item)
+
+    def clear(self) -> None:
+        self.cycles.clear()
+        self.stamps_s.clear()
+        self.data.clear()
+
+
+class _Arrow:
+    """A ready pyarrow array posing as a component batch (for variable-length strips)."""
+
+    def __init__(self, array: pa.Array) -> None:
+        self._array = array
+
+    def as_arrow_array(self) -> pa.Array:
+        return self._array
+
+
+def _strips_batch(strips: list[np.ndarray]) -> _Arrow:
+    inner = np.vstack(strips).astype(np.float32) if strips else np.zeros((0, 2), np.float32)
+    offsets = np.zeros(len(strips) + 1, dtype=np.int32)
+    offsets[1:] = np.cumsum([len(s) for s in strips])
+    points = pa.FixedSizeListArray.from_arrays(pa.array(inner.reshape(-1)), 2)
+    return _Arrow(pa.ListArray.from_arrays(pa.array(offsets), points))
+
+
+def disk_outline(radius_m: float, n: int = 33) -> np.ndarray:
+    """(n, 2) closed circle of the robot's disk, robot frame."""
+    t = np.linspace(0.0, 2.0 * np.pi, n)
+    return radius_m * np.column_stack([np.cos(t), np.sin(t)])
+
+
+def sonar_cones_world_xy(
+    T_world_robot: np.ndarray,
+    ranges_m: np.ndarray,
+    angles_rad: np.ndarray,
+    offsets_robot_xy: np.ndarray,
+    half_angle_rad: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Closed cone outlines ``(K, CONE_ARC_POINTS + 2, 2)`` of the K echoing transducers,
+    and their echo points ``(K, 2)``, in the world frame."""
+    ok = np.isfinite(ranges_m)
+    r = ranges_m[ok][:, None]
+    a = angles_rad[ok]
+    spread = np.linspace(-half_angle_rad, half_angle_rad, CONE_ARC_POINTS)
+    arc_a = a[:, None] + spread[None, :]
+    apex = offsets_robot_xy[ok]
+    arc = apex[:, None, :] + np.stack([r * np.cos(arc_a), r * np.sin(arc_a)], axis=-1)
+    cones = np.concatenate([apex[:, None, :], arc, apex[:, None, :]], axis=1)
+    echoes = apex + np.column_stack([r[:, 0] * np.cos(a), r[:, 0] * np.sin(a)])
+    shape = cones.shape
+    cones_w = transform_points(T_world_robot, cones.reshape(-1, 2)).reshape(shape)
+    return cones_w, transform_points(T_world_robot, echoes)
+
+
+def covariance_ellipses(
+    centres_xy: np.ndarray, covs: np.ndarray, n_sigma: float = 2.0
+) -> np.ndarray:
+    """(N, ELLIPSE_POINTS, 2) closed n-sigma ellipses of 2x2 covariances."""
+    t = np.linspace(0.0, 2.0 * np.pi, ELLIPSE_POINTS)
+    circle = np.column_stack([np.cos(t), np.sin(t)])
+    out = np.empty((len(centres_xy), ELLIPSE_POINTS, 2))
+    for k, (c, cov) in enumerate(zip(centres_xy, covs, strict=True)):
+        w, v = np.linalg.eigh(0.5 * (cov + cov.T))
+        axes = v * (n_sigma * np.sqrt(np.clip(w, 0.0, None)))
+        out[k] = c + circle @ axes.T
+    return out
+
+
+def local_view_arrays(view: LocalView) -> dict[str, np.ndarray | list]:
+    """The drawable parts of a local view (view frame): corner xy and class ids, chain
+    polylines, ending corners with their reasons, and 2-sigma ellipses."""
+    xy = view.corners_xy
+    kinds = np.array([CORNER_CLASS_IDS[c.kind] for c in view.corners], dtype=np.uint16)
+    known = {c.id for c in view.corners}
+    edges = []
+    for chain in view.chains:
+        ids = [i for i in chain.corner_ids if i in known]
+        if len(ids) < 2:
+            continue
+        pts = np.vstack([view.corner(i).xy for i in ids])
+        if chain.closed:
+            pts = np.vstack([pts, pts[:1]])
+        edges.append(pts)
+    ending = [c for c in view.corners if not c.is_real]
+    return {
+        "corners_xy": xy,
+        "class_ids": kinds,
+        "edges": edges,
+        "ending_xy": np.vstack([c.xy for c in ending]) if ending else np.zeros((0, 2)),
+        "ending_labels": [str(c.ending_reason or "ending") for c in ending],
+        "ellipses": covariance_ellipses(xy, view.corner_covs) if len(xy) else np.zeros((0, 0, 2)),
+    }
+
+
+class RerunSink:
+    """Logs everything handed to it to one ``rr.RecordingStream`` (see the module docstring)."""
+
+    def __init__(
+        self,
+        recording: rr.RecordingStream,
+        *,
+        flush_every: int = 32,
+        max_latency_s: float = 0.5,
+    ) -> None:
+        if flush_every < 1:
+            raise ValueError("flush_every must be >= 1")
+        self.rec = recording
+        self.flush_every = flush_every
+        self.max_latency_s = max_latency_s
+        self._cycle = 0
+        self._stamp_s = 0.0
+        self._rows: dict[tuple[str, str], _Rows] = {}
+        self._cycles_buffered = 0
+        self._last_flush = time.perf_counter()
+        self._radius_m = 0.3
+        self._true_body_logged = False
+        self._T_world_robot: np.ndarray | None = None
+        self._paths: dict[str, list[np.ndarray]] = {"true": [], "odometry": []}
+        self._closed = False
+        self._rec_time_set = False
+        self._log_static_frame()
+
+    # --- the Sink protocol -------------------------------------------------------------
+
+    def world(
+        self,
+        segments_by_material: Mapping[str, np.ndarray],
+        start_pose: np.ndarray,
+        radius_m: float,
+    ) -> None:
+        rec = self.rec
+        self._radius_m = float(radius_m)
+        for material, segs in segments_by_material.items():
+            segs = np.asarray(segs, dtype=float).reshape(-1, 2, 2)
+            rec.log(
+                f"world/obstacles/{material}",
+                rr.LineStrips2D(
+                    segs,
+                    colors=rgb(MATERIAL_COLOURS.get(material, "#888888")),
+                    radii=0.03 if material == "wall" else 0.025,
+                    labels=None,
+                ),
+                static=True,
+            )
+        body = self._body_strips(self._radius_m)
+        rec.log(
+            "robot/odometry/body",
+            rr.LineStrips2D(body, colors=rgb(ROBOT_COLOURS["odometry"]), radii=0.015),
+            static=True,
+        )
+        rec.log(
+            "local_view/robot",
+            rr.LineStrips2D(body, colors=(120, 120, 120), radii=0.015),
+            static=True,
+        )
+        rec.log(
+            "log",
+            rr.TextLog(
+                f"world: {sum(len(s) for s in segments_by_material.values())} segments, "
+                f"start {np.round(np.asarray(start_pose, float), 3).tolist()}, "
+                f"robot radius {radius_m:.3f} m",
+                level="INFO",
+            ),
+            static=True,
+        )
+
+    def set_time(self, cycle: int, stamp_s: float) -> None:
+        if int(cycle) != self._cycle:
+            self._cycles_buffered += 1
+            if (
+                self._cycles_buffered >= self.flush_every
+                or time.perf_counter() - self._last_flush >= self.max_latency_s
+            ):
+                self.flush()
+        self._cycle = int(cycle)
+        self._stamp_s = float(stamp_s)
+        self._rec_time_set = False
+
+    def robot(self, T_odom_robot: np.ndarray, T_world_robot_true: np.ndarray | None) -> None:
+        self._add("robot/odometry", "transform", np.asarray(T_odom_robot, dtype=float))
+        self._grow_path("odometry", T_odom_robot)
+        if T_world_robot_true is not None:
+            if not self._true_body_logged:
+                self.rec.log(
+                    "robot/true/body",
+                    rr.LineStrips2D(
+                        self._body_strips(self._radius_m),
+                        colors=rgb(ROBOT_COLOURS["true"]),
+                        radii=0.02,
+                    ),
+                    static=True,
+                )
+                self._true_body_logged = True
+            self._add("robot/true", "transform", np.asarray(T_world_robot_true, dtype=float))
+            self._grow_path("true", T_world_robot_true)
+            self._T_world_robot = np.asarray(T_world_robot_true, dtype=float)
+        else:
+            self._T_world_robot = np.asarray(T_odom_robot, dtype=float)
+
+    def laser(self, T_world_sensor: np.ndarray, points_sensor_xy: np.ndarray) -> None:
+        # geometry is deferred to the flush, where it runs once for many cycles
+        T_world_sensor = np.asarray(T_world_sensor, dtype=float)
+        pts = np.asarray(points_sensor_xy, dtype=float).reshape(-1, 2)
+        self._add("world/laser", "posed_points", (T_world_sensor, pts))
+        T_world_robot = self._T_world_robot
+        if T_world_robot is None:
+            T_world_robot = T_world_sensor
+        self._add("local_view/scan", "posed_points", (between(T_world_robot, T_world_sensor), pts))
+
+    def sonar(
+        self,
+        T_world_robot: np.ndarray,
+        ranges_m: np.ndarray,
+        angles_rad: np.ndarray,
+        offsets_robot_xy: np.ndarray,
+        half_angle_rad: float,
+    ) -> None:
+        row = (
+            np.asarray(T_world_robot, dtype=float),
+            np.asarray(ranges_m, dtype=float),
+            np.asarray(angles_rad, dtype=float),
+            np.asarray(offsets_robot_xy, dtype=float).reshape(-1, 2),
+            float(half_angle_rad),
+        )
+        self._add("world/sonar", "sonar", row)
+
+    def local_view(self, view: LocalView) -> None:
+        parts = local_view_arrays(view)
+        corners = (parts["corners_xy"], parts["class_ids"])
+        self._add("local_view/corners", "classed_points", corners)
+        self._add("local_view/edges", "strips", parts["edges"])
+        ending = (parts["ending_xy"], parts["ending_labels"])
+        self._add("local_view/ending", "labelled_points", ending)
+        self._add("local_view/covariances", "fixed_strips", parts["ellipses"])
+        if self._T_world_robot is not None:
+            corners_world = transform_points(self._T_world_robot, parts["corners_xy"])
+            self._add(
+                "world/local_view/corners", "classed_points", (corners_world, parts["class_ids"])
+            )
+
+    def occupancy(
+        self,
+        prob_grid: np.ndarray,
+        entropy_grid: np.ndarray,
+        origin_xy: np.ndarray,
+        resolution_m: float,
+    ) -> None:
+        prob = np.asarray(prob_grid, dtype=float)
+        ent = np.asarray(entropy_grid, dtype=float)
+        if prob.ndim != 2 or ent.shape != prob.shape:
+            raise ValueError(f"occupancy: grids of shapes {prob.shape} and {ent.shape}")
+        place = rr.Transform3D(
+            translation=[float(origin_xy[0]), float(origin_xy[1]), 0.0],
+            scale=[float(resolution_m), float(resolution_m), 1.0],
+        )
+        grey = np.round(255.0 * (1.0 - np.clip(prob, 0.0, 1.0))).astype(np.uint8)
+        self._set_recording_time()
+        self.rec.log("grid/occupancy", place)
+        self.rec.log("grid/occupancy/image", rr.Image(grey, color_model="L"))
+        self.rec.log("grid/entropy", place)
+        self.rec.log(
+            "grid/entropy/image",
+            rr.DepthImage(
+                ent.astype(np.float32), meter=1.0, colormap="viridis", depth_range=(0.0, 1.0)
+            ),
+        )
+
+    def scalar(self, name: str, value: float) -> None:
+        self._add(f"stats/{name}", "scalar", float(value))
+
+    def text(self, level: str, message: str) -> None:
+        self._set_recording_time()
+        self.rec.log("log", rr.TextLog(message, level=level))
+
+    def flush(self) -> None:
+        for (path, kind), rows in self._rows.items():
+            if rows.cycles:
+                self._send(path, kind, rows)
+                rows.clear()
+        self._cycles_buffered = 0
+        self._last_flush = time.perf_counter()
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self.flush()
+        self.rec.flush()
+        self._closed = True
+
+    # --- internals ---------------------------------------------------------------------
+
+    def _set_recording_time(self) -> None:
+        if not self._rec_time_set:
+            self.rec.set_time("cycle", sequence=self._cycle)
+            self.rec.set_time("sim_time", duration=self._stamp_s)
+            self._rec_time_set = True
+
+    def _log_static_frame(self) -> None:
+        rec = self.rec
+        rec.log(
+            "/",
+            rr.AnnotationContext(
+                [
+                    (CORNER_CLASS_IDS[k], str(k), rgb(CORNER_COLOURS[str(k)]))
+                    for k in (CornerKind.CONVEX, CornerKind.CONCAVE, CornerKind.ENDING)
+                ]
+            ),
+            static=True,
+        )
+        for root in ROOTS_2D:
+            rec.log(root, _Y_UP, static=True)
+        # the look of the per-cycle entities, logged once: static components join the
+        # positions logged every cycle, and a single colour or radius applies to them all
+        ending = CORNER_CLASS_IDS[CornerKind.ENDING]
+        looks = {
+            "world/laser": rr.Points2D.from_fields(colors=[rgb(LASER_COLOUR)], radii=[0.025]),
+            "world/sonar/echoes": rr.Points2D.from_fields(colors=[rgb(SONAR_COLOUR)], radii=[0.05]),
+            "world/sonar/cones": rr.LineStrips2D.from_fields(
+                colors=[rgb(SONAR_COLOUR)], radii=[0.008]
+            ),
+            "world/local_view/corners": rr.Points2D.from_fields(radii=[0.09]),
+            "robot/paths/true": rr.LineStrips2D.from_fields(
+                colors=[rgb(ROBOT_COLOURS["true"])], radii=[0.02]
+            ),
+            "robot/paths/odometry": rr.LineStrips2D.from_fields(
+                colors=[rgb(ROBOT_COLOURS["odometry"])], radii=[0.015]
+            ),
+            "local_view/scan": rr.Points2D.from_fields(colors=[rgb(LASER_COLOUR)], radii=[0.02]),
+            "local_view/edges": rr.LineStrips2D.from_fields(
+                colors=[rgb(EDGE_COLOUR)], radii=[0.02]
+            ),
+            "local_view/corners": rr.Points2D.from_fields(radii=[0.06]),
+            "local_view/ending": rr.Points2D.from_fields(
+                class_ids=[ending], radii=[0.12], show_labels=True
+            ),
+            "local_view/covariances": rr.LineStrips2D.from_fields(
+                colors=[(90, 90, 90)], radii=[0.006]
+            ),
+        }
+        for path, look in looks.items():
+            rec.log(path, look, static=True)
+
+    @staticmethod
+    def _body_strips(radius_m: float) -> list[np.ndarray]:
+        return [disk_outline(radius_m), np.array([[0.0, 0.0], [radius_m, 0.0]])]
+
+    def _grow_path(self, which: str, pose: np.ndarray) -> None:
+        path = self._paths[which]
+        path.append(np.asarray(pose, dtype=float)[:2].copy())
+        self._add(f"robot/paths/{which}", "path", len(path))
+
+    def _add(self, path: str, kind: str, item) -> None:
+        rows = self._rows.get((path, kind))
+        if rows is None:
+            rows = self._rows[(path, kind)] = _Rows()
+        rows.add(self._cycle, self._stamp_s, item)
+
+    def _send(self, path: str, kind: str, rows: _Rows) -> None:
+        indexes = [
+            rr.TimeColumn("cycle", sequence=np.asarray(rows.cycles, dtype=np.int64)),
+            rr.TimeColumn("sim_time", duration=np.asarray(rows.stamps_s, dtype=float)),
+        ]
+        data = rows.data
+        if kind == "transform":
+            poses = np.vstack(data)
+            half = 0.5 * poses[:, 2]
+            zeros = np.zeros(len(poses))
+            columns = rr.Transform3D.columns(
+                translation=np.column_stack([poses[:, 0], poses[:, 1], zeros]),
+                quaternion=np.column_stack([zeros, zeros, np.sin(half), np.cos(half)]),
+            )
+        elif kind == "posed_points":
+            lengths = [len(p) for _, p in data]
+            poses = np.vstack([T for T, _ in data])
+            columns = rr.Points2D.columns(
+                positions=_posed_points(poses, [p for _, p in data], lengths)
+            ).partition(lengths)
+        elif kind == "sonar":
+            cones, echoes, lengths = _sonar_rows(data)
+            self.rec.send_columns(
+                f"{path}/cones",
+                indexes=indexes,
+                columns=rr.LineStrips2D.columns(strips=cones).partition(lengths),
+            )
+            path = f"{path}/echoes"
+            columns = rr.Points2D.columns(positions=echoes).partition(lengths)
+        elif kind == "classed_points":
+            lengths = [len(p) for p, _ in data]
+            columns = rr.Points2D.columns(
+                positions=_stack_xy([p for p, _ in data]),
+                class_ids=np.concatenate([c for _, c in data]).astype(np.uint16),
+            ).partition(lengths)
+        elif kind == "labelled_points":
+            lengths = [len(p) for p, _ in data]
+            columns = rr.Points2D.columns(
+                positions=_stack_xy([p for p, _ in data]),
+                labels=[s for _, labels in data for s in labels],
+            ).partition(lengths)
+        elif kind == "fixed_strips":
+            lengths = [len(s) for s in data]
+            k = max((s.shape[1] for s in data if len(s)), default=2)
+            stacked = [s for s in data if len(s)]
+            strips = np.concatenate(stacked) if stacked else np.zeros((0, k, 2))
+            columns = rr.LineStrips2D.columns(strips=strips).partition(lengths)
+        elif kind == "strips":
+            lengths = [len(s) for s in data]
+            columns = [
+                rr.ComponentColumn(
+                    rr.LineStrips2D.descriptor_strips(),
+                    _strips_batch([s for row in data for s in row]),
+                    lengths=lengths,
+                )
+            ]
+        elif kind == "path":
+            which = path.rsplit("/", 1)[1]
+            full = np.asarray(self._paths[which])
+            strips = [full[_thinned(n)] for n in data]
+            columns = [
+                rr.ComponentColumn(
+                    rr.LineStrips2D.descriptor_strips(),
+                    _strips_batch(strips),
+                    lengths=np.ones(len(strips), dtype=np.int32),
+                )
+            ]
+        elif kind == "scalar":
+            columns = rr.Scalars.columns(scalars=np.asarray(data, dtype=float))
+        else:  # pragma: no cover - a programming error, not input
+            raise AssertionError(kind)
+        self.rec.send_columns(path, indexes=indexes, columns=columns)
+
+
+def _posed_points(poses: np.ndarray, points: list[np.ndarray], lengths: list[int]) -> np.ndarray:
+    """Each row's points (frame b) through its own pose T_a_b, in one vectorised pass."""
+    local = _stack_xy(points)
+    if not len(local):
+        return local
+    T = np.repeat(poses, lengths, axis=0)
+    c, s = np.cos(T[:, 2]), np.sin(T[:, 2])
+    x, y = local[:, 0], local[:, 1]
+    return np.column_stack([T[:, 0] + c * x - s * y, T[:, 1] + s * x + c * y])
+
+
+def _sonar_rows(rows: list) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    """Cone outlines ``(K, CONE_ARC_POINTS + 2, 2)`` and echoes ``(K, 2)`` of the echoing
+    transducers of many rings (world frame), and how many belong to each ring."""
+    n_vertices = CONE_ARC_POINTS + 2
+    if not rows:
+        return np.zeros((0, n_vertices, 2)), np.zeros((0, 2)), []
+    if len({r[1].shape for r in rows}) > 1:  # rings of different sizes: one at a time
+        parts = [sonar_cones_world_xy(*r) for r in rows]
+        return (
+            np.concatenate([c for c, _ in parts]),
+            _stack_xy([e for _, e in parts]),
+            [len(e) for _, e in parts],
+        )
+    T = np.stack([r[0] for r in rows])  # (n, 3)
+    ranges = np.stack([r[1] for r in rows])  # (n, m)
+    angles = np.stack([r[2] for r in rows])
+    offsets = np.stack([r[3] for r in rows])  # (n, m, 2)
+    half = np.array([r[4] for r in rows])
+    ok = np.isfinite(ranges)
+    ring_of = np.nonzero(ok)[0]
+    r, a, apex, h = ranges[ok], angles[ok], offsets[ok], half[ring_of]
+    spread = np.linspace(-1.0, 1.0, CONE_ARC_POINTS)[None, :] * h[:, None]
+    arc_a = a[:, None] + spread
+    arc = apex[:, None, :] + r[:, None, None] * np.stack([np.cos(arc_a), np.sin(arc_a)], axis=-1)
+    cones = np.concatenate([apex[:, None, :], arc, apex[:, None, :]], axis=1)
+    echoes = apex + r[:, None] * np.column_stack([np.cos(a), np.sin(a)])
+    Tk = T[ring_of]
+    c, s = np.cos(Tk[:, 2]), np.sin(Tk[:, 2])
+    cx, cy = cones[..., 0], cones[..., 1]
+    cones_w = np.stack(
+        [
+            Tk[:, 0, None] + c[:, None] * cx - s[:, None] * cy,
+            Tk[:, 1, None] + s[:, None] * cx + c[:, None] * cy,
+        ],
+        axis=-1,
+    )
+    ex, ey = echoes[:, 0], echoes[:, 1]
+    echoes_w = np.column_stack([Tk[:, 0] + c * ex - s * ey, Tk[:, 1] + s * ex + c * ey])
+    return cones_w, echoes_w, ok.sum(axis=1).tolist()
+
+
+def _stack_xy(arrays: list[np.ndarray]) -> np.ndarray:
+    non_empty = [a for a in arrays if len(a)]
+    return np.vstack(non_empty) if non_empty else np.zeros((0, 2))
+
+
+def _thinned(n: int) -> np.ndarray:
+    """Indices of the first ``n`` path points, at most MAX_PATH_POINTS of them, last kept."""
+    if n <= MAX_PATH_POINTS:
+        return np.arange(n)
+    return np.unique(np.linspace(0, n - 1, MAX_PATH_POINTS).round().astype(int))
+
+
+# --- opening a sink ------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ServeInfo:
+    grpc_url: str
+    web_url: str
+
+
+def new_recording(app_id: str = APP_ID, recording_id: str | None = None) -> rr.RecordingStream:
+    """A recording stream that is not the process-global default (library code passes it)."""
+    return rr.RecordingStream(app_id, recording_id=recording_id, make_default=False)
+
+
+def open_rerun_sink(
+    *,
+    rrd: str | Path | None = None,
+    viewer: bool = False,
+    serve: bool = False,
+    grpc_port: int | None = None,
+    web_port: int | None = None,
+    recording: rr.RecordingStream | None = None,
+    occupancy: bool = True,
+    flush_every: int = 32,
+    max_latency_s: float = 0.5,
+) -> tuple[RerunSink, ServeInfo | None]:
+    """A rerun sink writing to exactly one of: an ``.rrd`` file, a spawned native viewer, or a
+    gRPC server with the web viewer (for a browser, also on another machine: the servers
+    listen on every interface). Returns the sink and, when serving, the URLs."""
+    if sum([rrd is not None, viewer, serve]) != 1:
+        raise ValueError("choose exactly one of rrd, viewer, serve")
+    rec = recording or new_recording()
+    blueprint = build_blueprint(occupancy=occupancy)
+    info = None
+    if rrd is not None:
+        Path(rrd).parent.mkdir(parents=True, exist_ok=True)
+        rec.save(str(rrd), default_blueprint=blueprint)
+    elif viewer:
+        rec.spawn(default_blueprint=blueprint)
+    else:
+        grpc_url = rec.serve_grpc(grpc_port=grpc_port, default_blueprint=blueprint)
+        rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=grpc_url)
+        port = web_port if web_port is not None else 9090
+        info = ServeInfo(grpc_url=grpc_url, web_url=f"http://localhost:{port}/?url={grpc_url}")
+        log.warning("web viewer at %s", info.web_url)
+    return RerunSink(rec, flush_every=flush_every, max_latency_s=max_latency_s), info
+
+
+__all__ = [
+    "APP_ID",
+    "CORNER_CLASS_IDS",
+    "RerunSink",
+    "ServeInfo",
+    "covariance_ellipses",
+    "disk_outline",
+    "local_view_arrays",
+    "new_recording",
+    "open_rerun_sink",
+    "sonar_cones_world_xy",
+]
