@@ -6,7 +6,8 @@ Variables (keys in ``graph/keys.py``): corners ``c_i`` (Point2, place frame) and
 * external — ``gtsam_unstable.DeltaFactor(x_k, c_i, measured_view_xy, noise)``: a corner
   measured in a view's frame (error ``x_k.transformTo(c_i) − measured``);
 * internal — ``gtsam.RangeFactor2(c_i, c_j, distance, noise)``: a distance between corners
-  (angular widths arrive as distances between non-consecutive corners, the paper's own way);
+  (angular widths either as distances between non-consecutive corners, the paper's own way,
+  in C++; or as the angle itself, ``graph/angle.py``, a Python factor);
 * frame — a ``PriorFactorPose2`` on a view pose (the place's first view fixes the frame) and/or
   ``PriorFactorPoint2`` on corners (an extended view brought in as prior knowledge);
 * displacement — a ``PriorFactorPose2`` (a matcher's D with its covariance) or a
@@ -25,6 +26,7 @@ import gtsam
 import gtsam_unstable
 import numpy as np
 
+from graph.angle import angle_factor
 from graph.keys import corner_key, view_key
 from graph.noise import gaussian, sigma
 from sensors.errors import ConfigError
@@ -124,6 +126,20 @@ class PlaceGraph:
         noise = sigma(float(np.sqrt(var_m2)), f"sigma of distance {corner_a}-{corner_b}")
         self._add(
             gtsam.RangeFactor2(corner_key(corner_a), corner_key(corner_b), float(distance_m), noise)
+        )
+
+    def add_angle(
+        self, corner_a: int, corner_b: int, corner_c: int, inner_rad: float, var_rad2: float
+    ) -> None:
+        """Internal relation: the angle at ``corner_b`` between its walls (Python factor)."""
+        self._add(
+            angle_factor(
+                corner_key(corner_a),
+                corner_key(corner_b),
+                corner_key(corner_c),
+                inner_rad,
+                var_rad2,
+            )
         )
 
     # -- optimisation --------------------------------------------------------------------

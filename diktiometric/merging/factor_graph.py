@@ -23,7 +23,7 @@ from diktiometric.merging.common import (
     check_displacement,
     rotation,
 )
-from diktiometric.merging.relations import view_distances
+from diktiometric.merging.relations import view_distances, view_widths
 from diktiometric.merging.topology import build_topology
 from diktiometric.views import LocalView
 from graph.place import PlaceGraph
@@ -72,6 +72,7 @@ class FactorGraphPlace:
         odometry: tuple[int, np.ndarray, np.ndarray] | None = None,
         relations: bool = True,
         place_relations: bool = False,
+        width_as: str = "angle",
     ) -> MergeResult:
         """Add a local view to the place and re-estimate it incrementally.
 
@@ -79,7 +80,11 @@ class FactorGraphPlace:
         ``cov_T`` it is also a prior on it (the matcher's D). ``odometry = (previous view
         index, T_prev_this, cov)`` adds a relative-motion factor instead of (or besides) the
         prior. The first view of an empty place fixes the frame (its pose is the identity).
+        ``width_as``: ``"angle"`` (a Python angle factor, as the WLS's angle rows) or
+        ``"distance"`` (law of cosines, ``RangeFactor2``, all C++).
         """
+        if width_as not in ("angle", "distance"):
+            raise ConfigError(f"width_as must be 'angle' or 'distance', got {width_as!r}")
         T = np.asarray(T_place_view, dtype=float)
         first = not self.graph.view_ids and not self.view.corners
         if first:
@@ -111,12 +116,18 @@ class FactorGraphPlace:
             g.add_corner_measurement(view_index, self._var_of[mc.id], c.xy, c.cov)
         n_rel = 0
         if relations:
-            measured = view_distances(view, topology.view_measured())
+            sources = [(view, topology.view_measured())]
             if place_relations:
-                measured += view_distances(self.view, topology.place_measured())
-            for m in measured:
-                g.add_distance(self._var_of[m.a], self._var_of[m.b], m.distance_m, m.var_m2)
-                n_rel += 1
+                sources.append((self.view, topology.place_measured()))
+            for v, to_new in sources:
+                for m in view_distances(v, to_new, widths=width_as == "distance"):
+                    g.add_distance(self._var_of[m.a], self._var_of[m.b], m.distance_m, m.var_m2)
+                    n_rel += 1
+                if width_as == "angle":
+                    for w in view_widths(v, to_new):
+                        va, vb, vc = (self._var_of[i] for i in (w.a, w.b, w.c))
+                        g.add_angle(va, vb, vc, w.inner_rad, w.var_rad2)
+                        n_rel += 1
         g.update()
         ids = [mc.id for mc in topology.corners]
         vars_ = [self._var_of[i] for i in ids]
@@ -144,6 +155,7 @@ def merge_factor_graph(
     *,
     relations: bool = True,
     place_relations: bool = False,
+    width_as: str = "angle",
 ) -> MergeResult:
     """One merge with the same inputs as ``merge_wls``: the old extended view as corner priors,
     D as a pose variable under the matcher's prior, the local view's factors."""
@@ -156,4 +168,5 @@ def merge_factor_graph(
         cov_T=cov_T,
         relations=relations,
         place_relations=place_relations,
+        width_as=width_as,
     )

@@ -93,3 +93,59 @@ def view_distances(
             var = g_w**2 * float(rel.var) + g_ab**2 * v_ab + g_bc**2 * v_bc
             emit(a, c, d_ac, var, "width")
     return out
+
+
+@dataclass(frozen=True)
+class WidthMeasurement:
+    """A measured angle at corner ``b`` between its walls to ``a`` and ``c`` (new-view ids).
+
+    ``inner_rad`` is the unsigned angle in [0, π] (the free-space width or its complement to
+    2π, whichever is smaller: corners' frames and chain orientations then do not matter).
+    """
+
+    a: int
+    b: int
+    c: int
+    inner_rad: float
+    var_rad2: float
+
+
+# An angle this close to 0 or π has an ill-defined unsigned gradient: such widths are left out.
+_MIN_ANGLE_FROM_FLAT = math.radians(2.0)
+
+
+def view_widths(view: LocalView, view_to_new: dict[int, int]) -> list[WidthMeasurement]:
+    """The view's width relations as angle measurements between new-view corner ids."""
+    out = []
+    for rel in view.relations:
+        if rel.kind != "width" or len(rel.ids) < 1:
+            continue
+        b = rel.ids[0]
+        a, c = view.neighbours(b)
+        if a is None or c is None or a == c:
+            continue
+        na, nb, nc = view_to_new.get(a), view_to_new.get(b), view_to_new.get(c)
+        if na is None or nb is None or nc is None or len({na, nb, nc}) < 3:
+            continue
+        w = float(rel.value) % (2 * math.pi)
+        w = min(w, 2 * math.pi - w)
+        if not (_MIN_ANGLE_FROM_FLAT < w < math.pi - _MIN_ANGLE_FROM_FLAT) or not (rel.var > 0):
+            continue
+        out.append(WidthMeasurement(na, nb, nc, w, float(rel.var)))
+    return out
+
+
+def inner_angle_and_gradient(
+    a_xy: np.ndarray, b_xy: np.ndarray, c_xy: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Unsigned angle at b between b→a and b→c (rad, arrays of shape (n,)) and its gradients
+    (n, 2) with respect to a, b and c."""
+    u = np.atleast_2d(a_xy) - np.atleast_2d(b_xy)
+    v = np.atleast_2d(c_xy) - np.atleast_2d(b_xy)
+    cross = u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
+    dot = np.sum(u * v, axis=1)
+    s = np.arctan2(cross, dot)  # signed angle from u to v
+    sign = np.where(s >= 0, 1.0, -1.0)[:, None]
+    du = np.column_stack([u[:, 1], -u[:, 0]]) / np.sum(u * u, axis=1)[:, None]  # ∂s/∂a
+    dv = np.column_stack([-v[:, 1], v[:, 0]]) / np.sum(v * v, axis=1)[:, None]  # ∂s/∂c
+    return np.abs(s), sign * du, -sign * (du + dv), sign * dv

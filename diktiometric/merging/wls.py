@@ -12,9 +12,10 @@
   D and this project's ``T_place_view`` are the same displacement (no sign flip). The
   uncertainty of D is carried into V: with ``G_i = [−Rᵀ, SᵀRᵀ(N_i − t)]`` (S the 90° rotation),
   ``V_ij = δ_ij cov(L_i) + G_i cov(D) G_jᵀ`` — a dense block coupling every local-view row;
-* **internal**: distances between corners of the local view, and its angular widths as
-  distances between non-consecutive corners (``relations.py``), linearised at the current
-  estimate: ``u·(N_b − N_a) = d`` with ``u`` the unit vector from ``N_a`` to ``N_b``.
+* **internal**: distances between corners of the local view, linearised at the current
+  estimate: ``u·(N_b − N_a) = d`` with ``u`` the unit vector from ``N_a`` to ``N_b``; and its
+  angular widths, either as angle rows ``g·(N_a, N_b, N_c) = w − φ(θ0) + g·θ0`` (default) or,
+  the paper's literal way, as distances between non-consecutive corners (``relations.py``).
 
 Linearisation: the paper takes one step from the starting estimate (``iterations=1``). The
 default here iterates (Gauss–Newton: relinearise the internal rows and ``G_i`` at the new
@@ -46,7 +47,13 @@ from diktiometric.merging.common import (
     initial_estimate,
     rotation,
 )
-from diktiometric.merging.relations import DistanceMeasurement, view_distances
+from diktiometric.merging.relations import (
+    DistanceMeasurement,
+    WidthMeasurement,
+    inner_angle_and_gradient,
+    view_distances,
+    view_widths,
+)
 from diktiometric.merging.topology import MergeTopology, build_topology
 from diktiometric.views import LocalView
 from sensors.errors import ConfigError
@@ -66,6 +73,7 @@ class _Rows:
         view: LocalView,
         relations: bool,
         place_relations: bool = False,
+        width_as: str = "angle",
     ) -> None:
         self.k = len(topology.corners)
         self.e_idx, self.e_xy, self.e_cov = [], [], []
@@ -86,19 +94,41 @@ class _Rows:
         self.l_xy = np.array(self.l_xy, float).reshape(-1, 2)
         self.l_cov = np.array(self.l_cov, float).reshape(-1, 2, 2)
         index = topology.index_of()
-        self.dist: list[DistanceMeasurement] = (
-            view_distances(view, topology.view_measured()) if relations else []
-        )
-        if relations and place_relations:
-            self.dist += view_distances(place, topology.place_measured())
+        as_distance = width_as == "distance"
+        sources = []
+        if relations:
+            sources.append((view, topology.view_measured()))
+            if place_relations:
+                sources.append((place, topology.place_measured()))
+        self.dist: list[DistanceMeasurement] = []
+        self.width: list[WidthMeasurement] = []
+        for v, to_new in sources:
+            self.dist += view_distances(v, to_new, widths=as_distance)
+            if not as_distance:
+                self.width += view_widths(v, to_new)
         self.d_a = np.array([index[m.a] for m in self.dist], dtype=int)
         self.d_b = np.array([index[m.b] for m in self.dist], dtype=int)
         self.d_val = np.array([m.distance_m for m in self.dist], float)
         self.d_var = np.array([m.var_m2 for m in self.dist], float)
+        self.w_abc = np.array(
+            [[index[m.a], index[m.b], index[m.c]] for m in self.width], dtype=int
+        ).reshape(-1, 3)
+        self.w_val = np.array([m.inner_rad for m in self.width], float)
+        self.w_var = np.array([m.var_rad2 for m in self.width], float)
 
     @property
     def n_rows(self) -> int:
-        return 2 * len(self.e_idx) + 2 * len(self.l_idx) + len(self.dist)
+        return 2 * len(self.e_idx) + 2 * len(self.l_idx) + len(self.dist) + len(self.width)
+
+    def width_rows(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Linearised angle rows at ``theta``: gradients (n, 3, 2) on (a, b, c) and
+        ``y = w − φ(θ0) + g·θ0``."""
+        xy = theta.reshape(-1, 2)
+        a, b, c = (xy[self.w_abc[:, j]] for j in range(3))
+        phi, ga, gb, gc = inner_angle_and_gradient(a, b, c)
+        g = np.stack([ga, gb, gc], axis=1)
+        y = self.w_val - phi + np.einsum("njk,njk->n", g, np.stack([a, b, c], axis=1))
+        return g, y
 
     def distance_units(self, theta: np.ndarray) -> np.ndarray:
         xy = theta.reshape(-1, 2)
@@ -148,6 +178,16 @@ def _dense_system(rows: _Rows, theta: np.ndarray, T: np.ndarray, cov_T: np.ndarr
             Phi[idx, 2 * rows.d_b + c] += u[:, c]
         y[idx] = rows.d_val  # u·(N_b0 − N_a0) − d0 cancels: y is the measured distance
         V[idx, idx] = rows.d_var
+        r += nd
+    nw = len(rows.width)
+    if nw:
+        g, yw = rows.width_rows(theta)
+        idx = np.arange(r, r + nw)
+        for j in range(3):
+            for c in range(2):
+                Phi[idx, 2 * rows.w_abc[:, j] + c] += g[:, j, c]
+        y[idx] = yw
+        V[idx, idx] = rows.w_var
     del ne
     return Phi, y, V
 
@@ -216,6 +256,18 @@ def _solve_sparse(rows: _Rows, theta: np.ndarray, T: np.ndarray, cov_T: np.ndarr
                 vals += [-u[m, c] * s[m], u[m, c] * s[m]]
         rhs.extend(rows.d_val * s)
         r += nd
+    nw = len(rows.width)
+    if nw:
+        g, yw = rows.width_rows(theta)
+        s = 1.0 / np.sqrt(rows.w_var)
+        for m in range(nw):
+            for j in range(3):
+                for c in range(2):
+                    ri.append(r + m)
+                    ci.append(2 * rows.w_abc[m, j] + c)
+                    vals.append(g[m, j, c] * s[m])
+        rhs.extend(yw * s)
+        r += nw
     # D's error: a zero-mean prior with cov(D)
     if with_D:
         WD = np.linalg.inv(np.linalg.cholesky(cov_T))
@@ -250,6 +302,7 @@ def merge_wls(
     solver: str = "dense",
     relations: bool = True,
     place_relations: bool = False,
+    width_as: str = "angle",
 ) -> MergeResult:
     """Merge a local view into an extended view by the paper's Markov estimator.
 
@@ -261,7 +314,13 @@ def merge_wls(
     out (external relations only). ``place_relations=True`` also uses the old extended view's
     own relations — right only when they have not already shaped its corners (a synthetic
     extended view); in a sequence of merges they have, so the default is False.
+    ``width_as``: ``"angle"`` (default) linearises each angular width as an angle row;
+    ``"distance"`` is the paper's literal way, a distance between the corner's two neighbours
+    by the law of cosines (``relations.py``) — weaker, since that distance also carries the
+    uncertainty of the two wall lengths.
     """
+    if width_as not in ("angle", "distance"):
+        raise ConfigError(f"width_as must be 'angle' or 'distance', got {width_as!r}")
     if solver not in ("dense", "sparse"):
         raise ConfigError(f"WLS solver must be 'dense' or 'sparse', got {solver!r}")
     if iterations < 1:
@@ -275,7 +334,7 @@ def merge_wls(
             f"wls-{solver}",
             0,
         )
-    rows = _Rows(topology, place, view, relations, place_relations)
+    rows = _Rows(topology, place, view, relations, place_relations, width_as)
     theta = initial_estimate(topology, place, view, T).reshape(-1)
     solve = _solve_dense if solver == "dense" else _solve_sparse
     done = 0
@@ -295,5 +354,5 @@ def merge_wls(
         method=f"wls-{solver}",
         iterations=done,
         cov_place=cov,
-        info={"rows": rows.n_rows, "relations": len(rows.dist)},
+        info={"rows": rows.n_rows, "relations": len(rows.dist) + len(rows.width)},
     )
