@@ -45,7 +45,16 @@ def residuals(
 
 def measurement_covs(place_cov: np.ndarray, view_cov: np.ndarray, R: np.ndarray) -> np.ndarray:
     """W (N, 2, 2) = Σ_p + R Σ_v R^T."""
-    return place_cov + np.einsum("ij,njk,lk->nil", R, view_cov, R)
+    # R Σ R^T written out: einsum over tiny blocks costs more than the arithmetic.
+    c, s = R[0, 0], R[1, 0]
+    a, b, d = view_cov[:, 0, 0], view_cov[:, 0, 1], view_cov[:, 1, 1]
+    W = place_cov.copy()
+    W[:, 0, 0] += c * c * a - 2 * c * s * b + s * s * d
+    W[:, 1, 1] += s * s * a + 2 * c * s * b + c * c * d
+    off = c * s * (a - d) + (c * c - s * s) * b
+    W[:, 0, 1] += off
+    W[:, 1, 0] += off
+    return W
 
 
 def _inv2(W: np.ndarray) -> np.ndarray:
@@ -111,7 +120,7 @@ def estimate_displacement(
         step = -np.linalg.solve(info, grad)
         D = D + step
         D[2] = float(wrap_angle(D[2]))
-        if np.abs(step).max() < 1e-10:
+        if np.abs(step).max() < 1e-9:
             break
     cov = np.linalg.inv(info)
     return D, 0.5 * (cov + cov.T)

@@ -30,9 +30,16 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from diktiometric.views import CornerKind, LocalView
+from diktiometric.views import CornerKind, EndingReason, LocalView
 
 KIND_CODE = {CornerKind.CONVEX: 0, CornerKind.CONCAVE: 1, CornerKind.ENDING: 2}
+# An ending corner whose chain ends at a depth jump is where the surface really ends (the
+# boundary turns away from the sensor): a point that other views see at the same place,
+# possibly as a convex corner. Other endings (occluded, no echo, field of view) depend on the
+# viewpoint: only their edge's line is a feature.
+ENDING = KIND_CODE[CornerKind.ENDING]
+STABLE_ENDING = 3
+STABLE_REASONS = (EndingReason.DEPTH_JUMP,)
 
 
 @dataclass(frozen=True, eq=False)
@@ -52,7 +59,9 @@ class CornerTable:
     width_var: np.ndarray  # (N,)
     edge_len_m: np.ndarray  # (N, 2) lengths of the edges before/after (nan: no edge)
     edge_end_real: np.ndarray  # (N, 2) bool: the other end of that edge is a real corner
-    real: np.ndarray  # (N,) bool
+    real: np.ndarray  # (N,) bool: both edges seen
+    point: np.ndarray  # (N,) bool: a point feature (real, or a stable ending corner)
+    dir_rad: np.ndarray  # (N, 2) bearings of the edges leaving the corner (nan: no edge)
     nb_rows: np.ndarray  # (N, 2) rows of the neighbours before/after along the chain, -1: none
     usable: np.ndarray  # (N,) bool: real, or ending with a known edge direction
 
@@ -61,10 +70,24 @@ class CornerTable:
 
 
 def corner_table(
-    view: LocalView, floor_sigma_m: float, ending_along_sigma_m: float, width_sigma_rad: float
+    view: LocalView,
+    floor_sigma_m: float,
+    ending_along_sigma_m: float,
+    width_sigma_rad: float,
+    stable_ending_sigma_m: float,
 ) -> CornerTable:
-    """Arrays of a view's corners for matching (cached on the view per parameter set)."""
-    key = ("_corner_table", floor_sigma_m, ending_along_sigma_m, width_sigma_rad)
+    """Arrays of a view's corners for matching (cached on the view per parameter set).
+
+    A depth-jump ending whose own σ along its edge is at most ``stable_ending_sigma_m`` is a
+    point feature; the Model's along-edge σ says how far the unseen stretch reaches (a wall
+    seen at grazing incidence may end anywhere in a long gap)."""
+    key = (
+        "_corner_table",
+        floor_sigma_m,
+        ending_along_sigma_m,
+        width_sigma_rad,
+        stable_ending_sigma_m,
+    )
     cache = view.__dict__.get("_match_cache")
     if cache is None:
         cache = {}
@@ -77,12 +100,24 @@ def corner_table(
     cov = view.corner_covs.reshape(n, 2, 2).astype(float) + floor_sigma_m**2 * np.eye(2)
     kind = np.array([KIND_CODE[c.kind] for c in view.corners], dtype=int)
     real = kind != KIND_CODE[CornerKind.ENDING]
+    stable = np.array(
+        [
+            c.kind is CornerKind.ENDING
+            and c.ending_reason in STABLE_REASONS
+            and float(np.sqrt(max(np.linalg.eigvalsh(c.cov)[-1], 0.0))) <= stable_ending_sigma_m
+            for c in view.corners
+        ],
+        dtype=bool,
+    )
+    kind[stable] = STABLE_ENDING
+    point = real | stable
     width = np.array([c.width_rad for c in view.corners], dtype=float)
     wvar = np.array([c.width_var for c in view.corners], dtype=float)
     wvar = np.where(np.isfinite(wvar), wvar, width_sigma_rad**2)
     edge_len = np.full((n, 2), np.nan)
     edge_real = np.zeros((n, 2), dtype=bool)
     nb_rows = np.full((n, 2), -1, dtype=int)
+    dir_rad = np.full((n, 2), np.nan)
     usable = real.copy()
     row = {int(cid): k for k, cid in enumerate(ids)}
     for k, c in enumerate(view.corners):
@@ -92,9 +127,12 @@ def corner_table(
                 continue
             j = row[nb]
             nb_rows[k, side] = j
+            dir_rad[k, side] = float(np.arctan2(*(xy[j] - xy[k])[::-1]))
             edge_len[k, side] = float(np.hypot(*(xy[j] - xy[k])))
-            edge_real[k, side] = bool(real[j])
-        if not real[k]:
+            edge_real[k, side] = bool(point[j])
+        if stable[k]:
+            usable[k] = True
+        elif not real[k]:
             # Direction of the ending corner's edge, from its neighbour along the chain.
             nb = next((b for b in nbrs if b is not None and b in row), None)
             if nb is None:
@@ -106,9 +144,31 @@ def corner_table(
             u = d / norm
             cov[k] = cov[k] + ending_along_sigma_m**2 * np.outer(u, u)
             usable[k] = True
-    table = CornerTable(ids, xy, cov, kind, width, wvar, edge_len, edge_real, real, nb_rows, usable)
+    table = CornerTable(
+        ids, xy, cov, kind, width, wvar, edge_len, edge_real, real, point, dir_rad, nb_rows, usable
+    )
     cache[key] = table
     return table
+
+
+def directions_agree(
+    view: CornerTable,
+    place: CornerTable,
+    v: np.ndarray,
+    p: np.ndarray,
+    theta: np.ndarray,
+    tol_rad: float,
+) -> np.ndarray:
+    """(K,) bool: the edges leaving view corner ``v``, turned by ``theta``, leave place corner
+    ``p`` the same way (as many as both corners have). This is what tells a wall's two ends,
+    or a room's opposite corners, apart: position and kind alone allow a half-turn."""
+    vd = view.dir_rad[v] + np.asarray(theta)[..., None]  # (K, 2)
+    pd = place.dir_rad[p]
+    diff = np.abs((vd[:, :, None] - pd[:, None, :] + np.pi) % (2 * np.pi) - np.pi)  # (K, 2, 2)
+    hit = np.nan_to_num(diff, nan=np.inf) <= tol_rad
+    n_hit = hit.any(axis=2).sum(axis=1)
+    need = np.minimum(np.isfinite(vd).sum(axis=1), np.isfinite(pd).sum(axis=1))
+    return n_hit >= need
 
 
 def _edge_ok(lv, rv, lp, rp, tol):
@@ -130,7 +190,13 @@ def unary_compatibility(
     view: CornerTable, place: CornerTable, width_gate: float, length_tol_m: float
 ) -> np.ndarray:
     """(Nv, Np) bool: view corner i may correspond to place corner j."""
-    C = (view.kind[:, None] == place.kind[None, :]) & view.usable[:, None] & place.usable[None, :]
+    vk, pk = view.kind[:, None], place.kind[None, :]
+    same = vk == pk
+    # A surface's end seen from one side is a convex corner seen from both.
+    same |= ((vk == STABLE_ENDING) & (pk == 0)) | ((vk == 0) & (pk == STABLE_ENDING))
+    # A viewpoint-dependent ending lies on its edge's line: it may be any ending of that line.
+    same |= ((vk == ENDING) & (pk == STABLE_ENDING)) | ((vk == STABLE_ENDING) & (pk == ENDING))
+    C = same & view.usable[:, None] & place.usable[None, :]
     both_real = view.real[:, None] & place.real[None, :]
     dw = np.abs(view.width_rad[:, None] - place.width_rad[None, :])
     tol_w = width_gate * np.sqrt(view.width_var[:, None] + place.width_var[None, :])
@@ -151,13 +217,13 @@ def unary_compatibility(
 
 
 def choose_seed_pairs(view: CornerTable, min_baseline_m: float, max_pairs: int) -> np.ndarray:
-    """(S, 2) row indices of real view corners to seed hypotheses with.
+    """(S, 2) row indices of point-feature view corners to seed hypotheses with.
 
     Edges with both ends real come first (their length is the most distinctive relation and
     both ends are likely seen from the place too), then the longest baselines (they fix the
     rotation best); no corner seeds more than twice so one bad corner cannot spoil them all.
     """
-    rows = np.flatnonzero(view.real)
+    rows = np.flatnonzero(view.point)
     if rows.size < 2:
         return np.zeros((0, 2), dtype=int)
     a, b = np.triu_indices(rows.size, 1)
@@ -199,13 +265,14 @@ def seed_hypotheses(
     distance_gate: float,
     support_radius_m: float,
     place_tree: cKDTree | None,
-    place_real_rows: np.ndarray,
+    place_point_rows: np.ndarray,
+    direction_tol_rad: float,
 ) -> Seeds:
     """All seeds of the chosen view pairs, their displacements and their support."""
     empty = Seeds(np.zeros((0, 2), int), np.zeros((0, 2), int), np.zeros((0, 3)), np.zeros(0))
-    if seed_pairs.size == 0 or place_real_rows.size < 2 or place_tree is None:
+    if seed_pairs.size == 0 or place_point_rows.size < 2 or place_tree is None:
         return empty
-    pr = place_real_rows
+    pr = place_point_rows
     pxy = place.xy[pr]
     DP = np.hypot(pxy[:, None, 0] - pxy[None, :, 0], pxy[:, None, 1] - pxy[None, :, 1])
     psig2 = 0.5 * np.trace(place.cov[pr], axis1=1, axis2=2)
@@ -229,29 +296,99 @@ def seed_hypotheses(
     vm, pm = 0.5 * (va + vb), 0.5 * (pa + pb)
     t = pm - np.column_stack([c * vm[:, 0] - sn * vm[:, 1], sn * vm[:, 0] + c * vm[:, 1]])
     D = np.column_stack([t, theta])
-    # Merge seeds that agree on D (several seeds of one true hypothesis are common).
-    cell = np.column_stack(
-        [np.round(D[:, 0] / 0.05), np.round(D[:, 1] / 0.05), np.round(theta / np.deg2rad(1.0))]
+    ok = directions_agree(view, place, a[s], pr[p], theta, direction_tol_rad) & directions_agree(
+        view, place, b[s], pr[q], theta, direction_tol_rad
     )
-    _, first = np.unique(cell, axis=0, return_index=True)
-    first = np.sort(first)
+    D, s, p, q = D[ok], s[ok], p[ok], q[ok]
+    if s.size == 0:
+        return empty
+    # Merge seeds that agree on D (several seeds of one true hypothesis are common).
+    first = _dedupe(D)
     D, s, p, q = D[first], s[first], p[first], q[first]
-    # Support: predict every real view corner into the place and look for a compatible corner.
-    vr = np.flatnonzero(view.real)
+    return Seeds(
+        view_rows=np.column_stack([a[s], b[s]]),
+        place_rows=np.column_stack([pr[p], pr[q]]),
+        D=D,
+        support=_support(view, place, Cr, D, place_tree, pr, support_radius_m, direction_tol_rad),
+    )
+
+
+def _support(view, place, Cr, D, place_tree, pr, radius_m, direction_tol_rad) -> np.ndarray:
+    """Predict every point corner of the view into the place with each D; count those that
+    fall within ``radius_m`` of a compatible place point corner whose edges leave alike."""
+    vr = np.flatnonzero(view.point)
     c, sn = np.cos(D[:, 2]), np.sin(D[:, 2])
     vx, vy = view.xy[vr, 0], view.xy[vr, 1]
     px = c[:, None] * vx[None] - sn[:, None] * vy[None] + D[:, 0, None]
     py = sn[:, None] * vx[None] + c[:, None] * vy[None] + D[:, 1, None]
     dist, idx = place_tree.query(
-        np.column_stack([px.ravel(), py.ravel()]), k=1, distance_upper_bound=support_radius_m
+        np.column_stack([px.ravel(), py.ravel()]), k=1, distance_upper_bound=radius_m
     )
     found = np.isfinite(dist)
     idx = np.where(found, idx, 0)
-    ok = found & Cr[np.tile(vr, D.shape[0]), idx]
-    support = ok.reshape(D.shape[0], vr.size).sum(axis=1).astype(float)
+    vrows = np.tile(vr, D.shape[0])
+    ok = found & Cr[vrows, idx]
+    ok &= directions_agree(
+        view, place, vrows, pr[idx], np.repeat(D[:, 2], vr.size), direction_tol_rad
+    )
+    return ok.reshape(D.shape[0], vr.size).sum(axis=1).astype(float)
+
+
+def _dedupe(D: np.ndarray) -> np.ndarray:
+    """Indices of the first seed of each cell of D (5 cm, 1°): one test per displacement."""
+    cell = np.column_stack(
+        [np.round(D[:, 0] / 0.05), np.round(D[:, 1] / 0.05), np.round(D[:, 2] / np.deg2rad(1.0))]
+    )
+    _, first = np.unique(cell, axis=0, return_index=True)
+    return np.sort(first)
+
+
+def single_seed_hypotheses(
+    view: CornerTable,
+    place: CornerTable,
+    C: np.ndarray,
+    support_radius_m: float,
+    place_tree: cKDTree | None,
+    place_point_rows: np.ndarray,
+    direction_tol_rad: float,
+) -> Seeds:
+    """Depth-one seeds: one point corner and the directions of its edges fix D.
+
+    Used when no pair of shared point corners exists (views with one corner and the rest
+    ending corners). ``view_rows[:, 1]`` and ``place_rows[:, 1]`` are -1."""
+    empty = Seeds(np.zeros((0, 2), int), np.zeros((0, 2), int), np.zeros((0, 3)), np.zeros(0))
+    pr = place_point_rows
+    if place_tree is None or pr.size == 0:
+        return empty
+    Cr = C[:, pr]
+    v, k = np.nonzero(Cr & view.point[:, None])
+    if v.size == 0:
+        return empty
+    p = pr[k]
+    thetas, vs, ps = [], [], []
+    for side_v in (0, 1):
+        for side_p in (0, 1):
+            th = place.dir_rad[p, side_p] - view.dir_rad[v, side_v]
+            ok = np.isfinite(th)
+            thetas.append(th[ok])
+            vs.append(v[ok])
+            ps.append(p[ok])
+    theta = (np.concatenate(thetas) + np.pi) % (2 * np.pi) - np.pi
+    v, p = np.concatenate(vs), np.concatenate(ps)
+    ok = directions_agree(view, place, v, p, theta, direction_tol_rad)
+    v, p, theta = v[ok], p[ok], theta[ok]
+    if v.size == 0:
+        return empty
+    c, sn = np.cos(theta), np.sin(theta)
+    vx, vy = view.xy[v, 0], view.xy[v, 1]
+    t = place.xy[p] - np.column_stack([c * vx - sn * vy, sn * vx + c * vy])
+    D = np.column_stack([t, theta])
+    first = _dedupe(D)
+    D, v, p = D[first], v[first], p[first]
+    minus = np.full(v.shape, -1)
     return Seeds(
-        view_rows=np.column_stack([a[s], b[s]]),
-        place_rows=np.column_stack([pr[p], pr[q]]),
+        view_rows=np.column_stack([v, minus]),
+        place_rows=np.column_stack([p, minus]),
         D=D,
-        support=support,
+        support=_support(view, place, Cr, D, place_tree, pr, support_radius_m, direction_tol_rad),
     )

@@ -20,13 +20,18 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from diktiometric.matching.ekf import estimate_displacement, information, mahalanobis2
+from diktiometric.matching.freespace import first_echo_by_bearing, free_space_violation
 from diktiometric.matching.hypotheses import (
     CornerTable,
+    Seeds,
     choose_seed_pairs,
     corner_table,
+    directions_agree,
     seed_hypotheses,
+    single_seed_hypotheses,
     unary_compatibility,
 )
+from diktiometric.matching.icp import normals_2d
 from diktiometric.views import LocalView
 from sensors.errors import ConfigError
 from sensors.geometry import wrap_angle
@@ -45,22 +50,27 @@ class MatchConfig:
     """
 
     floor_sigma_m: float = 0.02  # added to every corner's σ: model error of corner extraction
-    ending_along_sigma_m: float = 5.0  # an ending corner is free along its edge
+    ending_along_sigma_m: float = 5.0  # a viewpoint-dependent ending is free along its edge
+    stable_ending_sigma_m: float = 0.03  # a depth-jump ending this precise is a point feature
     width_sigma_rad: float = float(np.deg2rad(3.0))  # width σ where the view gives none
     width_gate: float = 3.0  # widths agree within this many σ
     length_tol_m: float = 0.15  # adjacent edge lengths agree within this
+    direction_tol_rad: float = float(np.deg2rad(12.0))  # edges leave matched corners alike
     distance_gate: float = 3.0  # internal distances agree within this many σ
     min_seed_baseline_m: float = 0.3  # seed pairs closer than this fix the rotation poorly
     max_seed_pairs: int = 12  # view pairs that seed hypotheses
     support_radius_m: float = 0.3  # a predicted corner supports a seed within this radius
     max_verified: int = 6  # best-supported distinct hypotheses that go to the EKF
     gate_chi2: float = 9.21  # Mahalanobis gate, χ²(2) at 99 %
-    min_pairs: int = 3  # real-corner correspondences of a validated hypothesis (2 + 1 checked)
+    min_pairs: int = 3  # correspondences of a validated hypothesis: 2 points + 1 checked
     ending_weight: float = 0.5  # support of an ending-corner correspondence
     comparable_support: float = 0.75  # rivals within this fraction of the best are "comparable"
     distinct_m: float = 0.25  # hypotheses further apart than this are different
     distinct_rad: float = float(np.deg2rad(5.0))
     prior_margin_chi2: float = 4.0  # the prior must prefer one rival by this much of d²
+    free_space_check: bool = True  # not in the paper: reject hypotheses the scans contradict
+    free_space_margin_m: float = 0.2  # a point this far in front of the other's echo violates
+    max_free_space_violation: float = 0.05  # fraction of judged points allowed to violate
     max_sigma_xy_m: float = 0.10  # refuse if D is less certain than this in some direction
     max_sigma_theta_rad: float = float(np.deg2rad(2.0))
 
@@ -102,6 +112,17 @@ class _Verified:
     n_real: int
 
 
+def table_of(view: LocalView, config: MatchConfig) -> CornerTable:
+    """The matcher's arrays of a view's corners under ``config`` (cached on the view)."""
+    return corner_table(
+        view,
+        config.floor_sigma_m,
+        config.ending_along_sigma_m,
+        config.width_sigma_rad,
+        config.stable_ending_sigma_m,
+    )
+
+
 def _refuse(reason: str, n_hyp: int = 0, ambiguous: bool = False) -> MatchResult:
     return MatchResult(REFUSED, None, None, (), reason, ambiguous, n_hyp)
 
@@ -136,6 +157,10 @@ def _gate_and_assign(
     config: MatchConfig,
 ) -> np.ndarray:
     """One-to-one correspondences passing the Mahalanobis gate, best first: (K, 2) rows."""
+    agree = directions_agree(
+        view, place, cand_v, cand_p, np.full(cand_v.shape, D[2]), config.direction_tol_rad
+    )
+    cand_v, cand_p = cand_v[agree], cand_p[agree]
     d2 = mahalanobis2(D, P, place.xy[cand_p], place.cov[cand_p], view.xy[cand_v], view.cov[cand_v])
     ok = d2 <= config.gate_chi2
     order = np.argsort(d2[ok], kind="stable")
@@ -161,24 +186,78 @@ def _verify(
     C: np.ndarray,
     config: MatchConfig,
 ) -> _Verified | None:
-    """The paper's verification: EKF on the seed subset, gate the others, re-estimate."""
-    pairs = np.column_stack([seed_p, seed_v])
-    D, P = estimate_displacement(place.xy, place.cov, view.xy, view.cov, pairs, D_seed)
+    """The paper's verification: EKF on the seed subset, gate the others, re-estimate.
+
+    A seed of one corner (``seed_v[1] == -1``) fixes theta by its edges' directions: the EKF
+    starts from that theta with the direction tolerance as its σ."""
+    single = seed_v[1] < 0
+    n_seed = 1 if single else 2
+    pairs = np.column_stack([seed_p[:n_seed], seed_v[:n_seed]])
+    P0 = None
+    if single:
+        P0 = np.diag([1e6, 1e6, (0.5 * config.direction_tol_rad) ** 2])
+    D, P = estimate_displacement(place.xy, place.cov, view.xy, view.cov, pairs, D_seed, P0)
     # Candidates: compatible pairs not absurdly far under the seed's D (cheap pre-filter).
     cv, cp = np.nonzero(C)
     c, s = np.cos(D[2]), np.sin(D[2])
     pred = view.xy[cv] @ np.array([[c, s], [-s, c]]) + D[:2]
     near = np.hypot(*(pred - place.xy[cp]).T) <= 1.0 + 3.0 * np.sqrt(np.trace(P[:2, :2]))
-    near |= ~view.real[cv]  # ending corners may lie far along their edge
+    near |= ~view.point[cv]  # ending corners may lie far along their edge
     cv, cp = cv[near], cp[near]
     for _ in range(2):
         pairs = _gate_and_assign(D, P, view, place, cv, cp, config)
-        n_real = int(view.real[pairs[:, 1]].sum()) if pairs.size else 0
-        if n_real < config.min_pairs:
+        n_real = int(view.point[pairs[:, 1]].sum()) if pairs.size else 0
+        if n_real < n_seed or len(pairs) < config.min_pairs:
             return None
         D, P = estimate_displacement(place.xy, place.cov, view.xy, view.cov, pairs, D)
     n_end = pairs.shape[0] - n_real
     return _Verified(D, P, pairs, n_real + config.ending_weight * n_end, n_real)
+
+
+def _echoes(view: LocalView) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A view's echo points, their normals and first echo by bearing (cached on the view)."""
+    cache = view.__dict__.setdefault("_match_cache", {})
+    if "_echo" not in cache:
+        pts = np.asarray(view.points_xy, float).reshape(-1, 2)
+        cache["_echo"] = (pts, normals_2d(pts, 6), first_echo_by_bearing(pts))
+    return cache["_echo"]
+
+
+def _verify_best(
+    seeds: Seeds,
+    tv: CornerTable,
+    tp: CornerTable,
+    C: np.ndarray,
+    config: MatchConfig,
+    min_support: int,
+    free_space: tuple | None = None,
+) -> tuple[list[_Verified], int]:
+    """Verify the best-supported distinct seeds (stable order: support, then seed order)."""
+    order = np.argsort(-seeds.support, kind="stable")
+    verified: list[_Verified] = []
+    tried: list[np.ndarray] = []
+    for k in order:
+        if seeds.support[k] < min_support:
+            break  # not even its own seed is consistent
+        if verified and seeds.support[k] < config.comparable_support * max(
+            h.support for h in verified
+        ):
+            break  # no longer a possible rival of the best validated hypothesis
+        if any(not _distinct(seeds.D[k], t, config) for t in tried):
+            continue
+        tried.append(seeds.D[k])
+        h = _verify(seeds.view_rows[k], seeds.place_rows[k], seeds.D[k], tv, tp, C, config)
+        if h is not None and free_space is not None:
+            (vp, vn, ve), (pp, pn, pe) = free_space
+            bad = free_space_violation(h.D, vp, pp, ve, pe, config.free_space_margin_m, vn, pn)
+            if bad > config.max_free_space_violation:
+                log.debug("hypothesis rejected: %.0f %% of points in free space", 100 * bad)
+                h = None
+        if h is not None and all(_distinct(h.D, g.D, config) for g in verified):
+            verified.append(h)
+        if len(tried) >= config.max_verified:
+            break
+    return verified, len(tried)
 
 
 def _distinct(a: np.ndarray, b: np.ndarray, config: MatchConfig) -> bool:
@@ -209,12 +288,7 @@ def match_views(
     """
     if (prior_T_place_view is None) != (prior_cov is None):
         raise ConfigError("match_views: give both prior_T_place_view and prior_cov, or neither")
-    tv = corner_table(
-        view, config.floor_sigma_m, config.ending_along_sigma_m, config.width_sigma_rad
-    )
-    tp = corner_table(
-        place, config.floor_sigma_m, config.ending_along_sigma_m, config.width_sigma_rad
-    )
+    tv, tp = table_of(view, config), table_of(place, config)
     if len(tv) == 0 or len(tp) == 0:
         return _refuse("no corners in the view" if len(tv) == 0 else "no corners in the place")
     # Can this view locate at all? The information D would have if every usable corner found
@@ -226,7 +300,7 @@ def match_views(
     if why:
         return _refuse(f"the view lacks information to self-locate: {why}")
     C = unary_compatibility(tv, tp, config.width_gate, config.length_tol_m)
-    place_real = np.flatnonzero(tp.real)
+    place_real = np.flatnonzero(tp.point)
     tree = _place_tree(place, tp, place_real)
     seeds = seed_hypotheses(
         tv,
@@ -237,28 +311,26 @@ def match_views(
         config.support_radius_m,
         tree,
         place_real,
+        config.direction_tol_rad,
     )
+    free_space = None
+    if config.free_space_check and len(view.points_xy) and len(place.points_xy):
+        free_space = (_echoes(view), _echoes(place))
+    verified, n_tried = _verify_best(seeds, tv, tp, C, config, 2, free_space)
     n_hyp = int(seeds.D.shape[0])
+    if not verified:
+        # Depth one: too few shared point corners for a pair; one corner and the directions
+        # of its edges fix D, and the lines of the ending corners must confirm it.
+        singles = single_seed_hypotheses(
+            tv, tp, C, config.support_radius_m, tree, place_real, config.direction_tol_rad
+        )
+        more, n_more = _verify_best(singles, tv, tp, C, config, 1, free_space)
+        verified, n_tried, n_hyp = more, n_tried + n_more, n_hyp + int(singles.D.shape[0])
     if n_hyp == 0:
-        return _refuse("no hypothesis: no pair of view corners is compatible with the place")
-    # Verify the best-supported distinct hypotheses (stable order: support, then seed order).
-    order = np.argsort(-seeds.support, kind="stable")
-    verified: list[_Verified] = []
-    tried: list[np.ndarray] = []
-    for k in order:
-        if seeds.support[k] < config.min_pairs:
-            break
-        if any(not _distinct(seeds.D[k], t, config) for t in tried):
-            continue
-        tried.append(seeds.D[k])
-        h = _verify(seeds.view_rows[k], seeds.place_rows[k], seeds.D[k], tv, tp, C, config)
-        if h is not None and all(_distinct(h.D, g.D, config) for g in verified):
-            verified.append(h)
-        if len(tried) >= config.max_verified:
-            break
+        return _refuse("no hypothesis: no view corner is compatible with the place")
     if not verified:
         return _refuse(
-            f"no hypothesis validated ({len(tried)} verified of {n_hyp}): fewer than "
+            f"no hypothesis validated ({n_tried} verified of {n_hyp}): fewer than "
             f"{config.min_pairs} consistent correspondences",
             n_hyp,
         )
