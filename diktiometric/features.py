@@ -76,6 +76,8 @@ class FeatureConfig:
     min_turn_rad: float = math.radians(15.0)  # edges meeting at less are one bent edge
     refine_window: int = 3  # how far a cut between two edges may move, in points
     ending_gap_cap_m: float = 1.0
+    trim_sigmas: float = 3.5  # an edge's end point further off its line is dropped
+    trim_max: int = 3  # at most this many points dropped from an edge
     max_range_m: float | None = None  # None: the scan's max range
     range_sigma_m: float | None = None
     angle_sigma_rad: float | None = None
@@ -232,20 +234,30 @@ def _merge(P: _Points, bounds: list[int], cfg: FeatureConfig) -> list[int]:
 
 
 def _refine(P: _Points, bounds: list[int], cfg: FeatureConfig) -> list[int]:
-    """Move each inner cut to where the two neighbouring lines fit their points best."""
+    """Move each inner cut to where the two neighbouring lines fit their points best.
+
+    The lines are fitted without the points near the cut (when enough remain), so that a
+    point of one surface that went into the other's fit cannot tilt that line towards itself
+    and keep its place; each point's misfit is measured in its own noise across each line.
+    """
     w = cfg.refine_window
     for k in range(1, len(bounds) - 1):
         lo, c, hi = bounds[k - 1], bounds[k], bounds[k + 1]
         if c - lo < 3 or hi - c < 3:
             continue
-        a1, r1 = P.fit1(lo, c)
-        a2, r2 = P.fit1(c, hi)
         s, e = max(lo + 2, c - w), min(hi - 2, c + w)
         if e <= s:
             continue
-        pts = P.xy[s:e]
+        a1, r1 = P.fit1(lo, s) if s - lo >= 3 else P.fit1(lo, c)
+        a2, r2 = P.fit1(e, hi) if hi - e >= 3 else P.fit1(c, hi)
+        pts, phi = P.xy[s:e], P.phi[s:e]
+        vr, vt = P.var_r[s:e], P.var_t[s:e]
+        c1 = np.cos(phi - a1) ** 2
+        c2 = np.cos(phi - a2) ** 2
         d1 = (pts[:, 0] * math.cos(a1) + pts[:, 1] * math.sin(a1) - r1) ** 2
         d2 = (pts[:, 0] * math.cos(a2) + pts[:, 1] * math.sin(a2) - r2) ** 2
+        d1 /= vr * c1 + vt * (1.0 - c1)
+        d2 /= vr * c2 + vt * (1.0 - c2)
         # Cost of cutting before point s+m: the first m points on line 1, the rest on line 2.
         cost = np.concatenate([[0.0], np.cumsum(d1)]) + np.concatenate(
             [np.cumsum(d2[::-1])[::-1], [0.0]]
@@ -396,6 +408,7 @@ def extract_local_view(
     if not pieces:
         return _empty(points_xy, index, stamp_s)
 
+    pieces = [[_trim(P, a, b, cfg) for a, b in g] for g in pieces]
     flat = [p for g in pieces for p in g]
     starts = np.array([p[0] for p in flat])
     ends = np.array([p[1] for p in flat])
@@ -406,7 +419,7 @@ def extract_local_view(
     # its a-posteriori variance factor; a consistent fit keeps the a-priori covariance.
     factor = rss / np.maximum(exp_var, 1e-18)
     bad = factor > _chi2_upper(npts - 2, cfg.merge_z) / np.maximum(npts - 2, 1)
-    scale = np.where(bad, factor / np.maximum(npts - 2, 1), 1.0)
+    scale = np.where(bad, factor, 1.0)
     covs = covs * scale[:, None, None]
     lines = [
         Line(float(a), float(r), c, int(m))
@@ -441,6 +454,33 @@ def extract_local_view(
         points_xy=points_xy,
         relations=cfg.relations,
     )
+
+
+def _trim(P: _Points, a: int, b: int, cfg: FeatureConfig) -> tuple[int, int]:
+    """Drop end points of an edge that lie off its line by more than ``trim_sigmas`` of their
+    own noise across it: the beam next to a corner or an occlusion may have hit the other
+    surface, and one such point biases a line far beyond its covariance."""
+    limit = cfg.trim_sigmas**2
+    for _ in range(cfg.trim_max):
+        if b - a <= cfg.min_points:
+            break
+        alpha, rho = P.fit1(a, b)
+        ca, sa = math.cos(alpha), math.sin(alpha)
+        worst, z2 = None, limit
+        for i in (a, b - 1):
+            x, y = P.xy[i].tolist()
+            d = x * ca + y * sa - rho
+            c2 = math.cos(P.phi[i] - alpha) ** 2
+            var = P.var_r[i] * c2 + P.var_t[i] * (1.0 - c2)
+            if d * d / var > z2:
+                worst, z2 = i, d * d / var
+        if worst is None:
+            break
+        if worst == a:
+            a += 1
+        else:
+            b -= 1
+    return a, b
 
 
 def _length(P: _Points, a: int, b: int) -> float:
