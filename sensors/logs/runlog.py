@@ -413,7 +413,10 @@ def _parse_json(text: str) -> Any:
 
 def _parse_header(path: Path, text: str) -> RunLogHeader:
     try:
-        obj = _parse_json(text)
+        try:
+            obj = _parse_json(text)
+        except _BadRecord as exc:
+            raise _BadRecord(f"not a {FORMAT_NAME} log: its first line is {exc}") from None
         if not isinstance(obj, dict) or obj.get("format") != FORMAT_NAME:
             raise _BadRecord(f"not a {FORMAT_NAME} log (the first line is not its header)")
         version = obj.get("version")
