@@ -14,15 +14,27 @@ Off-axis angles are measured as ``t = tan(phi) / tan(beta)`` (no arctan per cell
 beam it differs from ``phi / beta`` by under 2 %). Angular weight ``A = 1 - t**2``.
 
 * **Echo at range R.** The arc half-width is ``eps = max(2 sigma_r, resolution)``.
-  Free cone, ``rho < R - eps``: ``dl = l_free * A * (1 - (rho / (R - eps))**2)`` (firm near the
-  transducer, fading towards the arc). Occupied arc, ``|rho - R| <= eps``:
-  ``dl = l_occupied * k * A * (1 - ((rho - R) / eps)**2)``, with the dilution
-  ``k = min(1, arc_reference_m / (2 beta R))``: the echo came from one point of the arc, so a
-  wide (far) arc says less about each of its cells than a narrow (near) one.
+  Free cone, ``rho < R - eps``: ``dl = l_free * A * F(rho)``, where the radial profile ``F`` is
+  ``1`` (``free_profile="flat"``, the default) or Elfes' ``1 - (rho / (R - eps))**2``
+  (``"elfes"``: firm near the transducer, fading towards the arc).
+  Occupied arc, ``|rho - R| <= eps``: ``dl = l_occupied * k * A * (1 - ((rho - R) / eps)**2)``,
+  with the dilution ``k = min(1, arc_reference_m / (2 beta R))``: the echo came from one point
+  of the arc, so a wide (far) arc says less about each of its cells than a narrow (near) one.
+  With ``condition_arc`` (Elfes' normalisation, default on) the arc's evidence is shared in
+  proportion to each cell's present p(occupied), renormalised to the same total per beam and
+  capped at ``l_occupied`` per cell: arc cells already known empty get little, the surface that
+  echoed gets the rest.
 * **No echo** (``inf``: nothing in range, or a surface seen beyond the incidence limit that
   reflected the sound away — glass at a steep angle does this). It clears only up to
   ``no_echo_clear_m``, with the weaker ``l_free_no_echo``, because a specular surface further
   away would otherwise be erased by every reading that slid off it.
+
+The defaults were chosen on ``fig3`` (docs/occupancy.md has the sweep): with the flat profile
+the front of a wall is carved cleanly by the readings that pass in front of it, and occupied
+evidence (+2.0) outweighs one free pass (-0.2) because a glass cell is seen at a good
+incidence by few readings but swept by many oblique ones that slid off it.
+:meth:`SonarModel.elfes` is the model as Elfes wrote it (his radial profile, weaker occupied
+evidence) for comparison.
 
 The grid frame is a :class:`GridSpec` in the frame of the poses given to the update (the
 simulator's world frame, odometry, or later the explorer's estimate). Arrays are indexed
@@ -147,22 +159,29 @@ class GridSpec:
 class SonarModel:
     """Parameters of the inverse sonar model (see the module docstring), log-odds units.
 
-    ``l_occupied`` 1.5 ≈ p 0.82 at the arc peak of a near echo; ``l_free`` -0.4 ≈ p 0.40 at
-    the transducer; ``l_free_no_echo`` -0.2 ≈ p 0.45. Occupied evidence is stronger than free
-    evidence because a wall cell is seen by few readings at a good incidence, while free space
-    is swept by many. ``arc_reference_m`` is the arc width (metres) under which an echo's
-    evidence is not diluted. ``no_echo_clear_m`` is how far a reading with no echo clears,
-    from the transducer (metres). ``min_range_m`` ignores cells nearer than that to the
-    transducer (the ring's own blind zone).
+    ``l_occupied`` 2.0 ≈ p 0.88 at the arc peak of a near echo; ``l_free`` -0.2 ≈ p 0.45 in
+    the free cone; ``l_free_no_echo`` -0.1 ≈ p 0.48. ``arc_reference_m`` is the arc width
+    (metres) under which an echo's evidence is not diluted. ``no_echo_clear_m`` is how far a
+    reading with no echo clears, from the transducer (metres). ``min_range_m`` ignores cells
+    nearer than that to the transducer. ``clamp_logodds`` bounds every cell (±4 ≈ p 0.018 to
+    0.982). ``free_profile`` is ``"flat"`` or ``"elfes"``; ``condition_arc`` turns Elfes'
+    arc normalisation on.
     """
 
-    l_occupied: float = 1.5
-    l_free: float = -0.4
-    l_free_no_echo: float = -0.2
+    l_occupied: float = 2.0
+    l_free: float = -0.2
+    l_free_no_echo: float = -0.1
     no_echo_clear_m: float = 0.8
     arc_reference_m: float = 0.5
     min_range_m: float = 0.0
     clamp_logodds: float = 4.0
+    condition_arc: bool = True
+    free_profile: str = "flat"
+
+    @classmethod
+    def elfes(cls) -> SonarModel:
+        """Elfes' model: his fading free profile, occupied evidence 1.5, free -0.4."""
+        return cls(l_occupied=1.5, l_free=-0.4, l_free_no_echo=-0.2, free_profile="elfes")
 
     def __post_init__(self) -> None:
         if not self.l_occupied > 0:
@@ -173,6 +192,10 @@ class SonarModel:
             raise ConfigError("sonar model: no_echo_clear_m >= 0 and arc_reference_m > 0")
         if not self.clamp_logodds > 0:
             raise ConfigError(f"sonar model: clamp_logodds must be > 0, got {self.clamp_logodds}")
+        if self.free_profile not in ("flat", "elfes"):
+            raise ConfigError(
+                f"sonar model: free_profile must be 'flat' or 'elfes', got {self.free_profile!r}"
+            )
 
 
 def logodds_to_probability(logodds: np.ndarray) -> np.ndarray:
@@ -238,8 +261,13 @@ def sonar_logodds_update(
     T_grid_robot: np.ndarray,
     ring: SonarRing,
     model: SonarModel = SonarModel(),
+    prior_logodds: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The inverse-model evidence of one ring reading: ``(flat_cell_index, delta_logodds)``.
+
+    With ``prior_logodds`` (the grid before this reading) and ``model.condition_arc``, the
+    occupied arc is conditioned on the cells' present state (Elfes); without, every arc cell
+    gets the unconditioned share.
 
     Only the cells of row strips covering each beam's sector are touched, all beams in one
     vectorised pass (no loop over cells or beams). A cell may appear several times
@@ -289,6 +317,7 @@ def sonar_logodds_update(
     safe_r = np.where(echo, ranges, 1.0)
     dilution = np.minimum(1.0, model.arc_reference_m / (2.0 * beta * np.maximum(safe_r, 1e-6)))
     l_occ = np.where(echo, model.l_occupied * dilution, 0.0)
+    l_max = np.float32(model.l_occupied)
     # A non-positive free end (an echo nearer than the arc half-width) leaves no free cone.
     inv_free2 = np.where(free_end > 0, 1.0 / np.maximum(free_end, 1e-6) ** 2, 1e12)
 
@@ -302,11 +331,30 @@ def sonar_logodds_update(
     lim = along * tan_beta
     ang = 1.0 - (across * across) / np.maximum(lim * lim, np.float32(1e-12))
     inside = (along > 0) & (ang > 0) & (rho >= np.float32(model.min_range_m))
-    radial_free = np.maximum(1.0 - rho2 * per_cell(inv_free2), 0.0)
+    if model.free_profile == "flat":
+        radial_free = (rho2 * per_cell(inv_free2) < 1.0).astype(np.float32)
+    else:
+        radial_free = np.maximum(1.0 - rho2 * per_cell(inv_free2), 0.0)
     z = (rho - per_cell(np.where(echo, ranges, 0.0))) * np.float32(1.0 / eps)
     radial_occ = np.maximum(1.0 - z * z, 0.0)
     # Free and occupied parts exclude each other: the free cone ends before the arc begins.
-    delta = ang * (per_cell(l_free) * radial_free + per_cell(l_occ) * radial_occ)
+    occ_w = np.where(inside, ang * radial_occ, np.float32(0.0))
+    if prior_logodds is not None and model.condition_arc:
+        # Elfes' conditioning: the echo came from a cell of the arc that is not empty, so the
+        # arc's evidence goes to its cells in proportion to their present p(occupied) (twice
+        # it, so an unknown cell keeps its share), renormalised per beam to the same total and
+        # capped at a near echo's full l_occupied for any one cell.
+        p_now = 1.0 / (1.0 + np.exp(-prior_logodds.reshape(-1)[flat].astype(np.float32)))
+        beam_of = np.repeat(sector, n_cols)
+        n_beams = ranges.shape[0]
+        total0 = np.bincount(beam_of, weights=occ_w, minlength=n_beams)
+        w = occ_w * (2.0 * p_now)
+        total1 = np.bincount(beam_of, weights=w, minlength=n_beams)
+        scale = np.where(total1 > 0, total0 / np.maximum(total1, 1e-12), 0.0)
+        occ_delta = np.minimum(w * scale[beam_of].astype(np.float32) * per_cell(l_occ), l_max)
+    else:
+        occ_delta = occ_w * per_cell(l_occ)
+    delta = ang * per_cell(l_free) * radial_free + occ_delta
     nz = inside & (delta != 0.0)
     return flat[nz], delta[nz].astype(float)
 
@@ -328,7 +376,7 @@ class OccupancyGrid:
 
         The evidence of the ring's readings is summed, then the grid is clamped once.
         """
-        flat, delta = sonar_logodds_update(self.spec, T_grid_robot, ring, self.model)
+        flat, delta = sonar_logodds_update(self.spec, T_grid_robot, ring, self.model, self.logodds)
         self.n_updates += 1
         if flat.size == 0:
             return
@@ -648,3 +696,80 @@ def read_map_server(yaml_path: str | Path) -> LoadedMap:
         number("free_thresh", FREE_THRESH),
         doc.get("negate", "0").strip() not in ("0", "false", "False"),
     )
+
+
+# --- a whole run --------------------------------------------------------------------------------
+
+
+def build_grid(
+    observations,
+    spec: GridSpec,
+    model: SonarModel = SonarModel(),
+    pose: str = "true",
+    robot_radius_m: float | None = 0.25,
+) -> tuple[OccupancyGrid, np.ndarray]:
+    """Fuse the sonar rings of a run into a new grid; returns ``(grid, poses (N, 3))``.
+
+    ``pose`` says which pose places each ring: ``"true"`` (the simulator's ``T_world_robot``)
+    or ``"odom"`` (``T_odom_robot``); the grid's frame is that pose's frame. Observations
+    without a sonar ring are skipped; with ``robot_radius_m`` the robot's disk is cleared at
+    every pose (:meth:`OccupancyGrid.clear_footprint`).
+    """
+    if pose not in ("true", "odom"):
+        raise ConfigError(f"occupancy: pose must be 'true' or 'odom', got {pose!r}")
+    grid = OccupancyGrid(spec, model)
+    poses = []
+    for obs in observations:
+        if obs.sonar is None:
+            continue
+        T = obs.true_pose if pose == "true" else obs.odom_pose
+        if T is None:
+            raise ConfigError(
+                f"occupancy: observation {obs.index} has no true pose (use pose='odom')"
+            )
+        grid.update_sonar(T, obs.sonar)
+        if robot_radius_m:
+            grid.clear_footprint(T, robot_radius_m)
+        poses.append(np.asarray(T, dtype=float))
+    return grid, (np.array(poses) if poses else np.zeros((0, 3)))
+
+
+def material_cells(world: World, spec: GridSpec, obstacle_name: str) -> np.ndarray:
+    """Bool mask of the cells the named obstacle's outline passes through."""
+    names = [ob.name for ob in world.obstacles]
+    if obstacle_name not in names:
+        raise ConfigError(f"occupancy: world {world.name!r} has no obstacle {obstacle_name!r}")
+    m = world.seg_obstacle == names.index(obstacle_name)
+    return rasterise_segments(spec, world.seg_a[m], world.seg_b[m])
+
+
+def obstacle_cell_stats(
+    grid: OccupancyGrid,
+    world: World,
+    material: str = "glass",
+    occupied_p: float = 0.8,
+    threshold_logodds: float = 0.5,
+) -> dict[str, dict]:
+    """Per obstacle of a material: how many of its outline's cells are occupied (p >=
+    ``occupied_p``) among all of them and among the observed ones, and their probabilities."""
+    p = grid.probability()
+    observed = grid.observed(threshold_logodds)
+    out = {}
+    for ob in world.obstacles:
+        if ob.material != material:
+            continue
+        cells = material_cells(world, grid.spec, ob.name)
+        pc = p[cells]
+        seen = observed[cells]
+        out[ob.name] = {
+            "cells": int(cells.sum()),
+            "observed": int(seen.sum()),
+            "occupied_fraction": float(np.mean(pc >= occupied_p)) if pc.size else float("nan"),
+            "occupied_fraction_of_observed": (
+                float(np.mean(pc[seen] >= occupied_p)) if seen.any() else float("nan")
+            ),
+            "p_min": float(pc.min()) if pc.size else float("nan"),
+            "p_median": float(np.median(pc)) if pc.size else float("nan"),
+            "p_median_observed": float(np.median(pc[seen])) if seen.any() else float("nan"),
+        }
+    return out

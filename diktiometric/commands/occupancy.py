@@ -1,0 +1,236 @@
+"""Build SONMAP's occupancy grid from the sonar ring along a run (a run log, or a simulated run
+of a world's built-in route) and write map.yaml + map.pgm (ROS map_server), map.png, grid.png
+(probability, entropy and the SONMAP targets), config.json and summary.json to --out."""
+
+from __future__ import annotations
+
+import argparse
+
+# Goals the planner is asked to reach on the final grid, per built-in world: fig3's right-hand
+# side lies behind its glass partition and must come out unreachable.
+DEFAULT_GOALS: dict[str, list[tuple[float, float]]] = {"fig3": [(13.0, 5.0), (12.0, 8.0)]}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    src = parser.add_mutually_exclusive_group(required=True)
+    src.add_argument("run_log", nargs="?", default=None, help="run log (simulate writes one)")
+    src.add_argument("--world", default=None, help="simulate this world's built-in route")
+    parser.add_argument("--seed", type=int, default=1, help="simulation seed (default 1)")
+    parser.add_argument("--out", required=True, help="results folder")
+    parser.add_argument("--resolution", type=float, default=0.05, help="cell size [m]")
+    parser.add_argument(
+        "--pose",
+        choices=("true", "odom"),
+        default=None,
+        help="pose that places each ring (default: true when the run has it, else odom)",
+    )
+    parser.add_argument(
+        "--goal",
+        type=float,
+        nargs=2,
+        action="append",
+        metavar=("X", "Y"),
+        default=None,
+        help="a goal for the planner check (repeatable; default: the world's, if any)",
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from diktiometric.occupancy import GridSpec, build_grid
+    from diktiometric.results import write_json
+    from sensors.errors import ConfigError
+    from sensors.world import World, resolve_world
+
+    world: World | None = None
+    if args.world is not None:
+        from sensors.robot import SimRobot, drive_route
+
+        world = resolve_world(args.world)
+        robot = SimRobot(world, np.random.default_rng(args.seed))
+        observations = [obs for obs, _ in drive_route(robot, world.route_xy)]
+        source = {"world": world.name, "seed": args.seed}
+    else:
+        from sensors.logs import open_log
+
+        log = open_log(args.run_log)
+        observations = list(log)
+        header = getattr(log, "header", None)
+        world_name = getattr(header, "world", None)
+        if world_name:
+            try:
+                world = resolve_world(world_name)
+            except Exception:  # noqa: BLE001 - a log may name a world file we do not have
+                world = None
+        source = {"run_log": str(args.run_log), "world": world_name}
+    if not any(obs.sonar is not None for obs in observations):
+        raise ConfigError(f"occupancy: {source} holds no sonar readings")
+    pose = args.pose or ("true" if all(o.true_pose is not None for o in observations) else "odom")
+
+    if world is not None and pose == "true":
+        spec = GridSpec.for_world(world, args.resolution)
+    else:
+        T = np.array([o.true_pose if pose == "true" else o.odom_pose for o in observations])
+        reach = max(float(o.sonar.max_range_m) for o in observations if o.sonar is not None)
+        lo, hi = T[:, :2].min(axis=0) - reach, T[:, :2].max(axis=0) + reach
+        spec = GridSpec.around((lo[0], lo[1], hi[0], hi[1]), args.resolution, 0.0)
+    radius = world.robot_radius_m if world is not None else 0.25
+    grid, poses = build_grid(observations, spec, pose=pose, robot_radius_m=radius)
+    goals = args.goal if args.goal else DEFAULT_GOALS.get(world.name if world else "", [])
+    summary = summarise(grid, poses, world if pose == "true" else None, goals, radius)
+    summary["source"] = source
+    summary["pose"] = pose
+
+    from pathlib import Path
+
+    from diktiometric.occupancy import write_map_server, write_png
+
+    out = Path(args.out)
+    write_map_server(grid, out)
+    write_png(grid, out / "map.png")
+    write_json(
+        out / "config.json",
+        {
+            "source": source,
+            "pose": pose,
+            "grid": {
+                "origin_xy": spec.origin_xy,
+                "resolution_m": spec.resolution_m,
+                "shape": spec.shape,
+            },
+            "sonar_model": vars(grid.model),
+            "robot_radius_m": radius,
+            "goals": goals,
+        },
+    )
+    _figure(out / "grid.png", grid, poses, summary, world)
+    write_json(out / "summary.json", summary)
+    import json
+
+    print(json.dumps({k: v for k, v in summary.items() if k != "targets"}, indent=2))
+    print(f"results in {out}")
+    return 0
+
+
+def summarise(grid, poses, world, goals, robot_radius_m: float) -> dict:
+    """The figures of summary.json (stable keys, see docs/occupancy.md)."""
+    from dataclasses import asdict, replace
+
+    import numpy as np
+
+    from diktiometric.occupancy import (
+        agreement,
+        material_cells,
+        obstacle_cell_stats,
+        rasterise_world,
+    )
+    from diktiometric.planner import PlannerConfig, build_costmap, plan
+    from diktiometric.sonmap import entropy_targets
+
+    start = poses[0] if len(poses) else np.zeros(3)
+    end = poses[-1] if len(poses) else np.zeros(3)
+    summary: dict = {
+        "grid_shape": list(grid.spec.shape),
+        "resolution_m": grid.spec.resolution_m,
+        "ring_updates": grid.n_updates,
+        "observed_cells": int(grid.observed().sum()),
+    }
+    if world is not None:
+        summary["agreement"] = asdict(agreement(grid, rasterise_world(world, grid.spec)))
+        summary["glass"] = obstacle_cell_stats(grid, world, "glass")
+    p = grid.probability()
+    base = PlannerConfig(robot_radius_m=robot_radius_m)
+    checks = []
+    for goal in goals:
+        row = {"goal_xy": list(goal)}
+        for allow in (False, True):
+            res = plan(build_costmap(p, grid.spec, replace(base, allow_unknown=allow)), start, goal)
+            key = "unknown_allowed" if allow else "unknown_not_allowed"
+            row[key] = {
+                "reachable": res.reachable,
+                "reason": res.reason,
+                "length_m": res.length_m if res.reachable else None,
+            }
+        if world is not None and any(ob.material == "glass" for ob in world.obstacles):
+            # Control: forget what the sonar learnt about the glass; is it what blocks the way?
+            q = p.copy()
+            for ob in world.obstacles:
+                if ob.material == "glass":
+                    q[material_cells(world, grid.spec, ob.name)] = 0.5
+            res = plan(build_costmap(q, grid.spec, replace(base, allow_unknown=True)), start, goal)
+            row["reachable_if_glass_unknown"] = res.reachable
+        checks.append(row)
+    summary["planner_checks"] = checks
+    targets = entropy_targets(grid, end, planner=base)
+    summary["targets"] = [asdict(t) for t in targets]
+    summary["robot_end_xy"] = [float(end[0]), float(end[1])]
+    return summary
+
+
+def _figure(path, grid, poses, summary, world) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from diktiometric.results import atomic_path
+    from diktiometric.sonmap import SonmapConfig, smoothed_entropy
+
+    extent = grid.spec.extent_xy()
+    fig, axes = plt.subplots(1, 2, figsize=(14, 5.2), constrained_layout=True)
+    im0 = axes[0].imshow(
+        grid.probability(),
+        origin="lower",
+        extent=extent,
+        cmap="gray_r",
+        vmin=0,
+        vmax=1,
+        interpolation="nearest",
+    )
+    axes[0].set_title("occupancy probability")
+    fig.colorbar(im0, ax=axes[0], shrink=0.8, label="p(occupied)")
+    im1 = axes[1].imshow(
+        smoothed_entropy(grid, SonmapConfig().smooth_sigma_m),
+        origin="lower",
+        extent=extent,
+        cmap="magma",
+        vmin=0,
+        vmax=1,
+        interpolation="nearest",
+    )
+    axes[1].set_title("smoothed cell entropy and SONMAP targets")
+    fig.colorbar(im1, ax=axes[1], shrink=0.8, label="bits")
+    for ax in axes:
+        if world is not None:
+            for a, b, m in zip(world.seg_a, world.seg_b, world.seg_material, strict=True):
+                ax.plot(
+                    [a[0], b[0]],
+                    [a[1], b[1]],
+                    color=("tab:red", "tab:cyan", "tab:green")[m],
+                    lw=0.6,
+                    ls="--" if m else "-",
+                )
+        if len(poses):
+            ax.plot(poses[:, 0], poses[:, 1], "-", color="tab:blue", lw=0.8)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+    for k, t in enumerate(summary["targets"]):
+        x, y = t["xy"]
+        axes[1].plot(x, y, "o", mfc="none", mec="lime", ms=9)
+        axes[1].annotate(
+            f"{k + 1}: {t['gain_bits']:.0f}b",
+            (x, y),
+            color="lime",
+            fontsize=7,
+            xytext=(4, 4),
+            textcoords="offset points",
+        )
+    for check in summary["planner_checks"]:
+        gx, gy = check["goal_xy"]
+        reach = check["unknown_allowed"]["reachable"]
+        axes[0].plot(gx, gy, "x", color="tab:green" if reach else "tab:red", ms=9, mew=2)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
+    plt.close(fig)

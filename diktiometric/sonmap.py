@@ -1,0 +1,114 @@
+"""SONMAP's exploration strategy (paper, section 3): go where the grid is most uncertain.
+
+"This uncertainty is computed using the cell entropy function. Future positions to be
+explored are the maxima of this entropy function over the map." Here:
+
+1. cell entropy ``H(p)`` in bits (:func:`diktiometric.occupancy.entropy_bits`);
+2. smoothed by a Gaussian of ``smooth_sigma_m`` (a single unknown cell is no place to go; a
+   region of them is);
+3. restricted to the cells the robot's centre can reach (the planner's costmap with unknown
+   cells *not* allowed, 4-connected from the robot: a target is a known-free place to stand);
+4. candidate targets are the local maxima of the smoothed entropy over windows of
+   ``separation_m`` (one target per neighbourhood) whose value is at least
+   ``min_entropy_bits``;
+5. each candidate is scored by its information gain: the entropy (bits) of the cells within
+   ``gain_radius_m`` of it, the most that sensing there could remove. Targets are returned
+   best first.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from diktiometric.occupancy import OccupancyGrid, entropy_bits
+from diktiometric.planner import PlannerConfig, build_costmap, reachable_mask
+from sensors.errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class SonmapConfig:
+    smooth_sigma_m: float = 0.3
+    separation_m: float = 1.0
+    min_entropy_bits: float = 0.3
+    gain_radius_m: float = 1.5
+    max_targets: int = 10
+
+    def __post_init__(self) -> None:
+        if not (self.smooth_sigma_m >= 0 and self.separation_m > 0 and self.gain_radius_m > 0):
+            raise ConfigError("sonmap: smooth_sigma_m >= 0, separation_m > 0, gain_radius_m > 0")
+        if self.max_targets < 0:
+            raise ConfigError("sonmap: max_targets must be >= 0")
+
+
+@dataclass(frozen=True)
+class EntropyTarget:
+    """A place to go: ``xy`` (grid frame, metres, a cell centre), the smoothed entropy there
+    (bits per cell) and the information gain score (bits within ``gain_radius_m``)."""
+
+    xy: tuple[float, float]
+    entropy_bits: float
+    gain_bits: float
+
+
+def smoothed_entropy(grid: OccupancyGrid, sigma_m: float) -> np.ndarray:
+    from scipy import ndimage
+
+    h = grid.entropy_bits()
+    if sigma_m <= 0:
+        return h
+    # Outside the grid counts as unknown (1 bit): the edge of the map is a frontier too.
+    return ndimage.gaussian_filter(h, sigma_m / grid.spec.resolution_m, mode="constant", cval=1.0)
+
+
+def information_gain(entropy: np.ndarray, resolution_m: float, radius_m: float) -> np.ndarray:
+    """Sum of cell entropy (bits) within ``radius_m`` of every cell (a disk convolution)."""
+    from scipy import signal
+
+    k = int(math.ceil(radius_m / resolution_m))
+    yy, xx = np.mgrid[-k : k + 1, -k : k + 1]
+    disk = ((xx * xx + yy * yy) * resolution_m**2 <= radius_m**2).astype(float)
+    return signal.fftconvolve(entropy, disk, mode="same")
+
+
+def entropy_targets(
+    grid: OccupancyGrid,
+    T_grid_robot: np.ndarray,
+    config: SonmapConfig = SonmapConfig(),
+    planner: PlannerConfig = PlannerConfig(),
+) -> list[EntropyTarget]:
+    """SONMAP's proposals: maxima of the smoothed entropy among reachable cells, best gain
+    first. Empty when the robot's cell is blocked or nothing uncertain is reachable."""
+    from dataclasses import replace
+
+    from scipy import ndimage
+
+    spec = grid.spec
+    costmap = build_costmap(grid.probability(), spec, replace(planner, allow_unknown=False))
+    reach = reachable_mask(costmap, np.asarray(T_grid_robot, dtype=float)[:2])
+    if not reach.any():
+        return []
+    smooth = smoothed_entropy(grid, config.smooth_sigma_m)
+    masked = np.where(reach, smooth, -np.inf)
+    size = max(int(round(config.separation_m / spec.resolution_m)) | 1, 3)
+    peaks = masked == ndimage.maximum_filter(masked, size=size, mode="constant", cval=-np.inf)
+    peaks &= reach & (smooth >= config.min_entropy_bits)
+    rows, cols = np.nonzero(peaks)
+    if rows.size == 0:
+        return []
+    gain = information_gain(grid.entropy_bits(), spec.resolution_m, config.gain_radius_m)
+    g = gain[rows, cols]
+    order = np.lexsort((cols, rows, -g))[: config.max_targets]  # deterministic ties
+    xy = spec.centre_of(rows[order], cols[order])
+    return [
+        EntropyTarget((float(x), float(y)), float(smooth[r, c]), float(gg))
+        for (x, y), r, c, gg in zip(xy, rows[order], cols[order], g[order], strict=True)
+    ]
+
+
+__all__ = ["EntropyTarget", "SonmapConfig", "entropy_targets", "information_gain", "entropy_bits"]
