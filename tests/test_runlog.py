@@ -5,12 +5,15 @@ from __future__ import annotations
 import gzip
 import itertools
 import json
+import math
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from sensors.errors import LogFormatError
 from sensors.laser import LaserConfig
@@ -401,3 +404,36 @@ def test_gzip_record_is_flushed_not_buffered(tmp_path: Path) -> None:
     text = d.decompress(path.read_bytes()).decode()
     assert text.count('"kind":"obs"') == 2 and text.endswith("\n")
     w.close()
+
+
+@settings(
+    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    data=st.lists(
+        st.tuples(
+            st.floats(0.0, 1e3, allow_nan=False),  # stamp increment
+            st.lists(st.one_of(st.floats(0.0, 1e6), st.just(math.inf)), min_size=0, max_size=12),
+            st.lists(st.floats(-1e9, 1e9), min_size=3, max_size=3),
+            st.booleans(),
+        ),
+        max_size=6,
+    ),
+    gz=st.booleans(),
+)
+def test_round_trip_property(tmp_path_factory, data, gz: bool) -> None:
+    """Any finite/inf ranges, any beam count (0 too), any poses: read back bit for bit."""
+    path = tmp_path_factory.mktemp("prop") / ("p.jsonl.gz" if gz else "p.jsonl")
+    observations, stamp = [], 0.0
+    for k, (dt, ranges, pose, with_truth) in enumerate(data):
+        stamp += dt
+        n = len(ranges)
+        scan = LaserScan(np.linspace(-1.0, 1.0, n) / 7.0, ranges, max_range_m=1e6 + 1)
+        observations.append(
+            Observation(k, stamp, pose, scan=scan, true_pose=pose if with_truth else None)
+        )
+    _write(path, observations)
+    log = read_run_log(path)
+    assert log.complete and len(log) == len(observations)
+    for a, b in zip(observations, log, strict=True):
+        assert_same_observation(a, b)
