@@ -46,6 +46,7 @@ import logging
 import math
 import os
 import re
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -114,7 +115,7 @@ class CarmenLog:
     max_range_m: float = DEFAULT_MAX_RANGE_M
     max_range_source: str = "default"
 
-    def __iter__(self):
+    def __iter__(self) -> Iterator[Observation]:
         return iter(self.observations)
 
     def __len__(self) -> int:
@@ -175,7 +176,10 @@ class _Settings:
     reference: bool
 
 
-def _parse_flaser(tokens: list[str], s: _Settings) -> tuple[float, Observation]:
+_Parsed = tuple[float, np.ndarray, LaserScan, np.ndarray | None]  # stamp, odom, scan, truth
+
+
+def _parse_flaser(tokens: list[str], s: _Settings) -> _Parsed:
     if len(tokens) < 2:
         raise _BadLine("FLASER line has no beam count")
     n = _count(tokens[1], "FLASER beam count")
@@ -204,7 +208,7 @@ def _parse_flaser(tokens: list[str], s: _Settings) -> tuple[float, Observation]:
         true_pose = (
             T_odom_laser if s.offset_m == 0 else compose(T_odom_laser, inverse(T_robot_sensor))
         )
-    return stamp, Observation(0, stamp, odom, scan=scan, true_pose=true_pose)
+    return stamp, odom, scan, true_pose
 
 
 _RL_HEAD = ["start_angle", "fov", "angular_resolution", "maximum_range", "accuracy"]
@@ -212,7 +216,7 @@ _RL_TAIL = ["laser_x", "laser_y", "laser_theta", "robot_x", "robot_y", "robot_th
 _RL_TAIL += ["tv", "rv", "forward_safety_dist", "side_safety_dist", "turn_axis", "timestamp"]
 
 
-def _parse_robotlaser1(tokens: list[str], s: _Settings) -> tuple[float, Observation]:
+def _parse_robotlaser1(tokens: list[str], s: _Settings) -> _Parsed:
     if len(tokens) < 10:
         raise _BadLine(f"ROBOTLASER1 line has only {len(tokens)} fields (line cut short)")
     _count(tokens[1], "ROBOTLASER1 laser type")
@@ -246,7 +250,7 @@ def _parse_robotlaser1(tokens: list[str], s: _Settings) -> tuple[float, Observat
         T_robot_sensor=between(robot, T_odom_laser),
     )
     true_pose = robot if s.reference else None
-    return stamp, Observation(0, stamp, robot, scan=scan, true_pose=true_pose)
+    return stamp, robot, scan, true_pose
 
 
 _LASER_PARSERS = {"FLASER": _parse_flaser, "ROBOTLASER1": _parse_robotlaser1}
@@ -317,7 +321,7 @@ def read_carmen(
         kind = tokens[0]
         try:
             if kind in _LASER_PARSERS:
-                stamp, obs = _LASER_PARSERS[kind](tokens, settings)
+                stamp, odom, scan, true_pose = _LASER_PARSERS[kind](tokens, settings)
                 if stamp < latest_stamp - max_backstep_s:
                     raise _BadLine(
                         f"timestamp out of order: {kind} stamp {stamp!r} s is "
@@ -328,15 +332,8 @@ def read_carmen(
                     out.out_of_order += 1
                     out.out_of_order_lines.append(lineno)
                 latest_stamp = max(latest_stamp, stamp)
-                out.observations.append(
-                    Observation(
-                        index=len(out.observations),
-                        stamp_s=obs.stamp_s,
-                        odom_pose=obs.odom_pose,
-                        scan=obs.scan,
-                        true_pose=obs.true_pose,
-                    )
-                )
+                index = len(out.observations)
+                out.observations.append(Observation(index, stamp, odom, scan, None, true_pose))
                 out.line_numbers.append(lineno)
             elif kind == "ODOM":
                 if len(tokens) != 10:
