@@ -10,6 +10,8 @@ world                             y-up mirror (rerun's 2D views draw y down) —
 world/obstacles/{material}        LineStrips2D of the obstacle segments (wall, glass,
                                   absorber) — static, simulation only
 world/laser                       Points2D: the current scan's hits
+world/laser_map                   Points2D: every laser hit so far, one per 5 cm cell
+                                  (updated once per flush)
 world/sonar/cones                 LineStrips2D: the beam cone of each echoing transducer,
                                   out to its echo
 world/sonar/echoes                Points2D: the echo points on the cone axes
@@ -80,6 +82,7 @@ CORNER_CLASS_IDS = {CornerKind.CONVEX: 1, CornerKind.CONCAVE: 2, CornerKind.ENDI
 MAX_PATH_POINTS = 2000  # longer paths are thinned per row (a row holds the whole path)
 CONE_ARC_POINTS = 7
 ELLIPSE_POINTS = 17
+LASER_MAP_CELL_M = 0.05
 ROOTS_2D = ("world", "robot", "local_view", "grid", "map")
 _Y_UP = rr.Transform3D(mat3x3=np.diag([1.0, -1.0, 1.0]))
 
@@ -220,6 +223,8 @@ class RerunSink:
         self._paths: dict[str, list[np.ndarray]] = {"true": [], "odometry": []}
         self._closed = False
         self._rec_time_set = False
+        self._laser_map: list[np.ndarray] = []
+        self._laser_map_keys = np.zeros(0, dtype=np.int64)
         self._log_static_frame()
 
     # --- the Sink protocol -------------------------------------------------------------
@@ -416,6 +421,7 @@ class RerunSink:
         ending = CORNER_CLASS_IDS[CornerKind.ENDING]
         looks = {
             "world/laser": rr.Points2D.from_fields(colors=[rgb(LASER_COLOUR)], radii=[0.025]),
+            "world/laser_map": rr.Points2D.from_fields(colors=[(150, 150, 150)], radii=[0.02]),
             "world/sonar/echoes": rr.Points2D.from_fields(colors=[rgb(SONAR_COLOUR)], radii=[0.05]),
             "world/sonar/cones": rr.LineStrips2D.from_fields(
                 colors=[rgb(SONAR_COLOUR)], radii=[0.008]
@@ -446,6 +452,30 @@ class RerunSink:
     def _body_strips(radius_m: float) -> list[np.ndarray]:
         return [disk_outline(radius_m), np.array([[0.0, 0.0], [radius_m, 0.0]])]
 
+    def _grow_laser_map(self, points_world_xy: np.ndarray, cycle: int, stamp_s: float) -> None:
+        """Every laser hit so far, one per LASER_MAP_CELL_M cell, sent once per flush: on a
+        real log (no true world) it draws the building; in simulation, what the laser saw."""
+        if not len(points_world_xy):
+            return
+        cells = np.floor(points_world_xy / LASER_MAP_CELL_M).astype(np.int64)
+        keys = (cells[:, 0] << 32) ^ (cells[:, 1] & 0xFFFFFFFF)
+        keys, first = np.unique(keys, return_index=True)
+        fresh = ~np.isin(keys, self._laser_map_keys, assume_unique=True)
+        if not np.any(fresh):
+            return
+        self._laser_map_keys = np.union1d(self._laser_map_keys, keys[fresh])
+        self._laser_map.append(points_world_xy[first[fresh]])
+        self.rec.send_columns(
+            "world/laser_map",
+            indexes=[
+                rr.TimeColumn("cycle", sequence=[cycle]),
+                rr.TimeColumn("sim_time", duration=[stamp_s]),
+            ],
+            columns=rr.Points2D.columns(positions=np.vstack(self._laser_map)).partition(
+                [sum(len(m) for m in self._laser_map)]
+            ),
+        )
+
     def _grow_path(self, which: str, pose: np.ndarray) -> None:
         path = self._paths[which]
         path.append(np.asarray(pose, dtype=float)[:2].copy())
@@ -474,9 +504,10 @@ class RerunSink:
         elif kind == "posed_points":
             lengths = [len(p) for _, p in data]
             poses = np.vstack([T for T, _ in data])
-            columns = rr.Points2D.columns(
-                positions=_posed_points(poses, [p for _, p in data], lengths)
-            ).partition(lengths)
+            positions = _posed_points(poses, [p for _, p in data], lengths)
+            columns = rr.Points2D.columns(positions=positions).partition(lengths)
+            if path == "world/laser":
+                self._grow_laser_map(positions, rows.cycles[-1], rows.stamps_s[-1])
         elif kind == "sonar":
             cones, echoes, lengths = _sonar_rows(data)
             self.rec.send_columns(
