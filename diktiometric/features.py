@@ -388,13 +388,16 @@ def extract_local_view(
     thr = np.maximum(cfg.split_sigmas * np.sqrt(sigma_r**2 + (sigma_a * r_o) ** 2), cfg.split_min_m)
 
     pieces: list[list[tuple[int, int]]] = []  # per chain, the runs [i, j) that are edges
+    closed_piece = False  # the only chain goes all round and every piece of it is an edge
     for i0, i1 in runs:
         if i1 - i0 < cfg.min_points:
             continue
-        bounds = [i0, *_split(P, thr, i0, i1, cfg.min_points), i1]
-        bounds = _merge(P, bounds, cfg)
-        bounds = _refine(P, bounds, cfg)
-        bounds = _merge_shallow(P, bounds, cfg)
+        bounds = _segment(P, thr, i0, i1, cfg)
+        if closed_all and len(bounds) > 2:
+            # A closed chain has no natural start: start again at a cut, so that no edge
+            # straddles the arbitrary first beam.
+            c = bounds[1]
+            bounds = _segment(P, thr, c, c + n, cfg)
         # A piece too small to be an edge breaks its chain (clutter, a mixed reading).
         group: list[tuple[int, int]] = []
         for a, b in zip(bounds[:-1], bounds[1:], strict=True):
@@ -405,6 +408,7 @@ def extract_local_view(
                 group = []
         if group:
             pieces.append(group)
+        closed_piece = closed_all and len(pieces) == 1 and len(group) == len(bounds) - 1
     if not pieces:
         return _empty(points_xy, index, stamp_s)
 
@@ -438,7 +442,7 @@ def extract_local_view(
             group_lines,
             cfg,
             full,
-            closed_all and len(pieces) == 1,
+            closed_piece,
             n,
             r_safe,
             valid,
@@ -454,6 +458,14 @@ def extract_local_view(
         points_xy=points_xy,
         relations=cfg.relations,
     )
+
+
+def _segment(P: _Points, thr: np.ndarray, i0: int, i1: int, cfg: FeatureConfig) -> list[int]:
+    """Split-and-merge of run ``[i0, i1)``: the cut indices, ends included."""
+    bounds = [i0, *_split(P, thr, i0, i1, cfg.min_points), i1]
+    bounds = _merge(P, bounds, cfg)
+    bounds = _refine(P, bounds, cfg)
+    return _merge_shallow(P, bounds, cfg)
 
 
 def _trim(P: _Points, a: int, b: int, cfg: FeatureConfig) -> tuple[int, int]:
@@ -535,7 +547,9 @@ def _emit_chains(
     joins = []
     for k in range(m - 1 + (1 if closed and m > 1 else 0)):
         a, b = k, (k + 1) % m
-        joins.append(_corner_between(P, group[a], group[b], lines[a], lines[b], cfg, sigma_r))
+        # The join round the end of a closed chain meets its first edge one turn later.
+        piece_b = group[b] if b > 0 else (group[0][0] + n, group[0][1] + n)
+        joins.append(_corner_between(P, group[a], piece_b, lines[a], lines[b], cfg, sigma_r))
     # Cut the run into chains at failed joins.
     if closed and m > 1 and all(j is not None for j in joins):
         ids = [_add_real(builder, j) for j in joins]
