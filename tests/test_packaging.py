@@ -51,11 +51,12 @@ def test_import_direction(pkg):
         if owner != pkg:
             continue
         rel = path.relative_to(REPO)
-        in_cli = rel.parts[:2] == ("diktiometric", "commands") or rel.name == "cli.py"
+        # the CLI and the benchmarks are tools on top of the library: they may use viz lazily
+        in_cli = rel.parts[:2] in {("diktiometric", "commands"), ("diktiometric", "benchmarks")}
+        in_cli = in_cli or rel.name == "cli.py"
         for module, lazy in _imports(path):
             top = module.split(".")[0]
             if top in PACKAGES and top != pkg and top not in ALLOWED[pkg]:
-                # the CLI may hand work to viz, lazily, after parsing its arguments
                 if not (top == "viz" and in_cli and lazy):
                     bad.append(f"{rel}: imports {module}")
             if top == "rerun" and pkg != "viz":
