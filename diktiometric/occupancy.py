@@ -223,7 +223,7 @@ def _sector_strips(
     out so that the polygon contains the arc); its intersection with the line through a row's
     cell centres is an x interval. Returns ``(sector, row, first_col, n_cols)``, one per strip.
     """
-    k_arc = 6
+    k_arc = 3
     step = 2.0 * half_angle / (k_arc - 1)
     a = axis_rad[:, None] + np.linspace(-half_angle, half_angle, k_arc)[None, :]
     out = reach[:, None] / math.cos(step / 2.0)
@@ -238,15 +238,16 @@ def _sector_strips(
     n_rows = np.maximum(r_hi - r_lo + 1, 0)
     sector = np.repeat(np.arange(apex_xy.shape[0]), n_rows)
     row = r_lo[sector] + (np.arange(sector.size) - np.repeat(np.cumsum(n_rows) - n_rows, n_rows))
-    yc = oy + (row + 0.5) * res
-    # Crossings of the row line with every polygon edge (p -> q).
-    qx, qy = np.roll(px, -1, axis=1)[sector], np.roll(py, -1, axis=1)[sector]
-    ex, ey = px[sector], py[sector]
-    y = yc[:, None]
-    crosses = (ey - y) * (qy - y) <= 0.0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        frac = np.where(qy != ey, (y - ey) / (qy - ey), 0.0)
-    xcross = ex + frac * (qx - ex)
+    y = (oy + (row + 0.5) * res)[:, None]
+    # Each polygon edge as x = x0 + slope * y over [y_lo, y_hi] (per sector, then per row).
+    qx, qy = np.roll(px, -1, axis=1), np.roll(py, -1, axis=1)
+    dy_e = qy - py
+    flat_e = np.abs(dy_e) < 1e-12
+    slope = np.where(flat_e, 0.0, (qx - px) / np.where(flat_e, 1.0, dy_e))
+    x0 = px - slope * py
+    y_lo, y_hi = np.minimum(py, qy), np.maximum(py, qy)
+    crosses = (y >= y_lo[sector]) & (y <= y_hi[sector])
+    xcross = x0[sector] + slope[sector] * y
     x_min = np.where(crosses, xcross, np.inf).min(axis=1)
     x_max = np.where(crosses, xcross, -np.inf).max(axis=1)
     c_lo = np.clip(np.ceil((x_min - ox) / res - 0.5), 0, cols_n).astype(np.int64)
@@ -296,67 +297,71 @@ def sonar_logodds_update(
 
     res = spec.resolution_m
     ux, uy = np.cos(axis), np.sin(axis)
-    # Per strip: along/across of its first cell, and their change per cell step in +x.
-    dx0 = spec.origin_xy[0] + (c_lo + 0.5) * res - apex[sector, 0]
-    dy = spec.origin_xy[1] + (row + 0.5) * res - apex[sector, 1]
-    along0 = dx0 * ux[sector] + dy * uy[sector]
-    across0 = dy * ux[sector] - dx0 * uy[sector]
-    start = np.cumsum(n_cols) - n_cols
-    k = (np.arange(total) - np.repeat(start, n_cols)).astype(np.float32)
-    along = np.repeat(along0.astype(np.float32), n_cols) + k * np.repeat(
-        (res * ux[sector]).astype(np.float32), n_cols
-    )
-    across = np.repeat(across0.astype(np.float32), n_cols) - k * np.repeat(
-        (res * uy[sector]).astype(np.float32), n_cols
-    )
-    flat = np.arange(total) + np.repeat(row * spec.shape[1] + c_lo - start, n_cols)
-
-    # Per beam constants, expanded to cells through the strips.
+    f32 = np.float32
+    # Per beam constants.
     free_end = np.where(echo, ranges - eps, reach)
     l_free = np.where(echo, model.l_free, model.l_free_no_echo)
     safe_r = np.where(echo, ranges, 1.0)
     dilution = np.minimum(1.0, model.arc_reference_m / (2.0 * beta * np.maximum(safe_r, 1e-6)))
     l_occ = np.where(echo, model.l_occupied * dilution, 0.0)
-    l_max = np.float32(model.l_occupied)
+    l_max = f32(model.l_occupied)
     # A non-positive free end (an echo nearer than the arc half-width) leaves no free cone.
     inv_free2 = np.where(free_end > 0, 1.0 / np.maximum(free_end, 1e-6) ** 2, 1e12)
+    arc_r = np.where(echo, ranges, -1e3)  # no arc without an echo
 
     def per_cell(v: np.ndarray) -> np.ndarray:
-        return np.repeat(v[sector].astype(np.float32), n_cols)
+        """Per strip (or per beam through ``sector``) values repeated over the strip's cells."""
+        return np.repeat(v.astype(f32), n_cols)
 
-    rho2 = along * along + across * across
+    # Along/across the beam axis of each strip's first cell; they change linearly along it.
+    dx0 = spec.origin_xy[0] + (c_lo + 0.5) * res - apex[sector, 0]
+    dy = spec.origin_xy[1] + (row + 0.5) * res - apex[sector, 1]
+    usx, usy = ux[sector], uy[sector]
+    start = np.cumsum(n_cols) - n_cols
+    k = np.arange(total, dtype=f32) - per_cell(start)
+    along = per_cell(dx0 * usx + dy * usy) + k * per_cell(res * usx)
+    across = per_cell(dy * usx - dx0 * usy) - k * per_cell(res * usy)
+    a2 = along * along
+    c2 = across * across
+    rho2 = a2 + c2
     rho = np.sqrt(rho2)
-    tan_beta = np.float32(math.tan(beta))
-    # Angular weight 1 - t^2 with t = tan(phi) / tan(beta); outside the cone it is negative.
-    lim = along * tan_beta
-    ang = 1.0 - (across * across) / np.maximum(lim * lim, np.float32(1e-12))
-    inside = (along > 0) & (ang > 0) & (rho >= np.float32(model.min_range_m))
+    # Angular weight 1 - t^2, t = tan(phi) / tan(beta), zero outside the cone (the strips
+    # over-cover the sector by a little, and a cell at the apex has no direction).
+    inv_tan2 = f32(1.0 / math.tan(beta) ** 2)
+    ang = np.maximum(1.0 - (c2 / np.maximum(a2, f32(1e-12))) * inv_tan2, 0.0)
+    ang[along <= 0] = 0.0
+    if model.min_range_m > 0:
+        ang[rho < f32(model.min_range_m)] = 0.0
     if model.free_profile == "flat":
-        radial_free = (rho2 * per_cell(inv_free2) < 1.0).astype(np.float32)
+        radial_free = (rho2 * per_cell(inv_free2[sector]) < 1.0).astype(f32)
     else:
-        radial_free = np.maximum(1.0 - rho2 * per_cell(inv_free2), 0.0)
-    z = (rho - per_cell(np.where(echo, ranges, 0.0))) * np.float32(1.0 / eps)
+        radial_free = np.maximum(1.0 - rho2 * per_cell(inv_free2[sector]), 0.0)
+    z = (rho - per_cell(arc_r[sector])) * f32(1.0 / eps)
     radial_occ = np.maximum(1.0 - z * z, 0.0)
+    flat_base = row * spec.shape[1] + c_lo - start
     # Free and occupied parts exclude each other: the free cone ends before the arc begins.
-    occ_w = np.where(inside, ang * radial_occ, np.float32(0.0))
+    occ_w = ang * radial_occ
+    occ_delta = occ_w * per_cell(l_occ[sector])
     if prior_logodds is not None and model.condition_arc:
         # Elfes' conditioning: the echo came from a cell of the arc that is not empty, so the
         # arc's evidence goes to its cells in proportion to their present p(occupied) (twice
         # it, so an unknown cell keeps its share), renormalised per beam to the same total and
-        # capped at a near echo's full l_occupied for any one cell.
-        p_now = 1.0 / (1.0 + np.exp(-prior_logodds.reshape(-1)[flat].astype(np.float32)))
-        beam_of = np.repeat(sector, n_cols)
-        n_beams = ranges.shape[0]
-        total0 = np.bincount(beam_of, weights=occ_w, minlength=n_beams)
-        w = occ_w * (2.0 * p_now)
-        total1 = np.bincount(beam_of, weights=w, minlength=n_beams)
-        scale = np.where(total1 > 0, total0 / np.maximum(total1, 1e-12), 0.0)
-        occ_delta = np.minimum(w * scale[beam_of].astype(np.float32) * per_cell(l_occ), l_max)
-    else:
-        occ_delta = occ_w * per_cell(l_occ)
-    delta = ang * per_cell(l_free) * radial_free + occ_delta
-    nz = inside & (delta != 0.0)
-    return flat[nz], delta[nz].astype(float)
+        # capped at a near echo's full l_occupied for any one cell. Only arc cells take part.
+        on_arc = np.flatnonzero(occ_w > 0)
+        if on_arc.size:
+            beam_of = np.repeat(sector, n_cols)[on_arc]
+            flat_arc = np.repeat(flat_base, n_cols)[on_arc] + on_arc
+            w0 = occ_w[on_arc]
+            p_now = 1.0 / (1.0 + np.exp(-prior_logodds.reshape(-1)[flat_arc]))
+            w = w0 * (2.0 * p_now)
+            n_beams = ranges.shape[0]
+            total0 = np.bincount(beam_of, weights=w0, minlength=n_beams)
+            total1 = np.bincount(beam_of, weights=w, minlength=n_beams)
+            scale = total0 / np.maximum(total1, 1e-12)
+            occ_delta[on_arc] = np.minimum(w * scale[beam_of] * l_occ[beam_of], l_max)
+    delta = ang * per_cell(l_free[sector]) * radial_free + occ_delta
+    nz = np.flatnonzero(delta)
+    return np.repeat(flat_base, n_cols)[nz] + nz, delta[nz].astype(float)
 
 
 # --- the grid ---------------------------------------------------------------------------------
@@ -380,11 +385,10 @@ class OccupancyGrid:
         self.n_updates += 1
         if flat.size == 0:
             return
-        acc = np.bincount(flat, weights=delta, minlength=self.spec.size)
-        lo, hi = int(flat.min()), int(flat.max()) + 1
-        view = self.logodds.reshape(-1)[lo:hi]
-        view += acc[lo:hi]
-        np.clip(view, -self.model.clamp_logodds, self.model.clamp_logodds, out=view)
+        cells = self.logodds.reshape(-1)
+        np.add.at(cells, flat, delta)  # unbuffered: a cell in two beams gets both
+        clamp = self.model.clamp_logodds
+        cells[flat] = np.clip(cells[flat], -clamp, clamp)
 
     def clear_footprint(self, T_grid_robot: np.ndarray, radius_m: float, l_free: float = -2.0):
         """Mark the robot's own disk free: the robot stands there, so nothing else does. The
