@@ -1,0 +1,496 @@
+"""GUIEX: the sink protocol, the rerun sink's entity tree and contents, the live commands."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from diktiometric.sink import NullSink, Sink, log_observation, replay
+from diktiometric.views import Chain, Corner, CornerKind, EndingReason, LocalView
+from sensors.types import LaserScan, Observation, SonarRing
+
+RERUN = Path(sys.executable).with_name("rerun")
+PY = sys.executable
+
+SEGMENTS = {
+    "wall": np.array([[[0.0, 0.0], [4.0, 0.0]], [[4.0, 0.0], [4.0, 3.0]]]),
+    "glass": np.array([[[0.0, 3.0], [4.0, 3.0]]]),
+}
+
+
+def _obs(k: int) -> Observation:
+    """Cycle k: true pose (1, 2, pi/2), one laser point 1 m ahead, two of four sonars echo."""
+    scan = LaserScan(
+        angles_rad=np.array([0.0, np.pi / 2, np.pi]),
+        ranges_m=np.array([1.0, np.inf, 2.0]),
+        max_range_m=8.0,
+    )
+    ring = SonarRing(
+        angles_rad=np.array([0.0, np.pi / 2, np.pi, 3 * np.pi / 2]),
+        ranges_m=np.array([1.5, np.inf, 0.5, np.inf]),
+        offsets_robot_xy=np.zeros((4, 2)),
+        max_range_m=6.0,
+        half_angle_rad=0.2,
+        range_sigma_m=0.02,
+    )
+    return Observation(
+        index=k,
+        stamp_s=10.0 + k,
+        odom_pose=np.array([1.0 + 0.1 * k, 2.0, np.pi / 2]),
+        scan=scan,
+        sonar=ring,
+        true_pose=np.array([1.01, 2.0 + k, np.pi / 2]),  # x off the 5 cm cell edges
+    )
+
+
+def _view() -> LocalView:
+    """One convex, one concave, one ending (occluded) corner on one open chain."""
+    cov = np.diag([1e-4, 4e-4])
+    corners = (
+        Corner(0, np.array([1.0, 0.0]), cov, CornerKind.CONVEX, width_rad=1.5),
+        Corner(1, np.array([1.0, 1.0]), cov, CornerKind.CONCAVE, width_rad=1.6),
+        Corner(
+            2, np.array([0.0, 1.0]), cov, CornerKind.ENDING, ending_reason=EndingReason.OCCLUDED
+        ),
+    )
+    return LocalView(corners=corners, chains=(Chain((0, 1, 2)),))
+
+
+def _record(tmp_path: Path, cycles: int = 3, flush_every: int = 32, view: bool = True) -> Path:
+    from viz.rerun_sink import RerunSink, new_recording
+
+    rec = new_recording()
+    mem = rec.memory_recording()
+    sink = RerunSink(rec, flush_every=flush_every)
+    sink.world(SEGMENTS, np.array([1.0, 2.0, 0.0]), 0.25)
+    for k in range(cycles):
+        log_observation(sink, _obs(k))
+        if view:
+            sink.local_view(_view())
+        if k == cycles - 1:
+            prob = np.array([[1.0, 0.0, 0.5], [0.25, 0.75, 0.5]])
+            sink.occupancy(prob, np.ones_like(prob), np.array([-1.0, -2.0]), 0.1)
+            sink.text("INFO", "done")
+    sink.close()
+    path = tmp_path / f"mem-{flush_every}.rrd"
+    path.write_bytes(mem.drain_as_bytes())
+    return path
+
+
+def _chunks(path: Path):
+    from rerun.chunk import RrdReader
+
+    return list(RrdReader(str(path)).stream())
+
+
+# --- the protocol ----------------------------------------------------------------------------
+
+
+def test_null_sink_is_a_sink_and_replay_counts_every_and_limit():
+    assert isinstance(NullSink(), Sink)
+    obs = [_obs(k) for k in range(10)]
+    assert replay(obs, NullSink()) == 10
+    assert replay(obs, NullSink(), every=3) == 4  # 0, 3, 6, 9
+    assert replay(obs, NullSink(), every=2, limit=3) == 3
+    assert replay([], NullSink()) == 0
+    with pytest.raises(ValueError):
+        replay(obs, NullSink(), every=0)
+
+
+def test_rerun_sink_is_a_sink():
+    from viz.rerun_sink import RerunSink, new_recording
+
+    rec = new_recording()
+    rec.memory_recording()
+    assert isinstance(RerunSink(rec), Sink)
+
+
+# --- what arrives in the recording -----------------------------------------------------------
+
+EXPECTED_TEMPORAL = {
+    "robot/true",
+    "robot/odometry",
+    "robot/paths/true",
+    "robot/paths/odometry",
+    "world/laser",
+    "world/laser_map",
+    "world/sonar/cones",
+    "world/sonar/echoes",
+    "world/local_view/corners",
+    "local_view/scan",
+    "local_view/corners",
+    "local_view/edges",
+    "local_view/ending",
+    "local_view/covariances",
+    "grid/occupancy",
+    "grid/occupancy/image",
+    "grid/entropy",
+    "grid/entropy/image",
+    "stats/laser/points",
+    "stats/sonar/echoes",
+    "log",
+}
+EXPECTED_STATIC = {
+    "world",
+    "robot",
+    "local_view",
+    "grid",
+    "world/obstacles/wall",
+    "world/obstacles/glass",
+    "robot/true/body",
+    "robot/odometry/body",
+    "local_view/robot",
+}
+
+
+def test_entity_tree_static_and_temporal(tmp_path):
+    chunks = _chunks(_record(tmp_path))
+    static = {c.entity_path.lstrip("/") for c in chunks if c.is_static}
+    temporal = {c.entity_path.lstrip("/") for c in chunks if not c.is_static}
+    assert EXPECTED_STATIC <= static
+    assert EXPECTED_TEMPORAL <= temporal
+    # what never changes is never logged per cycle
+    assert not ({p for p in temporal if p.startswith("world/obstacles")})
+    for c in chunks:
+        if not c.is_static:
+            assert {"cycle", "sim_time"} <= set(c.timeline_names), c.entity_path
+
+
+def test_recording_holds_the_known_answers(tmp_path):
+    from viz.snapshot import read_rrd_state
+
+    state = read_rrd_state(_record(tmp_path), cycle=1)
+    assert state.cycles == [0, 1, 2]
+    # laser: sensor point (1, 0) at true pose (1.01, 3, pi/2) lands at (1.01, 4); (-2, 0) at
+    # (1.01, 1)
+    laser = np.asarray(state.get("world/laser", "Points2D:positions"))
+    np.testing.assert_allclose(laser, [[1.01, 4.0], [1.01, 1.0]], atol=1e-5)
+    np.testing.assert_allclose(
+        state.get("local_view/scan", "Points2D:positions"), [[1.0, 0.0], [-2.0, 0.0]], atol=1e-6
+    )
+    # sonar: two echoes, on the cone axes: 1.5 m ahead (north) and 0.5 m behind (south)
+    echoes = np.asarray(state.get("world/sonar/echoes", "Points2D:positions"))
+    np.testing.assert_allclose(echoes, [[1.01, 4.5], [1.01, 2.5]], atol=1e-5)
+    assert len(state.get("world/sonar/cones", "LineStrips2D:strips")) == 2
+    # poses: translation and heading of both robots at cycle 1
+    np.testing.assert_allclose(
+        state.get("robot/true", "Transform3D:translation"), [[1.01, 3, 0]], atol=1e-6
+    )
+    q = np.asarray(state.get("robot/true", "Transform3D:quaternion"))[0]
+    assert 2 * np.arctan2(q[2], q[3]) == pytest.approx(np.pi / 2, abs=1e-6)
+    np.testing.assert_allclose(
+        state.get("robot/odometry", "Transform3D:translation"), [[1.1, 2, 0]], atol=1e-6
+    )
+    # the paths so far: two points at cycle 1
+    (path,) = state.get("robot/paths/true", "LineStrips2D:strips")
+    np.testing.assert_allclose(path, [[1.01, 2], [1.01, 3]], atol=1e-6)
+    # the local view: kinds as class ids, the chain through its corners, the ending reason
+    assert state.get("local_view/corners", "Points2D:class_ids") == [1, 2, 3]
+    (edge,) = state.get("local_view/edges", "LineStrips2D:strips")
+    np.testing.assert_allclose(edge, [[1, 0], [1, 1], [0, 1]])
+    np.testing.assert_allclose(state.get("local_view/ending", "Points2D:positions"), [[0, 1]])
+    assert state.get("local_view/ending", "Points2D:labels") == ["occluded"]
+    # corners in the world view: view frame through the true pose (1.01, 3, pi/2)
+    np.testing.assert_allclose(
+        state.get("world/local_view/corners", "Points2D:positions"),
+        [[1.01, 4], [0.01, 4], [0.01, 3]],
+        atol=1e-5,
+    )
+    assert state.get("stats/sonar/echoes", "Scalars:scalars") == [2.0]
+
+
+def test_grid_image_and_its_placement(tmp_path):
+    from viz.snapshot import read_rrd_state
+
+    state = read_rrd_state(_record(tmp_path))
+    fmt = state.get("grid/occupancy/image", "Image:format")[0]
+    assert (fmt["height"], fmt["width"]) == (2, 3)
+    pixels = np.frombuffer(bytes(state.get("grid/occupancy/image", "Image:buffer")[0]), np.uint8)
+    # occupied is black, free white, unknown mid-grey; rows are cells along y
+    assert pixels.reshape(2, 3).tolist() == [[0, 255, 128], [191, 64, 128]]
+    np.testing.assert_allclose(
+        state.get("grid/occupancy", "Transform3D:translation"), [[-1, -2, 0]]
+    )
+    np.testing.assert_allclose(
+        state.get("grid/occupancy", "Transform3D:scale"), [[0.1, 0.1, 1]], atol=1e-7
+    )
+
+
+def test_batching_does_not_change_what_arrives(tmp_path):
+    from viz.snapshot import read_rrd_state
+
+    a, b = _record(tmp_path, cycles=5, flush_every=1), _record(tmp_path, cycles=5, flush_every=2)
+    for cycle in range(5):
+        sa, sb = read_rrd_state(a, cycle), read_rrd_state(b, cycle)
+        for entity in EXPECTED_TEMPORAL - {"log", "world/laser_map"}:
+            ea, eb = sa.entities.get(entity, {}), sb.entities.get(entity, {})
+            assert ea == eb, (cycle, entity)
+    # the laser map keeps one point per 5 cm cell of every hit so far: here the robot moves
+    # 1 m a cycle, and the hit behind it at cycles 3 and 4 falls where the hit ahead of it
+    # was at cycles 0 and 1
+    m = read_rrd_state(a, 4).get("world/laser_map", "Points2D:positions")
+    cells = {tuple(np.floor(np.asarray(p) / 0.05).astype(int)) for p in m}
+    assert len(m) == len(cells) == 2 * 5 - 2
+
+
+def test_empty_scan_and_ring_give_empty_rows(tmp_path):
+    from viz.rerun_sink import RerunSink, new_recording
+    from viz.snapshot import read_rrd_state
+
+    rec = new_recording()
+    mem = rec.memory_recording()
+    sink = RerunSink(rec)
+    sink.world({}, np.zeros(3), 0.3)
+    for k in range(2):
+        sink.set_time(k, float(k))
+        sink.robot(np.zeros(3), None)
+        pts = np.zeros((0, 2)) if k else np.array([[1.0, 0.0]])
+        sink.laser(np.zeros(3), pts)
+        sink.sonar(np.zeros(3), np.full(3, np.inf), np.zeros(3), np.zeros((3, 2)), 0.1)
+        sink.local_view(LocalView(corners=()))
+    sink.close()
+    path = tmp_path / "empty.rrd"
+    path.write_bytes(mem.drain_as_bytes())
+    state = read_rrd_state(path, 1)
+    assert state.get("world/laser", "Points2D:positions") == []  # cleared, not the old point
+    assert state.get("world/sonar/cones", "LineStrips2D:strips") == []
+    assert state.get("local_view/corners", "Points2D:positions") == []
+    assert "robot/true" not in state.entities  # no ground truth: no true robot
+
+
+def test_vectorised_sonar_rows_match_one_ring_at_a_time():
+    from viz.rerun_sink import _sonar_rows, sonar_cones_world_xy
+
+    rng = np.random.default_rng(3)
+    rows = []
+    for _ in range(4):
+        ranges = rng.uniform(0.2, 5.0, 24)
+        ranges[rng.random(24) < 0.3] = np.inf
+        bearings = np.arange(24) * np.pi / 12
+        offsets = 0.25 * np.column_stack([np.cos(bearings), np.sin(bearings)])
+        rows.append((rng.uniform(-3, 3, 3), ranges, bearings, offsets, 0.2))
+    cones, echoes, lengths = _sonar_rows(rows)
+    one = [sonar_cones_world_xy(*r) for r in rows]
+    np.testing.assert_allclose(cones, np.concatenate([c for c, _ in one]), atol=1e-12)
+    np.testing.assert_allclose(echoes, np.concatenate([e for _, e in one]), atol=1e-12)
+    assert lengths == [len(e) for _, e in one]
+
+
+def test_blueprint_names_its_views():
+    from viz.blueprint import build_blueprint
+
+    for occupancy in (True, False):
+        bp = build_blueprint(occupancy=occupancy)
+        names = _view_names(bp.root_container)
+        assert {"world", "local view", "cycle", "log"} <= names
+        assert ({"occupancy", "entropy"} <= names) == occupancy
+
+
+def _view_names(node) -> set[str]:
+    out = set()
+    if getattr(node, "name", None) and hasattr(node, "class_identifier"):
+        out.add(node.name)
+    for child in getattr(node, "contents", []) or []:
+        out |= _view_names(child)
+    return out
+
+
+# --- files and commands ----------------------------------------------------------------------
+
+
+def _cli(*args, check=True, timeout=120):
+    out = subprocess.run(
+        [PY, "-m", "diktiometric.cli", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+    if check:
+        assert out.returncode == 0, out.stderr
+    return out
+
+
+def _verify(rrd: Path) -> None:
+    out = subprocess.run(
+        [str(RERUN), "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=60
+    )
+    assert out.returncode == 0, out.stdout + out.stderr
+
+
+def test_saved_rrd_passes_rerun_verify_and_carries_the_blueprint(tmp_path):
+    from rerun.chunk import RrdReader
+
+    from viz.rerun_sink import open_rerun_sink
+
+    rrd = tmp_path / "out" / "run.rrd"
+    sink, info = open_rerun_sink(rrd=rrd)
+    assert info is None
+    sink.world(SEGMENTS, np.zeros(3), 0.25)
+    for k in range(4):
+        log_observation(sink, _obs(k))
+        sink.local_view(_view())
+    sink.close()
+    sink.rec.disconnect()
+    _verify(rrd)
+    assert len(RrdReader(str(rrd)).blueprints()) == 1
+
+
+@pytest.fixture(scope="module")
+def corridor_run(tmp_path_factory):
+    """``simulate --rrd`` on the corridor world: the run folder and its recording."""
+    out = tmp_path_factory.mktemp("corridor")
+    _cli("simulate", "--world", "corridor", "--seed", "2", "--out", out, "--rrd", out / "r.rrd")
+    return out
+
+
+def test_simulate_rrd_streams_the_world_local_views_and_grid(corridor_run):
+    from viz.snapshot import read_rrd_state
+
+    rrd = corridor_run / "r.rrd"
+    _verify(rrd)
+    summary = json.loads((corridor_run / "summary.json").read_text())
+    state = read_rrd_state(rrd)
+    assert len(state.cycles) == summary["steps"]
+    assert state.get("world/obstacles/wall", "LineStrips2D:strips")
+    assert len(state.get("robot/paths/true", "LineStrips2D:strips")[0]) == summary["steps"]
+    assert state.get("local_view/corners", "Points2D:positions")  # local views computed
+    assert state.get("grid/occupancy/image", "Image:buffer") is not None
+
+
+def test_streaming_does_not_change_the_run(tmp_path):
+    """The sink draws no random numbers and changes nothing the runner records."""
+    from diktiometric.simulation import simulate_run
+    from sensors.logs import read_run_log
+    from sensors.world import resolve_world
+    from viz.rerun_sink import RerunSink, new_recording
+
+    world = resolve_world("corridor")
+    rec = new_recording()
+    rec.memory_recording()
+    a = simulate_run(world, tmp_path / "a", seed=4, figure=False)
+    b = simulate_run(world, tmp_path / "b", seed=4, figure=False, sink=RerunSink(rec))
+    assert a.summary() == b.summary()
+    la, lb = read_run_log(a.log_path), read_run_log(b.log_path)
+    for oa, ob in zip(la.observations, lb.observations, strict=True):
+        np.testing.assert_array_equal(oa.scan.ranges_m, ob.scan.ranges_m)
+        np.testing.assert_array_equal(oa.odom_pose, ob.odom_pose)
+
+
+def test_view_replays_a_run_log_with_its_world(corridor_run, tmp_path):
+    from viz.snapshot import read_rrd_state
+
+    rrd, png = tmp_path / "v.rrd", tmp_path / "v.png"
+    out = _cli("view", corridor_run / "run.jsonl", "--rrd", rrd, "--every", "2", "--snapshot", png)
+    assert "replayed" in out.stdout and png.stat().st_size > 10_000
+    state = read_rrd_state(rrd)
+    steps = json.loads((corridor_run / "summary.json").read_text())["steps"]
+    assert state.cycles == list(range(0, steps, 2))  # cycles are the observations' indices
+    assert state.get("world/obstacles/wall", "LineStrips2D:strips")
+    assert state.get("local_view/edges", "LineStrips2D:strips") is not None
+
+
+def test_view_replays_a_carmen_log(tmp_path):
+    """Three FLASER scans of a wall 2 m ahead; no world, no sonar: no obstacles, no grid."""
+    from viz.snapshot import read_rrd_state
+
+    lines = []
+    for k in range(3):
+        ranges = " ".join(["2.0"] * 181)
+        pose = f"{0.5 * k} 0 0"
+        lines.append(f"FLASER 181 {ranges} {pose} {pose} {100.0 + k} host {100.0 + k}")
+    log = tmp_path / "tiny.log"
+    log.write_text("\n".join(lines) + "\n")
+    rrd = tmp_path / "c.rrd"
+    _cli("view", log, "--rrd", rrd, "--reference", "no")
+    state = read_rrd_state(rrd)
+    assert state.cycles == [0, 1, 2]
+    assert not any(p.startswith("world/obstacles") for p in state.paths())
+    assert "grid/occupancy/image" not in state.entities
+    np.testing.assert_allclose(state.get("robot/odometry", "Transform3D:translation"), [[1, 0, 0]])
+    laser = np.asarray(state.get("world/laser", "Points2D:positions"))
+    assert len(laser) == 181 and np.all(np.hypot(laser[:, 0] - 1.0, laser[:, 1]) > 1.99)
+
+
+def test_view_replays_the_real_intel_log(shared_data, tmp_path):
+    from viz.snapshot import read_rrd_state
+
+    rrd = tmp_path / "intel.rrd"
+    _cli("view", shared_data / "intel-corrected.log.gz", "--rrd", rrd, "--limit", "30")
+    _verify(rrd)
+    state = read_rrd_state(rrd)
+    assert len(state.cycles) == 30
+    assert "robot/true" in state.entities  # corrected poses are the reference
+    assert len(state.get("world/laser_map", "Points2D:positions")) > 500
+    assert state.get("local_view/corners", "Points2D:positions")
+
+
+def test_view_errors_are_one_clear_line(tmp_path):
+    out = _cli("view", tmp_path / "none.log", "--rrd", tmp_path / "x.rrd", check=False)
+    assert out.returncode == 1 and "none.log" in out.stderr and "Traceback" not in out.stderr
+    out = _cli("view", tmp_path / "none.log", check=False)
+    assert out.returncode == 1 and "--viewer, --serve or --rrd" in out.stderr
+    bad = tmp_path / "bad.log"
+    bad.write_text("FLASER 3 1.0 1.0\n")
+    out = _cli("view", bad, "--rrd", tmp_path / "x.rrd", check=False)
+    assert out.returncode == 1 and "bad.log" in out.stderr and ":1" in out.stderr
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.slow
+def test_serve_starts_the_web_viewer_and_stops(tmp_path):
+    """--serve: the web viewer answers on localhost while serving; the process ends after
+    --serve-linger. (A browser on another machine cannot be tried here.)"""
+    grpc_port, web_port = _free_port(), _free_port()
+    proc = subprocess.Popen(
+        [
+            PY,
+            "-m",
+            "diktiometric.cli",
+            "simulate",
+            "--world",
+            "corridor",
+            "--out",
+            str(tmp_path / "s"),
+            "--no-figure",
+            "--serve",
+            "--grpc-port",
+            str(grpc_port),
+            "--web-port",
+            str(web_port),
+            "--serve-linger",
+            "4",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        status = None
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and status is None:
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{web_port}/", timeout=2) as r:
+                    status = r.status
+            except OSError:
+                time.sleep(0.2)
+        assert status == 200
+        out, err = proc.communicate(timeout=60)
+        assert proc.returncode == 0, err
+        assert f"http://localhost:{web_port}/?url=rerun+http://" in out
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
