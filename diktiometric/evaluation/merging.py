@@ -35,7 +35,14 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from diktiometric.merging import FactorGraphPlace, merge_classical, merge_factor_graph, merge_wls
-from diktiometric.views import Chain, Corner, CornerKind, InternalRelation, LocalView
+from diktiometric.views import (
+    Chain,
+    Corner,
+    CornerKind,
+    EndingReason,
+    InternalRelation,
+    LocalView,
+)
 from sensors.errors import ConfigError
 from sensors.geometry import between, compose, inverse, transform_points
 from sensors.odometry import OdometryConfig, decompose, motion_sigmas
@@ -343,8 +350,8 @@ class RouteConfig:
 
 
 def world_corners(world: World) -> tuple[np.ndarray, list[tuple[int, int, int]], list[int]]:
-    """Corners of a world's laser-visible obstacles: (V, 2) xy, (prev, this, next) vertex indices
-    and which obstacle each belongs to. A polyline's two free ends are not corners."""
+    """Vertices of a world's laser-visible obstacles: (V, 2) xy, ``(prev, this, next)`` vertex
+    indices (``-1`` past a polyline's free end) and the obstacle each belongs to."""
     xy, triples, owner = [], [], []
     for k, ob in enumerate(world.obstacles):
         if ob.material not in LASER_MATERIALS:
@@ -354,9 +361,10 @@ def world_corners(world: World) -> tuple[np.ndarray, list[tuple[int, int, int]],
         base = len(xy)
         xy.extend(v)
         owner.extend([k] * n)
-        rng_ = range(n) if ob.closed else range(1, n - 1)
-        for i in rng_:
-            triples.append((base + (i - 1) % n, base + i, base + (i + 1) % n))
+        for i in range(n):
+            prev = base + (i - 1) % n if (ob.closed or i > 0) else -1
+            nxt = base + (i + 1) % n if (ob.closed or i < n - 1) else -1
+            triples.append((prev, base + i, nxt))
     return np.asarray(xy).reshape(-1, 2), triples, owner
 
 
@@ -370,27 +378,52 @@ def synthetic_view(
 ) -> LocalView:
     """The corners a robot at ``T_world_robot`` sees, in its frame (ids = world vertex indices).
 
-    A corner is seen when it and a point on each of its two walls (a quarter along) are in line
-    of sight within range. Chains are runs of seen corners that are consecutive on one obstacle.
+    A wall of a vertex counts as seen when a point a quarter along it is in line of sight. A
+    vertex in line of sight within range with both walls seen is a real corner with a width;
+    with one wall seen (a silhouette, a wall's free end) it is an ending corner at the vertex
+    (reason ``depth_jump``; a scan's last point on that wall would be within a beam spacing of
+    it). Chains are runs of seen vertices joined by seen walls.
     """
     xy, triples, _ = corners
     origin = T_world_robot[:2]
-    seen: dict[int, tuple[int, int]] = {}
+    wall_seen: dict[tuple[int, int], bool] = {}
+
+    def wall_visible(b: int, o: int) -> bool:
+        key = (min(b, o), max(b, o))
+        if key not in wall_seen:
+            q = 0.5 * (xy[b] + xy[o])  # the wall's middle and its quarter points
+            pts = np.array([q, 0.75 * xy[b] + 0.25 * xy[o], 0.25 * xy[b] + 0.75 * xy[o]])
+            wall_seen[key] = bool(
+                world.line_of_sight(origin, pts, LASER_MATERIALS, tolerance_m=1e-3).any()
+            )
+        return wall_seen[key]
+
+    seen: dict[int, tuple[int, int]] = {}  # vertex -> (prev, next) along seen walls, -1 if not
     for a, b, c in triples:
-        pts = np.array([xy[b], 0.75 * xy[b] + 0.25 * xy[a], 0.75 * xy[b] + 0.25 * xy[c]])
         if np.linalg.norm(xy[b] - origin) > config.max_range_m:
             continue
-        if world.line_of_sight(origin, pts, LASER_MATERIALS, tolerance_m=1e-3).all():
-            seen[b] = (a, c)
+        if not world.line_of_sight(origin, xy[b][None], LASER_MATERIALS, tolerance_m=1e-3)[0]:
+            continue
+        pa = a if a >= 0 and wall_visible(b, a) else -1
+        nc = c if c >= 0 and wall_visible(b, c) else -1
+        if pa >= 0 or nc >= 0:
+            seen[b] = (pa, nc)
     ids = sorted(seen)
-    R_inv = inverse(T_world_robot)
+    T_robot_world = inverse(T_world_robot)
     cs, rels = [], []
     var_w = config.sigma_width_rad**2
     for b in ids:
         a, c = seen[b]
         r = float(np.linalg.norm(xy[b] - origin))
         s = config.sigma_view_m + config.sigma_view_per_m * r
-        p = transform_points(R_inv, xy[b])[0] + rng.normal(0.0, s, 2)
+        p = transform_points(T_robot_world, xy[b])[0] + rng.normal(0.0, s, 2)
+        if a < 0 or c < 0:
+            cs.append(
+                Corner(
+                    b, p, np.eye(2) * s**2, CornerKind.ENDING, ending_reason=EndingReason.DEPTH_JUMP
+                )
+            )
+            continue
         u, v = xy[a] - xy[b], xy[c] - xy[b]
         inner = _angle(xy[a], xy[b], xy[c])
         # the free side is the one the robot is on
@@ -405,20 +438,20 @@ def synthetic_view(
                 "width", (b,), float(w + rng.normal(0.0, config.sigma_width_rad)), var_w
             )
         )
-    # chains: runs of seen corners consecutive on their obstacle; what is left are polygons
-    # seen whole
+    # chains: runs of seen vertices along seen walls; what is left are polygons seen whole
     nxt = {b: seen[b][1] for b in ids}
+    linked = lambda b: nxt[b] in seen and seen[nxt[b]][0] == b  # noqa: E731
+    has_prev = {nxt[b] for b in ids if linked(b)}
     chains, used = [], set()
-    starts = [b for b in ids if seen[b][0] not in seen] + ids
-    for b in starts:
+    for b in [b for b in ids if b not in has_prev] + ids:
         if b in used:
             continue
         run = [b]
         used.add(b)
-        while nxt[run[-1]] in seen and nxt[run[-1]] not in used:
+        while linked(run[-1]) and nxt[run[-1]] not in used:
             run.append(nxt[run[-1]])
             used.add(run[-1])
-        closed = len(run) > 2 and nxt[run[-1]] == run[0]
+        closed = len(run) > 2 and linked(run[-1]) and nxt[run[-1]] == run[0]
         if len(run) >= 2:
             chains.append(Chain(tuple(run), closed=closed))
     sd = config.sigma_distance_m
@@ -534,9 +567,9 @@ class _PlaceRun:
             for a, b, c in triples:
                 if b in new_of:
                     for o in (a, c):
-                        if o in new_of:
+                        if o >= 0 and o in new_of:
                             walls.add(tuple(sorted((new_of[o], new_of[b]))))
-                    if a in new_of and c in new_of:
+                    if a >= 0 and c >= 0 and a in new_of and c in new_of:
                         tri.append((new_of[a], new_of[b], new_of[c]))
             self.errs[m].add_view(self.views[m], Truth(xy, tuple(sorted(walls)), tuple(tri)))
 
@@ -613,3 +646,159 @@ def run_routes(
     out["trials"] = trials
     out["config"] = asdict(config)
     return out
+
+
+# ---------------------------------------------------------------------------------------------
+# The whole comparison and its table
+
+# "Well under": the paper's claim counts as holding when the WLS's orthogonality deviation is
+# under half the classical fusion's.
+CLAIM_RATIO = 0.5
+
+
+def compare_merges(
+    trials: int,
+    seed: int,
+    route_trials: int,
+    worlds: Sequence[World],
+    fig2_config: Fig2Config = Fig2Config(),
+    route_config: RouteConfig = RouteConfig(),
+) -> dict:
+    """Both set-ups, seeded, and the verdicts the issue asks for (the ``summary.json`` doc)."""
+    rng = np.random.default_rng(seed)
+    fig2 = run_fig2(trials, np.random.default_rng(rng.integers(2**63)), fig2_config)
+    routes = (
+        run_routes(worlds, route_trials, np.random.default_rng(rng.integers(2**63)), route_config)
+        if route_trials > 0 and worlds
+        else None
+    )
+    verdicts = {}
+    cl, w = fig2["classical"]["orthogonality_deg"]["mean"], fig2["wls"]["orthogonality_deg"]["mean"]
+    verdicts["paper_claim_orthogonality"] = {
+        "holds": bool(w < CLAIM_RATIO * cl),
+        "wls_deg": w,
+        "classical_deg": cl,
+        "ratio": w / cl if cl else None,
+    }
+    for name, doc in (("fig2", fig2), ("routes", routes)):
+        if doc is None:
+            continue
+        fg, wl = doc["factor_graph"], doc["wls"]
+        verdicts[f"{name}_factor_graph_at_least_as_accurate"] = {
+            "holds": bool(fg["rmse_m"] <= wl["rmse_m"] * (1 + 1e-3)),
+            "factor_graph_rmse_m": fg["rmse_m"],
+            "wls_rmse_m": wl["rmse_m"],
+        }
+        verdicts[f"{name}_nees_in_interval"] = {m: doc[m]["nees_in_interval"] for m in METHODS}
+    return {
+        "seed": seed,
+        "trials": trials,
+        "route_trials": route_trials,
+        "fig2": fig2,
+        "routes": routes,
+        "verdicts": verdicts,
+    }
+
+
+def _row(name: str, s: dict) -> str:
+    def f(x, scale=1.0, nd=3):
+        return "–" if x is None else f"{x * scale:.{nd}f}"
+
+    lo, hi = s["nees_interval_95"]
+    honest = "yes" if s["nees_in_interval"] else "no"
+    return (
+        f"| {name} | {f(s['rmse_m'], 100, 2)} | {f(s['angle_error_deg']['mean'])} | "
+        f"{f(s['orthogonality_deg']['mean'])} | {f(s['anees'], nd=2)} "
+        f"[{f(lo, nd=2)}, {f(hi, nd=2)}] {honest} | {f(s['time_per_merge_ms']['median'], nd=2)} |"
+    )
+
+
+_HEADER = (
+    "| method | corner RMSE (cm) | corner angle error (deg, mean) | orthogonality deviation "
+    "(deg, mean) | ANEES [95 % interval] honest? | time per merge (ms, median) |\n"
+    "|---|---|---|---|---|---|"
+)
+
+_NAMES = {
+    "classical": "classical EKF fusion (Fig. 2.b)",
+    "wls": "paper WLS, internal relations (Fig. 2.c)",
+    "factor_graph": "factor graph, iSAM2 (Fig. 2.d)",
+    "wls_paper_literal": "paper WLS literal: 1 step, widths as distances",
+    "factor_graph_cpp": "factor graph, widths as distances (all C++)",
+    "extended_view_before": "old extended view E (before merging)",
+}
+
+
+def table_markdown(summary: dict) -> str:
+    """``table.md``: both set-ups and the verdicts, in words and numbers."""
+    fig2, routes, v = summary["fig2"], summary["routes"], summary["verdicts"]
+    lines = [
+        "# compare-merge",
+        "",
+        f"seed {summary['seed']}; (a) {summary['trials']} trials; "
+        f"(b) {summary['route_trials']} trials per route.",
+        "",
+        "## (a) the paper's Fig. 2 set-up",
+        "",
+        "Orthogonal walls (an L-shaped room, 6 corners), widths measured to "
+        f"{math.degrees(fig2['config']['sigma_width_rad']):.2f}°, the extended view's corners off "
+        f"by σ {fig2['config']['sigma_place_m'] * 100:.1f} cm (edges only roughly parallel), "
+        f"D off by σ {fig2['config']['sigma_D_xy_m'] * 100:.1f} cm / "
+        f"{math.degrees(fig2['config']['sigma_D_theta_rad']):.1f}°.",
+        "",
+        _HEADER,
+    ]
+    for m in ("extended_view_before", *METHODS, *VARIANTS):
+        lines.append(_row(_NAMES[m], fig2[m]))
+    c = v["paper_claim_orthogonality"]
+    lines += [
+        "",
+        "**The paper's claim** (with internal relations, walls stay orthogonal): "
+        + ("**holds**" if c["holds"] else "**refuted**")
+        + f" — WLS {c['wls_deg']:.3f}° against classical {c['classical_deg']:.3f}° "
+        f"(ratio {c['ratio']:.3f}; 'well under' means below {CLAIM_RATIO}).",
+    ]
+    for name, doc in (("(a)", fig2), ("(b)", routes)):
+        if doc is None:
+            continue
+        key = "fig2" if name == "(a)" else "routes"
+        a = v[f"{key}_factor_graph_at_least_as_accurate"]
+        n = v[f"{key}_nees_in_interval"]
+        lines.append(
+            f"\n**{name} factor graph at least as accurate as the paper's WLS**: "
+            + ("yes" if a["holds"] else "no")
+            + f" (RMSE {a['factor_graph_rmse_m'] * 100:.2f} cm against "
+            f"{a['wls_rmse_m'] * 100:.2f} cm). NEES in its 95 % interval: "
+            + ", ".join(f"{m} {'yes' if ok else 'no'}" for m, ok in n.items())
+            + "."
+        )
+    if routes is not None:
+        lines += [
+            "",
+            "## (b) views along the built-in routes",
+            "",
+            "Synthetic corner views of the world's corners along each route (ground-truth "
+            "association; D for classical and WLS from the matcher's EKF estimate on the pairs, "
+            "odometry for the factor graph).",
+            "",
+            _HEADER,
+        ]
+        for m in METHODS:
+            lines.append(_row(_NAMES[m] + ", all routes", routes[m]))
+        for wname, doc in routes["worlds"].items():
+            lines += [
+                "",
+                f"### {wname}: {doc['places']} places, {doc['merges']} merges",
+                "",
+                _HEADER,
+            ]
+            for m in METHODS:
+                lines.append(_row(_NAMES[m], doc[m]))
+    lines += [
+        "",
+        "ANEES: mean over corners of eᵀP⁻¹e (2 DOF) with P the covariance the method reports; "
+        "the interval is χ²(2M)/M at 2.5 % and 97.5 % for M corner samples (corners of one "
+        "trial are correlated, so the interval is a little narrow).",
+        "",
+    ]
+    return "\n".join(lines)
