@@ -464,8 +464,31 @@ def _segment(P: _Points, thr: np.ndarray, i0: int, i1: int, cfg: FeatureConfig) 
     """Split-and-merge of run ``[i0, i1)``: the cut indices, ends included."""
     bounds = [i0, *_split(P, thr, i0, i1, cfg.min_points), i1]
     bounds = _merge(P, bounds, cfg)
+    bounds = _absorb_tiny(P, bounds, cfg.min_points)
     bounds = _refine(P, bounds, cfg)
     return _merge_shallow(P, bounds, cfg)
+
+
+def _absorb_tiny(P: _Points, bounds: list[int], min_points: int) -> list[int]:
+    """A piece too short to be an edge between two edges whose lines meet right there is a
+    corner's few points that the end-point fit cut off on their own: replace it by one cut in
+    its middle, for :func:`_refine` to place where the two lines fit best. A short piece away
+    from where its neighbours meet (a small surface of its own) is left alone."""
+    k = 1
+    while k < len(bounds) - 2:
+        lo, a, b, hi = bounds[k - 1], bounds[k], bounds[k + 1], bounds[k + 2]
+        if b - a < min_points and a - lo >= min_points and hi - b >= min_points:
+            a1, r1 = P.fit1(lo, a)
+            a2, r2 = P.fit1(b, hi)
+            turn = abs((a2 - a1 + math.pi) % _TWO_PI - math.pi)
+            if math.radians(5.0) < turn < math.pi - math.radians(5.0):
+                p, _, _ = _intersect(a1, r1, a2, r2)
+                reach = max(math.hypot(*(P.xy[a - 1] - P.xy[b])), 1e-3)
+                if math.hypot(*(P.xy[(a + b) // 2] - p)) <= reach:
+                    bounds[k : k + 2] = [(a + b) // 2]
+                    continue
+        k += 1
+    return bounds
 
 
 def _trim(P: _Points, a: int, b: int, cfg: FeatureConfig) -> tuple[int, int]:
