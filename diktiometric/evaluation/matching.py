@@ -16,8 +16,10 @@ cannot locate. Separation bands are of the true translation, in metres: ``[lo, h
            "err_m_median", "err_m_p95", "err_deg_median", "err_deg_p95" (over matches),
            "time_ms_median", "time_ms_p95", "rotation_deg_median", "rotation_deg_max"}
 
-Methods: ``corners`` (this project's matcher: the paper's plus the free-space check),
-``corners-paper`` (the paper's verification only), ``icp`` (open3d point-to-plane from the
+Methods: ``corners`` (this project's matcher: the paper's plus the free-space check and the
+odometric plausibility gate),
+``corners-paper`` (the paper's verification only: no free-space check, the prior only
+breaks ties), ``icp`` (open3d point-to-plane from the
 odometric prior), ``corners+icp`` (ICP where the corners refuse for want of corners).
 """
 

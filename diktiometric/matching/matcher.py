@@ -71,6 +71,11 @@ class MatchConfig:
     free_space_check: bool = True  # not in the paper: reject hypotheses the scans contradict
     free_space_margin_m: float = 0.2  # a point this far in front of the other's echo violates
     max_free_space_violation: float = 0.05  # fraction of judged points allowed to violate
+    # Not in the paper: drop hypotheses the odometric prior makes grossly implausible. A loose
+    # 10σ gate (d² 100), not χ²(3) 99.9 % (16.3): linearised odometry covariances are
+    # optimistic after large turns (measured: 15 % of simulated pairs over 16.3). None: the
+    # prior only breaks ties, as in the paper.
+    prior_gate_chi2: float | None = 100.0
     max_sigma_xy_m: float = 0.10  # refuse if D is less certain than this in some direction
     max_sigma_theta_rad: float = float(np.deg2rad(2.0))
 
@@ -334,6 +339,17 @@ def match_views(
             f"{config.min_pairs} consistent correspondences",
             n_hyp,
         )
+    if prior_T_place_view is not None and config.prior_gate_chi2 is not None:
+        prior = np.asarray(prior_T_place_view, float)
+        pcov = np.asarray(prior_cov, float)
+        kept = [h for h in verified if _prior_d2(h, prior, pcov) <= config.prior_gate_chi2]
+        if not kept:
+            return _refuse(
+                f"{len(verified)} hypotheses validated, none plausible under the odometric "
+                f"prior (d² over {config.prior_gate_chi2:g})",
+                n_hyp,
+            )
+        verified = kept
     verified.sort(key=lambda h: -h.support)
     best = verified[0]
     rivals = [h for h in verified if h.support >= config.comparable_support * best.support]
