@@ -165,7 +165,7 @@ def test_entity_tree_static_and_temporal(tmp_path):
 
 
 def test_recording_holds_the_known_answers(tmp_path):
-    from viz.snapshot import read_rrd_state
+    from viz.snapshot import joined_path, read_rrd_state
 
     state = read_rrd_state(_record(tmp_path), cycle=1)
     assert state.cycles == [0, 1, 2]
@@ -190,8 +190,7 @@ def test_recording_holds_the_known_answers(tmp_path):
         state.get("robot/odometry", "Transform3D:translation"), [[1.1, 2, 0]], atol=1e-6
     )
     # the paths so far: two points at cycle 1
-    (path,) = state.get("robot/paths/true", "LineStrips2D:strips")
-    np.testing.assert_allclose(path, [[1.01, 2], [1.01, 3]], atol=1e-6)
+    np.testing.assert_allclose(joined_path(state, "true"), [[1.01, 2], [1.01, 3]], atol=1e-6)
     # the local view: kinds as class ids, the chain through its corners, the ending reason
     assert state.get("local_view/corners", "Points2D:class_ids") == [1, 2, 3]
     (edge,) = state.get("local_view/edges", "LineStrips2D:strips")
@@ -225,14 +224,21 @@ def test_grid_image_and_its_placement(tmp_path):
 
 
 def test_batching_does_not_change_what_arrives(tmp_path):
-    from viz.snapshot import read_rrd_state
+    from viz.snapshot import joined_path, read_rrd_state
 
-    a, b = _record(tmp_path, cycles=5, flush_every=1), _record(tmp_path, cycles=5, flush_every=2)
+    runs = [_record(tmp_path, cycles=5, flush_every=n) for n in (1, 2, 64)]
+    a = runs[0]
+    paths = {"robot/paths/true", "robot/paths/odometry"}
     for cycle in range(5):
-        sa, sb = read_rrd_state(a, cycle), read_rrd_state(b, cycle)
-        for entity in EXPECTED_TEMPORAL - {"log", "world/laser_map"}:
-            ea, eb = sa.entities.get(entity, {}), sb.entities.get(entity, {})
-            assert ea == eb, (cycle, entity)
+        states = [read_rrd_state(r, cycle) for r in runs]
+        for entity in EXPECTED_TEMPORAL - {"log", "world/laser_map"} - paths:
+            values = [s.entities.get(entity, {}) for s in states]
+            assert values[0] == values[1] == values[2], (cycle, entity)
+        for which in ("true", "odometry"):
+            whole = [joined_path(s, which) for s in states]
+            assert len(whole[0]) == cycle + 1
+            for w in whole[1:]:
+                np.testing.assert_allclose(w, whole[0])
     # the laser map keeps one point per 5 cm cell of every hit so far: here the robot moves
     # 1 m a cycle, and the hit behind it at cycles 3 and 4 falls where the hit ahead of it
     # was at cycles 0 and 1
@@ -352,7 +358,7 @@ def corridor_run(tmp_path_factory):
 
 
 def test_simulate_rrd_streams_the_world_local_views_and_grid(corridor_run):
-    from viz.snapshot import read_rrd_state
+    from viz.snapshot import joined_path, read_rrd_state
 
     rrd = corridor_run / "r.rrd"
     _verify(rrd)
@@ -360,7 +366,7 @@ def test_simulate_rrd_streams_the_world_local_views_and_grid(corridor_run):
     state = read_rrd_state(rrd)
     assert len(state.cycles) == summary["steps"]
     assert state.get("world/obstacles/wall", "LineStrips2D:strips")
-    assert len(state.get("robot/paths/true", "LineStrips2D:strips")[0]) == summary["steps"]
+    assert len(joined_path(state, "true")) == summary["steps"]
     assert state.get("local_view/corners", "Points2D:positions")  # local views computed
     assert state.get("grid/occupancy/image", "Image:buffer") is not None
 

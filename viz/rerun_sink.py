@@ -22,8 +22,10 @@ robot/true                        Transform3D T_world_robot (simulation only)
 robot/true/body                   LineStrips2D: disk and heading (robot frame) — static
 robot/odometry                    Transform3D T_odom_robot
 robot/odometry/body               LineStrips2D — static
-robot/paths/true                  LineStrip2D: the true path so far
-robot/paths/odometry              LineStrip2D: the odometric path so far
+robot/paths/true                  LineStrip2D: the true path, since the current batch began
+robot/paths/true/before           LineStrip2D: the true path before that (the two join up)
+robot/paths/odometry              LineStrip2D: the odometric path, likewise
+robot/paths/odometry/before
 local_view                        y-up mirror — static. Everything below: the view frame
                                   (the robot frame at the scan)
 local_view/robot                  LineStrips2D: the robot's disk — static
@@ -204,7 +206,7 @@ class RerunSink:
         self,
         recording: rr.RecordingStream,
         *,
-        flush_every: int = 32,
+        flush_every: int = 64,
         max_latency_s: float = 0.5,
     ) -> None:
         if flush_every < 1:
@@ -433,6 +435,12 @@ class RerunSink:
             "robot/paths/odometry": rr.LineStrips2D.from_fields(
                 colors=[rgb(ROBOT_COLOURS["odometry"])], radii=[0.015]
             ),
+            "robot/paths/true/before": rr.LineStrips2D.from_fields(
+                colors=[rgb(ROBOT_COLOURS["true"])], radii=[0.02]
+            ),
+            "robot/paths/odometry/before": rr.LineStrips2D.from_fields(
+                colors=[rgb(ROBOT_COLOURS["odometry"])], radii=[0.015]
+            ),
             "local_view/scan": rr.Points2D.from_fields(colors=[rgb(LASER_COLOUR)], radii=[0.02]),
             "local_view/edges": rr.LineStrips2D.from_fields(
                 colors=[rgb(EDGE_COLOUR)], radii=[0.02]
@@ -471,8 +479,8 @@ class RerunSink:
                 rr.TimeColumn("cycle", sequence=[cycle]),
                 rr.TimeColumn("sim_time", duration=[stamp_s]),
             ],
-            columns=rr.Points2D.columns(positions=np.vstack(self._laser_map)).partition(
-                [sum(len(m) for m in self._laser_map)]
+            columns=_points_column(
+                np.vstack(self._laser_map), [sum(len(m) for m in self._laser_map)]
             ),
         )
 
@@ -505,7 +513,7 @@ class RerunSink:
             lengths = [len(p) for _, p in data]
             poses = np.vstack([T for T, _ in data])
             positions = _posed_points(poses, [p for _, p in data], lengths)
-            columns = rr.Points2D.columns(positions=positions).partition(lengths)
+            columns = _points_column(positions, lengths)
             if path == "world/laser":
                 self._grow_laser_map(positions, rows.cycles[-1], rows.stamps_s[-1])
         elif kind == "sonar":
@@ -516,7 +524,7 @@ class RerunSink:
                 columns=rr.LineStrips2D.columns(strips=cones).partition(lengths),
             )
             path = f"{path}/echoes"
-            columns = rr.Points2D.columns(positions=echoes).partition(lengths)
+            columns = _points_column(echoes, lengths)
         elif kind == "classed_points":
             lengths = [len(p) for p, _ in data]
             columns = rr.Points2D.columns(
@@ -545,9 +553,28 @@ class RerunSink:
                 )
             ]
         elif kind == "path":
+            # A row holding the whole path would make a long run quadratic. Each row holds
+            # the path since this batch began; ``{path}/before`` holds the path up to there,
+            # one row per batch: latest-at, the two always join into the whole path.
             which = path.rsplit("/", 1)[1]
             full = np.asarray(self._paths[which])
-            strips = [full[_thinned(n)] for n in data]
+            start = max(data[0] - 2, 0)
+            if start > 0:
+                self.rec.send_columns(
+                    f"{path}/before",
+                    indexes=[
+                        rr.TimeColumn("cycle", sequence=rows.cycles[:1]),
+                        rr.TimeColumn("sim_time", duration=rows.stamps_s[:1]),
+                    ],
+                    columns=[
+                        rr.ComponentColumn(
+                            rr.LineStrips2D.descriptor_strips(),
+                            _strips_batch([full[_thinned(start + 1)]]),
+                            lengths=[1],
+                        )
+                    ],
+                )
+            strips = [full[start:n] for n in data]
             columns = [
                 rr.ComponentColumn(
                     rr.LineStrips2D.descriptor_strips(),
@@ -567,10 +594,20 @@ def _posed_points(poses: np.ndarray, points: list[np.ndarray], lengths: list[int
     local = _stack_xy(points)
     if not len(local):
         return local
-    T = np.repeat(poses, lengths, axis=0)
-    c, s = np.cos(T[:, 2]), np.sin(T[:, 2])
+    # trigonometry once per row, not once per point
+    c = np.repeat(np.cos(poses[:, 2]), lengths)
+    s = np.repeat(np.sin(poses[:, 2]), lengths)
+    tx = np.repeat(poses[:, 0], lengths)
+    ty = np.repeat(poses[:, 1], lengths)
     x, y = local[:, 0], local[:, 1]
-    return np.column_stack([T[:, 0] + c * x - s * y, T[:, 1] + s * x + c * y])
+    return np.column_stack([tx + c * x - s * y, ty + s * x + c * y])
+
+
+def _points_column(positions_xy: np.ndarray, lengths: list[int]) -> list:
+    """A Points2D positions column from one (N, 2) array, straight to arrow (float32)."""
+    flat = np.ascontiguousarray(positions_xy, dtype=np.float32).reshape(-1)
+    array = pa.FixedSizeListArray.from_arrays(pa.array(flat), 2)
+    return [rr.ComponentColumn(rr.Points2D.descriptor_positions(), _Arrow(array), lengths=lengths)]
 
 
 def _sonar_rows(rows: list) -> tuple[np.ndarray, np.ndarray, list[int]]:
@@ -649,7 +686,7 @@ def open_rerun_sink(
     web_port: int | None = None,
     recording: rr.RecordingStream | None = None,
     occupancy: bool = True,
-    flush_every: int = 32,
+    flush_every: int = 64,
     max_latency_s: float = 0.5,
 ) -> tuple[RerunSink, ServeInfo | None]:
     """A rerun sink writing to exactly one of: an ``.rrd`` file, a spawned native viewer, or a

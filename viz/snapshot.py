@@ -90,6 +90,18 @@ def read_rrd_state(path: str | Path, cycle: int | None = None) -> RecordingState
     return state
 
 
+def joined_path(state: RecordingState, which: str) -> np.ndarray:
+    """The whole ``true``/``odometry`` path at the state's cycle: ``robot/paths/{which}/before``
+    joined to ``robot/paths/{which}`` (they share their joining point)."""
+    now = _strips(state.get(f"robot/paths/{which}", "LineStrips2D:strips"))
+    before = _strips(state.get(f"robot/paths/{which}/before", "LineStrips2D:strips"))
+    if not now:
+        return np.zeros((0, 2))
+    if before and len(now[0]) and np.allclose(before[0][-1], now[0][0]):
+        return np.vstack([before[0][:-1], now[0]])
+    return now[0]
+
+
 def _pose_of(state: RecordingState, entity: str) -> np.ndarray | None:
     t = _one(state.get(entity, "Transform3D:translation"))
     q = _one(state.get(entity, "Transform3D:quaternion"))
@@ -180,9 +192,9 @@ def _draw_world(ax, state: RecordingState) -> None:
                     label=material if k == 0 else None,
                 )
     for which in ("true", "odometry"):
-        path = _strips(state.get(f"robot/paths/{which}", "LineStrips2D:strips"))
-        if path:
-            ax.plot(*path[0].T, color=PATH_COLOURS[which], lw=1.2, label=f"{which} path")
+        path = joined_path(state, which)
+        if len(path):
+            ax.plot(*path.T, color=PATH_COLOURS[which], lw=1.2, label=f"{which} path")
         pose = _pose_of(state, f"robot/{which}")
         body = _strips(state.get(f"robot/{which}/body", "LineStrips2D:strips"))
         if pose is not None:
@@ -243,11 +255,11 @@ def _draw_grid(ax, state: RecordingState) -> None:
     pose = _pose_of(state, "robot/true")
     if pose is None:
         pose = _pose_of(state, "robot/odometry")
-    path = _strips(state.get("robot/paths/true", "LineStrips2D:strips")) or _strips(
-        state.get("robot/paths/odometry", "LineStrips2D:strips")
-    )
-    if path:
-        ax.plot(*path[0].T, color=PATH_COLOURS["true"], lw=1.0)
+    path = joined_path(state, "true")
+    if not len(path):
+        path = joined_path(state, "odometry")
+    if len(path):
+        ax.plot(*path.T, color=PATH_COLOURS["true"], lw=1.0)
     if pose is not None:
         ax.plot(*pose[:2], "o", color=PATH_COLOURS["true"])
     ax.set_title("occupancy (black occupied, white free)")

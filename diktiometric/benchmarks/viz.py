@@ -59,9 +59,11 @@ def run(repeats: int = 15) -> dict:
             sink, _ = open_rerun_sink(rrd=tmp / f"{name}.rrd")
             return sink
 
+        memory: list = []  # keep the memory recordings alive (a dropped one discards data)
+
         def memory_sink():
             rec = new_recording()
-            rec.memory_recording()
+            memory[:] = [rec.memory_recording()]
             return RerunSink(rec)
 
         variants = {
