@@ -165,7 +165,8 @@ class SonarModel:
     reading with no echo clears, from the transducer (metres). ``min_range_m`` ignores cells
     nearer than that to the transducer. ``clamp_logodds`` bounds every cell (±4 ≈ p 0.018 to
     0.982). ``free_profile`` is ``"flat"`` or ``"elfes"``; ``condition_arc`` turns Elfes'
-    arc normalisation on.
+    arc normalisation on; ``arc_angular_power`` > 1 narrows the arc's angular profile to
+    ``A**power`` (thinner walls and wider doors, but fewer glass cells seen occupied).
     """
 
     l_occupied: float = 2.0
@@ -177,6 +178,7 @@ class SonarModel:
     clamp_logodds: float = 4.0
     condition_arc: bool = True
     free_profile: str = "flat"
+    arc_angular_power: float = 1.0
 
     @classmethod
     def elfes(cls) -> SonarModel:
@@ -340,7 +342,9 @@ def sonar_logodds_update(
     radial_occ = np.maximum(1.0 - z * z, 0.0)
     flat_base = row * spec.shape[1] + c_lo - start
     # Free and occupied parts exclude each other: the free cone ends before the arc begins.
-    occ_w = ang * radial_occ
+    occ_w = (ang if model.arc_angular_power == 1.0 else ang ** f32(model.arc_angular_power)) * (
+        radial_occ
+    )
     occ_delta = occ_w * per_cell(l_occ[sector])
     if prior_logodds is not None and model.condition_arc:
         # Elfes' conditioning: the echo came from a cell of the arc that is not empty, so the
@@ -390,22 +394,36 @@ class OccupancyGrid:
         clamp = self.model.clamp_logodds
         cells[flat] = np.clip(cells[flat], -clamp, clamp)
 
-    def clear_footprint(self, T_grid_robot: np.ndarray, radius_m: float, l_free: float = -2.0):
+    def clear_footprint(
+        self, T_grid_robot: np.ndarray, radius_m: float, l_free: float = -2.0
+    ) -> None:
         """Mark the robot's own disk free: the robot stands there, so nothing else does. The
         sonar never sees this disk (the transducers sit on its rim and look outwards)."""
-        x, y = float(T_grid_robot[0]), float(T_grid_robot[1])
-        res = self.spec.resolution_m
-        (r0, r1), (c0, c1) = self.spec.cell_of(
-            np.array([[x - radius_m, y - radius_m], [x + radius_m, y + radius_m]])
-        )
+        self.clear_swept(T_grid_robot, T_grid_robot, radius_m, l_free)
+
+    def clear_swept(
+        self, T_from: np.ndarray, T_to: np.ndarray, radius_m: float, l_free: float = -2.0
+    ) -> None:
+        """Mark free the cells the robot's disk swept driving straight from ``T_from`` to
+        ``T_to`` (grid frame): it drove through them, so they hold no obstacle. Cells whose
+        centre lies within ``radius_m`` of the segment get ``l_free`` (clamped)."""
+        a = np.asarray(T_from, dtype=float)[:2]
+        b = np.asarray(T_to, dtype=float)[:2]
+        lo = np.minimum(a, b) - radius_m
+        hi = np.maximum(a, b) + radius_m
+        (r0, r1), (c0, c1) = self.spec.cell_of(np.array([lo, hi]))
         r0, r1 = max(int(r0), 0), min(int(r1), self.spec.shape[0] - 1)
         c0, c1 = max(int(c0), 0), min(int(c1), self.spec.shape[1] - 1)
         if r0 > r1 or c0 > c1:
             return
-        rr, cc = np.mgrid[r0 : r1 + 1, c0 : c1 + 1]
-        cx = self.spec.origin_xy[0] + (cc + 0.5) * res
-        cy = self.spec.origin_xy[1] + (rr + 0.5) * res
-        inside = np.hypot(cx - x, cy - y) <= radius_m
+        res = self.spec.resolution_m
+        cx = self.spec.origin_xy[0] + (np.arange(c0, c1 + 1) + 0.5) * res
+        cy = self.spec.origin_xy[1] + (np.arange(r0, r1 + 1) + 0.5) * res
+        px, py = cx[None, :] - a[0], cy[:, None] - a[1]
+        e = b - a
+        ee = float(e @ e)
+        s = np.clip((px * e[0] + py * e[1]) / ee, 0.0, 1.0) if ee > 0 else np.zeros_like(px)
+        inside = (px - s * e[0]) ** 2 + (py - s * e[1]) ** 2 <= radius_m**2
         win = self.logodds[r0 : r1 + 1, c0 : c1 + 1]
         win[inside] = np.maximum(win[inside] + l_free, -self.model.clamp_logodds)
 
@@ -716,13 +734,13 @@ def build_grid(
 
     ``pose`` says which pose places each ring: ``"true"`` (the simulator's ``T_world_robot``)
     or ``"odom"`` (``T_odom_robot``); the grid's frame is that pose's frame. Observations
-    without a sonar ring are skipped; with ``robot_radius_m`` the robot's disk is cleared at
-    every pose (:meth:`OccupancyGrid.clear_footprint`).
+    without a sonar ring are skipped; with ``robot_radius_m`` the disk the robot swept from
+    each pose to the next is cleared (:meth:`OccupancyGrid.clear_swept`).
     """
     if pose not in ("true", "odom"):
         raise ConfigError(f"occupancy: pose must be 'true' or 'odom', got {pose!r}")
     grid = OccupancyGrid(spec, model)
-    poses = []
+    poses: list[np.ndarray] = []
     for obs in observations:
         if obs.sonar is None:
             continue
@@ -733,7 +751,8 @@ def build_grid(
             )
         grid.update_sonar(T, obs.sonar)
         if robot_radius_m:
-            grid.clear_footprint(T, robot_radius_m)
+            # The robot drove straight from its last pose to this one (rotate, then translate).
+            grid.clear_swept(poses[-1] if poses else T, T, robot_radius_m)
         poses.append(np.asarray(T, dtype=float))
     return grid, (np.array(poses) if poses else np.zeros((0, 3)))
 

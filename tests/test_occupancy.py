@@ -1,0 +1,416 @@
+"""SONMAP's occupancy grid: the sonar model on hand-made readings, Bayes in log-odds, the truth
+raster, exports, the entropy targets, and the fig3 acceptance figures."""
+
+from __future__ import annotations
+
+import math
+import zlib
+
+import numpy as np
+import pytest
+
+from diktiometric.occupancy import (
+    PGM_FREE,
+    PGM_OCCUPIED,
+    PGM_UNKNOWN,
+    GridSpec,
+    MapFormatError,
+    OccupancyGrid,
+    SonarModel,
+    agreement,
+    build_grid,
+    entropy_bits,
+    material_cells,
+    obstacle_cell_stats,
+    rasterise_world,
+    read_map_server,
+    sonar_logodds_update,
+    write_map_server,
+    write_png,
+)
+from diktiometric.sonmap import SonmapConfig, entropy_targets
+from sensors.errors import ConfigError
+from sensors.sonar import Sonar, SonarConfig
+from sensors.types import SonarRing
+from sensors.world import world_from_dict
+
+BETA = math.radians(12.5)
+
+
+def one_beam(range_m: float, angle_rad: float = 0.0, sigma_m: float = 0.02) -> SonarRing:
+    """A ring of one transducer at the robot's centre."""
+    return SonarRing(
+        angles_rad=np.array([angle_rad]),
+        ranges_m=np.array([range_m]),
+        offsets_robot_xy=np.zeros((1, 2)),
+        max_range_m=6.0,
+        half_angle_rad=BETA,
+        range_sigma_m=sigma_m,
+    )
+
+
+@pytest.fixture
+def spec() -> GridSpec:
+    # Cell centres on multiples of 5 cm: the origin is half a cell off.
+    return GridSpec((-3.025, -3.025), 0.05, (121, 181))
+
+
+def lo_at(grid: OccupancyGrid, x: float, y: float) -> float:
+    (r,), (c,) = grid.spec.cell_of(np.array([[x, y]]))
+    return float(grid.logodds[r, c])
+
+
+def fresh(spec: GridSpec, model: SonarModel = SonarModel()) -> OccupancyGrid:
+    return OccupancyGrid(spec, model)
+
+
+# --- the sensor model on single readings ------------------------------------------------------
+
+
+def test_grid_starts_at_half_with_one_bit_of_entropy(spec):
+    g = fresh(spec)
+    assert np.all(g.probability() == 0.5)
+    assert np.allclose(g.entropy_bits(), 1.0)
+    assert entropy_bits(np.array([0.0, 1.0])).max() < 1e-9
+
+
+def test_free_cone_short_of_the_range(spec):
+    g = fresh(spec)
+    g.update_sonar(np.zeros(3), one_beam(2.0))
+    for x in (0.3, 1.0, 1.8):  # on the axis, short of the arc
+        assert lo_at(g, x, 0.0) < 0
+    assert lo_at(g, 1.0, 1.0 * math.tan(math.radians(9))) < 0  # inside the cone, off axis
+    assert lo_at(g, 1.0, 1.0 * math.tan(math.radians(16))) == 0  # outside the cone
+    assert lo_at(g, -1.0, 0.0) == 0  # behind the transducer
+    assert lo_at(g, 2.5, 0.0) == 0  # beyond the echo: nothing is known
+    # The cone follows the robot's pose: turned by 90°, it points along +y.
+    h = fresh(spec)
+    h.update_sonar(np.array([0.0, 0.0, math.pi / 2]), one_beam(2.0))
+    assert lo_at(h, 0.0, 1.0) < 0 and lo_at(h, 1.0, 0.0) == 0
+
+
+def test_occupied_arc_spread_over_width_and_range(spec):
+    g = fresh(spec, SonarModel(condition_arc=False))
+    g.update_sonar(np.zeros(3), one_beam(2.0))
+    peak = lo_at(g, 2.0, 0.0)
+    assert peak > 0
+    off = lo_at(g, 2.0 * math.cos(math.radians(8)), 2.0 * math.sin(math.radians(8)))
+    assert 0 < off < peak  # the arc covers the width, weaker off axis
+    outside = lo_at(g, 2.0 * math.cos(math.radians(15)), 2.0 * math.sin(math.radians(15)))
+    assert outside == 0
+    # Across the range: occupied within the uncertainty, free before it, nothing after it.
+    assert lo_at(g, 2.05, 0.0) >= 0 and lo_at(g, 1.85, 0.0) < 0 and lo_at(g, 2.15, 0.0) == 0
+    assert g.logodds.max() == pytest.approx(peak, rel=0.35)  # the peak is on the arc
+
+
+def test_a_far_arc_says_less_per_cell_than_a_near_one(spec):
+    near, far = fresh(spec), fresh(spec)
+    near.update_sonar(np.zeros(3), one_beam(1.0))
+    far.update_sonar(np.zeros(3), one_beam(2.8))
+    assert lo_at(far, 2.8, 0.0) < lo_at(near, 1.0, 0.0)
+
+
+def test_no_echo_clears_only_up_to_its_limit(spec):
+    model = SonarModel(no_echo_clear_m=0.8)
+    g = fresh(spec, model)
+    g.update_sonar(np.zeros(3), one_beam(math.inf))
+    assert lo_at(g, 0.4, 0.0) < 0
+    assert lo_at(g, 1.2, 0.0) == 0 and lo_at(g, 3.0, 0.0) == 0
+    assert g.logodds.max() == 0  # no occupied evidence at all
+    echo = fresh(spec, model)
+    echo.update_sonar(np.zeros(3), one_beam(2.0))
+    assert lo_at(g, 0.4, 0.0) > lo_at(echo, 0.4, 0.0)  # weaker than an echo's free cone
+
+
+def _glass_world(angle_deg: float) -> object:
+    """A glass pane crossing the x axis at x = 1.5 m, turned by ``angle_deg`` from facing the
+    robot, inside a big absorbing room (absorber is silent to the sonar)."""
+    a = math.radians(angle_deg)
+    d = np.array([-math.sin(a), math.cos(a)])  # direction along the pane
+    p, q = np.array([1.5, 0.0]) - 1.2 * d, np.array([1.5, 0.0]) + 1.2 * d
+    return world_from_dict(
+        {
+            "name": "pane",
+            "robot": {"start": [0.0, 0.0, 0.0], "radius": 0.2},
+            "obstacles": [
+                {"name": "room", "material": "absorber",
+                 "polygon": [[-2.9, -2.9], [5.9, -2.9], [5.9, 2.9], [-2.9, 2.9]]},
+                {"name": "pane", "material": "glass", "polyline": [p.tolist(), q.tolist()]},
+            ],
+        }
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("angle_deg,expect_echo", [(0.0, True), (60.0, False)])
+def test_specular_miss_leaves_the_glass_alone(spec, angle_deg, expect_echo):
+    world = _glass_world(angle_deg)
+    sonar = Sonar(world, SonarConfig(n_transducers=1, ring_radius_m=0.0, range_sigma_m=0.0))
+    ring = sonar.ring(np.zeros(3), np.random.default_rng(0))
+    assert np.isfinite(ring.ranges_m[0]) == expect_echo
+    g = fresh(spec)
+    g.update_sonar(np.zeros(3), ring)
+    glass = material_cells(world, spec, "pane")
+    (r,), (c,) = spec.cell_of(np.array([[1.5, 0.0]]))
+    if expect_echo:
+        assert g.logodds[r, c] > 0  # seen head-on: occupied where the pane crosses the axis
+    else:
+        # Steep pane: the sound slid off. The reading clears near the robot only; the pane's
+        # cells keep their prior.
+        assert np.all(g.logodds[glass] == 0)
+        assert lo_at(g, 0.4, 0.0) < 0
+
+
+def test_log_odds_add_up_and_clamp(spec):
+    model = SonarModel(clamp_logodds=3.0, condition_arc=False)
+    one, two = fresh(spec, model), fresh(spec, model)
+    ring = one_beam(2.0)
+    one.update_sonar(np.zeros(3), ring)
+    two.update_sonar(np.zeros(3), ring)
+    two.update_sonar(np.zeros(3), ring)
+    small = np.abs(one.logodds) < 1.0
+    assert np.allclose(two.logodds[small], 2 * one.logodds[small])
+    for _ in range(50):
+        two.update_sonar(np.zeros(3), ring)
+    assert two.logodds.max() == pytest.approx(3.0)
+    assert two.logodds.min() == pytest.approx(-3.0)
+
+
+def test_conditioning_moves_arc_evidence_off_known_free_cells(spec):
+    plain = fresh(spec, SonarModel(condition_arc=False))
+    cond = fresh(spec)
+    # Make the left half of the arc known empty first.
+    for g in (plain, cond):
+        g.logodds[:, :] = 0.0
+        rows, cols = np.nonzero(np.ones(spec.shape, bool))
+        xy = spec.centre_of(rows, cols)
+        left = (xy[:, 1] > 0.05).reshape(spec.shape)
+        g.logodds[left] = -3.0
+        g.update_sonar(np.zeros(3), one_beam(2.0))
+    y = -2.0 * math.sin(math.radians(6))
+    x = 2.0 * math.cos(math.radians(6))
+    assert lo_at(cond, x, y) > lo_at(plain, x, y)  # the not-empty side gets more
+
+
+def test_degenerate_readings_and_poses(spec):
+    g = fresh(spec, SonarModel(no_echo_clear_m=0.0))
+    g.update_sonar(np.zeros(3), one_beam(math.inf))
+    assert np.all(g.logodds == 0)
+    h = fresh(spec)
+    h.update_sonar(np.array([100.0, 100.0, 0.0]), one_beam(2.0))  # far outside the grid
+    assert np.all(h.logodds == 0)
+    flat, delta = sonar_logodds_update(spec, np.zeros(3), one_beam(0.03))  # nearer than eps
+    assert np.all(delta >= 0)  # an echo at the transducer leaves no free cone
+    grid, poses = build_grid([], spec)
+    assert poses.shape == (0, 3) and np.all(grid.logodds == 0)
+
+
+def test_bad_configuration_is_refused():
+    with pytest.raises(ConfigError):
+        GridSpec((0, 0), 0.0, (10, 10))
+    with pytest.raises(ConfigError):
+        GridSpec((0, 0), 0.05, (0, 10))
+    with pytest.raises(ConfigError):
+        SonarModel(l_occupied=-1.0)
+    with pytest.raises(ConfigError):
+        SonarModel(free_profile="gaussian")
+    with pytest.raises(ConfigError):
+        build_grid([], GridSpec((0, 0), 0.05, (4, 4)), pose="estimate")
+
+
+def test_whole_ring_matches_sum_of_single_beams(spec):
+    """Vectorising over beams changes nothing: one ring = the sum of its beams alone."""
+    rng = np.random.default_rng(3)
+    n = 6
+    ranges = rng.uniform(0.5, 2.5, n)
+    ranges[2] = math.inf
+    angles = np.arange(n) * 2 * math.pi / n
+    offsets = 0.2 * np.column_stack([np.cos(angles), np.sin(angles)])
+    T = np.array([0.3, -0.2, 0.4])
+    model = SonarModel(condition_arc=False)
+    ring = SonarRing(angles, ranges, offsets, 6.0, BETA, 0.02)
+    whole = fresh(spec, model)
+    whole.update_sonar(T, ring)
+    parts = np.zeros(spec.size)
+    for i in range(n):
+        single = SonarRing(
+            angles[i : i + 1], ranges[i : i + 1], offsets[i : i + 1], 6.0, BETA, 0.02
+        )
+        flat, delta = sonar_logodds_update(spec, T, single, model)
+        np.add.at(parts, flat, delta)
+    assert np.allclose(whole.logodds.ravel(), np.clip(parts, -4, 4), atol=1e-5)
+
+
+# --- truth, agreement, exports ------------------------------------------------------------------
+
+
+def _box_world():
+    return world_from_dict(
+        {
+            "name": "box",
+            "robot": {"start": [1.0, 1.0, 0.0], "radius": 0.2},
+            "obstacles": [
+                {"name": "outer", "material": "wall", "polygon": [[0, 0], [4, 0], [4, 3], [0, 3]]},
+                {"name": "pillar", "material": "wall",
+                 "polygon": [[2, 1], [3, 1], [3, 2], [2, 2]]},
+            ],
+        }
+    )  # fmt: skip
+
+
+def test_truth_raster_solid_pillar_free_room_solid_outside():
+    world = _box_world()
+    spec = GridSpec.for_world(world, 0.1)
+    truth = rasterise_world(world, spec)
+
+    def at(x, y):
+        (r,), (c,) = spec.cell_of(np.array([[x, y]]))
+        return bool(truth[r, c])
+
+    assert at(2.5, 1.5)  # inside the pillar
+    assert at(2.0, 1.5) and at(0.0, 1.5)  # on outlines
+    assert not at(1.0, 1.0) and not at(3.5, 2.5)  # the room
+    assert at(-0.3, 1.5)  # beyond the outer wall
+
+
+def test_agreement_counts_observed_cells_only():
+    world = _box_world()
+    spec = GridSpec.for_world(world, 0.1)
+    truth = rasterise_world(world, spec)
+    g = OccupancyGrid(spec)
+    assert agreement(g, truth).n_observed == 0
+    g.logodds[truth] = 2.0
+    g.logodds[~truth] = -2.0
+    a = agreement(g, truth)
+    assert a.strict == 1.0 and a.tolerant == 1.0 and a.n_observed == spec.size
+    g.logodds[~truth] = 2.0  # everything claimed occupied
+    a = agreement(g, truth)
+    assert a.strict == pytest.approx(truth.mean())
+    assert a.strict < a.tolerant < 1.0
+
+
+def test_map_server_round_trip(tmp_path):
+    spec = GridSpec((-1.0, 2.0), 0.1, (5, 7))
+    g = OccupancyGrid(spec)
+    g.logodds[0, 0] = 3.0  # occupied, bottom-left
+    g.logodds[4, 6] = -3.0  # free, top-right
+    yaml_path = write_map_server(g, tmp_path)
+    text = yaml_path.read_text()
+    for key in ("image: map.pgm", "resolution: 0.1", "origin: [-1, 2, 0.0]", "negate: 0",
+                "occupied_thresh: 0.65", "free_thresh: 0.196"):  # fmt: skip
+        assert key in text
+    pgm = (tmp_path / "map.pgm").read_bytes()
+    assert pgm.startswith(b"P5\n7 5\n255\n")
+    img = np.frombuffer(pgm[len(b"P5\n7 5\n255\n") :], np.uint8).reshape(5, 7)
+    assert img[4, 0] == PGM_OCCUPIED and img[0, 6] == PGM_FREE and img[2, 3] == PGM_UNKNOWN
+    back = read_map_server(yaml_path)
+    assert back.spec == spec
+    occ = back.occupancy()
+    assert occ[0, 0] == 1 and occ[4, 6] == 0 and occ[2, 3] == -1
+
+
+@pytest.mark.parametrize(
+    "yaml_text,field",
+    [
+        ("image: map.pgm\norigin: [0, 0, 0]\n", "resolution"),
+        ("image: map.pgm\nresolution: abc\norigin: [0, 0, 0]\n", "resolution"),
+        ("image: map.pgm\nresolution: 0.1\norigin: [0, 0]\n", "origin"),
+        ("image: map.pgm\nresolution: 0.1\norigin: [0, 0, 0.5]\n", "origin"),
+        ("resolution: 0.1\norigin: [0, 0, 0]\n", "image"),
+    ],
+)
+def test_bad_map_yaml_names_the_field(tmp_path, yaml_text, field):
+    (tmp_path / "map.pgm").write_bytes(b"P5\n2 2\n255\n\x00\x00\x00\x00")
+    (tmp_path / "map.yaml").write_text(yaml_text)
+    with pytest.raises(MapFormatError, match=f"field '{field}'"):
+        read_map_server(tmp_path / "map.yaml")
+
+
+def test_truncated_pgm_is_an_error(tmp_path):
+    (tmp_path / "map.pgm").write_bytes(b"P5\n4 4\n255\n\x00\x00")
+    (tmp_path / "map.yaml").write_text("image: map.pgm\nresolution: 0.1\norigin: [0, 0, 0]\n")
+    with pytest.raises(MapFormatError, match="map.pgm: data"):
+        read_map_server(tmp_path / "map.yaml")
+
+
+def test_png_export_decodes_to_the_probabilities(tmp_path):
+    spec = GridSpec((0.0, 0.0), 0.1, (3, 4))
+    g = OccupancyGrid(spec)
+    g.logodds[0, 0] = 4.0
+    g.logodds[2, 3] = -4.0
+    data = write_png(g, tmp_path / "map.png").read_bytes()
+    assert data.startswith(b"\x89PNG\r\n\x1a\n")
+    idat = data.index(b"IDAT")
+    length = int.from_bytes(data[idat - 4 : idat], "big")
+    raw = zlib.decompress(data[idat + 4 : idat + 4 + length])
+    rows = np.frombuffer(raw, np.uint8).reshape(3, 5)[:, 1:]  # drop the filter bytes
+    assert rows[2, 0] < 10 and rows[0, 3] > 245 and rows[1, 1] in (127, 128)
+
+
+# --- SONMAP targets ----------------------------------------------------------------------------
+
+
+def test_entropy_targets_lie_at_the_reachable_frontier():
+    spec = GridSpec((0.0, 0.0), 0.05, (80, 160))  # 8 m x 4 m
+    g = OccupancyGrid(spec)
+    xs, _ = spec.centres_xy()
+    g.logodds[:, xs < 4.0] = -3.0  # the left half is known free, the right half unknown
+    g.logodds[:, (xs > 1.9) & (xs < 2.1)] = 3.0  # a wall at x = 2 ...
+    g.logodds[30:50, (xs > 1.9) & (xs < 2.1)] = -3.0  # ... with a 1 m door
+    targets = entropy_targets(g, np.array([1.0, 2.0, 0.0]))
+    assert targets
+    gains = [t.gain_bits for t in targets]
+    assert gains == sorted(gains, reverse=True)
+    for t in targets:
+        assert t.xy[0] < 4.0  # targets stand on known free, reachable cells
+    best = targets[0]
+    assert 3.0 < best.xy[0] < 4.0  # next to the unknown half, through the door
+    # A robot boxed in by walls has no reachable target.
+    boxed = OccupancyGrid(spec)
+    boxed.logodds[:, :] = 3.0
+    assert entropy_targets(boxed, np.array([1.0, 2.0, 0.0])) == []
+    with pytest.raises(ConfigError):
+        SonmapConfig(separation_m=0.0)
+
+
+# --- fig3: the acceptance figures ---------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def fig3_grid():
+    from sensors.robot import SimRobot, drive_route
+    from sensors.world import resolve_world
+
+    world = resolve_world("fig3")
+    robot = SimRobot(world, np.random.default_rng(1))
+    observations = [obs for obs, _ in drive_route(robot, world.route_xy)]
+    grid, poses = build_grid(observations, GridSpec.for_world(world, 0.05))
+    return world, grid, poses
+
+
+def test_fig3_glass_wall_is_occupied(fig3_grid):
+    world, grid, _ = fig3_grid
+    stats = obstacle_cell_stats(grid, world, "glass")["glass-partition"]
+    assert stats["observed"] >= 0.9 * stats["cells"]
+    assert stats["occupied_fraction_of_observed"] >= 0.85
+    assert stats["p_median_observed"] >= 0.9
+
+
+def test_fig3_observed_cells_agree_with_truth(fig3_grid):
+    world, grid, _ = fig3_grid
+    a = agreement(grid, rasterise_world(world, grid.spec))
+    assert a.tolerant >= 0.90
+    assert a.strict >= 0.85
+
+
+@pytest.mark.parametrize("allow_unknown", [False, True])
+def test_fig3_right_hand_side_is_unreachable(fig3_grid, allow_unknown):
+    from diktiometric.planner import PlannerConfig, build_costmap, plan, reachable_mask
+
+    world, grid, poses = fig3_grid
+    cm = build_costmap(grid.probability(), grid.spec, PlannerConfig(allow_unknown=allow_unknown))
+    for goal in ((13.0, 5.0), (12.0, 8.0), (11.0, 1.0)):
+        assert not plan(cm, poses[0], goal).reachable
+    xs, _ = grid.spec.centres_xy()
+    reach = reachable_mask(cm, poses[0])
+    assert not reach[:, xs > 10.0].any()
+    assert plan(cm, poses[0], (4.0, 8.0)).reachable  # room A, through its door
