@@ -257,3 +257,16 @@ def test_relations_are_renamed_into_the_new_view():
     )
     r = merge_wls(E, L, [(0, 10), (1, 11)], T0, np.eye(3) * 1e-6)
     assert any(x.kind == "distance" and x.ids == (0, 2) for x in r.view.relations)
+
+
+def test_merge_benchmark_reports_every_method_and_size():
+    from diktiometric.benchmarks.merge import run, scene
+
+    place, view, pairs, _, _ = scene(30, np.random.default_rng(0))
+    assert len(place) == 30 and len(view) == 20 and len(pairs) == 20
+    r = run(repeats=1, sizes=(24, 30))
+    assert set(r["by_size"]) == {"24", "30"}
+    for row in r["by_size"].values():
+        for m in ("wls_dense", "wls_sparse", "factor_graph"):
+            assert row[m]["median_ms"] > 0
+    assert r["growth_24_to_30"]["corners"] == pytest.approx(1.25)
