@@ -111,6 +111,33 @@ def odometry_covariance(
     return T, P
 
 
+def odometry_covariance_mc(
+    odom_poses: np.ndarray,
+    config: OdometryConfig,
+    rng: np.random.Generator,
+    samples: int = 300,
+) -> tuple[np.ndarray, np.ndarray]:
+    """T_first_last and its covariance by Monte Carlo over the same motion model.
+
+    After a U-turn the model's rotation noise reaches ~0.4 rad (alpha1 · pi^2), where the
+    first-order propagation is badly optimistic (a correct match then looks implausible);
+    sampling every step's (rot1, trans, rot2) noise keeps the banana-shaped spread honest.
+    """
+    poses = np.asarray(odom_poses, float).reshape(-1, 3)
+    x = np.zeros((samples, 3))
+    for k in range(len(poses) - 1):
+        r1, tr, r2 = decompose(between(poses[k], poses[k + 1]))
+        s1, st, s2 = motion_sigmas(config, r1, tr, r2)
+        n = rng.normal(size=(samples, 3))
+        a1, t, a2 = r1 + s1 * n[:, 0], tr + st * n[:, 1], r2 + s2 * n[:, 2]
+        c, s = np.cos(x[:, 2] + a1), np.sin(x[:, 2] + a1)
+        x = np.column_stack([x[:, 0] + t * c, x[:, 1] + t * s, x[:, 2] + a1 + a2])
+    T = between(poses[0], poses[-1])
+    d = x - T
+    d[:, 2] = wrap_angle(d[:, 2])
+    return T, d.T @ d / samples
+
+
 def _band_of(sep_m: float, bands: tuple[tuple[float, float], ...]) -> int:
     for k, (lo, hi) in enumerate(bands):
         if lo - 1e-6 <= sep_m < hi - 1e-6 or (k == len(bands) - 1 and abs(sep_m - hi) < 1e-6):
@@ -158,9 +185,10 @@ def simulated_pairs(
                 cands.append((i, j, b))
     chosen = _choose_pairs(cands, per_band, len(bands), np.random.default_rng(seed + 1))
     odo_cfg = robot.config.odometry
+    mc = np.random.default_rng(seed + 2)
     pairs = []
     for i, j, b in chosen:
-        prior, cov = odometry_covariance(odom[i : j + 1], odo_cfg)
+        prior, cov = odometry_covariance_mc(odom[i : j + 1], odo_cfg, mc)
         cov = cov + np.diag([1e-6, 1e-6, 1e-8])  # never a singular prior
         pairs.append(ViewPair(views[i], views[j], between(true[i], true[j]), prior, cov, b))
     facts = {"world": world.name, "seed": seed, "n_observations": len(obs), "step_m": step_m}
@@ -208,11 +236,12 @@ def log_pairs(
             if band >= 0:
                 cands.append((a, b_, band))
     chosen = _choose_pairs(cands, per_band, len(bands), np.random.default_rng(seed + 1))
+    mc = np.random.default_rng(seed + 2)
     pairs = []
     for a, b_, band in chosen:
         (ka, oa), (kb, ob) = rows[a], rows[b_]
         lo, hi = min(oa, ob), max(oa, ob)
-        prior, cov = odometry_covariance(odom_all[lo : hi + 1], odometry)
+        prior, cov = odometry_covariance_mc(odom_all[lo : hi + 1], odometry, mc)
         if oa > ob:  # file order reversed: the prior runs the other way
             prior = inverse(prior)
         cov = cov + np.diag([0.05**2, 0.05**2, np.deg2rad(2.0) ** 2])  # unmodelled slip

@@ -72,9 +72,9 @@ class MatchConfig:
     free_space_margin_m: float = 0.2  # a point this far in front of the other's echo violates
     max_free_space_violation: float = 0.05  # fraction of judged points allowed to violate
     # Not in the paper: drop hypotheses the odometric prior makes grossly implausible. A loose
-    # 10σ gate (d² 100), not χ²(3) 99.9 % (16.3): linearised odometry covariances are
-    # optimistic after large turns (measured: 15 % of simulated pairs over 16.3). None: the
-    # prior only breaks ties, as in the paper.
+    # 10σ gate (d² 100), not χ²(3) 99.9 % (16.3): odometry covariances are seldom honest
+    # (first-order propagation put 15 % of simulated pairs over 16.3, Monte Carlo still 2.7 %).
+    # None: the prior only breaks ties, as in the paper.
     prior_gate_chi2: float | None = 100.0
     max_sigma_xy_m: float = 0.10  # refuse if D is less certain than this in some direction
     max_sigma_theta_rad: float = float(np.deg2rad(2.0))
