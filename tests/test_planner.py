@@ -1,0 +1,183 @@
+"""PP: A* on the occupancy grid — paths found, unreachable goals reported, inflation by the
+robot's radius respected, unknown cells by option, optimal costs."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from diktiometric.occupancy import GridSpec
+from diktiometric.planner import PlannerConfig, build_costmap, plan, reachable_mask
+from sensors.errors import ConfigError
+
+RES = 0.05
+
+
+def empty(rows: int = 60, cols: int = 80, p: float = 0.05) -> tuple[np.ndarray, GridSpec]:
+    spec = GridSpec((0.0, 0.0), RES, (rows, cols))
+    return np.full(spec.shape, p), spec
+
+
+def wall_x(prob: np.ndarray, spec: GridSpec, x_m: float, gap: tuple[float, float] | None = None):
+    """An occupied column at x, optionally with an open gap [y0, y1)."""
+    xs, ys = spec.centres_xy()
+    col = int(np.argmin(np.abs(xs - x_m)))
+    prob[:, col] = 0.95
+    if gap is not None:
+        prob[(ys >= gap[0]) & (ys < gap[1]), col] = 0.05
+
+
+def test_path_found_in_open_space_is_straight():
+    prob, spec = empty()
+    cm = build_costmap(prob, spec, PlannerConfig(robot_radius_m=0.1, near_cost=0.0))
+    res = plan(cm, (0.5, 0.5), (3.5, 2.5))
+    assert res.reachable and res.reason == "ok"
+    assert np.allclose(res.path_xy[0], (0.525, 0.525)) and np.allclose(
+        res.path_xy[-1], (3.525, 2.525)
+    )
+    # Octile length between the two cells: 40 diagonal + 20 straight steps.
+    assert res.length_m == pytest.approx((40 * math.sqrt(2) + 20) * RES, rel=1e-9)
+    steps = np.abs(np.diff(res.path_xy, axis=0))
+    assert np.all(steps <= RES + 1e-9)  # 8-connected moves only
+
+
+def test_goal_behind_a_wall_is_unreachable():
+    prob, spec = empty()
+    wall_x(prob, spec, 2.0)
+    for allow in (False, True):
+        cm = build_costmap(prob, spec, PlannerConfig(allow_unknown=allow))
+        res = plan(cm, (0.5, 1.5), (3.5, 1.5))
+        assert not res.reachable and res.reason == "goal unreachable"
+        assert res.path_xy.shape == (0, 2) and res.expanded > 0
+
+
+@pytest.mark.parametrize("gap_m,radius_m,passable", [(0.8, 0.25, True), (0.4, 0.25, False)])
+def test_inflation_by_the_robot_radius(gap_m, radius_m, passable):
+    prob, spec = empty()
+    wall_x(prob, spec, 2.0, gap=(1.0, 1.0 + gap_m))
+    cm = build_costmap(prob, spec, PlannerConfig(robot_radius_m=radius_m))
+    res = plan(cm, (0.5, 1.5), (3.5, 1.5))
+    assert res.reachable == passable
+    if passable:
+        occupied = np.argwhere(prob >= 0.65)
+        centres = spec.centre_of(occupied[:, 0], occupied[:, 1])
+        d = np.linalg.norm(res.path_xy[:, None, :] - centres[None, :, :], axis=2).min(axis=1)
+        # Every path cell keeps the robot's disk clear of every occupied cell (its square).
+        assert np.all(d - RES / 2 >= radius_m - 1e-9)
+
+
+def test_near_obstacle_cost_keeps_the_path_off_walls():
+    prob, spec = empty(rows=60, cols=120)
+    xs, ys = spec.centres_xy()
+    prob[ys < 0.5, :] = 0.95  # a long wall along the bottom
+    start, goal = (0.3, 0.8), (5.7, 0.8)
+    cheap = plan(build_costmap(prob, spec, PlannerConfig(near_cost=0.0)), start, goal)
+    shy = plan(
+        build_costmap(prob, spec, PlannerConfig(near_cost=5.0, near_distance_m=0.5)), start, goal
+    )
+    assert cheap.reachable and shy.reachable
+    assert shy.length_m > cheap.length_m
+    assert np.median(shy.path_xy[:, 1]) > np.median(cheap.path_xy[:, 1]) + 0.2
+
+
+def test_unknown_cells_by_option():
+    prob, spec = empty()
+    xs, _ = spec.centres_xy()
+    prob[:, (xs > 1.5) & (xs < 2.5)] = 0.5  # a band nobody has seen
+    start, goal = (0.5, 1.5), (3.5, 1.5)
+    no = plan(build_costmap(prob, spec, PlannerConfig(allow_unknown=False)), start, goal)
+    yes = plan(build_costmap(prob, spec, PlannerConfig(allow_unknown=True)), start, goal)
+    assert not no.reachable and no.reason == "goal unreachable"
+    assert yes.reachable
+    # The goal itself unknown: blocked unless unknown cells are allowed.
+    res = plan(build_costmap(prob, spec, PlannerConfig()), start, (2.0, 1.5))
+    assert res.reason == "goal blocked"
+
+
+def test_reasons_for_bad_ends():
+    prob, spec = empty()
+    prob[10:14, 10:14] = 0.95
+    cm = build_costmap(prob, spec)
+    assert plan(cm, (0.6, 0.6), (3.0, 2.0)).reason == "start blocked"
+    assert plan(cm, (3.0, 2.0), (0.6, 0.6)).reason == "goal blocked"
+    assert plan(cm, (-1.0, 0.5), (3.0, 2.0)).reason == "outside the grid"
+    res = plan(cm, (3.0, 2.0), (3.0, 2.0))
+    assert res.reachable and res.length_m == 0.0
+
+
+def test_no_corner_cutting_between_blocked_cells():
+    prob, spec = empty(rows=10, cols=10)
+    prob[:, :] = 0.95
+    prob[2, 2] = prob[3, 3] = 0.05  # two free cells touching only at a corner
+    cm = build_costmap(prob, spec, PlannerConfig(robot_radius_m=0.0, near_cost=0.0))
+    assert not plan(cm, spec.centre_of([2], [2])[0], spec.centre_of([3], [3])[0]).reachable
+    prob[2, 3] = 0.05  # open one side: now the robot can go round
+    cm = build_costmap(prob, spec, PlannerConfig(robot_radius_m=0.0, near_cost=0.0))
+    assert plan(cm, spec.centre_of([2], [2])[0], spec.centre_of([3], [3])[0]).reachable
+
+
+def test_costs_are_optimal_against_dijkstra():
+    """A*'s cost matches scipy's Dijkstra on the same 8-connected graph (within the 0.01 %
+    tie-breaking bound), on a seeded cluttered grid."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    rng = np.random.default_rng(7)
+    prob, spec = empty(rows=30, cols=40)
+    prob[rng.random(spec.shape) < 0.12] = 0.95
+    cm = build_costmap(prob, spec, PlannerConfig(robot_radius_m=0.0, near_cost=2.0))
+    rows, cols = spec.shape
+    idx = np.arange(rows * cols).reshape(spec.shape)
+    src, dst, w = [], [], []
+    for dr, dc in [(0, 1), (1, 0), (0, -1), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1)]:
+        for r in range(rows):
+            for c in range(cols):
+                r2, c2 = r + dr, c + dc
+                if not (0 <= r2 < rows and 0 <= c2 < cols):
+                    continue
+                if cm.blocked[r, c] or cm.blocked[r2, c2]:
+                    continue
+                if dr and dc and (cm.blocked[r, c2] or cm.blocked[r2, c]):
+                    continue
+                src.append(idx[r, c])
+                dst.append(idx[r2, c2])
+                w.append(RES * math.hypot(dr, dc) * cm.factor[r2, c2])
+    graph = coo_matrix((w, (src, dst)), shape=(rows * cols, rows * cols)).tocsr()
+    free = np.argwhere(~cm.blocked)
+    start = free[0]
+    dist = dijkstra(graph, indices=idx[tuple(start)])
+    checked = 0
+    for goal in free[rng.choice(len(free), 25, replace=False)]:
+        res = plan(
+            cm, spec.centre_of([start[0]], [start[1]])[0], spec.centre_of([goal[0]], [goal[1]])[0]
+        )
+        d = dist[idx[tuple(goal)]]
+        assert res.reachable == bool(np.isfinite(d))
+        if res.reachable:
+            assert res.cost == pytest.approx(d, rel=2e-4)
+            checked += 1
+    assert checked >= 10
+
+
+def test_reachable_mask_is_what_the_search_reaches():
+    rng = np.random.default_rng(11)
+    prob, spec = empty(rows=25, cols=25)
+    prob[rng.random(spec.shape) < 0.3] = 0.95
+    cm = build_costmap(prob, spec, PlannerConfig(robot_radius_m=0.0, near_cost=0.0))
+    free = np.argwhere(~cm.blocked)
+    start = spec.centre_of([free[0][0]], [free[0][1]])[0]
+    mask = reachable_mask(cm, start)
+    for r, c in free[:: max(1, len(free) // 40)]:
+        assert plan(cm, start, spec.centre_of([r], [c])[0]).reachable == bool(mask[r, c])
+
+
+def test_bad_planner_config():
+    with pytest.raises(ConfigError):
+        PlannerConfig(robot_radius_m=-0.1)
+    with pytest.raises(ConfigError):
+        PlannerConfig(free_thresh=0.7, occupied_thresh=0.6)
+    prob, spec = empty()
+    with pytest.raises(ConfigError):
+        build_costmap(prob[:, :-1], spec)
