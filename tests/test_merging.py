@@ -107,6 +107,25 @@ def test_view_ending_is_dropped_where_the_place_has_the_real_corner():
     assert topo.corners[2].view_id is None  # L's ending is not a measurement of corner 2
 
 
+def test_paired_endings_never_measure_a_corner():
+    kinds_e = [CornerKind.CONCAVE, CornerKind.ENDING, CornerKind.ENDING]
+    E = view_of(np.zeros(3), [0, 1, 2], [[0, 0], [2, 0], [0, 1.0]], kinds_e, [Chain((1, 0, 2))])
+    # the view sees the real corner where E's ending 1 was, and wall 0-2 further than E did
+    kinds_v = [CornerKind.CONCAVE, CornerKind.CONCAVE, CornerKind.ENDING]
+    L = view_of(T0, [5, 6, 7], [[0, 0], [4, 0], [0, 2.5]], kinds_v, [Chain((6, 5, 7))])
+    topo = build_topology(E, L, [(0, 5), (1, 6), (2, 7)], T0)
+    new = {c.id: c for c in topo.corners}
+    assert topo.replaced_endings == (1, 2)
+    assert new[1].kind is CornerKind.CONCAVE and new[1].place_id is None
+    assert new[2].kind is CornerKind.ENDING and new[2].view_id == 7 and new[2].place_id is None
+    # the other way round: E saw further, so the view's ending is dropped
+    L2 = view_of(
+        T0, [5, 7], [[0, 0], [0, 0.5]], [CornerKind.CONCAVE, CornerKind.ENDING], [Chain((5, 7))]
+    )
+    topo2 = build_topology(E, L2, [(0, 5), (2, 7)], T0)
+    assert topo2.dropped_view_ids == (7,) and topo2.replaced_endings == ()
+
+
 @pytest.mark.parametrize("pairs", [[(5, 0)], [(0, 9)], [(0, 0), (0, 1)], [(0, 0), (1, 0)]])
 def test_bad_correspondences_are_errors(pairs):
     E = view_of(np.zeros(3), [0, 1], [[0, 0], [1, 0]])

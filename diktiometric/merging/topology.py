@@ -119,20 +119,44 @@ def build_topology(
     """
     pairs = _check_pairs(place, view, pairs)
     T = np.asarray(T_place_view, dtype=float)
-    p_of_v = {v: p for p, v in pairs}
-    v_of_p = {p: v for p, v in pairs}
     adj_p, adj_v = _adjacency(place), _adjacency(view)
     xy_p = {c.id: c.xy for c in place.corners}
     view_xy_place = transform_points(T, view.corners_xy) if view.corners else np.zeros((0, 2))
     xy_v = {c.id: view_xy_place[k] for k, c in enumerate(view.corners)}
-
-    # Endings next to a paired corner: find the corner across the other view on the same edge.
     replace_p: dict[int, int] = {}  # E ending id -> L corner id that takes its place
     drop_v: set[int] = set()  # L corners absorbed by an E corner
     absorb_v: dict[int, int] = {}  # L corner id -> E corner id it merges into (ending cases)
+
+    # A paired ending is the last point seen of an edge, not a point of the world: it never
+    # measures the corner it is paired with. A real corner replaces a paired ending; of two
+    # paired endings the one further along the edge stays (the edge reaches at least there).
+    point_pairs = []
+    for p, v in pairs:
+        end_p = place.corner(p).kind is CornerKind.ENDING
+        end_v = view.corner(v).kind is CornerKind.ENDING
+        if not end_p and not end_v:
+            point_pairs.append((p, v))
+        elif end_p and not end_v:
+            replace_p[p] = v
+        elif end_v and not end_p:
+            drop_v.add(v)
+            absorb_v[v] = p
+        else:
+            nbr = min(adj_p[p], default=None)
+            base = xy_p[nbr] if nbr is not None else xy_p[p]
+            if np.linalg.norm(xy_v[v] - base) > np.linalg.norm(xy_p[p] - base):
+                replace_p[p] = v
+            else:
+                drop_v.add(v)
+                absorb_v[v] = p
+    pairs = point_pairs
+    p_of_v = {v: p for p, v in pairs}
+    v_of_p = {p: v for p, v in pairs}
+
+    # Endings next to a paired corner: find the corner across the other view on the same edge.
     for p, v in pairs:
         for xp in adj_p[p]:
-            if xp in v_of_p:
+            if xp in v_of_p or xp in replace_p:
                 continue
             dir_p = xy_p[xp] - xy_p[p]
             for xv in adj_v[v]:
