@@ -227,7 +227,6 @@ def test_batching_does_not_change_what_arrives(tmp_path):
     from viz.snapshot import joined_path, read_rrd_state
 
     runs = [_record(tmp_path, cycles=5, flush_every=n) for n in (1, 2, 64)]
-    a = runs[0]
     paths = {"robot/paths/true", "robot/paths/odometry"}
     for cycle in range(5):
         states = [read_rrd_state(r, cycle) for r in runs]
@@ -239,12 +238,27 @@ def test_batching_does_not_change_what_arrives(tmp_path):
             assert len(whole[0]) == cycle + 1
             for w in whole[1:]:
                 np.testing.assert_allclose(w, whole[0])
-    # the laser map keeps one point per 5 cm cell of every hit so far: here the robot moves
-    # 1 m a cycle, and the hit behind it at cycles 3 and 4 falls where the hit ahead of it
-    # was at cycles 0 and 1
-    m = read_rrd_state(a, 4).get("world/laser_map", "Points2D:positions")
-    cells = {tuple(np.floor(np.asarray(p) / 0.05).astype(int)) for p in m}
-    assert len(m) == len(cells) == 2 * 5 - 2
+    # the laser map: one point per 5 cm cell of the hits of every 4th cycle so far
+    for flushed in runs:
+        m = read_rrd_state(flushed, 4).get("world/laser_map", "Points2D:positions")
+        cells = {tuple(np.floor(np.asarray(p) / 0.05).astype(int)) for p in m}
+        hits = [read_rrd_state(flushed, c).get("world/laser", "Points2D:positions") for c in (0, 4)]
+        expected = {tuple(np.floor(np.asarray(p) / 0.05).astype(int)) for h in hits for p in h}
+        assert len(m) == len(cells) and cells == expected
+
+
+def test_laser_map_keeps_one_point_per_cell():
+    from viz.rerun_sink import RerunSink, new_recording
+
+    rec = new_recording()
+    rec.memory_recording()
+    sink = RerunSink(rec)
+    pts = np.array([[0.01, 0.01], [0.02, 0.03], [1.0 + 1e-3, 0.01]])  # two cells
+    sink._grow_laser_map(pts, 0, 0.0)
+    sink._grow_laser_map(pts + 0.005, 1, 1.0)  # the same cells again
+    assert sum(len(m) for m in sink._laser_map) == 2
+    sink._grow_laser_map(np.array([[0.07, 0.01]]), 2, 2.0)  # the next cell along x
+    assert sum(len(m) for m in sink._laser_map) == 3
 
 
 def test_empty_scan_and_ring_give_empty_rows(tmp_path):

@@ -10,8 +10,8 @@ world                             y-up mirror (rerun's 2D views draw y down) —
 world/obstacles/{material}        LineStrips2D of the obstacle segments (wall, glass,
                                   absorber) — static, simulation only
 world/laser                       Points2D: the current scan's hits
-world/laser_map                   Points2D: every laser hit so far, one per 5 cm cell
-                                  (updated once per flush)
+world/laser_map                   Points2D: the laser hits so far (of every 4th cycle),
+                                  one per 5 cm cell, updated once per batch
 world/sonar/cones                 LineStrips2D: the beam cone of each echoing transducer,
                                   out to its echo
 world/sonar/echoes                Points2D: the echo points on the cone axes
@@ -85,6 +85,7 @@ MAX_PATH_POINTS = 2000  # longer paths are thinned per row (a row holds the whol
 CONE_ARC_POINTS = 7
 ELLIPSE_POINTS = 17
 LASER_MAP_CELL_M = 0.05
+LASER_MAP_EVERY = 4  # cycles: the laser map is an overview, one scan in four feeds it
 ROOTS_2D = ("world", "robot", "local_view", "grid", "map")
 _Y_UP = rr.Transform3D(mat3x3=np.diag([1.0, -1.0, 1.0]))
 
@@ -515,13 +516,21 @@ class RerunSink:
             positions = _posed_points(poses, [p for _, p in data], lengths)
             columns = _points_column(positions, lengths)
             if path == "world/laser":
-                self._grow_laser_map(positions, rows.cycles[-1], rows.stamps_s[-1])
+                # the overview needs no every scan: one in LASER_MAP_EVERY feeds it
+                ends = np.cumsum(lengths)
+                keep = [
+                    positions[e - n : e]
+                    for k, (e, n) in enumerate(zip(ends, lengths, strict=True))
+                    if (rows.cycles[k] % LASER_MAP_EVERY) == 0
+                ]
+                if keep:
+                    self._grow_laser_map(np.vstack(keep), rows.cycles[-1], rows.stamps_s[-1])
         elif kind == "sonar":
             cones, echoes, lengths = _sonar_rows(data)
             self.rec.send_columns(
                 f"{path}/cones",
                 indexes=indexes,
-                columns=rr.LineStrips2D.columns(strips=cones).partition(lengths),
+                columns=_fixed_strips_column(cones, lengths),
             )
             path = f"{path}/echoes"
             columns = _points_column(echoes, lengths)
@@ -542,7 +551,7 @@ class RerunSink:
             k = max((s.shape[1] for s in data if len(s)), default=2)
             stacked = [s for s in data if len(s)]
             strips = np.concatenate(stacked) if stacked else np.zeros((0, k, 2))
-            columns = rr.LineStrips2D.columns(strips=strips).partition(lengths)
+            columns = _fixed_strips_column(strips, lengths)
         elif kind == "strips":
             lengths = [len(s) for s in data]
             columns = [
@@ -601,6 +610,17 @@ def _posed_points(poses: np.ndarray, points: list[np.ndarray], lengths: list[int
     ty = np.repeat(poses[:, 1], lengths)
     x, y = local[:, 0], local[:, 1]
     return np.column_stack([tx + c * x - s * y, ty + s * x + c * y])
+
+
+def _fixed_strips_column(strips: np.ndarray, lengths: list[int]) -> list:
+    """A LineStrips2D strips column from (S, K, 2) strips of K vertices each, straight to
+    arrow (float32); ``lengths`` strips per row."""
+    n, k = strips.shape[0], strips.shape[1]
+    flat = np.ascontiguousarray(strips, dtype=np.float32).reshape(-1)
+    points = pa.FixedSizeListArray.from_arrays(pa.array(flat), 2)
+    offsets = pa.array(np.arange(n + 1, dtype=np.int32) * k)
+    array = pa.ListArray.from_arrays(offsets, points)
+    return [rr.ComponentColumn(rr.LineStrips2D.descriptor_strips(), _Arrow(array), lengths=lengths)]
 
 
 def _points_column(positions_xy: np.ndarray, lengths: list[int]) -> list:
