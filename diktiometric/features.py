@@ -130,6 +130,14 @@ class _Points:
             return alpha + math.pi, -rho
         return alpha, rho
 
+    def stat1(self, i: int, j: int) -> tuple[float, float, float]:
+        """(RSS, n, mean isotropic variance) of the TLS line of run ``[i, j)``."""
+        n, sx, sy, sxx, sxy, syy, sv = (self.S[j] - self.S[i]).tolist()
+        mx, my = sx / n, sy / n
+        cxx, cxy, cyy = sxx / n - mx * mx, sxy / n - mx * my, syy / n - my * my
+        lam = 0.5 * (cxx + cyy) - math.sqrt(0.25 * (cxx - cyy) ** 2 + cxy * cxy)
+        return max(n * lam, 0.0), n, sv / n
+
     def fit(self, i: np.ndarray, j: np.ndarray):
         """TLS lines of runs ``[i, j)``: alpha, rho (rho >= 0), RSS, n, mean isotropic var."""
         s = self.S[j] - self.S[i]
@@ -216,20 +224,21 @@ def _split(P: _Points, thr: np.ndarray, i0: int, i1: int, min_pts: int) -> list[
 
 
 def _merge(P: _Points, bounds: list[int], cfg: FeatureConfig) -> list[int]:
-    """Merge neighbouring pieces whose joint TLS fit is consistent with the noise."""
-    changed = True
-    while changed and len(bounds) > 2:
-        changed = False
-        b = np.asarray(bounds)
-        i, j = b[:-2], b[2:]
-        _, _, rss, n, var = P.fit(i, j)
-        stat = rss / np.maximum(var, 1e-18)
-        ok = stat <= _chi2_upper(n - 2, cfg.merge_z)
-        if ok.any():
-            # Merge the best pair first, then look again.
-            k = int(np.argmin(np.where(ok, stat / np.maximum(n - 2, 1), np.inf)))
-            del bounds[k + 1]
-            changed = True
+    """Merge neighbouring pieces whose joint TLS fit is consistent with the noise (the best
+    pair first, then look again)."""
+    z = cfg.merge_z
+    while len(bounds) > 2:
+        best, best_k = math.inf, -1
+        for k in range(len(bounds) - 2):
+            rss, n, var = P.stat1(bounds[k], bounds[k + 2])
+            dof = max(n - 2.0, 1.0)
+            stat = rss / max(var, 1e-18)
+            a = 2.0 / (9.0 * dof)
+            if stat <= dof * (1.0 - a + z * math.sqrt(a)) ** 3 and stat / dof < best:
+                best, best_k = stat / dof, k
+        if best_k < 0:
+            break
+        del bounds[best_k + 1]
     return bounds
 
 
@@ -431,6 +440,8 @@ def extract_local_view(
     ]
 
     builder = _ViewBuilder()
+    # Plain lists: the per-corner code below reads single elements, which numpy makes slow.
+    r_safe, valid, phi_all = r_safe.tolist(), valid.tolist(), phi_all.tolist()
     k = 0
     for g in pieces:
         group_lines = lines[k : k + len(g)]
@@ -723,10 +734,10 @@ def _add_ending(
     nb = beam + side
     if not full and (nb < 0 or nb >= n):
         reason = EndingReason.FIELD_OF_VIEW
-        nb_phi = float(phi_all[beam]) + side * (abs(phi_all[1] - phi_all[0]) if n > 1 else 0.0)
+        nb_phi = phi_all[beam] + side * (abs(phi_all[1] - phi_all[0]) if n > 1 else 0.0)
     else:
         nb %= n
-        nb_phi = float(phi_all[nb])
+        nb_phi = phi_all[nb]
         if not valid[nb]:
             reason = EndingReason.NO_ECHO
         elif r_safe[nb] < r_safe[beam]:

@@ -11,6 +11,7 @@ metres and radians. These types are the contract between Model (features), Match
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from enum import StrEnum
 
@@ -148,20 +149,21 @@ class LocalView:
 
 
 def _line_jacobians(view_chains: tuple[Chain, ...]) -> dict[int, dict[tuple[int, int], np.ndarray]]:
-    """For every corner, the Jacobian (2×2) of its position wrt (alpha, rho) of each edge line
-    it depends on, keyed by (chain index, edge index)."""
-    import math
-
-    def n_t(line: Line) -> tuple[np.ndarray, np.ndarray]:
-        a = line.alpha_rad
-        return np.array([math.cos(a), math.sin(a)]), np.array([-math.sin(a), math.cos(a)])
+    """For every real corner, the Jacobian (2×2) of its position wrt (alpha, rho) of each of
+    its two edges' lines, keyed by (chain index, edge index). (Ending corners take no part in
+    distances, so they need none.)"""
 
     def meet(la: Line, lb: Line) -> tuple[np.ndarray, np.ndarray]:
-        (na, ta), (nb, tb) = n_t(la), n_t(lb)
-        det = na[0] * nb[1] - na[1] * nb[0]
-        Ninv = np.array([[nb[1], -na[1]], [-nb[0], na[0]]]) / det
-        p = Ninv @ np.array([la.rho_m, lb.rho_m])
-        return np.outer(Ninv[:, 0], [-(ta @ p), 1.0]), np.outer(Ninv[:, 1], [-(tb @ p), 1.0])
+        c1, s1 = math.cos(la.alpha_rad), math.sin(la.alpha_rad)
+        c2, s2 = math.cos(lb.alpha_rad), math.sin(lb.alpha_rad)
+        det = c1 * s2 - s1 * c2
+        u0, u1, v0, v1 = s2 / det, -c2 / det, -s1 / det, c1 / det  # columns of N^-1
+        px, py = u0 * la.rho_m + v0 * lb.rho_m, u1 * la.rho_m + v1 * lb.rho_m
+        k1, k2 = s1 * px - c1 * py, s2 * px - c2 * py
+        return (
+            np.array([[u0 * k1, u0], [u1 * k1, u1]]),
+            np.array([[v0 * k2, v0], [v1 * k2, v1]]),
+        )
 
     out: dict[int, dict[tuple[int, int], np.ndarray]] = {}
     for ci, chain in enumerate(view_chains):
@@ -177,10 +179,6 @@ def _line_jacobians(view_chains: tuple[Chain, ...]) -> dict[int, dict[tuple[int,
             if before is not None and after is not None:
                 Ja, Jb = meet(edges[before], edges[after])
                 out[cid] = {(ci, before): Ja, (ci, after): Jb}
-            else:
-                e = after if after is not None else before
-                n, t = n_t(edges[e])
-                out[cid] = {(ci, e): (n, t)}  # an ending corner: finished by the caller
     return out
 
 
@@ -197,39 +195,50 @@ def internal_relations(
     """
     if pairs not in ("all", "chain", "none"):
         raise ValueError(f"pairs must be all, chain or none, not {pairs!r}")
-    by_id = {c.id: c for c in corners}
-    jac = _line_jacobians(chains)
-    # Ending corners depend on their line through the projection of a fixed point.
-    for cid, d in jac.items():
-        for key, val in list(d.items()):
-            if isinstance(val, tuple):
-                n, t = val
-                d[key] = np.outer(n, [-(t @ by_id[cid].xy), 1.0])
-    line_cov = {(ci, ei): e.cov for ci, ch in enumerate(chains) for ei, e in enumerate(ch.edges)}
-    chain_of = {cid: ci for ci, ch in enumerate(chains) for cid in ch.corner_ids}
     rel: list[InternalRelation] = []
     real = [c for c in corners if c.is_real]
     for c in real:
         rel.append(InternalRelation("width", (c.id,), float(c.width_rad), float(c.width_var)))
-    if pairs == "none":
+    K = len(real)
+    if pairs == "none" or K < 2:
         return tuple(rel)
-    for a in range(len(real)):
-        ca = real[a]
-        for b in range(a + 1, len(real)):
-            cb = real[b]
-            if pairs == "chain" and chain_of.get(ca.id) != chain_of.get(cb.id):
+    jac = _line_jacobians(chains)
+    line_cov = {(ci, ei): e.cov for ci, ch in enumerate(chains) for ei, e in enumerate(ch.edges)}
+    chain_of = {cid: ci for ci, ch in enumerate(chains) for cid in ch.corner_ids}
+    ia, ib = np.triu_indices(K, 1)
+    if pairs == "chain":
+        chain_idx = np.array([chain_of.get(c.id, -1 - k) for k, c in enumerate(real)])
+        keep = chain_idx[ia] == chain_idx[ib]
+        ia, ib = ia[keep], ib[keep]
+    X = np.array([c.xy for c in real])
+    C = np.array([c.cov for c in real])
+    d_vec = X[ib] - X[ia]
+    dist = np.hypot(d_vec[:, 0], d_vec[:, 1])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        g = d_vec / dist[:, None]
+    var = np.einsum("ki,kij,kj->k", g, C[ia] + C[ib], g)
+    # Two corners on one edge are correlated through that edge's line.
+    pos = {c.id: k for k, c in enumerate(real)}
+    pair_index = {(int(a), int(b)): m for m, (a, b) in enumerate(zip(ia, ib, strict=True))}
+    for ci, ch in enumerate(chains):
+        m_ids = len(ch.corner_ids)
+        for ei in range(len(ch.edges)):
+            a, b = ch.corner_ids[ei], ch.corner_ids[(ei + 1) % m_ids]  # edge ei's two corners
+            if a not in pos or b not in pos or a == b:
                 continue
-            d_vec = cb.xy - ca.xy
-            dist = float(np.hypot(*d_vec))
-            if dist < 1e-9:
+            if pos[a] > pos[b]:
+                a, b = b, a
+            m = pair_index.get((pos[a], pos[b]))
+            if m is None:
                 continue
-            g = d_vec / dist
-            var = float(g @ ca.cov @ g + g @ cb.cov @ g)
-            ja, jb = jac.get(ca.id, {}), jac.get(cb.id, {})
-            for key in ja.keys() & jb.keys():
-                cross = ja[key] @ line_cov[key] @ jb[key].T
-                var -= 2.0 * float(g @ cross @ g)
-            rel.append(InternalRelation("distance", (ca.id, cb.id), dist, max(var, 0.0)))
+            cross = jac[a][(ci, ei)] @ line_cov[(ci, ei)] @ jac[b][(ci, ei)].T
+            var[m] -= 2.0 * float(g[m] @ cross @ g[m])
+    ids = [c.id for c in real]
+    for m in np.flatnonzero(dist > 1e-9):
+        a, b = int(ia[m]), int(ib[m])
+        rel.append(
+            InternalRelation("distance", (ids[a], ids[b]), float(dist[m]), max(float(var[m]), 0.0))
+        )
     return tuple(rel)
 
 
