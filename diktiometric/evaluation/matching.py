@@ -20,7 +20,8 @@ Methods: ``corners`` (this project's matcher: the paper's plus the free-space ch
 odometric plausibility gate),
 ``corners-paper`` (the paper's verification only: no free-space check, the prior only
 breaks ties), ``icp`` (open3d point-to-plane from the
-odometric prior), ``corners+icp`` (ICP where the corners refuse for want of corners).
+odometric prior), ``corners+icp`` (ICP where the corners refuse for want of corners, not
+for want of information or for ambiguity).
 """
 
 from __future__ import annotations
@@ -279,7 +280,8 @@ def run_method(
         r = match_views(pair.view, pair.place, pair.prior, pair.prior_cov, cfg)
         ambiguous, reason = r.ambiguous, r.reason
         T = r.T_place_view if r.matched else None
-        if T is None and method == "corners+icp" and not r.ambiguous:
+        lacks = "lacks information" in r.reason or "cannot support" in r.reason
+        if T is None and method == "corners+icp" and not (r.ambiguous or lacks):
             ri = icp_register(pair.view.points_xy, pair.place.points_xy, pair.prior, icp_config)
             T, reason = (ri.T_place_view if ri.matched else None), "icp: " + ri.reason
     elif method == "icp":

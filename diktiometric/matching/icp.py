@@ -32,6 +32,9 @@ class IcpConfig:
     max_rmse_m: float = 0.1  # refuse above this inlier RMSE
     max_sigma_xy_m: float = 0.10  # refuse if the fit leaves D this uncertain
     max_sigma_theta_rad: float = float(np.deg2rad(2.0))
+    # Smallest over largest eigenvalue of the translational information: two parallel walls
+    # give ~1e-3 (only the normals' noise "constrains" along them), a room ~0.3.
+    min_information_ratio: float = 0.02
 
     def __post_init__(self) -> None:
         if not self.max_correspondence_m or min(self.max_correspondence_m) <= 0:
@@ -154,6 +157,16 @@ def icp_register(
     if cov is None:
         return IcpResult("refused", None, None, fitness, rmse, "degenerate geometry")
     w, V = np.linalg.eigh(cov[:2, :2])
+    if w[0] / max(w[-1], 1e-300) < config.min_information_ratio:
+        return IcpResult(
+            "refused",
+            None,
+            None,
+            fitness,
+            rmse,
+            f"the scans cannot fix D along ({V[0, -1]:+.2f}, {V[1, -1]:+.2f}): information "
+            f"ratio {w[0] / w[-1]:.3f}",
+        )
     if np.sqrt(w[-1]) > config.max_sigma_xy_m or np.sqrt(cov[2, 2]) > config.max_sigma_theta_rad:
         return IcpResult(
             "refused",
