@@ -109,6 +109,8 @@ class _Points:
 
     def __init__(self, xy: np.ndarray, r: np.ndarray, phi: np.ndarray, var_r, var_a) -> None:
         self.xy = xy
+        self.x = np.ascontiguousarray(xy[:, 0])
+        self.y = np.ascontiguousarray(xy[:, 1])
         self.r = r
         self.phi = phi
         self.var_r = var_r  # range variance, m²
@@ -198,22 +200,21 @@ def _split(P: _Points, thr: np.ndarray, i0: int, i1: int, min_pts: int) -> list[
     """Iterative end-point fit of run ``[i0, i1)``: the sorted cut indices inside it."""
     cuts = []
     stack = [(i0, i1)]
-    xy = P.xy
+    X, Y = P.x, P.y  # contiguous columns: cheaper slices than the (N, 2) array
     while stack:
         i, j = stack.pop()
         if j - i < 3:
             continue
-        a, b = xy[i], xy[j - 1]
-        d = b - a
-        L = math.hypot(d[0], d[1])
-        seg = xy[i:j]
+        ax, ay, bx, by = X[i], Y[i], X[j - 1], Y[j - 1]
+        dx, dy = bx - ax, by - ay
+        L = math.hypot(dx, dy)
         if L < 1e-9:
-            dist = np.hypot(seg[:, 0] - a[0], seg[:, 1] - a[1])
+            dist = np.hypot(X[i:j] - ax, Y[i:j] - ay)
         else:
-            dist = np.abs((seg[:, 0] - a[0]) * d[1] - (seg[:, 1] - a[1]) * d[0]) / L
-        excess = dist - thr[i:j]
-        k = int(np.argmax(excess))
-        if excess[k] <= 0.0 or k == 0 or k == j - i - 1:
+            dist = np.abs((X[i:j] - ax) * (dy / L) - (Y[i:j] - ay) * (dx / L))
+        dist -= thr[i:j]
+        k = int(dist.argmax())
+        if dist[k] <= 0.0 or k == 0 or k == j - i - 1:
             continue
         c = i + k + 1  # the farthest point closes the first piece; refinement may move it
         cuts.append(c)
@@ -259,19 +260,28 @@ def _refine(P: _Points, bounds: list[int], cfg: FeatureConfig) -> list[int]:
             continue
         a1, r1 = P.fit1(lo, s) if s - lo >= 3 else P.fit1(lo, c)
         a2, r2 = P.fit1(e, hi) if hi - e >= 3 else P.fit1(c, hi)
-        pts, phi = P.xy[s:e], P.phi[s:e]
-        vr, vt = P.var_r[s:e], P.var_t[s:e]
-        c1 = np.cos(phi - a1) ** 2
-        c2 = np.cos(phi - a2) ** 2
-        d1 = (pts[:, 0] * math.cos(a1) + pts[:, 1] * math.sin(a1) - r1) ** 2
-        d2 = (pts[:, 0] * math.cos(a2) + pts[:, 1] * math.sin(a2) - r2) ** 2
-        d1 /= vr * c1 + vt * (1.0 - c1)
-        d2 /= vr * c2 + vt * (1.0 - c2)
+        # A handful of points: plain floats beat numpy's per-call overhead.
+        ca1, sa1, ca2, sa2 = math.cos(a1), math.sin(a1), math.cos(a2), math.sin(a2)
+        d1, d2 = [], []
+        for (x, y), phi, vr, vt in zip(
+            P.xy[s:e].tolist(),
+            P.phi[s:e].tolist(),
+            P.var_r[s:e].tolist(),
+            P.var_t[s:e].tolist(),
+            strict=True,
+        ):
+            c1 = math.cos(phi - a1) ** 2
+            c2 = math.cos(phi - a2) ** 2
+            d1.append((x * ca1 + y * sa1 - r1) ** 2 / (vr * c1 + vt * (1.0 - c1)))
+            d2.append((x * ca2 + y * sa2 - r2) ** 2 / (vr * c2 + vt * (1.0 - c2)))
         # Cost of cutting before point s+m: the first m points on line 1, the rest on line 2.
-        cost = np.concatenate([[0.0], np.cumsum(d1)]) + np.concatenate(
-            [np.cumsum(d2[::-1])[::-1], [0.0]]
-        )
-        bounds[k] = s + int(np.argmin(cost))
+        best_m, best_cost = 0, sum(d2)
+        cost = best_cost
+        for m_, (u1, u2) in enumerate(zip(d1, d2, strict=True), start=1):
+            cost += u1 - u2
+            if cost < best_cost:
+                best_m, best_cost = m_, cost
+        bounds[k] = s + best_m
     return bounds
 
 
