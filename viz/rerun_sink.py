@@ -35,9 +35,11 @@ local_view/corners                Points2D by kind (class ids), every corner
 local_view/ending                 Points2D: ending corners, larger, labelled with the reason
 local_view/covariances            LineStrips2D: 2-sigma ellipses of the corners
 grid                              y-up mirror — static
-grid/occupancy                    Transform3D (origin, cell size) + Image: occupied black,
-                                  free white, unknown grey
-grid/entropy                      Transform3D + DepthImage of the cells' entropy [bits]
+grid/occupancy                    Transform3D: origin of cell (0, 0), scale = cell size
+grid/occupancy/image              Image (L8): occupied black, free white, unknown grey;
+                                  row iy = cells along y
+grid/entropy                      Transform3D, likewise
+grid/entropy/image                DepthImage of the cells' entropy [bits], 0..1, viridis
 stats/{name}                      Scalars per cycle (laser/points, sonar/echoes, ...)
 log                               TextLog
 map/places/{id}/...               (reserved for the diktiometric map)
@@ -49,7 +51,7 @@ Timelines: ``cycle`` (sequence) and ``sim_time`` (duration, the observation's st
 Speed: per-cycle data is buffered and sent in columns (``send_columns``) every
 ``flush_every`` cycles or ``max_latency_s`` of wall time, whichever comes first; one columnar
 call costs about as much as one ``log`` call, so batching is what keeps the sink cheap. A live
-viewer lags by at most that latency.
+viewer lags by at most that latency (or one cycle, if a cycle takes longer).
 """
 
 from __future__ import annotations
