@@ -62,27 +62,78 @@ class Costmap:
     # The padded flat lists the search reads, built on first use and reused by later plans.
     _search_lists: dict = field(default_factory=dict, repr=False)
 
-    def search_lists(self) -> tuple[list[bool], bytes, list[float]]:
-        """(blocked, blocked as bytes, factor) on the grid padded by one blocked cell."""
+    def search_lists(self) -> dict:
+        """What :func:`plan` reads, on the grid padded by one blocked cell (flat indices, no
+        bounds checks): ``moves`` per cell, a bit mask of the allowed steps (bit d for
+        ``STEPS[d]``: the target cell open and, for a diagonal, both cells beside it open);
+        ``factor`` per cell; ``rows``/``cols`` of every padded cell. Built on first use."""
         if not self._search_lists:
             rows_n, cols_n = self.spec.shape
-            blocked_pad = np.ones((rows_n + 2, cols_n + 2), dtype=bool)
-            blocked_pad[1:-1, 1:-1] = self.blocked
+            open_pad = np.zeros((rows_n + 2, cols_n + 2), dtype=bool)
+            open_pad[1:-1, 1:-1] = ~self.blocked
             factor_pad = np.ones((rows_n + 2, cols_n + 2))
             factor_pad[1:-1, 1:-1] = self.factor
-            self._search_lists["v"] = (
-                blocked_pad.ravel().tolist(),
-                blocked_pad.ravel().view(np.uint8).tobytes(),
-                factor_pad.ravel().tolist(),
+            moves = np.zeros(open_pad.shape, dtype=np.int64)
+            inner = (slice(1, -1), slice(1, -1))
+
+            def shifted(dr: int, dc: int) -> np.ndarray:
+                return open_pad[
+                    1 + dr : open_pad.shape[0] - 1 + dr, 1 + dc : open_pad.shape[1] - 1 + dc
+                ]
+
+            for bit, (dr, dc) in enumerate(STEPS):
+                ok = open_pad[inner] & shifted(dr, dc)
+                if dr and dc:
+                    ok &= shifted(dr, 0) & shifted(0, dc)
+                moves[inner] |= ok.astype(np.int64) << bit
+            flat = np.arange(open_pad.size)
+            self._search_lists.update(
+                moves=moves.ravel().tolist(),
+                factor=factor_pad.ravel().tolist(),
+                rows=flat // open_pad.shape[1],
+                cols=flat % open_pad.shape[1],
             )
-        return self._search_lists["v"]
+        return self._search_lists
+
+    def graph(self):
+        """The same moves as a scipy CSR matrix over unpadded flat cells (row * cols + col),
+        weighted by step length times the target cell's factor; built on first use."""
+        if "graph" not in self._search_lists:
+            from scipy.sparse import csr_matrix
+
+            rows_n, cols_n = self.spec.shape
+            open_ = ~self.blocked
+            flat = np.arange(rows_n * cols_n).reshape(self.spec.shape)
+            factor = self.factor.ravel()
+            src, dst, weight = [], [], []
+            for dr, dc in STEPS:
+                r0, r1 = max(0, -dr), rows_n - max(0, dr)
+                c0, c1 = max(0, -dc), cols_n - max(0, dc)
+                ok = open_[r0:r1, c0:c1] & open_[r0 + dr : r1 + dr, c0 + dc : c1 + dc]
+                if dr and dc:
+                    ok &= open_[r0 + dr : r1 + dr, c0:c1] & open_[r0:r1, c0 + dc : c1 + dc]
+                s_ = flat[r0:r1, c0:c1][ok]
+                d_ = s_ + dr * cols_n + dc
+                src.append(s_)
+                dst.append(d_)
+                weight.append(self.spec.resolution_m * math.hypot(dr, dc) * factor[d_])
+            n = rows_n * cols_n
+            self._search_lists["graph"] = csr_matrix(
+                (np.concatenate(weight), (np.concatenate(src), np.concatenate(dst))), shape=(n, n)
+            )
+        return self._search_lists["graph"]
+
+
+# The 8 steps (d_row, d_col), in the order of the bits of a cell's move mask.
+STEPS = ((0, 1), (0, -1), (1, 0), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
 
 
 @dataclass(frozen=True)
 class PlanResult:
     """``reachable`` with ``path_xy`` (N, 2) cell centres from start to goal, ``length_m`` and
     ``cost``; or not, with ``reason`` ("start blocked", "goal blocked", "outside the grid",
-    "goal unreachable"). ``expanded`` counts the cells the search closed."""
+    "goal unreachable"). ``expanded`` counts the cells the search closed (for Dijkstra: every
+    cell it reached)."""
 
     reachable: bool
     reason: str
@@ -123,19 +174,24 @@ def build_costmap(
     return Costmap(spec, blocked, factor, occupied, unknown, config)
 
 
-def _padded_indices(rows: int, cols: int) -> tuple[np.ndarray, np.ndarray]:
-    flat = np.arange(rows * cols)
-    return flat // cols, flat % cols
-
-
 def _octile(rows: np.ndarray, cols: np.ndarray, goal_r: int, goal_c: int) -> np.ndarray:
     dr = np.abs(rows - goal_r)
     dc = np.abs(cols - goal_c)
     return np.maximum(dr, dc) + (math.sqrt(2.0) - 1.0) * np.minimum(dr, dc)
 
 
-def plan(costmap: Costmap, start_xy: np.ndarray, goal_xy: np.ndarray) -> PlanResult:
-    """A* from the cell of ``start_xy`` to the cell of ``goal_xy`` (grid frame, metres)."""
+def plan(
+    costmap: Costmap, start_xy: np.ndarray, goal_xy: np.ndarray, method: str = "astar"
+) -> PlanResult:
+    """The cheapest 8-connected path from the cell of ``start_xy`` to the cell of ``goal_xy``
+    (grid frame, metres).
+
+    ``method="astar"`` is PP's A* in pure Python (stops at the goal). ``"dijkstra"`` runs
+    scipy's compiled Dijkstra over the same moves and costs from the start to every cell (no
+    early stop, but in C); both give the same costs, ties may pick different paths.
+    """
+    if method not in ("astar", "dijkstra"):
+        raise ConfigError(f"planner: method must be 'astar' or 'dijkstra', got {method!r}")
     spec = costmap.spec
     rows_n, cols_n = spec.shape
     (sr,), (sc,) = spec.cell_of(np.asarray(start_xy, dtype=float)[:2])
@@ -148,26 +204,27 @@ def plan(costmap: Costmap, start_xy: np.ndarray, goal_xy: np.ndarray) -> PlanRes
     if costmap.blocked[gr, gc]:
         return PlanResult(False, "goal blocked", none, math.inf, math.inf, 0)
 
+    if method == "dijkstra":
+        return _plan_dijkstra(costmap, (sr, sc), (gr, gc))
     # Flat indices on a grid padded by one blocked cell: no bounds checks in the loop.
     w = cols_n + 2
-    blocked, blocked_bytes, factor = costmap.search_lists()
-    shut = bytearray(blocked_bytes)  # blocked or already closed: one test in the inner loop
+    lists = costmap.search_lists()
+    moves, factor = lists["moves"], lists["factor"]
+    res = spec.resolution_m
     # Octile heuristic (metres). It is inflated by 1e-4 so that, among the many equal-f cells
     # of open space, the search prefers those nearer the goal; the path it returns costs at
     # most 0.01 % more than the optimum.
-    rr, cc = _padded_indices(rows_n + 2, w)
-    h = (_octile(rr, cc, gr + 1, gc + 1) * (spec.resolution_m * (1.0 + 1e-4))).tolist()
-    res = spec.resolution_m
-    diag = res * math.sqrt(2.0)
-    orth = ((1, res), (-1, res), (w, res), (-w, res))
-    # Diagonal moves with the two orthogonal cells they pass between (no corner cutting).
-    diagonals = ((w + 1, w, 1), (w - 1, w, -1), (-w + 1, -w, 1), (-w - 1, -w, -1))
+    h = (_octile(lists["rows"], lists["cols"], gr + 1, gc + 1) * (res * (1.0 + 1e-4))).tolist()
+    # For every move mask, its steps as (flat offset, length in metres).
+    step_of = [(dr * w + dc, res * math.hypot(dr, dc)) for dr, dc in STEPS]
+    table = [tuple(step_of[d] for d in range(8) if mask >> d & 1) for mask in range(256)]
 
     start = (sr + 1) * w + (sc + 1)
     goal = (gr + 1) * w + (gc + 1)
-    n = len(blocked)
+    n = len(moves)
     g = [math.inf] * n
     parent = [-1] * n
+    closed = bytearray(n)
     g[start] = 0.0
     heap = [(0.0, start)]
     push, pop = heapq.heappush, heapq.heappop
@@ -175,28 +232,19 @@ def plan(costmap: Costmap, start_xy: np.ndarray, goal_xy: np.ndarray) -> PlanRes
     found = False
     while heap:
         _, u = pop(heap)
-        if shut[u]:
+        if closed[u]:
             continue
-        shut[u] = 1
+        closed[u] = 1
         expanded += 1
         if u == goal:
             found = True
             break
         gu = g[u]
-        for off, step in orth:
+        for off, step in table[moves[u]]:
             v = u + off
-            if shut[v]:
+            if closed[v]:
                 continue
             nv = gu + step * factor[v]
-            if nv < g[v]:
-                g[v] = nv
-                parent[v] = u
-                push(heap, (nv + h[v], v))
-        for off, a, b in diagonals:
-            v = u + off
-            if shut[v] or blocked[u + a] or blocked[u + b]:
-                continue
-            nv = gu + diag * factor[v]
             if nv < g[v]:
                 g[v] = nv
                 parent[v] = u
@@ -211,6 +259,26 @@ def plan(costmap: Costmap, start_xy: np.ndarray, goal_xy: np.ndarray) -> PlanRes
     path_xy = spec.centre_of(idx // w - 1, idx % w - 1)
     length = float(np.sum(np.linalg.norm(np.diff(path_xy, axis=0), axis=1)))
     return PlanResult(True, "ok", path_xy, length, float(g[goal]), expanded)
+
+
+def _plan_dijkstra(costmap: Costmap, start: tuple, goal: tuple) -> PlanResult:
+    from scipy.sparse.csgraph import dijkstra
+
+    spec = costmap.spec
+    cols_n = spec.shape[1]
+    s = int(start[0]) * cols_n + int(start[1])
+    t = int(goal[0]) * cols_n + int(goal[1])
+    dist, pred = dijkstra(costmap.graph(), indices=s, return_predecessors=True)
+    expanded = int(np.isfinite(dist).sum())
+    if not np.isfinite(dist[t]):
+        return PlanResult(False, "goal unreachable", np.zeros((0, 2)), math.inf, math.inf, expanded)
+    cells = [t]
+    while cells[-1] != s:
+        cells.append(int(pred[cells[-1]]))
+    idx = np.asarray(cells[::-1])
+    path_xy = spec.centre_of(idx // cols_n, idx % cols_n)
+    length = float(np.sum(np.linalg.norm(np.diff(path_xy, axis=0), axis=1)))
+    return PlanResult(True, "ok", path_xy, length, float(dist[t]), expanded)
 
 
 def reachable_mask(costmap: Costmap, start_xy: np.ndarray) -> np.ndarray:

@@ -181,3 +181,22 @@ def test_bad_planner_config():
     prob, spec = empty()
     with pytest.raises(ConfigError):
         build_costmap(prob[:, :-1], spec)
+
+
+def test_compiled_dijkstra_agrees_with_astar():
+    rng = np.random.default_rng(5)
+    prob, spec = empty(rows=40, cols=50)
+    prob[rng.random(spec.shape) < 0.08] = 0.95
+    wall_x(prob, spec, 1.5, gap=(0.5, 1.2))
+    cm = build_costmap(prob, spec, PlannerConfig(robot_radius_m=0.1))
+    free = np.argwhere(~cm.blocked)
+    start = spec.centre_of([free[0][0]], [free[0][1]])[0]
+    for r, c in free[rng.choice(len(free), 20, replace=False)]:
+        goal = spec.centre_of([r], [c])[0]
+        a, d = plan(cm, start, goal), plan(cm, start, goal, method="dijkstra")
+        assert a.reachable == d.reachable
+        if a.reachable:
+            assert a.cost == pytest.approx(d.cost, rel=2e-4)
+            assert np.allclose(d.path_xy[0], a.path_xy[0]) and np.allclose(d.path_xy[-1], goal)
+    with pytest.raises(ConfigError):
+        plan(cm, start, start, method="bfs")
