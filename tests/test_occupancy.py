@@ -414,3 +414,52 @@ def test_fig3_right_hand_side_is_unreachable(fig3_grid, allow_unknown):
     reach = reachable_mask(cm, poses[0])
     assert not reach[:, xs > 10.0].any()
     assert plan(cm, poses[0], (4.0, 8.0)).reachable  # room A, through its door
+
+
+# --- the command ---------------------------------------------------------------------------------
+
+
+def _small_run_log(path):
+    """A short run log of fig3 (the first few steps of its route), written by the run-log
+    writer of sensors.logs."""
+    from sensors.logs import RunLogHeader, RunLogWriter
+    from sensors.robot import SimRobot, drive_route
+    from sensors.world import resolve_world
+
+    world = resolve_world("fig3")
+    robot = SimRobot(world, np.random.default_rng(4))
+    with RunLogWriter(path, RunLogHeader(world="fig3", seed=4, sensors={})) as writer:
+        for k, (obs, _) in enumerate(drive_route(robot, world.route_xy)):
+            writer.write(obs)
+            if k == 8:
+                break
+
+
+def test_occupancy_command_on_a_run_log(tmp_path):
+    import json
+
+    from diktiometric.cli import main
+
+    log_path = tmp_path / "run.jsonl"
+    _small_run_log(log_path)
+    out = tmp_path / "out"
+    assert main(["occupancy", str(log_path), "--out", str(out), "--goal", "5", "1"]) == 0
+    for name in ("map.yaml", "map.pgm", "map.png", "grid.png", "summary.json", "config.json"):
+        assert (out / name).exists(), name
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["pose"] == "true" and summary["ring_updates"] == 9
+    assert summary["agreement"]["n_observed"] > 0
+    assert "glass-partition" in summary["glass"]
+    check = summary["planner_checks"][0]
+    assert check["goal_xy"] == [5.0, 1.0] and check["unknown_allowed"]["reachable"]
+    loaded = read_map_server(out / "map.yaml")
+    assert loaded.spec.shape == tuple(summary["grid_shape"])
+
+
+def test_occupancy_command_refuses_a_log_without_sonar(tmp_path, capsys):
+    from diktiometric.cli import main
+
+    carmen = tmp_path / "laser.log"
+    carmen.write_text("ODOM 0 0 0 0 0 0 0.0 host 0.0\n")
+    assert main(["occupancy", str(carmen), "--out", str(tmp_path / "o")]) == 1
+    assert "error" in capsys.readouterr().err

@@ -9,6 +9,7 @@ import argparse
 # Goals the planner is asked to reach on the final grid, per built-in world: fig3's right-hand
 # side lies behind its glass partition and must come out unreachable.
 DEFAULT_GOALS: dict[str, list[tuple[float, float]]] = {"fig3": [(13.0, 5.0), (12.0, 8.0)]}
+GLASS_BAND_M = 0.3
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -65,7 +66,10 @@ def run(args: argparse.Namespace) -> int:
                 world = None
         source = {"run_log": str(args.run_log), "world": world_name}
     if not any(obs.sonar is not None for obs in observations):
-        raise ConfigError(f"occupancy: {source} holds no sonar readings")
+        what = args.run_log if args.run_log is not None else f"world {args.world}"
+        raise ConfigError(
+            f"{what}: holds no sonar readings (CARMEN logs carry laser and odometry only)"
+        )
     pose = args.pose or ("true" if all(o.true_pose is not None for o in observations) else "odom")
 
     if world is not None and pose == "true":
@@ -137,7 +141,11 @@ def summarise(grid, poses, world, goals, robot_radius_m: float) -> dict:
         "observed_cells": int(grid.observed().sum()),
     }
     if world is not None:
-        summary["agreement"] = asdict(agreement(grid, rasterise_world(world, grid.spec)))
+        truth = rasterise_world(world, grid.spec)
+        summary["agreement"] = asdict(agreement(grid, truth))
+        summary["agreement_by_threshold"] = {
+            str(th): asdict(agreement(grid, truth, th)) for th in (0.25, 1.0, 2.0)
+        }
         summary["glass"] = obstacle_cell_stats(grid, world, "glass")
     p = grid.probability()
     base = PlannerConfig(robot_radius_m=robot_radius_m)
@@ -153,11 +161,18 @@ def summarise(grid, poses, world, goals, robot_radius_m: float) -> dict:
                 "length_m": res.length_m if res.reachable else None,
             }
         if world is not None and any(ob.material == "glass" for ob in world.obstacles):
-            # Control: forget what the sonar learnt about the glass; is it what blocks the way?
-            q = p.copy()
+            # Control: forget what the sonar learnt within GLASS_BAND_M of the glass (its cells
+            # and the arcs' smear beside them); does the way open? Then the glass is what
+            # blocks it.
+            from scipy import ndimage
+
+            band = np.zeros(grid.spec.shape, dtype=bool)
             for ob in world.obstacles:
                 if ob.material == "glass":
-                    q[material_cells(world, grid.spec, ob.name)] = 0.5
+                    band |= material_cells(world, grid.spec, ob.name)
+            steps = int(np.ceil(GLASS_BAND_M / grid.spec.resolution_m))
+            band = ndimage.binary_dilation(band, iterations=steps)
+            q = np.where(band, 0.5, p)
             res = plan(build_costmap(q, grid.spec, replace(base, allow_unknown=True)), start, goal)
             row["reachable_if_glass_unknown"] = res.reachable
         checks.append(row)
