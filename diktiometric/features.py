@@ -471,14 +471,44 @@ def extract_local_view(
             sigma_r,
             sigma_a,
         )
+    corners, chains = builder.corners, builder.chains
+    T = np.asarray(scan.T_robot_sensor, dtype=float)
+    if T.shape == (3,) and np.any(T != 0.0):
+        corners, chains, points_xy = _to_robot_frame(T, corners, chains, points_xy)
     return build_local_view(
-        builder.corners,
-        builder.chains,
+        corners,
+        chains,
         index=index,
         stamp_s=stamp_s,
         points_xy=points_xy,
         relations=cfg.relations,
     )
+
+
+def _to_robot_frame(T_robot_sensor: np.ndarray, corners, chains, points_xy):
+    """Corners, edge lines and points from the sensor frame into the robot frame (a real
+    robot's laser sits ahead of its centre). Widths, kinds and relations are unchanged."""
+    import dataclasses
+
+    c, s = math.cos(T_robot_sensor[2]), math.sin(T_robot_sensor[2])
+    R = np.array([[c, -s], [s, c]])
+    t = T_robot_sensor[:2]
+    out_corners = [dataclasses.replace(k, xy=R @ k.xy + t, cov=R @ k.cov @ R.T) for k in corners]
+    out_chains = []
+    for ch in chains:
+        edges = []
+        for e in ch.edges:
+            alpha = e.alpha_rad + T_robot_sensor[2]
+            n = np.array([math.cos(alpha), math.sin(alpha)])
+            tn = np.array([-math.sin(alpha), math.cos(alpha)])
+            rho = e.rho_m + float(n @ t)
+            J = np.array([[1.0, 0.0], [float(tn @ t), 1.0]])  # d(alpha', rho')/d(alpha, rho)
+            if rho < 0:
+                alpha, rho = alpha + math.pi, -rho
+                J[1] *= -1.0
+            edges.append(Line(float(alpha), float(rho), J @ e.cov @ J.T, e.n_points))
+        out_chains.append(dataclasses.replace(ch, edges=tuple(edges)))
+    return out_corners, out_chains, points_xy @ R.T + t
 
 
 def _segment(P: _Points, thr: np.ndarray, i0: int, i1: int, cfg: FeatureConfig) -> list[int]:

@@ -182,12 +182,8 @@ def test_true_corners_kinds_and_visibility_rules():
 
 
 def _carmen_scans(path):
-    try:
-        from sensors.logs.carmen import read_carmen
-    except ModuleNotFoundError:
-        from diktiometric.commands.features import _read_flaser_scans
+    from sensors.logs.carmen import read_carmen
 
-        return _read_flaser_scans(path)
     return [o.scan for o in read_carmen(path) if o.scan is not None]
 
 
@@ -240,3 +236,22 @@ def test_features_command_on_a_carmen_file_and_bad_input(tmp_path, capsys):
     assert (tmp_path / "o" / "scan_00000.png").exists()
     assert main(["features", str(tmp_path / "missing.clf"), "--out", str(tmp_path / "x")]) == 1
     assert "missing.clf" in capsys.readouterr().err
+
+
+def test_a_laser_ahead_of_the_robot_centre_gives_corners_in_the_robot_frame():
+    import dataclasses
+
+    from sensors.geometry import compose
+
+    world = _world(ROOM)
+    T_world_robot = np.array([2.0, 1.5, 0.3])
+    T_robot_sensor = np.array([0.25, 0.05, 0.1])
+    scan = _scan(world, compose(T_world_robot, T_robot_sensor))
+    view = extract_local_view(dataclasses.replace(scan, T_robot_sensor=T_robot_sensor))
+    truth = transform_points(inverse(T_world_robot), np.array(ROOM["polygon"], float))
+    assert len(view.real_corners()) == 4
+    for c in view.corners:
+        assert np.min(np.linalg.norm(truth - c.xy, axis=1)) < 0.02
+    for edge in view.chains[0].edges:  # every edge's line passes through two true corners
+        n = np.array([math.cos(edge.alpha_rad), math.sin(edge.alpha_rad)])
+        assert np.sum(np.abs(truth @ n - edge.rho_m) < 0.02) == 2 and edge.rho_m >= 0

@@ -27,14 +27,9 @@ def _real_scans(name: str, limit: int) -> list:
     path = _data_dir() / name
     if not path.exists():
         return []
-    try:
-        from sensors.logs.carmen import read_carmen
-    except ModuleNotFoundError:
-        from diktiometric.commands.features import _read_flaser_scans
+    from sensors.logs.carmen import read_carmen
 
-        scans = _read_flaser_scans(path)
-    else:
-        scans = [o.scan for o in read_carmen(path) if o.scan is not None]
+    scans = [o.scan for o in read_carmen(path) if o.scan is not None]
     step = max(1, len(scans) // limit)
     return scans[::step][:limit]
 

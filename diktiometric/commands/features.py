@@ -41,30 +41,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _scans_of_log(path: Path):
-    """(scans, true poses or None) of a log file."""
-    from sensors.errors import LogFormatError
+    """(scans, true poses or None) of a log file: a CARMEN log or a run log."""
+    from sensors.logs import open_log
 
-    if not path.exists():
-        raise LogFormatError(str(path), None, "no such file")
-    name = path.name.lower()
-    if name.endswith((".clf", ".log", ".log.gz", ".clf.gz")):
-        try:
-            from sensors.logs.carmen import read_carmen
-        except ModuleNotFoundError:
-            return _read_flaser_scans(path), None
-        obs = [o for o in read_carmen(path) if o.scan is not None]
-        return [o.scan for o in obs], None
-    try:
-        from sensors.logs import open_log  # type: ignore[attr-defined]
-
-        obs = list(open_log(path))
-    except ImportError:
-        from sensors.logs.runlog import read_run_log
-
-        obs = list(read_run_log(path))
-    obs = [o for o in obs if o.scan is not None]
+    obs = [o for o in open_log(path) if o.scan is not None]
     poses = [o.true_pose for o in obs]
-    return [o.scan for o in obs], (poses if all(p is not None for p in poses) else None)
+    return [o.scan for o in obs], (poses if obs and all(p is not None for p in poses) else None)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -234,36 +216,3 @@ def _ellipse(ax, xy, cov, colour) -> None:
     # Scaled up so a centimetre ellipse shows at room scale.
     e = v @ (np.sqrt(np.maximum(w, 0))[:, None] * 3 * 10 * np.vstack([np.cos(t), np.sin(t)]))
     ax.plot(xy[0] + e[0], xy[1] + e[1], "-", lw=0.6, color=colour)
-
-
-# TEMPORARY: FLASER lines of a CARMEN log, used only until sensors.logs.carmen.read_carmen lands.
-_NO_ECHO_M = 30.0  # intel-raw writes no echo as 30 m; the corrected logs use 50-82 m
-
-
-def _read_flaser_scans(path: Path) -> list:
-    """Every FLASER scan (180° in front, -90° to +90°), ranges >= 30 m as no echo."""
-    import gzip
-
-    import numpy as np
-
-    from sensors.errors import LogFormatError
-    from sensors.types import LaserScan
-
-    opener = gzip.open if str(path).endswith(".gz") else open
-    scans = []
-    with opener(path, "rt") as f:
-        for lineno, line in enumerate(f, start=1):
-            parts = line.split()
-            if not parts or parts[0] != "FLASER":
-                continue
-            try:
-                n = int(parts[1])
-                r = np.array([float(v) for v in parts[2 : 2 + n]])
-            except (ValueError, IndexError):
-                raise LogFormatError(str(path), lineno, "FLASER: bad beam count or range") from None
-            if r.shape[0] != n:
-                raise LogFormatError(str(path), lineno, f"FLASER: {n} beams announced, fewer read")
-            r = np.where(r >= _NO_ECHO_M, np.inf, r)
-            a = np.linspace(-np.pi / 2, np.pi / 2, n)
-            scans.append(LaserScan(a, r, max_range_m=_NO_ECHO_M, range_sigma_m=0.01))
-    return scans
