@@ -22,6 +22,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--pairs-per-band", type=int, default=120, help="most pairs drawn per separation band"
     )
     parser.add_argument(
+        "--bands",
+        default="0.25,0.5,1,1.5,2,3",
+        help="edges of the separation bands, m (comma-separated, increasing)",
+    )
+    parser.add_argument(
+        "--prior-sigma",
+        type=float,
+        default=None,
+        help="replace the odometric prior by the truth plus seeded noise of this σ (m; 5° in "
+        "theta), e.g. 0.5 to test symmetric ties",
+    )
+    parser.add_argument(
         "--methods",
         default="corners,corners-paper,icp,corners+icp",
         help="comma-separated: corners, corners-paper, icp, corners+icp",
@@ -46,18 +58,42 @@ def run(args: argparse.Namespace) -> int:
     for m in methods:
         if m not in ev.METHODS:
             raise ConfigError(f"match-eval: unknown method {m!r} ({', '.join(ev.METHODS)})")
+    try:
+        edges = [float(x) for x in args.bands.split(",")]
+    except ValueError as exc:
+        raise ConfigError(f"match-eval: --bands {args.bands!r}: {exc}") from exc
+    if (
+        len(edges) < 2
+        or any(b <= a for a, b in zip(edges[:-1], edges[1:], strict=True))
+        or edges[0] <= 0
+    ):
+        raise ConfigError(f"match-eval: --bands {args.bands!r} must be increasing and positive")
+    bands = tuple(zip(edges[:-1], edges[1:], strict=True))
     if args.world is not None:
-        pairs, facts = ev.simulated_pairs(args.world, args.seed, args.pairs_per_band)
+        pairs, facts = ev.simulated_pairs(args.world, args.seed, args.pairs_per_band, bands=bands)
         source = f"simulated {args.world} (seed {args.seed})"
     else:
         for p in (args.log, args.reference):
             if not p.exists():
                 raise ConfigError(f"match-eval: {p}: no such file")
-        pairs, facts = ev.log_pairs(args.log, args.reference, args.seed, args.pairs_per_band)
+        pairs, facts = ev.log_pairs(
+            args.log, args.reference, args.seed, args.pairs_per_band, bands=bands
+        )
         source = f"{args.log.name} against {args.reference.name}"
+    if args.prior_sigma is not None:
+        if not args.prior_sigma > 0:
+            raise ConfigError("match-eval: --prior-sigma must be > 0")
+        rng = ev.np.random.default_rng(args.seed + 3)
+        pairs = ev.with_prior_sigma(pairs, args.prior_sigma, float(ev.np.deg2rad(5.0)), rng)
+        facts = {**facts, "prior_sigma_m": args.prior_sigma, "prior_sigma_deg": 5.0}
     match_config, icp_config = MatchConfig(), IcpConfig()
     outcomes = ev.evaluate(pairs, methods, match_config, icp_config)
-    summary = {"source": source, "n_pairs": len(pairs), **facts, **ev.summarise(outcomes)}
+    summary = {
+        "source": source,
+        "n_pairs": len(pairs),
+        **facts,
+        **ev.summarise(outcomes, bands),
+    }
     out = args.out
     write_json(
         out / "config.json",

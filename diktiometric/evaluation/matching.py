@@ -256,6 +256,21 @@ def log_pairs(
     return pairs, facts
 
 
+def with_prior_sigma(
+    pairs: list[ViewPair], sigma_m: float, sigma_rad: float, rng: np.random.Generator
+) -> list[ViewPair]:
+    """The same pairs with a synthetic odometric prior: the truth plus seeded Gaussian noise of
+    σ ``sigma_m`` (x and y) and ``sigma_rad``, with that diagonal covariance (to test how well
+    an odometric estimate of known quality breaks symmetric ties)."""
+    cov = np.diag([sigma_m**2, sigma_m**2, sigma_rad**2])
+    out = []
+    for p in pairs:
+        prior = p.T_true + rng.normal(0.0, 1.0, 3) * np.sqrt(np.diag(cov))
+        prior[2] = float(wrap_angle(prior[2]))
+        out.append(replace(p, prior=prior, prior_cov=cov))
+    return out
+
+
 def _score(T: np.ndarray | None, truth: np.ndarray) -> tuple[str, float, float]:
     if T is None:
         return "refused", float("nan"), float("nan")

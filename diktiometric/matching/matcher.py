@@ -68,14 +68,15 @@ class MatchConfig:
     distinct_m: float = 0.25  # hypotheses further apart than this are different
     distinct_rad: float = float(np.deg2rad(5.0))
     prior_margin_chi2: float = 4.0  # the prior must prefer one rival by this much of d²
+    prior_selects: bool = True  # not in the paper: the prior may overrule support (see below)
     free_space_check: bool = True  # not in the paper: reject hypotheses the scans contradict
     free_space_margin_m: float = 0.2  # a point this far in front of the other's echo violates
     max_free_space_violation: float = 0.05  # fraction of judged points allowed to violate
     # Not in the paper: drop hypotheses the odometric prior makes grossly implausible. A loose
-    # 10σ gate (d² 100), not χ²(3) 99.9 % (16.3): odometry covariances are seldom honest
-    # (first-order propagation put 15 % of simulated pairs over 16.3, Monte Carlo still 2.7 %).
-    # None: the prior only breaks ties, as in the paper.
-    prior_gate_chi2: float | None = 100.0
+    # gate (d² 36, "6σ"), not χ²(3) 99.9 % (16.3): odometry covariances are seldom honest
+    # (measured on simulated pairs: first-order propagation put 15 % over 16.3; Monte Carlo
+    # propagation 2.7 %, the largest d² 28). None: the prior only breaks ties, as in the paper.
+    prior_gate_chi2: float | None = 36.0
     max_sigma_xy_m: float = 0.10  # refuse if D is less certain than this in some direction
     max_sigma_theta_rad: float = float(np.deg2rad(2.0))
 
@@ -236,6 +237,7 @@ def _verify_best(
     config: MatchConfig,
     min_support: int,
     free_space: tuple | None = None,
+    exhaustive: bool = False,
 ) -> tuple[list[_Verified], int]:
     """Verify the best-supported distinct seeds (stable order: support, then seed order)."""
     order = np.argsort(-seeds.support, kind="stable")
@@ -244,8 +246,10 @@ def _verify_best(
     for k in order:
         if seeds.support[k] < min_support:
             break  # not even its own seed is consistent
-        if verified and seeds.support[k] < config.comparable_support * max(
-            h.support for h in verified
+        if (
+            not exhaustive
+            and verified
+            and seeds.support[k] < config.comparable_support * max(h.support for h in verified)
         ):
             break  # no longer a possible rival of the best validated hypothesis
         if any(not _distinct(seeds.D[k], t, config) for t in tried):
@@ -321,7 +325,9 @@ def match_views(
     free_space = None
     if config.free_space_check and len(view.points_xy) and len(place.points_xy):
         free_space = (_echoes(view), _echoes(place))
-    verified, n_tried = _verify_best(seeds, tv, tp, C, config, 2, free_space)
+    # With a prior that may select, rivals of lower support are verified too.
+    exhaustive = prior_T_place_view is not None and config.prior_selects
+    verified, n_tried = _verify_best(seeds, tv, tp, C, config, 2, free_space, exhaustive)
     n_hyp = int(seeds.D.shape[0])
     if not verified:
         # Depth one: too few shared point corners for a pair; one corner and the directions
@@ -329,7 +335,7 @@ def match_views(
         singles = single_seed_hypotheses(
             tv, tp, C, config.support_radius_m, tree, place_real, config.direction_tol_rad
         )
-        more, n_more = _verify_best(singles, tv, tp, C, config, 1, free_space)
+        more, n_more = _verify_best(singles, tv, tp, C, config, 1, free_space, exhaustive)
         verified, n_tried, n_hyp = more, n_tried + n_more, n_hyp + int(singles.D.shape[0])
     if n_hyp == 0:
         return _refuse("no hypothesis: no view corner is compatible with the place")
@@ -355,19 +361,32 @@ def match_views(
     rivals = [h for h in verified if h.support >= config.comparable_support * best.support]
     reason = f"validated with {best.n_real} corners ({len(best.pairs_rows)} correspondences)"
     ambiguous = len(rivals) > 1
-    if ambiguous:
-        if prior_T_place_view is None:
-            return _refuse(
-                f"ambiguous: {len(rivals)} hypotheses with comparable support "
-                f"({', '.join(f'{h.support:g}' for h in rivals)}) and no odometric prior",
-                n_hyp,
-                ambiguous=True,
-            )
+    has_prior = prior_T_place_view is not None
+    # The paper asks the odometry only among equivalent (comparable) hypotheses; with
+    # prior_selects it may also overrule support, when it clearly prefers another validated one.
+    pool = verified if (has_prior and config.prior_selects) else rivals
+    if has_prior and len(pool) > 1:
         prior = np.asarray(prior_T_place_view, float)
         pcov = np.asarray(prior_cov, float)
-        d2 = np.array([_prior_d2(h, prior, pcov) for h in rivals])
+        d2 = np.array([_prior_d2(h, prior, pcov) for h in pool])
         order2 = np.argsort(d2, kind="stable")
-        if d2[order2[1]] - d2[order2[0]] < config.prior_margin_chi2:
+        first, second = pool[order2[0]], pool[order2[1]]
+        separated = d2[order2[1]] - d2[order2[0]] >= config.prior_margin_chi2
+        if separated and first is not best:
+            ambiguous = True
+            reason = (
+                f"ambiguous: {len(pool)} validated hypotheses; the odometric prior chose one "
+                f"with support {first.support:g} over {best.support:g} (d² "
+                f"{d2[order2[0]]:.1f} vs {d2[order2[1]]:.1f}); {first.n_real} corners"
+            )
+            best = first
+        elif separated and ambiguous:
+            reason = (
+                f"ambiguous: {len(rivals)} hypotheses with comparable support; the odometric "
+                f"prior chose one (d² {d2[order2[0]]:.1f} vs next {d2[order2[1]]:.1f}); "
+                f"{best.n_real} corners"
+            )
+        elif ambiguous:
             return _refuse(
                 f"ambiguous: {len(rivals)} hypotheses with comparable support and the "
                 f"odometric prior does not separate them (d² {d2[order2[0]]:.1f} vs "
@@ -375,11 +394,13 @@ def match_views(
                 n_hyp,
                 ambiguous=True,
             )
-        best = rivals[order2[0]]
-        reason = (
-            f"ambiguous: {len(rivals)} hypotheses with comparable support; the odometric "
-            f"prior chose one (d² {d2[order2[0]]:.1f} vs next {d2[order2[1]]:.1f}); "
-            f"{best.n_real} corners"
+        del second
+    elif ambiguous:
+        return _refuse(
+            f"ambiguous: {len(rivals)} hypotheses with comparable support "
+            f"({', '.join(f'{h.support:g}' for h in rivals)}) and no odometric prior",
+            n_hyp,
+            ambiguous=True,
         )
     why = _lacks_information(np.linalg.inv(best.P), config)
     if why:
