@@ -328,10 +328,10 @@ def sonar_logodds_update(
     rho2 = a2 + c2
     rho = np.sqrt(rho2)
     # Angular weight 1 - t^2, t = tan(phi) / tan(beta), zero outside the cone (the strips
-    # over-cover the sector by a little, and a cell at the apex has no direction).
+    # over-cover the sector by a little). Every strip cell lies in the sector's polygon, which
+    # has the apex as a vertex and the rest in front, so along >= 0 holds without a test.
     inv_tan2 = f32(1.0 / math.tan(beta) ** 2)
     ang = np.maximum(1.0 - (c2 / np.maximum(a2, f32(1e-12))) * inv_tan2, 0.0)
-    ang[along <= 0] = 0.0
     if model.min_range_m > 0:
         ang[rho < f32(model.min_range_m)] = 0.0
     if model.free_profile == "flat":
