@@ -61,15 +61,22 @@ def _view() -> LocalView:
             2, np.array([0.0, 1.0]), cov, CornerKind.ENDING, ending_reason=EndingReason.OCCLUDED
         ),
     )
-    return LocalView(corners=corners, chains=(Chain((0, 1, 2)),))
+    points = np.array([[1.0, 0.0], [-2.0, 0.0]])  # the scan of _obs, in the view frame
+    return LocalView(corners=corners, chains=(Chain((0, 1, 2)),), points_xy=points)
 
 
-def _record(tmp_path: Path, cycles: int = 3, flush_every: int = 32, view: bool = True) -> Path:
+def _record(
+    tmp_path: Path,
+    cycles: int = 3,
+    flush_every: int = 32,
+    view: bool = True,
+    background: bool = True,
+) -> Path:
     from viz.rerun_sink import RerunSink, new_recording
 
     rec = new_recording()
     mem = rec.memory_recording()
-    sink = RerunSink(rec, flush_every=flush_every)
+    sink = RerunSink(rec, flush_every=flush_every, background=background)
     sink.world(SEGMENTS, np.array([1.0, 2.0, 0.0]), 0.25)
     for k in range(cycles):
         log_observation(sink, _obs(k))
@@ -80,7 +87,7 @@ def _record(tmp_path: Path, cycles: int = 3, flush_every: int = 32, view: bool =
             sink.occupancy(prob, np.ones_like(prob), np.array([-1.0, -2.0]), 0.1)
             sink.text("INFO", "done")
     sink.close()
-    path = tmp_path / f"mem-{flush_every}.rrd"
+    path = tmp_path / f"mem-{flush_every}-{background}.rrd"
     path.write_bytes(mem.drain_as_bytes())
     return path
 
@@ -226,13 +233,15 @@ def test_grid_image_and_its_placement(tmp_path):
 def test_batching_does_not_change_what_arrives(tmp_path):
     from viz.snapshot import joined_path, read_rrd_state
 
+    # batches of 1, 2 and 64 cycles, sent by the worker thread or synchronously
     runs = [_record(tmp_path, cycles=5, flush_every=n) for n in (1, 2, 64)]
+    runs.append(_record(tmp_path, cycles=5, flush_every=2, background=False))
     paths = {"robot/paths/true", "robot/paths/odometry"}
     for cycle in range(5):
         states = [read_rrd_state(r, cycle) for r in runs]
         for entity in EXPECTED_TEMPORAL - {"log", "world/laser_map"} - paths:
             values = [s.entities.get(entity, {}) for s in states]
-            assert values[0] == values[1] == values[2], (cycle, entity)
+            assert all(v == values[0] for v in values[1:]), (cycle, entity)
         for which in ("true", "odometry"):
             whole = [joined_path(s, which) for s in states]
             assert len(whole[0]) == cycle + 1

@@ -29,7 +29,7 @@ robot/paths/odometry/before
 local_view                        y-up mirror — static. Everything below: the view frame
                                   (the robot frame at the scan)
 local_view/robot                  LineStrips2D: the robot's disk — static
-local_view/scan                   Points2D: the current scan's points
+local_view/scan                   Points2D: the scan points the view was built from
 local_view/edges                  LineStrips2D: one strip per chain through its corners
 local_view/corners                Points2D by kind (class ids), every corner
 local_view/ending                 Points2D: ending corners, larger, labelled with the reason
@@ -57,6 +57,8 @@ viewer lags by at most that latency (or one cycle, if a cycle takes longer).
 from __future__ import annotations
 
 import logging
+import queue
+import threading
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -67,7 +69,7 @@ import pyarrow as pa
 import rerun as rr
 
 from diktiometric.views import CornerKind, LocalView
-from sensors.geometry import between, transform_points
+from sensors.geometry import transform_points
 from viz.blueprint import build_blueprint
 from viz.style import (
     CORNER_COLOURS,
@@ -113,6 +115,29 @@ class _Rows:
         self.cycles.clear()
         self.stamps_s.clear()
         self.data.clear()
+
+
+class _GrowingXY:
+    """An append-only (n, 2) array. ``view()`` is a snapshot: later appends never write into
+    it (they go past its end, or into a new, larger array)."""
+
+    def __init__(self, capacity: int = 256) -> None:
+        self._xy = np.empty((capacity, 2))
+        self._n = 0
+
+    def append(self, x: float, y: float) -> None:
+        if self._n == len(self._xy):
+            grown = np.empty((2 * len(self._xy), 2))
+            grown[: self._n] = self._xy
+            self._xy = grown
+        self._xy[self._n] = (x, y)
+        self._n += 1
+
+    def __len__(self) -> int:
+        return self._n
+
+    def view(self) -> np.ndarray:
+        return self._xy[: self._n]
 
 
 class _Arrow:
@@ -211,6 +236,7 @@ class RerunSink:
         *,
         flush_every: int = 64,
         max_latency_s: float = 0.5,
+        background: bool = False,
     ) -> None:
         if flush_every < 1:
             raise ValueError("flush_every must be >= 1")
@@ -225,8 +251,17 @@ class RerunSink:
         self._radius_m = 0.3
         self._true_body_logged = False
         self._T_world_robot: np.ndarray | None = None
-        self._paths: dict[str, list[np.ndarray]] = {"true": [], "odometry": []}
+        self._paths = {"true": _GrowingXY(), "odometry": _GrowingXY()}
         self._closed = False
+        # background=True: batches are encoded and sent by a worker thread. Measured on 2
+        # cores it is slower than sending in the robot's thread (the GIL), hence off by default
+        self._queue: queue.Queue | None = None
+        self._worker: threading.Thread | None = None
+        self._worker_error: BaseException | None = None
+        if background:
+            self._queue = queue.Queue(maxsize=2)
+            self._worker = threading.Thread(target=self._work, name="rerun-sink", daemon=True)
+            self._worker.start()
         self._rec_time_set = False
         self._laser_map: list[np.ndarray] = []
         self._laser_map_keys = np.zeros(0, dtype=np.int64)
@@ -283,7 +318,7 @@ class RerunSink:
                 self._cycles_buffered >= self.flush_every
                 or time.perf_counter() - self._last_flush >= self.max_latency_s
             ):
-                self.flush()
+                self.flush(wait=False)
         self._cycle = int(cycle)
         self._stamp_s = float(stamp_s)
         self._rec_time_set = False
@@ -314,10 +349,6 @@ class RerunSink:
         T_world_sensor = np.asarray(T_world_sensor, dtype=float)
         pts = np.asarray(points_sensor_xy, dtype=float).reshape(-1, 2)
         self._add("world/laser", "posed_points", (T_world_sensor, pts))
-        T_world_robot = self._T_world_robot
-        if T_world_robot is None:
-            T_world_robot = T_world_sensor
-        self._add("local_view/scan", "posed_points", (between(T_world_robot, T_world_sensor), pts))
 
     def sonar(
         self,
@@ -338,6 +369,8 @@ class RerunSink:
 
     def local_view(self, view: LocalView) -> None:
         parts = local_view_arrays(view)
+        # the points the view was built from, in the view frame
+        self._add("local_view/scan", "points", np.asarray(view.points_xy, float).reshape(-1, 2))
         corners = (parts["corners_xy"], parts["class_ids"])
         self._add("local_view/corners", "classed_points", corners)
         self._add("local_view/edges", "strips", parts["edges"])
@@ -384,22 +417,58 @@ class RerunSink:
         self._set_recording_time()
         self.rec.log("log", rr.TextLog(message, level=level))
 
-    def flush(self) -> None:
-        for (path, kind), rows in self._rows.items():
-            if rows.cycles:
-                self._send(path, kind, rows)
-                rows.clear()
+    def flush(self, wait: bool = True) -> None:
+        """Send the buffered cycles; ``wait=False`` leaves the sending to the worker."""
+        self._raise_worker_error()
+        batch = [(path, kind, rows) for (path, kind), rows in self._rows.items() if rows.cycles]
+        self._rows = {}
         self._cycles_buffered = 0
         self._last_flush = time.perf_counter()
+        if batch:
+            # paths are append-only: a view of what exists now is a consistent snapshot
+            paths = {which: p.view() for which, p in self._paths.items()}
+            if self._queue is None:
+                self._send_batch(batch, paths)
+            else:
+                self._queue.put((batch, paths))
+        if wait and self._queue is not None:
+            self._queue.join()
+            self._raise_worker_error()
 
     def close(self) -> None:
         if self._closed:
             return
         self.flush()
+        if self._worker is not None:
+            self._queue.put(None)
+            self._worker.join()
+            self._worker = None
         self.rec.flush()
         self._closed = True
 
     # --- internals ---------------------------------------------------------------------
+
+    def _work(self) -> None:
+        while True:
+            item = self._queue.get()
+            try:
+                if item is None:
+                    return
+                if self._worker_error is None:
+                    self._send_batch(*item)
+            except BaseException as exc:  # handed to the caller at its next flush
+                self._worker_error = exc
+            finally:
+                self._queue.task_done()
+
+    def _raise_worker_error(self) -> None:
+        if self._worker_error is not None:
+            exc, self._worker_error = self._worker_error, None
+            raise RuntimeError("rerun sink: sending a batch failed") from exc
+
+    def _send_batch(self, batch: list, paths: dict[str, np.ndarray]) -> None:
+        for path, kind, rows in batch:
+            self._send(path, kind, rows, paths)
 
     def _set_recording_time(self) -> None:
         if not self._rec_time_set:
@@ -489,7 +558,7 @@ class RerunSink:
 
     def _grow_path(self, which: str, pose: np.ndarray) -> None:
         path = self._paths[which]
-        path.append(np.asarray(pose, dtype=float)[:2].copy())
+        path.append(pose[0], pose[1])
         self._add(f"robot/paths/{which}", "path", len(path))
 
     def _add(self, path: str, kind: str, item) -> None:
@@ -498,7 +567,7 @@ class RerunSink:
             rows = self._rows[(path, kind)] = _Rows()
         rows.add(self._cycle, self._stamp_s, item)
 
-    def _send(self, path: str, kind: str, rows: _Rows) -> None:
+    def _send(self, path: str, kind: str, rows: _Rows, paths: dict[str, np.ndarray]) -> None:
         indexes = [
             rr.TimeColumn("cycle", sequence=np.asarray(rows.cycles, dtype=np.int64)),
             rr.TimeColumn("sim_time", duration=np.asarray(rows.stamps_s, dtype=float)),
@@ -527,6 +596,8 @@ class RerunSink:
                 ]
                 if keep:
                     self._grow_laser_map(np.vstack(keep), rows.cycles[-1], rows.stamps_s[-1])
+        elif kind == "points":
+            columns = _points_column(_stack_xy(data), [len(p) for p in data])
         elif kind == "sonar":
             cones, echoes, lengths = _sonar_rows(data)
             self.rec.send_columns(
@@ -568,7 +639,7 @@ class RerunSink:
             # the path since this batch began; ``{path}/before`` holds the path up to there,
             # one row per batch: latest-at, the two always join into the whole path.
             which = path.rsplit("/", 1)[1]
-            full = np.asarray(self._paths[which])
+            full = paths[which]
             start = max(data[0] - 2, 0)
             if start > 0:
                 self.rec.send_columns(
@@ -710,6 +781,7 @@ def open_rerun_sink(
     occupancy: bool = True,
     flush_every: int = 64,
     max_latency_s: float = 0.5,
+    background: bool = False,
 ) -> tuple[RerunSink, ServeInfo | None]:
     """A rerun sink writing to exactly one of: an ``.rrd`` file, a spawned native viewer, or a
     gRPC server with the web viewer (for a browser, also on another machine: the servers
@@ -730,7 +802,10 @@ def open_rerun_sink(
         port = web_port if web_port is not None else 9090
         info = ServeInfo(grpc_url=grpc_url, web_url=f"http://localhost:{port}/?url={grpc_url}")
         log.warning("web viewer at %s", info.web_url)
-    return RerunSink(rec, flush_every=flush_every, max_latency_s=max_latency_s), info
+    sink = RerunSink(
+        rec, flush_every=flush_every, max_latency_s=max_latency_s, background=background
+    )
+    return sink, info
 
 
 __all__ = [

@@ -1,11 +1,17 @@
 """GUIEX speed: what the rerun sink adds to the time per simulated step (goal: at most 10 %).
 
-One "step" is what ``diktiometric simulate`` does per observation on fig3's route (seed 1):
-``robot`` — move and sense only (``drive_route``) plus handing the observation to the sink;
-``simulate`` — the whole runner (``simulate_run``: also writes the run log and summary).
-Each is timed with the do-nothing sink and with the rerun sink saving an ``.rrd`` file (and,
-for ``robot``, into memory). Runs alternate between sinks so that drift hits both alike; the
-figure is the median over ``repeats`` runs of the mean time per step.
+A step is one observation on fig3's route (seed 1, 86 steps), at three levels:
+
+- ``robot``: move and sense (``drive_route``) and hand the observation to the sink;
+- ``simulate``: the runner (``simulate_run``), which also writes the run log;
+- ``simulate_full``: what ``diktiometric simulate --rrd`` does, also computing every scan's
+  local view and fusing the sonar into the occupancy grid for the sink.
+
+Each runs with the do-nothing sink and with the rerun sink saving an ``.rrd`` (``robot`` also
+into memory, and with the sink's worker thread, ``_thread``). The sink is opened before the
+clock starts; handing it the world, every step, and closing it (which waits until everything
+is written) are timed. Variants alternate so that drift on a shared machine hits all alike;
+each figure is the median over ``repeats`` runs of the mean time per step.
 """
 
 from __future__ import annotations
@@ -36,11 +42,15 @@ def _robot_run(world, sink) -> tuple[float, int]:
     return time.perf_counter() - t0, steps
 
 
-def _simulate_run(world, out: Path, sink) -> tuple[float, int]:
+def _simulate_run(world, out: Path, sink, full: bool = False) -> tuple[float, int]:
+    from diktiometric.features import extract_local_view
+    from diktiometric.occupancy import GridSpec, OccupancyGrid
     from diktiometric.simulation import simulate_run
 
+    model = extract_local_view if full else None
+    grid = OccupancyGrid(GridSpec.for_world(world)) if full else None
     t0 = time.perf_counter()
-    result = simulate_run(world, out, seed=SEED, figure=False, sink=sink)
+    result = simulate_run(world, out, seed=SEED, figure=False, sink=sink, model=model, grid=grid)
     if sink is not None:
         sink.close()
     return time.perf_counter() - t0, result.steps
@@ -55,11 +65,11 @@ def run(repeats: int = 15) -> dict:
     with tempfile.TemporaryDirectory(prefix="bench-viz-") as tmp:
         tmp = Path(tmp)
 
-        def rrd_sink(name: str):
-            sink, _ = open_rerun_sink(rrd=tmp / f"{name}.rrd")
+        def rrd_sink(name: str, background: bool = False):
+            sink, _ = open_rerun_sink(rrd=tmp / f"{name}.rrd", background=background)
             return sink
 
-        memory: list = []  # keep the memory recordings alive (a dropped one discards data)
+        memory: list = []  # keep the memory recording alive (a dropped one discards data)
 
         def memory_sink():
             rec = new_recording()
@@ -70,8 +80,13 @@ def run(repeats: int = 15) -> dict:
             "robot_null": lambda: _robot_run(world, NullSink()),
             "robot_rerun_memory": lambda: _robot_run(world, memory_sink()),
             "robot_rerun_rrd": lambda: _robot_run(world, rrd_sink("robot")),
-            "simulate_null": lambda: _simulate_run(world, tmp / "sim-null", None),
-            "simulate_rerun_rrd": lambda: _simulate_run(world, tmp / "sim-rrd", rrd_sink("sim")),
+            "robot_rerun_rrd_thread": lambda: _robot_run(world, rrd_sink("thread", True)),
+            "simulate_null": lambda: _simulate_run(world, tmp / "s0", None),
+            "simulate_rerun_rrd": lambda: _simulate_run(world, tmp / "s1", rrd_sink("sim")),
+            "simulate_full_null": lambda: _simulate_run(world, tmp / "f0", NullSink(), True),
+            "simulate_full_rerun_rrd": lambda: _simulate_run(
+                world, tmp / "f1", rrd_sink("full"), True
+            ),
         }
         for fn in variants.values():  # warm-up: imports, caches
             fn()
@@ -81,7 +96,7 @@ def run(repeats: int = 15) -> dict:
             for name, fn in variants.items():
                 dt, steps = fn()
                 per_step[name].append(dt / steps * 1e3)
-        rrd_bytes = (tmp / "sim.rrd").stat().st_size
+        rrd_bytes = {k: (tmp / f"{k}.rrd").stat().st_size for k in ("robot", "full")}
     med = {k: float(np.median(v)) for k, v in per_step.items()}
     out: dict = {"world": WORLD, "seed": SEED, "steps": steps, "repeats": repeats}
     for name, value in med.items():
@@ -89,9 +104,13 @@ def run(repeats: int = 15) -> dict:
     for base, variant in (
         ("robot_null", "robot_rerun_memory"),
         ("robot_null", "robot_rerun_rrd"),
+        ("robot_null", "robot_rerun_rrd_thread"),
         ("simulate_null", "simulate_rerun_rrd"),
+        ("simulate_full_null", "simulate_full_rerun_rrd"),
     ):
         out[f"{variant}_overhead_pct"] = round(100.0 * (med[variant] / med[base] - 1.0), 2)
-    out["rrd_bytes"] = int(rrd_bytes)
+        out[f"{variant}_added_ms_per_step"] = round(med[variant] - med[base], 4)
+    out["robot_rrd_bytes"] = rrd_bytes["robot"]
+    out["simulate_full_rrd_bytes"] = rrd_bytes["full"]
     out["goal_overhead_pct"] = 10.0
     return out
