@@ -452,6 +452,8 @@ def test_occupancy_command_on_a_run_log(tmp_path):
     assert "glass-partition" in summary["glass"]
     check = summary["planner_checks"][0]
     assert check["goal_xy"] == [5.0, 1.0] and check["unknown_allowed"]["reachable"]
+    assert check["unknown_allowed"]["goal_region_reachable_cells"] > 0
+    assert summary["reachability"]["truly_reachable_cells"] > 0
     loaded = read_map_server(out / "map.yaml")
     assert loaded.spec.shape == tuple(summary["grid_shape"])
 

@@ -26,6 +26,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="pose that places each ring (default: true when the run has it, else odom)",
     )
     parser.add_argument(
+        "--model",
+        choices=("default", "elfes"),
+        default="default",
+        help="sonar model: this project's (default) or Elfes' as he wrote it",
+    )
+    parser.add_argument(
         "--goal",
         type=float,
         nargs=2,
@@ -80,11 +86,15 @@ def run(args: argparse.Namespace) -> int:
         lo, hi = T[:, :2].min(axis=0) - reach, T[:, :2].max(axis=0) + reach
         spec = GridSpec.around((lo[0], lo[1], hi[0], hi[1]), args.resolution, 0.0)
     radius = world.robot_radius_m if world is not None else 0.25
-    grid, poses = build_grid(observations, spec, pose=pose, robot_radius_m=radius)
+    from diktiometric.occupancy import SonarModel
+
+    model = SonarModel.elfes() if args.model == "elfes" else SonarModel()
+    grid, poses = build_grid(observations, spec, model, pose=pose, robot_radius_m=radius)
     goals = args.goal if args.goal else DEFAULT_GOALS.get(world.name if world else "", [])
     summary = summarise(grid, poses, world if pose == "true" else None, goals, radius)
     summary["source"] = source
     summary["pose"] = pose
+    summary["model"] = args.model
 
     from pathlib import Path
 
@@ -177,6 +187,31 @@ def summarise(grid, poses, world, goals, robot_radius_m: float) -> dict:
             row["reachable_if_glass_unknown"] = res.reachable
         checks.append(row)
     summary["planner_checks"] = checks
+    if world is not None:
+        # Cells the grid lets the robot reach that it truly cannot (e.g. fig3's right-hand
+        # side behind the glass): the true world's raster through the same planner.
+        from diktiometric.planner import reachable_mask
+
+        truth_cm = build_costmap(np.where(truth, 0.95, 0.05), grid.spec, base)
+        true_reach = reachable_mask(truth_cm, start)
+        reach_doc = {"truly_reachable_cells": int(true_reach.sum())}
+        masks = {}
+        for allow in (False, True):
+            key = "unknown_allowed" if allow else "unknown_not_allowed"
+            cm = build_costmap(p, grid.spec, replace(base, allow_unknown=allow))
+            masks[key] = reachable_mask(cm, start)
+            reach_doc[key] = {
+                "reachable_cells": int(masks[key].sum()),
+                "reachable_but_truly_unreachable": int((masks[key] & ~true_reach).sum()),
+            }
+        summary["reachability"] = reach_doc
+        for row in checks:
+            # The goal's true region (free space connected to it in the true world): how many
+            # of its cells can the robot reach on the grid? 0 = the region is closed off.
+            region = reachable_mask(truth_cm, np.asarray(row["goal_xy"]))
+            row["goal_region_cells"] = int(region.sum())
+            for key, mask in masks.items():
+                row[key]["goal_region_reachable_cells"] = int((mask & region).sum())
     targets = entropy_targets(grid, end, planner=base)
     summary["targets"] = [asdict(t) for t in targets]
     summary["robot_end_xy"] = [float(end[0]), float(end[1])]
