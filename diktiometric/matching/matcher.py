@@ -345,6 +345,11 @@ def match_views(
             f"{config.min_pairs} consistent correspondences",
             n_hyp,
         )
+    # Symmetry is judged on everything that validated, before the prior has a say.
+    verified.sort(key=lambda h: -h.support)
+    top = verified[0].support
+    n_comparable = sum(h.support >= config.comparable_support * top for h in verified)
+    gated = ""
     if prior_T_place_view is not None and config.prior_gate_chi2 is not None:
         prior = np.asarray(prior_T_place_view, float)
         pcov = np.asarray(prior_cov, float)
@@ -354,13 +359,23 @@ def match_views(
                 f"{len(verified)} hypotheses validated, none plausible under the odometric "
                 f"prior (d² over {config.prior_gate_chi2:g})",
                 n_hyp,
+                ambiguous=n_comparable > 1,
+            )
+        if len(kept) < len(verified):
+            gated = (
+                f"; the odometric prior ruled out {len(verified) - len(kept)} of "
+                f"{len(verified)} validated hypotheses"
             )
         verified = kept
-    verified.sort(key=lambda h: -h.support)
     best = verified[0]
     rivals = [h for h in verified if h.support >= config.comparable_support * best.support]
-    reason = f"validated with {best.n_real} corners ({len(best.pairs_rows)} correspondences)"
+    reason = (
+        f"validated with {best.n_real} corners ({len(best.pairs_rows)} correspondences)" + gated
+    )
     ambiguous = len(rivals) > 1
+    if n_comparable > 1 and gated:
+        ambiguous = True  # the symmetry was there; the prior resolved it (reported)
+        reason = f"ambiguous: {n_comparable} hypotheses with comparable support" + gated
     has_prior = prior_T_place_view is not None
     # The paper asks the odometry only among equivalent (comparable) hypotheses; with
     # prior_selects it may also overrule support, when it clearly prefers another validated one.
@@ -395,7 +410,7 @@ def match_views(
                 ambiguous=True,
             )
         del second
-    elif ambiguous:
+    elif ambiguous and not has_prior:
         return _refuse(
             f"ambiguous: {len(rivals)} hypotheses with comparable support "
             f"({', '.join(f'{h.support:g}' for h in rivals)}) and no odometric prior",
