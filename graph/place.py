@@ -28,7 +28,7 @@ import numpy as np
 
 from graph.angle import angle_factor
 from graph.keys import corner_key, view_key
-from graph.noise import gaussian, sigma
+from graph.noise import gaussian, robust_huber, sigma
 from sensors.errors import ConfigError
 
 log = logging.getLogger(__name__)
@@ -40,7 +40,14 @@ class PlaceGraph:
     Call the ``add_*`` methods for one view (any order within it), then ``update()``.
     """
 
-    def __init__(self, relinearize_threshold: float = 1e-3, extra_iterations: int = 2) -> None:
+    def __init__(
+        self,
+        relinearize_threshold: float = 1e-3,
+        extra_iterations: int = 2,
+        robust_k: float | None = None,
+    ) -> None:
+        """``robust_k``: Huber threshold (in σ) on the external factors; None is Gaussian."""
+        self._robust_k = robust_k
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(relinearize_threshold)
         params.relinearizeSkip = 1
@@ -115,6 +122,8 @@ class PlaceGraph:
     ) -> None:
         """External relation: corner ``corner_id`` measured at ``xy_view`` in view's frame."""
         noise = gaussian(cov_view, f"covariance of corner {corner_id} in view {view_index}")
+        if self._robust_k is not None:
+            noise = robust_huber(noise, self._robust_k)
         self._add(
             gtsam_unstable.DeltaFactor(
                 view_key(view_index), corner_key(corner_id), np.asarray(xy_view, float), noise

@@ -1,6 +1,7 @@
 """Compare the classical EKF fusion, the paper's weighted-least-squares merge and the
 factor-graph merge by Monte Carlo: (a) the paper's Fig. 2 set-up, (b) views along the built-in
-routes. Writes table.md, summary.json, config.json and fig2.png (after the paper's Fig. 2) to
+routes (synthetic corner views, and again with the feature extractor and the matcher).
+Writes table.md, summary.json, config.json and fig2.png (after the paper's Fig. 2) to
 --out."""
 
 from __future__ import annotations
@@ -17,6 +18,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--trials", type=int, default=300, help="Monte Carlo trials of (a)")
     parser.add_argument(
         "--route-trials", type=int, default=5, help="drives of every route in (b); 0 skips (b)"
+    )
+    parser.add_argument(
+        "--feature-trials",
+        type=int,
+        default=2,
+        help="drives of every route with extracted views and the matcher (b'); 0 skips",
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of every random draw")
     parser.add_argument(
@@ -45,16 +52,19 @@ def run(args: argparse.Namespace) -> int:
 
     if args.trials < 1:
         raise ConfigError(f"--trials must be at least 1, got {args.trials}")
-    if args.route_trials < 0:
-        raise ConfigError(f"--route-trials must be 0 or more, got {args.route_trials}")
+    if args.route_trials < 0 or args.feature_trials < 0:
+        raise ConfigError("--route-trials and --feature-trials must be 0 or more")
     out = Path(args.out)
-    worlds = [resolve_world(w) for w in args.worlds] if args.route_trials else []
+    worlds = (
+        [resolve_world(w) for w in args.worlds] if args.route_trials or args.feature_trials else []
+    )
     fig2_config, route_config = Fig2Config(), RouteConfig()
     write_json(
         out / "config.json",
         {
             "trials": args.trials,
             "route_trials": args.route_trials,
+            "feature_trials": args.feature_trials,
             "seed": args.seed,
             "worlds": args.worlds,
             "fig2": asdict(fig2_config),
@@ -62,7 +72,13 @@ def run(args: argparse.Namespace) -> int:
         },
     )
     summary = compare_merges(
-        args.trials, args.seed, args.route_trials, worlds, fig2_config, route_config
+        args.trials,
+        args.seed,
+        args.route_trials,
+        worlds,
+        fig2_config,
+        route_config,
+        feature_trials=args.feature_trials,
     )
     write_json(out / "summary.json", summary)
     write_text(out / "table.md", table_markdown(summary))

@@ -31,6 +31,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
+from functools import partial
 
 import numpy as np
 
@@ -343,6 +344,7 @@ class RouteConfig:
     min_common: int = 2  # corners shared with the place to merge into it (Fig. 2 has two)
     max_views_per_place: int = 10
     min_corners: int = 2
+    relations: bool = True  # internal relations in the WLS and factor-graph merges
 
     def __post_init__(self) -> None:
         if self.min_common < 2:
@@ -463,11 +465,17 @@ def synthetic_view(
     return LocalView(tuple(cs), tuple(chains), tuple(rels), index=index)
 
 
+_PURE_ROTATION_M = 0.02
+
+
 def _odometry_cov(delta: np.ndarray, config: OdometryConfig = OdometryConfig()) -> np.ndarray:
     """First-order covariance of an odometric relative motion from the sensor model's
     rot1-trans-rot2 sigmas, in gtsam's Pose2 tangent frame at the motion (translation in the
     frame of the robot after the motion), with a floor so a zero motion stays invertible."""
     r1, t, r2 = decompose(delta)
+    if t < _PURE_ROTATION_M:
+        # a turn on the spot: the heading of a few mm of noise is no rot1
+        r1, r2 = 0.0, float(delta[2])
     s1, st, s2 = motion_sigmas(config, r1, t, r2)
     J = np.array(
         [
@@ -484,73 +492,101 @@ def _odometry_cov(delta: np.ndarray, config: OdometryConfig = OdometryConfig()) 
 
 
 class _PlaceRun:
-    """One place being built by the three methods side by side from the same views."""
+    """One place being built by the three methods side by side from the same views.
 
-    def __init__(self, first: LocalView, first_pose_true: np.ndarray, errs: dict[str, Errors]):
+    ``tags`` maps a view's corner ids to the world vertex each stands for (None: no true
+    corner, e.g. an ending or a spurious corner); a new corner of the place inherits the tag of
+    the view corner that created it.
+    """
+
+    def __init__(
+        self,
+        first: LocalView,
+        first_pose_true: np.ndarray,
+        errs: dict[str, Errors],
+        tags: dict[int, int | None],
+        relations: bool = True,
+    ):
+        self.relations = relations
         self.first_pose_true = first_pose_true
         self.errs = errs
         self.n_views = 1
         (w, t_w) = _timed(
-            lambda: merge_wls(LocalView(()), first, [], np.zeros(3), np.zeros((3, 3)))
+            lambda: merge_wls(
+                LocalView(()), first, [], np.zeros(3), np.zeros((3, 3)), relations=relations
+            )
         )
         (c, t_c) = _timed(
             lambda: merge_classical(LocalView(()), first, [], np.zeros(3), np.zeros((3, 3)))
         )
         fg = FactorGraphPlace()
-        (f, t_f) = _timed(lambda: fg.merge(first, [], np.zeros(3), view_index=first.index))
+        (f, t_f) = _timed(
+            lambda: fg.merge(first, [], np.zeros(3), view_index=first.index, relations=relations)
+        )
         self.views = {"wls": w.view, "classical": c.view, "factor_graph": f.view}
         self.fg = fg
         self.vertex_of = {
-            m: self._vertices({}, r.topology)
+            m: self._vertices({}, r.topology, tags)
             for m, r in (("wls", w), ("classical", c), ("factor_graph", f))
         }
         self.D = {"wls": np.zeros(3), "classical": np.zeros(3)}
+        self.D_cov = np.zeros((3, 3))
         self.prev_index = first.index
         for m, t in (("wls", t_w), ("classical", t_c), ("factor_graph", t_f)):
             errs[m].time_ms.append(t)
 
     @staticmethod
-    def _vertices(vertex_of: dict[int, int], topology) -> dict[int, int]:
+    def _vertices(vertex_of: dict[int, int], topology, tags: dict[int, int | None]):
         out = dict(vertex_of)
         for v, n in topology.view_measured().items():
-            out.setdefault(n, v)
+            if tags.get(v) is not None:
+                out.setdefault(n, tags[v])
         return out
 
     def common(self, view: LocalView) -> list[tuple[int, int]]:
+        """Ground-truth pairs of a synthetic view (its ids are world vertices)."""
         by_vertex = {v: n for n, v in self.vertex_of["wls"].items()}
         return [(by_vertex[c.id], c.id) for c in view.corners if c.id in by_vertex]
 
-    def merge(self, view: LocalView, odom_delta: np.ndarray) -> None:
-        from diktiometric.matching.ekf import estimate_displacement
-
-        pairs = self.common(view)
-        for m, fn in (("classical", merge_classical), ("wls", merge_wls)):
+    def merge(
+        self,
+        view: LocalView,
+        pairs: list[tuple[int, int]],
+        displacement: Callable[[str, LocalView, np.ndarray], tuple[np.ndarray, np.ndarray]],
+        odom_delta: np.ndarray,
+        tags: dict[int, int | None],
+        fg_guess: np.ndarray | None = None,
+    ) -> None:
+        """Merge one view by all three methods; ``displacement(method, E, T0)`` gives D and its
+        covariance for the classical and WLS merges (the matcher's work, not timed)."""
+        wls = partial(merge_wls, relations=self.relations)
+        for m, fn in (("classical", merge_classical), ("wls", wls)):
             E = self.views[m]
-            idx_p = {c.id: k for k, c in enumerate(E.corners)}
-            idx_v = {c.id: k for k, c in enumerate(view.corners)}
-            T0 = compose(self.D[m], odom_delta)
-
-            D, cov = estimate_displacement(
-                E.corners_xy,
-                E.corner_covs,
-                view.corners_xy,
-                view.corner_covs,
-                [(idx_p[p], idx_v[v]) for p, v in pairs],
-                T0,
-            )
-            # timed: the merge itself (D is the matcher's work, done for both alike)
+            D, cov = displacement(m, E, compose(self.D[m], odom_delta))
             r, t = _timed(lambda E=E, fn=fn, D=D, cov=cov: fn(E, view, pairs, D, cov))
             self.D[m] = D
+            if m == "wls":
+                self.D_cov = cov
             self.views[m] = r.view
-            self.vertex_of[m] = self._vertices(self.vertex_of[m], r.topology)
+            self.vertex_of[m] = self._vertices(self.vertex_of[m], r.topology, tags)
             self.errs[m].time_ms.append(t)
-        guess = compose(self.fg.graph.view_pose(self.prev_index), odom_delta)
+        if fg_guess is None:
+            fg_guess = compose(self.fg.graph.view_pose(self.prev_index), odom_delta)
         odo = (self.prev_index, odom_delta, _odometry_cov(odom_delta))
         r, t = _timed(
-            lambda: self.fg.merge(view, pairs, guess, view_index=view.index, odometry=odo)
+            lambda: self.fg.merge(
+                view,
+                pairs,
+                fg_guess,
+                view_index=view.index,
+                odometry=odo,
+                relations=self.relations,
+            )
         )
         self.views["factor_graph"] = r.view
-        self.vertex_of["factor_graph"] = self._vertices(self.vertex_of["factor_graph"], r.topology)
+        self.vertex_of["factor_graph"] = self._vertices(
+            self.vertex_of["factor_graph"], r.topology, tags
+        )
         self.errs["factor_graph"].time_ms.append(t)
         self.prev_index = view.index
         self.n_views += 1
@@ -572,6 +608,24 @@ class _PlaceRun:
                     if a >= 0 and c >= 0 and a in new_of and c in new_of:
                         tri.append((new_of[a], new_of[b], new_of[c]))
             self.errs[m].add_view(self.views[m], Truth(xy, tuple(sorted(walls)), tuple(tri)))
+
+
+def _gt_displacement(
+    method: str, E: LocalView, T0: np.ndarray, *, view: LocalView, pairs: list[tuple[int, int]]
+) -> tuple[np.ndarray, np.ndarray]:
+    """D and its covariance from known pairs: the matcher's EKF estimate, without its search."""
+    from diktiometric.matching.ekf import estimate_displacement
+
+    idx_p = {c.id: k for k, c in enumerate(E.corners)}
+    idx_v = {c.id: k for k, c in enumerate(view.corners)}
+    return estimate_displacement(
+        E.corners_xy,
+        E.corner_covs,
+        view.corners_xy,
+        view.corner_covs,
+        [(idx_p[p], idx_v[v]) for p, v in pairs],
+        T0,
+    )
 
 
 def run_route(
@@ -602,14 +656,104 @@ def run_route(
         if place is not None:
             pairs = place.common(view)
             if len(pairs) >= config.min_common and place.n_views < config.max_views_per_place:
-                place.merge(view, between(prev_odom, obs.odom_pose))
+                place.merge(
+                    view,
+                    pairs,
+                    partial(_gt_displacement, view=view, pairs=pairs),
+                    between(prev_odom, obs.odom_pose),
+                    {c.id: c.id for c in view.corners},
+                )
                 n_merges += 1
                 prev_odom = obs.odom_pose
                 continue
             place.close(corners[0], corners)
-        place = _PlaceRun(view, obs.true_pose, errs)
+        place = _PlaceRun(
+            view, obs.true_pose, errs, {c.id: c.id for c in view.corners}, config.relations
+        )
         n_places += 1
         prev_odom = obs.odom_pose
+    if place is not None:
+        place.close(corners[0], corners)
+    return errs, n_places, n_merges
+
+
+def truth_tags(
+    view: LocalView, T_world_view: np.ndarray, vertices_xy: np.ndarray, radius_m: float
+) -> dict[int, int | None]:
+    """For each real corner of an extracted view, the world vertex within ``radius_m`` of it
+    (world frame, through the true pose), else None; ending corners get None (their position
+    is the last point seen, not a point of the world)."""
+    tags: dict[int, int | None] = {}
+    if len(vertices_xy) == 0:
+        return {c.id: None for c in view.corners}
+    for c in view.corners:
+        if not c.is_real:
+            tags[c.id] = None
+            continue
+        p = transform_points(T_world_view, c.xy)[0]
+        d = np.linalg.norm(vertices_xy - p, axis=1)
+        k = int(np.argmin(d))
+        tags[c.id] = k if d[k] <= radius_m else None
+    return tags
+
+
+def run_route_features(
+    world: World,
+    rng: np.random.Generator,
+    config: RouteConfig = RouteConfig(),
+    truth_radius_m: float = 0.15,
+) -> tuple[dict[str, Errors], int, int]:
+    """Like ``run_route`` but with the real pipeline: views from
+    ``diktiometric.features.extract_local_view`` on the simulated scans, pairs and D from
+    ``diktiometric.matching.matcher.match_views`` against the paper-WLS place (the same pairs
+    and D go to all three merges; the factor graph uses D only as a starting value, with
+    odometry as its factor). A refused match starts a new place. Only real corners within
+    ``truth_radius_m`` of a world vertex are scored."""
+    from diktiometric.features import extract_local_view
+    from diktiometric.matching.matcher import match_views
+    from sensors.robot import SimRobot, drive_route
+
+    if len(world.route_xy) == 0:
+        raise ConfigError(f"world {world.name!r} has no route")
+    corners = world_corners(world)
+    robot = SimRobot(world, rng)
+    errs = {m: Errors() for m in METHODS}
+    place: _PlaceRun | None = None
+    prev_odom = None
+    n_places = n_merges = 0
+    for k, (obs, _) in enumerate(drive_route(robot, world.route_xy)):
+        view = extract_local_view(obs.scan, index=k, stamp_s=obs.stamp_s)
+        tags = truth_tags(view, obs.true_pose, corners[0], truth_radius_m)
+        if place is not None:
+            odom = between(prev_odom, obs.odom_pose)
+            prior = compose(place.D["wls"], odom)
+            R = np.eye(3)
+            R[:2, :2] = [
+                [math.cos(prior[2]), -math.sin(prior[2])],
+                [math.sin(prior[2]), math.cos(prior[2])],
+            ]
+            prior_cov = R @ _odometry_cov(odom) @ R.T + place.D_cov
+            match = match_views(view, place.views["wls"], prior, prior_cov)
+            if match.matched and place.n_views < config.max_views_per_place:
+                D, cov = match.T_place_view, match.cov
+                place.merge(
+                    view,
+                    [tuple(map(int, p)) for p in match.pairs],
+                    lambda m, E, T0, D=D, cov=cov: (D, cov),
+                    odom,
+                    tags,
+                    fg_guess=D,
+                )
+                n_merges += 1
+                prev_odom = obs.odom_pose
+                continue
+            place.close(corners[0], corners)
+            place = None
+        prev_odom = obs.odom_pose
+        if len(view.real_corners()) < config.min_corners:
+            continue
+        place = _PlaceRun(view, obs.true_pose, errs, tags, config.relations)
+        n_places += 1
     if place is not None:
         place.close(corners[0], corners)
     return errs, n_places, n_merges
@@ -620,8 +764,15 @@ def run_routes(
     trials: int,
     rng: np.random.Generator,
     config: RouteConfig = RouteConfig(),
+    source: str = "synthetic",
 ) -> dict:
-    """Monte Carlo over the routes: each trial drives every world once with fresh noise."""
+    """Monte Carlo over the routes: each trial drives every world once with fresh noise.
+
+    ``source``: ``"synthetic"`` (corner views from the world, ground-truth association) or
+    ``"features"`` (extracted views and the matcher)."""
+    runner = {"synthetic": run_route, "features": run_route_features}.get(source)
+    if runner is None:
+        raise ConfigError(f"route source must be 'synthetic' or 'features', got {source!r}")
     if trials < 1:
         raise ConfigError(f"trials must be at least 1, got {trials}")
     total = {m: Errors() for m in METHODS}
@@ -630,7 +781,7 @@ def run_routes(
         acc = {m: Errors() for m in METHODS}
         places = merges = 0
         for _ in range(trials):
-            errs, p, n = run_route(world, rng, config)
+            errs, p, n = runner(world, rng, config)
             places, merges = places + p, merges + n
             for m in METHODS:
                 for f in ("position_m", "angle_deg", "orthogonality_deg", "nees", "time_ms"):
@@ -644,6 +795,7 @@ def run_routes(
     out = {m: total[m].summary() for m in METHODS}
     out["worlds"] = per_world
     out["trials"] = trials
+    out["source"] = source
     out["config"] = asdict(config)
     return out
 
@@ -663,13 +815,24 @@ def compare_merges(
     worlds: Sequence[World],
     fig2_config: Fig2Config = Fig2Config(),
     route_config: RouteConfig = RouteConfig(),
+    feature_trials: int = 0,
 ) -> dict:
-    """Both set-ups, seeded, and the verdicts the issue asks for (the ``summary.json`` doc)."""
+    """Both set-ups, seeded, and the verdicts the issue asks for (the ``summary.json`` doc).
+
+    ``feature_trials`` > 0 adds (b′): the routes again with extracted views and the matcher."""
     rng = np.random.default_rng(seed)
-    fig2 = run_fig2(trials, np.random.default_rng(rng.integers(2**63)), fig2_config)
+    seeds = rng.integers(2**63, size=3)
+    fig2 = run_fig2(trials, np.random.default_rng(seeds[0]), fig2_config)
     routes = (
-        run_routes(worlds, route_trials, np.random.default_rng(rng.integers(2**63)), route_config)
+        run_routes(worlds, route_trials, np.random.default_rng(seeds[1]), route_config)
         if route_trials > 0 and worlds
+        else None
+    )
+    features = (
+        run_routes(
+            worlds, feature_trials, np.random.default_rng(seeds[2]), route_config, "features"
+        )
+        if feature_trials > 0 and worlds
         else None
     )
     verdicts = {}
@@ -680,7 +843,7 @@ def compare_merges(
         "classical_deg": cl,
         "ratio": w / cl if cl else None,
     }
-    for name, doc in (("fig2", fig2), ("routes", routes)):
+    for name, doc in (("fig2", fig2), ("routes", routes), ("features", features)):
         if doc is None:
             continue
         fg, wl = doc["factor_graph"], doc["wls"]
@@ -694,8 +857,10 @@ def compare_merges(
         "seed": seed,
         "trials": trials,
         "route_trials": route_trials,
+        "feature_trials": feature_trials,
         "fig2": fig2,
         "routes": routes,
+        "features": features,
         "verdicts": verdicts,
     }
 
@@ -736,7 +901,8 @@ def table_markdown(summary: dict) -> str:
         "# compare-merge",
         "",
         f"seed {summary['seed']}; (a) {summary['trials']} trials; "
-        f"(b) {summary['route_trials']} trials per route.",
+        f"(b) {summary['route_trials']} trials per route; "
+        f"(b′) {summary.get('feature_trials', 0)} trials per route.",
         "",
         "## (a) the paper's Fig. 2 set-up",
         "",
@@ -758,10 +924,14 @@ def table_markdown(summary: dict) -> str:
         + f" — WLS {c['wls_deg']:.3f}° against classical {c['classical_deg']:.3f}° "
         f"(ratio {c['ratio']:.3f}; 'well under' means below {CLAIM_RATIO}).",
     ]
-    for name, doc in (("(a)", fig2), ("(b)", routes)):
+    features = summary.get("features")
+    for name, doc, key in (
+        ("(a)", fig2, "fig2"),
+        ("(b)", routes, "routes"),
+        ("(b′)", features, "features"),
+    ):
         if doc is None:
             continue
-        key = "fig2" if name == "(a)" else "routes"
         a = v[f"{key}_factor_graph_at_least_as_accurate"]
         n = v[f"{key}_nees_in_interval"]
         lines.append(
@@ -772,20 +942,31 @@ def table_markdown(summary: dict) -> str:
             + ", ".join(f"{m} {'yes' if ok else 'no'}" for m, ok in n.items())
             + "."
         )
-    if routes is not None:
-        lines += [
-            "",
+    sections = (
+        (
+            routes,
             "## (b) views along the built-in routes",
-            "",
             "Synthetic corner views of the world's corners along each route (ground-truth "
             "association; D for classical and WLS from the matcher's EKF estimate on the pairs, "
             "odometry for the factor graph).",
-            "",
-            _HEADER,
-        ]
+        ),
+        (
+            features,
+            "## (b′) the same routes with the real pipeline",
+            "Views extracted from the simulated scans (`features.extract_local_view`), pairs and "
+            "D from `matching.match_views` against the WLS place (the same for all three "
+            "merges; the factor graph takes D only as a starting value and odometry as its "
+            "factor). Only real corners within 15 cm of a world corner are scored. The views' "
+            "internal relations come from the same line fits as their corners (correlated).",
+        ),
+    )
+    for doc_routes, title, text in sections:
+        if doc_routes is None:
+            continue
+        lines += ["", title, "", text, "", _HEADER]
         for m in METHODS:
-            lines.append(_row(_NAMES[m] + ", all routes", routes[m]))
-        for wname, doc in routes["worlds"].items():
+            lines.append(_row(_NAMES[m] + ", all routes", doc_routes[m]))
+        for wname, doc in doc_routes["worlds"].items():
             lines += [
                 "",
                 f"### {wname}: {doc['places']} places, {doc['merges']} merges",

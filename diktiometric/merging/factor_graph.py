@@ -37,8 +37,14 @@ FRAME_SIGMA = 1e-6
 class FactorGraphPlace:
     """A place estimated by a factor graph; ``view`` is its current extended view."""
 
-    def __init__(self, *, relinearize_threshold: float = 1e-3, extra_iterations: int = 2) -> None:
-        self.graph = PlaceGraph(relinearize_threshold, extra_iterations)
+    def __init__(
+        self,
+        *,
+        relinearize_threshold: float = 1e-3,
+        extra_iterations: int = 2,
+        robust_k: float | None = None,
+    ) -> None:
+        self.graph = PlaceGraph(relinearize_threshold, extra_iterations, robust_k)
         self.view = LocalView(corners=())
         self._var_of: dict[int, int] = {}  # extended-view corner id -> graph corner variable
         self._next_var = 0

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from diktiometric.views import Chain, CornerKind, LocalView
+from diktiometric.views import Chain, Corner, CornerKind, EndingReason, LocalView
 from sensors.errors import ConfigError
 from sensors.geometry import transform_points
 
@@ -29,6 +29,19 @@ log = logging.getLogger(__name__)
 
 # Two edges leaving the same corner are "the same edge" if their directions agree this well.
 _SAME_EDGE_COS = 0.9
+# A depth-jump ending this precise (largest σ, m) is a point of the world: the silhouette of a
+# convex corner or a wall's free end, where the edge really stops (the matcher's
+# ``stable_ending_sigma_m`` makes the same call).
+POINT_ENDING_SIGMA_M = 0.03
+
+
+def is_point(c: Corner) -> bool:
+    """A real corner, or an ending corner that marks a fixed point of the world."""
+    if c.is_real:
+        return True
+    if c.ending_reason is not EndingReason.DEPTH_JUMP:
+        return False
+    return float(np.sqrt(np.max(np.linalg.eigvalsh(c.cov)))) <= POINT_ENDING_SIGMA_M
 
 
 @dataclass(frozen=True)
@@ -127,13 +140,14 @@ def build_topology(
     drop_v: set[int] = set()  # L corners absorbed by an E corner
     absorb_v: dict[int, int] = {}  # L corner id -> E corner id it merges into (ending cases)
 
-    # A paired ending is the last point seen of an edge, not a point of the world: it never
-    # measures the corner it is paired with. A real corner replaces a paired ending; of two
-    # paired endings the one further along the edge stays (the edge reaches at least there).
+    # A paired ending that is only the last point seen of an edge (occluded, no echo, field of
+    # view, or imprecise) is not a point of the world: it never measures the corner it is
+    # paired with. A point replaces such an ending; of two of them the one further along the
+    # edge stays (the edge reaches at least there). Points measure each other.
     point_pairs = []
     for p, v in pairs:
-        end_p = place.corner(p).kind is CornerKind.ENDING
-        end_v = view.corner(v).kind is CornerKind.ENDING
+        end_p = not is_point(place.corner(p))
+        end_v = not is_point(view.corner(v))
         if not end_p and not end_v:
             point_pairs.append((p, v))
         elif end_p and not end_v:
