@@ -75,6 +75,7 @@ class FeatureConfig:
     min_edge_length_m: float = 0.05
     min_turn_rad: float = math.radians(15.0)  # edges meeting at less are one bent edge
     refine_window: int = 3  # how far a cut between two edges may move, in points
+    segment_rounds: int = 3  # merge / refine rounds after the split
     ending_gap_cap_m: float = 1.0
     trim_sigmas: float = 3.5  # an edge's end point further off its line is dropped
     trim_max: int = 3  # at most this many points dropped from an edge
@@ -514,10 +515,17 @@ def _to_robot_frame(T_robot_sensor: np.ndarray, corners, chains, points_xy):
 def _segment(P: _Points, thr: np.ndarray, i0: int, i1: int, cfg: FeatureConfig) -> list[int]:
     """Split-and-merge of run ``[i0, i1)``: the cut indices, ends included."""
     bounds = [i0, *_split(P, thr, i0, i1, cfg.min_points), i1]
-    bounds = _merge(P, bounds, cfg)
-    bounds = _absorb_tiny(P, bounds, cfg.min_points)
-    bounds = _refine(P, bounds, cfg)
-    return _merge_shallow(P, bounds, cfg)
+    # Moving a cut changes both neighbours' lines, which may make them mergeable (a cut the
+    # end-point fit placed badly): repeat until nothing changes.
+    for _ in range(cfg.segment_rounds):
+        before = list(bounds)
+        bounds = _merge(P, bounds, cfg)
+        bounds = _absorb_tiny(P, bounds, cfg.min_points)
+        bounds = _refine(P, bounds, cfg)
+        bounds = _merge_shallow(P, bounds, cfg)
+        if bounds == before or len(bounds) <= 2:
+            break
+    return bounds
 
 
 def _absorb_tiny(P: _Points, bounds: list[int], min_points: int) -> list[int]:
