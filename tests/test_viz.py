@@ -523,3 +523,22 @@ def test_serve_starts_the_web_viewer_and_stops(tmp_path):
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_covariance_ellipses_span_two_sigma_along_the_principal_axes():
+    from viz.rerun_sink import covariance_ellipses
+
+    rot = np.array([[np.cos(0.5), -np.sin(0.5)], [np.sin(0.5), np.cos(0.5)]])
+    covs = np.stack([np.diag([0.01, 0.04]), rot @ np.diag([0.09, 0.01]) @ rot.T])
+    centres = np.array([[1.0, 2.0], [-1.0, 0.0]])
+    ell = covariance_ellipses(centres, covs)
+    assert ell.shape[0] == 2 and np.allclose(ell[:, 0], ell[:, -1])  # closed
+    d0 = ell[0] - centres[0]
+    assert np.abs(d0[:, 0]).max() == pytest.approx(0.2, rel=1e-3)
+    assert np.abs(d0[:, 1]).max() == pytest.approx(0.4, rel=1e-2)
+    # every point of an n-sigma ellipse has Mahalanobis distance n
+    for c, cov, e in zip(centres, covs, ell, strict=True):
+        d = e - c
+        m = np.einsum("ni,ij,nj->n", d, np.linalg.inv(cov), d)
+        np.testing.assert_allclose(m, 4.0, rtol=1e-9)
+    assert covariance_ellipses(np.zeros((0, 2)), np.zeros((0, 2, 2))).shape[0] == 0

@@ -39,7 +39,8 @@ grid/occupancy                    Transform3D: origin of cell (0, 0), scale = ce
 grid/occupancy/image              Image (L8): occupied black, free white, unknown grey;
                                   row iy = cells along y
 grid/entropy                      Transform3D, likewise
-grid/entropy/image                DepthImage of the cells' entropy [bits], 0..1, viridis
+grid/entropy/image                DepthImage (u8, meter 255: value/255 = bits) of the
+                                  cells' entropy, 0..1 bit, viridis
 stats/{name}                      Scalars per cycle (laser/points, sonar/echoes, ...)
 log                               TextLog
 map/places/{id}/...               (reserved for the diktiometric map)
@@ -190,15 +191,17 @@ def sonar_cones_world_xy(
 def covariance_ellipses(
     centres_xy: np.ndarray, covs: np.ndarray, n_sigma: float = 2.0
 ) -> np.ndarray:
-    """(N, ELLIPSE_POINTS, 2) closed n-sigma ellipses of 2x2 covariances."""
+    """(N, ELLIPSE_POINTS, 2) closed n-sigma ellipses of 2x2 covariances (one batched
+    eigen-decomposition for all of them)."""
+    centres_xy = np.asarray(centres_xy, dtype=float).reshape(-1, 2)
+    if not len(centres_xy):
+        return np.zeros((0, ELLIPSE_POINTS, 2))
+    covs = np.asarray(covs, dtype=float).reshape(-1, 2, 2)
     t = np.linspace(0.0, 2.0 * np.pi, ELLIPSE_POINTS)
-    circle = np.column_stack([np.cos(t), np.sin(t)])
-    out = np.empty((len(centres_xy), ELLIPSE_POINTS, 2))
-    for k, (c, cov) in enumerate(zip(centres_xy, covs, strict=True)):
-        w, v = np.linalg.eigh(0.5 * (cov + cov.T))
-        axes = v * (n_sigma * np.sqrt(np.clip(w, 0.0, None)))
-        out[k] = c + circle @ axes.T
-    return out
+    circle = np.column_stack([np.cos(t), np.sin(t)])  # (P, 2)
+    w, v = np.linalg.eigh(0.5 * (covs + np.swapaxes(covs, 1, 2)))
+    axes = v * (n_sigma * np.sqrt(np.clip(w, 0.0, None)))[:, None, :]  # columns scaled
+    return centres_xy[:, None, :] + np.einsum("pk,njk->npj", circle, axes)
 
 
 def local_view_arrays(view: LocalView) -> dict[str, np.ndarray | list]:
@@ -223,7 +226,7 @@ def local_view_arrays(view: LocalView) -> dict[str, np.ndarray | list]:
         "edges": edges,
         "ending_xy": np.vstack([c.xy for c in ending]) if ending else np.zeros((0, 2)),
         "ending_labels": [str(c.ending_reason or "ending") for c in ending],
-        "ellipses": covariance_ellipses(xy, view.corner_covs) if len(xy) else np.zeros((0, 0, 2)),
+        "ellipses": covariance_ellipses(xy, view.corner_covs),
     }
 
 
@@ -403,11 +406,11 @@ class RerunSink:
         self.rec.log("grid/occupancy", place)
         self.rec.log("grid/occupancy/image", rr.Image(grey, color_model="L"))
         self.rec.log("grid/entropy", place)
+        # entropy in 1/255 bit steps: a quarter of the bytes of float32, and plenty to see
+        ent_u8 = np.round(255.0 * np.clip(ent, 0.0, 1.0)).astype(np.uint8)
         self.rec.log(
             "grid/entropy/image",
-            rr.DepthImage(
-                ent.astype(np.float32), meter=1.0, colormap="viridis", depth_range=(0.0, 1.0)
-            ),
+            rr.DepthImage(ent_u8, meter=255.0, colormap="viridis", depth_range=(0.0, 255.0)),
         )
 
     def scalar(self, name: str, value: float) -> None:

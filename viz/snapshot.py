@@ -138,7 +138,7 @@ def _image(state: RecordingState, entity: str) -> np.ndarray | None:
         fmt = _one(state.get(entity, f"{arch}:format"))
         if buf is None or fmt is None:
             continue
-        dtype = np.float32 if arch == "DepthImage" else np.uint8
+        dtype = np.uint8  # both grids are logged as 8-bit images
         return np.frombuffer(bytes(buf), dtype=dtype).reshape(fmt["height"], fmt["width"])
     return None
 
