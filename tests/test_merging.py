@@ -289,3 +289,79 @@ def test_merge_benchmark_reports_every_method_and_size():
         for m in ("wls_dense", "wls_sparse", "factor_graph"):
             assert row[m]["median_ms"] > 0
     assert r["growth_24_to_30"]["corners"] == pytest.approx(1.25)
+
+
+def test_a_precise_depth_jump_ending_is_a_point_that_measures_its_corner():
+    E = view_of(np.zeros(3), [0, 1], [[0, 0], [2, 0]], chains=[Chain((0, 1))])
+    end = Corner(
+        6,
+        transform_points(inverse(T0), np.array([2.0, 0.0]))[0],
+        I2 * 1e-4,
+        CornerKind.ENDING,
+        ending_reason=EndingReason.DEPTH_JUMP,
+    )
+    real = view_of(T0, [5], [[0, 0]]).corners[0]
+    L = LocalView((real, end), (Chain((5, 6)),))
+    topo = build_topology(E, L, [(0, 5), (1, 6)], T0)
+    assert topo.dropped_view_ids == () and topo.corners[1].view_id == 6  # it measures corner 1
+    # an occluded ending is only the last point seen: it does not
+    occl = Corner(6, end.xy, end.cov, CornerKind.ENDING, ending_reason=EndingReason.OCCLUDED)
+    topo = build_topology(E, LocalView((real, occl), (Chain((5, 6)),)), [(0, 5), (1, 6)], T0)
+    assert topo.dropped_view_ids == (6,)
+
+
+def test_synthetic_view_of_a_pillar_sees_one_corner_and_two_silhouettes():
+    from diktiometric.evaluation.merging import RouteConfig, synthetic_view, world_corners
+    from sensors.world import Obstacle, World
+
+    pillar = Obstacle("p", "wall", np.array([[2.0, 2], [3, 2], [3, 3], [2, 3]]), True)
+    world = World("w", "", np.zeros(3), 0.2, (pillar,))
+    view = synthetic_view(
+        world,
+        world_corners(world),
+        np.array([0.0, 0.0, 0.0]),
+        np.random.default_rng(0),
+        RouteConfig(sigma_view_m=1e-6, sigma_view_per_m=0.0),
+    )
+    kinds = {c.id: c.kind for c in view.corners}
+    assert kinds == {0: CornerKind.CONVEX, 1: CornerKind.ENDING, 3: CornerKind.ENDING}
+    assert view.corner(0).width_rad == pytest.approx(1.5 * math.pi)
+    np.testing.assert_allclose(view.corner(0).xy, [2.0, 2.0], atol=1e-4)
+    assert shape(view.chains) == [((3, 0, 1), False)]
+
+
+def test_compare_merge_command_writes_table_summary_and_figure(tmp_path):
+    import json
+
+    from diktiometric.cli import main
+
+    rc = main(
+        [
+            "compare-merge",
+            "--trials",
+            "4",
+            "--route-trials",
+            "1",
+            "--feature-trials",
+            "1",
+            "--worlds",
+            "symmetric",
+            "--seed",
+            "3",
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    assert rc == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert set(summary["verdicts"]) >= {
+        "paper_claim_orthogonality",
+        "fig2_nees_in_interval",
+        "routes_nees_in_interval",
+        "features_factor_graph_at_least_as_accurate",
+    }
+    assert summary["routes"]["worlds"]["symmetric"]["merges"] > 0
+    table = (tmp_path / "table.md").read_text()
+    assert ("**holds**" in table) != ("**refuted**" in table)
+    assert (tmp_path / "fig2.png").stat().st_size > 10_000
+    assert main(["compare-merge", "--trials", "0", "--out", str(tmp_path)]) == 1
