@@ -75,7 +75,7 @@ class FeatureConfig:
     min_edge_length_m: float = 0.05
     min_turn_rad: float = math.radians(15.0)  # edges meeting at less are one bent edge
     refine_window: int = 3  # how far a cut between two edges may move, in points
-    segment_rounds: int = 3  # merge / refine rounds after the split
+    segment_rounds: int = 2  # merge / refine rounds after the split
     ending_gap_cap_m: float = 1.0
     trim_sigmas: float = 3.5  # an edge's end point further off its line is dropped
     trim_max: int = 3  # at most this many points dropped from an edge
@@ -392,7 +392,7 @@ def extract_local_view(
     sigma_a = cfg.angle_sigma_rad if cfg.angle_sigma_rad is not None else scan.angle_sigma_rad
     sigma_r = float(sigma_r) if math.isfinite(sigma_r) and sigma_r > 0 else 0.01
     sigma_a = float(sigma_a) if math.isfinite(sigma_a) and sigma_a >= 0 else 0.0
-    step = float(np.median(np.abs(np.diff(phi_all)))) if n > 1 else 0.0
+    step = abs(float(phi_all[-1] - phi_all[0])) / (n - 1) if n > 1 else 0.0  # mean spacing
     span = float(phi_all[-1] - phi_all[0]) + step
     full = span >= _TWO_PI - 0.5 * step
 
