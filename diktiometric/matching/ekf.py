@@ -108,19 +108,33 @@ def estimate_displacement(
     )
     D = T0.copy()
     info = prior_info
+    vx, vy = v_xy[:, 0], v_xy[:, 1]
     for _ in range(iterations):
-        f, M, R = residuals(D, p_xy, v_xy)
-        Winv = _inv2(measurement_covs(p_cov, v_cov, R))
-        MtW = np.einsum("nji,njk->nik", M, Winv)  # (N, 3, 2)
-        info = prior_info + np.einsum("nik,nkl->il", MtW, M)
+        c, s = np.cos(D[2]), np.sin(D[2])
+        R = np.array([[c, -s], [s, c]])
+        f = p_xy - (v_xy @ R.T + D[:2])
+        # M = -[I | m] with m = R'(theta) v; the stacked sums written out (tiny blocks).
+        mx, my = -s * vx - c * vy, c * vx - s * vy
+        Wi = _inv2(measurement_covs(p_cov, v_cov, R))
+        a, b, d = Wi[:, 0, 0], Wi[:, 0, 1], Wi[:, 1, 1]
+        Wm_x, Wm_y = a * mx + b * my, b * mx + d * my
+        Wf_x, Wf_y = a * f[:, 0] + b * f[:, 1], b * f[:, 0] + d * f[:, 1]
+        H = np.array(
+            [
+                [a.sum(), b.sum(), Wm_x.sum()],
+                [b.sum(), d.sum(), Wm_y.sum()],
+                [Wm_x.sum(), Wm_y.sum(), (mx * Wm_x + my * Wm_y).sum()],
+            ]
+        )
+        info = prior_info + H
         dx = D - T0
         dx[2] = wrap_angle(dx[2])
         # Gauss–Newton step of the stacked implicit EKF: f(D + d) ≈ f + M d = 0.
-        grad = np.einsum("nik,nk->i", MtW, f) + prior_info @ dx
-        step = -np.linalg.solve(info, grad)
+        grad = -np.array([Wf_x.sum(), Wf_y.sum(), (mx * Wf_x + my * Wf_y).sum()])
+        step = -np.linalg.solve(info, grad + prior_info @ dx)
         D = D + step
         D[2] = float(wrap_angle(D[2]))
-        if np.abs(step).max() < 1e-9:
+        if np.abs(step).max() < 1e-8:
             break
     cov = np.linalg.inv(info)
     return D, 0.5 * (cov + cov.T)

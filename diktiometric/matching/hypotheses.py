@@ -165,7 +165,7 @@ def directions_agree(
     vd = view.dir_rad[v] + np.asarray(theta)[..., None]  # (K, 2)
     pd = place.dir_rad[p]
     diff = np.abs((vd[:, :, None] - pd[:, None, :] + np.pi) % (2 * np.pi) - np.pi)  # (K, 2, 2)
-    hit = np.nan_to_num(diff, nan=np.inf) <= tol_rad
+    hit = diff <= tol_rad  # nan (a missing edge) is never a hit
     n_hit = hit.any(axis=2).sum(axis=1)
     need = np.minimum(np.isfinite(vd).sum(axis=1), np.isfinite(pd).sum(axis=1))
     return n_hit >= need
@@ -173,17 +173,12 @@ def directions_agree(
 
 def _edge_ok(lv, rv, lp, rp, tol):
     """Edge lengths compatible: equal where both ends are real in both views, else the seen
-    part no longer than the complete edge (an unseen continuation only lengthens it)."""
-    both = rv & rp
-    ok = np.ones(np.broadcast(lv, lp).shape, dtype=bool)
-    known = np.isfinite(lv) & np.isfinite(lp)
-    eq = np.abs(lv - lp) <= tol
-    v_partial = ~rv & rp  # the view's edge may be cut short
-    p_partial = rv & ~rp
-    ok &= ~known | np.where(both, eq, True)
-    ok &= ~known | ~v_partial | (lv <= lp + tol)
-    ok &= ~known | ~p_partial | (lp <= lv + tol)
-    return ok
+    part no longer than the complete edge (an unseen continuation only lengthens it).
+    A missing edge (nan) is compatible with anything (comparisons with nan are False)."""
+    bad_eq = rv & rp & (np.abs(lv - lp) > tol)
+    bad_v = ~rv & rp & (lv > lp + tol)  # the view's edge may be cut short, not longer
+    bad_p = rv & ~rp & (lp > lv + tol)
+    return ~(bad_eq | bad_v | bad_p)
 
 
 def unary_compatibility(

@@ -163,10 +163,6 @@ def _gate_and_assign(
     config: MatchConfig,
 ) -> np.ndarray:
     """One-to-one correspondences passing the Mahalanobis gate, best first: (K, 2) rows."""
-    agree = directions_agree(
-        view, place, cand_v, cand_p, np.full(cand_v.shape, D[2]), config.direction_tol_rad
-    )
-    cand_v, cand_p = cand_v[agree], cand_p[agree]
     d2 = mahalanobis2(D, P, place.xy[cand_p], place.cov[cand_p], view.xy[cand_v], view.cov[cand_v])
     ok = d2 <= config.gate_chi2
     order = np.argsort(d2[ok], kind="stable")
@@ -203,13 +199,22 @@ def _verify(
     if single:
         P0 = np.diag([1e6, 1e6, (0.5 * config.direction_tol_rad) ** 2])
     D, P = estimate_displacement(place.xy, place.cov, view.xy, view.cov, pairs, D_seed, P0)
-    # Candidates: compatible pairs not absurdly far under the seed's D (cheap pre-filter).
+    # Candidates: compatible pairs not absurdly far under the seed's D (cheap pre-filter): a
+    # point within a metre, an ending corner within half a metre of the place corner's edge
+    # line (it may lie anywhere along it), its edges leaving alike.
     cv, cp = np.nonzero(C)
     c, s = np.cos(D[2]), np.sin(D[2])
-    pred = view.xy[cv] @ np.array([[c, s], [-s, c]]) + D[:2]
-    near = np.hypot(*(pred - place.xy[cp]).T) <= 1.0 + 3.0 * np.sqrt(np.trace(P[:2, :2]))
-    near |= ~view.point[cv]  # ending corners may lie far along their edge
+    d = view.xy[cv] @ np.array([[c, s], [-s, c]]) + D[:2] - place.xy[cp]
+    slack = 3.0 * np.sqrt(np.trace(P[:2, :2]))
+    u = place.dir_rad[cp, 0]
+    u = np.nan_to_num(np.where(np.isnan(u), place.dir_rad[cp, 1], u))
+    across = np.abs(-np.sin(u) * d[:, 0] + np.cos(u) * d[:, 1])
+    near = np.where(
+        view.point[cv], np.hypot(d[:, 0], d[:, 1]) <= 1.0 + slack, across <= 0.5 + slack
+    )
     cv, cp = cv[near], cp[near]
+    agree = directions_agree(view, place, cv, cp, np.full(cv.shape, D[2]), config.direction_tol_rad)
+    cv, cp = cv[agree], cp[agree]
     for _ in range(2):
         pairs = _gate_and_assign(D, P, view, place, cv, cp, config)
         n_real = int(view.point[pairs[:, 1]].sum()) if pairs.size else 0
