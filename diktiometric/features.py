@@ -79,6 +79,7 @@ class FeatureConfig:
     ending_gap_cap_m: float = 1.0
     trim_sigmas: float = 3.5  # an edge's end point further off its line is dropped
     trim_max: int = 3  # at most this many points dropped from an edge
+    ambiguous_sigmas: float = 3.0  # a point at a cut this close to both lines joins neither
     max_range_m: float | None = None  # None: the scan's max range
     range_sigma_m: float | None = None
     angle_sigma_rad: float | None = None
@@ -432,6 +433,7 @@ def extract_local_view(
     if not pieces:
         return _empty(points_xy, index, stamp_s)
 
+    pieces = [_drop_ambiguous(P, g, cfg) for g in pieces]
     pieces = [[_trim(P, a, b, cfg) for a, b in g] for g in pieces]
     flat = [p for g in pieces for p in g]
     starts = np.array([p[0] for p in flat])
@@ -548,6 +550,34 @@ def _absorb_tiny(P: _Points, bounds: list[int], min_points: int) -> list[int]:
                     continue
         k += 1
     return bounds
+
+
+def _point_z2(P: _Points, i: int, alpha: float, rho: float) -> float:
+    """Squared distance of point i from a line, in units of the point's noise across it."""
+    x, y = P.xy[i].tolist()
+    d = x * math.cos(alpha) + y * math.sin(alpha) - rho
+    c2 = math.cos(P.phi[i] - alpha) ** 2
+    return d * d / (P.var_r[i] * c2 + P.var_t[i] * (1.0 - c2))
+
+
+def _drop_ambiguous(P: _Points, group: list[tuple[int, int]], cfg: FeatureConfig):
+    """At a cut between two edges, a point that fits the *other* edge's line too (within
+    ``ambiguous_sigmas``) may belong to either surface; giving it to the line it fits best
+    would make that line look better than it is, so it is given to neither."""
+    if cfg.ambiguous_sigmas <= 0 or len(group) < 2:
+        return group
+    z2 = cfg.ambiguous_sigmas**2
+    out = [list(p) for p in group]
+    for k in range(len(out) - 1):
+        (a0, a1), (b0, b1) = out[k], out[k + 1]
+        if a1 != b0 or a1 - a0 <= cfg.min_points or b1 - b0 <= cfg.min_points:
+            continue
+        la, lb = P.fit1(a0, a1), P.fit1(b0, b1)
+        if _point_z2(P, a1 - 1, *lb) < z2:
+            out[k][1] -= 1
+        if _point_z2(P, b0, *la) < z2:
+            out[k + 1][0] += 1
+    return [tuple(p) for p in out]
 
 
 def _trim(P: _Points, a: int, b: int, cfg: FeatureConfig) -> tuple[int, int]:
