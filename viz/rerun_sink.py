@@ -191,42 +191,59 @@ def sonar_cones_world_xy(
 def covariance_ellipses(
     centres_xy: np.ndarray, covs: np.ndarray, n_sigma: float = 2.0
 ) -> np.ndarray:
-    """(N, ELLIPSE_POINTS, 2) closed n-sigma ellipses of 2x2 covariances (one batched
-    eigen-decomposition for all of them)."""
+    """(N, ELLIPSE_POINTS, 2) closed n-sigma ellipses of 2x2 covariances.
+
+    Closed form for symmetric 2x2 matrices [[a, b], [b, c]] (``np.linalg.eigh`` costs ~10 us a
+    matrix here): eigenvalues (a + c) / 2 +- sqrt(((a - c) / 2)^2 + b^2), major axis at
+    atan2(2b, a - c) / 2.
+    """
     centres_xy = np.asarray(centres_xy, dtype=float).reshape(-1, 2)
-    if not len(centres_xy):
-        return np.zeros((0, ELLIPSE_POINTS, 2))
     covs = np.asarray(covs, dtype=float).reshape(-1, 2, 2)
+    a, c = covs[:, 0, 0], covs[:, 1, 1]
+    b = 0.5 * (covs[:, 0, 1] + covs[:, 1, 0])
+    mid, half = 0.5 * (a + c), np.hypot(0.5 * (a - c), b)
+    major = n_sigma * np.sqrt(np.clip(mid + half, 0.0, None))
+    minor = n_sigma * np.sqrt(np.clip(mid - half, 0.0, None))
+    phi = 0.5 * np.arctan2(2.0 * b, a - c)
     t = np.linspace(0.0, 2.0 * np.pi, ELLIPSE_POINTS)
-    circle = np.column_stack([np.cos(t), np.sin(t)])  # (P, 2)
-    w, v = np.linalg.eigh(0.5 * (covs + np.swapaxes(covs, 1, 2)))
-    axes = v * (n_sigma * np.sqrt(np.clip(w, 0.0, None)))[:, None, :]  # columns scaled
-    return centres_xy[:, None, :] + np.einsum("pk,njk->npj", circle, axes)
+    u = major[:, None] * np.cos(t)[None, :]
+    v = minor[:, None] * np.sin(t)[None, :]
+    cp, sp = np.cos(phi)[:, None], np.sin(phi)[:, None]
+    x = centres_xy[:, 0, None] + cp * u - sp * v
+    y = centres_xy[:, 1, None] + sp * u + cp * v
+    return np.stack([x, y], axis=-1)
 
 
 def local_view_arrays(view: LocalView) -> dict[str, np.ndarray | list]:
-    """The drawable parts of a local view (view frame): corner xy and class ids, chain
-    polylines, ending corners with their reasons, and 2-sigma ellipses."""
-    xy = view.corners_xy
-    kinds = np.array([CORNER_CLASS_IDS[c.kind] for c in view.corners], dtype=np.uint16)
-    known = {c.id for c in view.corners}
+    """The drawable parts of a local view (view frame): corner xy, covariances and class ids,
+    chain polylines, ending corners with their reasons."""
+    corners = view.corners
+    n = len(corners)
+    if n:
+        xy = np.array([c.xy for c in corners], dtype=float).reshape(n, 2)
+        covs = np.array([c.cov for c in corners], dtype=float).reshape(n, 2, 2)
+    else:
+        xy, covs = np.zeros((0, 2)), np.zeros((0, 2, 2))
+    kinds = np.fromiter((CORNER_CLASS_IDS[c.kind] for c in corners), dtype=np.uint16, count=n)
+    row = {c.id: k for k, c in enumerate(corners)}
     edges = []
     for chain in view.chains:
-        ids = [i for i in chain.corner_ids if i in known]
-        if len(ids) < 2:
+        rows = [row[i] for i in chain.corner_ids if i in row]
+        if len(rows) < 2:
             continue
-        pts = np.vstack([view.corner(i).xy for i in ids])
         if chain.closed:
-            pts = np.vstack([pts, pts[:1]])
-        edges.append(pts)
-    ending = [c for c in view.corners if not c.is_real]
+            rows.append(rows[0])
+        edges.append(xy[rows])
+    ending = kinds == CORNER_CLASS_IDS[CornerKind.ENDING]
     return {
         "corners_xy": xy,
+        "covs": covs,
         "class_ids": kinds,
         "edges": edges,
-        "ending_xy": np.vstack([c.xy for c in ending]) if ending else np.zeros((0, 2)),
-        "ending_labels": [str(c.ending_reason or "ending") for c in ending],
-        "ellipses": covariance_ellipses(xy, view.corner_covs),
+        "ending_xy": xy[ending],
+        "ending_labels": [
+            str(c.ending_reason or "ending") for c, e in zip(corners, ending, strict=True) if e
+        ],
     }
 
 
@@ -266,6 +283,7 @@ class RerunSink:
             self._worker = threading.Thread(target=self._work, name="rerun-sink", daemon=True)
             self._worker.start()
         self._rec_time_set = False
+        self._grid_placement: tuple[float, float, float] | None = None
         self._laser_map: list[np.ndarray] = []
         self._laser_map_keys = np.zeros(0, dtype=np.int64)
         self._log_static_frame()
@@ -379,12 +397,10 @@ class RerunSink:
         self._add("local_view/edges", "strips", parts["edges"])
         ending = (parts["ending_xy"], parts["ending_labels"])
         self._add("local_view/ending", "labelled_points", ending)
-        self._add("local_view/covariances", "fixed_strips", parts["ellipses"])
+        self._add("local_view/covariances", "ellipses", (parts["corners_xy"], parts["covs"]))
         if self._T_world_robot is not None:
-            corners_world = transform_points(self._T_world_robot, parts["corners_xy"])
-            self._add(
-                "world/local_view/corners", "classed_points", (corners_world, parts["class_ids"])
-            )
+            placed = (self._T_world_robot, parts["corners_xy"], parts["class_ids"])
+            self._add("world/local_view/corners", "posed_classed_points", placed)
 
     def occupancy(
         self,
@@ -397,17 +413,21 @@ class RerunSink:
         ent = np.asarray(entropy_grid, dtype=float)
         if prob.ndim != 2 or ent.shape != prob.shape:
             raise ValueError(f"occupancy: grids of shapes {prob.shape} and {ent.shape}")
-        place = rr.Transform3D(
-            translation=[float(origin_xy[0]), float(origin_xy[1]), 0.0],
-            scale=[float(resolution_m), float(resolution_m), 1.0],
-        )
-        grey = np.round(255.0 * (1.0 - np.clip(prob, 0.0, 1.0))).astype(np.uint8)
+        placement = (float(origin_xy[0]), float(origin_xy[1]), float(resolution_m))
         self._set_recording_time()
-        self.rec.log("grid/occupancy", place)
+        if placement != self._grid_placement:  # the grid's frame: logged when it changes
+            place = rr.Transform3D(
+                translation=[placement[0], placement[1], 0.0],
+                scale=[placement[2], placement[2], 1.0],
+            )
+            self.rec.log("grid/occupancy", place)
+            self.rec.log("grid/entropy", place)
+            self._grid_placement = placement
+        # x + 0.5 truncated = x rounded, for x >= 0
+        grey = (255.5 - 255.0 * np.clip(prob, 0.0, 1.0)).astype(np.uint8)
         self.rec.log("grid/occupancy/image", rr.Image(grey, color_model="L"))
-        self.rec.log("grid/entropy", place)
         # entropy in 1/255 bit steps: a quarter of the bytes of float32, and plenty to see
-        ent_u8 = np.round(255.0 * np.clip(ent, 0.0, 1.0)).astype(np.uint8)
+        ent_u8 = (0.5 + 255.0 * np.clip(ent, 0.0, 1.0)).astype(np.uint8)
         self.rec.log(
             "grid/entropy/image",
             rr.DepthImage(ent_u8, meter=255.0, colormap="viridis", depth_range=(0.0, 255.0)),
@@ -616,12 +636,28 @@ class RerunSink:
                 positions=_stack_xy([p for p, _ in data]),
                 class_ids=np.concatenate([c for _, c in data]).astype(np.uint16),
             ).partition(lengths)
+        elif kind == "posed_classed_points":
+            lengths = [len(p) for _, p, _ in data]
+            poses = np.vstack([T for T, _, _ in data])
+            columns = rr.Points2D.columns(
+                positions=_posed_points(poses, [p for _, p, _ in data], lengths),
+                class_ids=np.concatenate([c for _, _, c in data]).astype(np.uint16),
+            ).partition(lengths)
         elif kind == "labelled_points":
             lengths = [len(p) for p, _ in data]
             columns = rr.Points2D.columns(
                 positions=_stack_xy([p for p, _ in data]),
                 labels=[s for _, labels in data for s in labels],
             ).partition(lengths)
+        elif kind == "ellipses":
+            # all the batch's ellipses in one vectorised pass
+            lengths = [len(xy) for xy, _ in data]
+            covs = [c for _, c in data if len(c)]
+            ellipses = covariance_ellipses(
+                _stack_xy([xy for xy, _ in data]),
+                np.concatenate(covs) if covs else np.zeros((0, 2, 2)),
+            )
+            columns = _fixed_strips_column(ellipses, lengths)
         elif kind == "fixed_strips":
             lengths = [len(s) for s in data]
             k = max((s.shape[1] for s in data if len(s)), default=2)
