@@ -309,7 +309,13 @@ def match_views(
     # its twin (covariance counted twice, once per view): a corridor fails here, whatever
     # the number of its corners, because nothing fixes the position along it.
     u = tv.usable
-    best_info = information(np.zeros(3), tv.xy[u], tv.cov[u], tv.xy[u], tv.cov[u])
+    cache = view.__dict__.setdefault("_match_cache", {})
+    key = ("_view_checks", config.min_seed_baseline_m, config.max_seed_pairs, id(tv))
+    if key not in cache:
+        best_info = information(np.zeros(3), tv.xy[u], tv.cov[u], tv.xy[u], tv.cov[u])
+        seed_pairs = choose_seed_pairs(tv, config.min_seed_baseline_m, config.max_seed_pairs)
+        cache[key] = (best_info, seed_pairs)
+    best_info, seed_pairs = cache[key]
     why = _lacks_information(best_info, config)
     if why:
         return _refuse(f"the view lacks information to self-locate: {why}")
@@ -320,7 +326,7 @@ def match_views(
         tv,
         tp,
         C,
-        choose_seed_pairs(tv, config.min_seed_baseline_m, config.max_seed_pairs),
+        seed_pairs,
         config.distance_gate,
         config.support_radius_m,
         tree,
