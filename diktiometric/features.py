@@ -448,8 +448,8 @@ def extract_local_view(
     scale = np.where(bad, factor, 1.0)
     covs = covs * scale[:, None, None]
     lines = [
-        Line(float(a), float(r), c, int(m))
-        for a, r, c, m in zip(alpha, rho, covs, npts, strict=True)
+        Line(a, r, c, int(m))
+        for a, r, c, m in zip(alpha.tolist(), rho.tolist(), covs, npts.tolist(), strict=True)
     ]
 
     builder = _ViewBuilder()
