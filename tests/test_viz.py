@@ -15,6 +15,7 @@ import pytest
 
 from diktiometric.sink import NullSink, Sink, log_observation, replay
 from diktiometric.views import Chain, Corner, CornerKind, EndingReason, LocalView
+from sensors.geometry import transform_points
 from sensors.types import LaserScan, Observation, SonarRing
 
 RERUN = Path(sys.executable).with_name("rerun")
@@ -392,6 +393,17 @@ def test_simulate_rrd_streams_the_world_local_views_and_grid(corridor_run):
     assert len(joined_path(state, "true")) == summary["steps"]
     assert state.get("local_view/corners", "Points2D:positions")  # local views computed
     assert state.get("grid/occupancy/image", "Image:buffer") is not None
+    # the local view's points, placed at the true pose, are the world view's laser hits
+    q = state.get("robot/true", "Transform3D:quaternion")[0]
+    x, y, _ = state.get("robot/true", "Transform3D:translation")[0]
+    T = np.array([x, y, 2 * np.arctan2(q[2], q[3])])
+    local = np.asarray(state.get("local_view/scan", "Points2D:positions"))
+    hits = np.asarray(state.get("world/laser", "Points2D:positions"))
+    assert len(local) > 100 and len(hits) > 100
+    from scipy.spatial import cKDTree
+
+    gap_m, _ = cKDTree(hits).query(transform_points(T, local))
+    assert gap_m.max() < 1e-4
 
 
 def test_streaming_does_not_change_the_run(tmp_path):
