@@ -218,43 +218,48 @@ def entropy_bits(p: np.ndarray) -> np.ndarray:
 def _sector_strips(
     spec: GridSpec, apex_xy: np.ndarray, axis_rad: np.ndarray, half_angle: float, reach: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Row strips covering circular sectors: for every sector and every grid row its centres
-    cross, the first column and the count of cells whose centres may lie in the sector.
+    """Row strips of circular sectors: for every sector and every grid row whose centre line
+    crosses it, the first column and the count of the cells whose centres lie in the sector.
 
-    Each sector is over-approximated by a convex polygon (apex and an arc of ``K`` points pushed
-    out so that the polygon contains the arc); its intersection with the line through a row's
-    cell centres is an x interval. Returns ``(sector, row, first_col, n_cols)``, one per strip.
+    A sector (half-angle under 90°) is the disk of radius ``reach`` around the apex cut by the
+    wedge between its two edge rays; on the line of a row's centres each is an x interval, so
+    the strip is their intersection. Returns ``(sector, row, first_col, n_cols)``.
     """
-    k_arc = 3
-    step = 2.0 * half_angle / (k_arc - 1)
-    a = axis_rad[:, None] + np.linspace(-half_angle, half_angle, k_arc)[None, :]
-    out = reach[:, None] / math.cos(step / 2.0)
-    ax, ay = apex_xy[:, :1], apex_xy[:, 1:]
-    px = np.concatenate([ax, ax + out * np.cos(a)], axis=1)  # (S, K + 1), a closed polygon
-    py = np.concatenate([ay, ay + out * np.sin(a)], axis=1)
     res = spec.resolution_m
     ox, oy = spec.origin_xy
     rows_n, cols_n = spec.shape
-    r_lo = np.clip(np.ceil((py.min(axis=1) - oy) / res - 0.5), 0, rows_n).astype(np.int64)
-    r_hi = np.clip(np.floor((py.max(axis=1) - oy) / res - 0.5), -1, rows_n - 1).astype(np.int64)
+    lo_ang, hi_ang = axis_rad - half_angle, axis_rad + half_angle
+    # The sector's y extent: apex, both arc ends, and the arc's top or bottom if it holds +-90°.
+    ay = apex_xy[:, 1]
+    ys = [ay, ay + reach * np.sin(lo_ang), ay + reach * np.sin(hi_ang)]
+    for card in (np.pi / 2, -np.pi / 2):
+        holds = np.abs((card - axis_rad + np.pi) % (2 * np.pi) - np.pi) <= half_angle
+        ys.append(np.where(holds, ay + math.copysign(1.0, card) * reach, ay))
+    y_min, y_max = np.min(ys, axis=0), np.max(ys, axis=0)
+    r_lo = np.clip(np.ceil((y_min - oy) / res - 0.5), 0, rows_n).astype(np.int64)
+    r_hi = np.clip(np.floor((y_max - oy) / res - 0.5), -1, rows_n - 1).astype(np.int64)
     n_rows = np.maximum(r_hi - r_lo + 1, 0)
     sector = np.repeat(np.arange(apex_xy.shape[0]), n_rows)
     row = r_lo[sector] + (np.arange(sector.size) - np.repeat(np.cumsum(n_rows) - n_rows, n_rows))
-    y = (oy + (row + 0.5) * res)[:, None]
-    # Each polygon edge as x = x0 + slope * y over [y_lo, y_hi] (per sector, then per row).
-    qx, qy = np.roll(px, -1, axis=1), np.roll(py, -1, axis=1)
-    dy_e = qy - py
-    flat_e = np.abs(dy_e) < 1e-12
-    slope = np.where(flat_e, 0.0, (qx - px) / np.where(flat_e, 1.0, dy_e))
-    x0 = px - slope * py
-    y_lo, y_hi = np.minimum(py, qy), np.maximum(py, qy)
-    crosses = (y >= y_lo[sector]) & (y <= y_hi[sector])
-    xcross = x0[sector] + slope[sector] * y
-    x_min = np.where(crosses, xcross, np.inf).min(axis=1)
-    x_max = np.where(crosses, xcross, -np.inf).max(axis=1)
-    c_lo = np.clip(np.ceil((x_min - ox) / res - 0.5), 0, cols_n).astype(np.int64)
-    c_hi = np.clip(np.floor((x_max - ox) / res - 0.5), -1, cols_n - 1).astype(np.int64)
-    n_cols = np.maximum(c_hi - c_lo + 1, 0)
+    dy = oy + (row + 0.5) * res - ay[sector]
+    # Disk: |dx| <= sqrt(reach^2 - dy^2).
+    half = np.sqrt(np.maximum(reach[sector] ** 2 - dy * dy, 0.0))
+    inside_disk = np.abs(dy) <= reach[sector]
+    dx_lo, dx_hi = -half, half.copy()
+    # Wedge: left of the lower edge ray e1 and right of the upper edge ray e2, i.e.
+    # e1x dy - e1y dx >= 0 and e2y dx - e2x dy >= 0; each bounds dx on one side.
+    for ang, sign in ((lo_ang, 1.0), (hi_ang, -1.0)):
+        ex, ey = np.cos(ang), np.sin(ang)
+        ey = np.where(np.abs(ey) < 1e-12, 1e-12 * sign, ey)  # a horizontal ray: a half-plane
+        bound = (ex / ey)[sector] * dy
+        upper = (ey > 0)[sector] if sign > 0 else (ey < 0)[sector]
+        dx_hi = np.where(upper, np.minimum(dx_hi, bound), dx_hi)
+        dx_lo = np.where(upper, dx_lo, np.maximum(dx_lo, bound))
+    x_lo = apex_xy[sector, 0] + dx_lo
+    x_hi = apex_xy[sector, 0] + dx_hi
+    c_lo = np.clip(np.ceil((x_lo - ox) / res - 0.5), 0, cols_n).astype(np.int64)
+    c_hi = np.clip(np.floor((x_hi - ox) / res - 0.5), -1, cols_n - 1).astype(np.int64)
+    n_cols = np.where(inside_disk, np.maximum(c_hi - c_lo + 1, 0), 0)
     keep = n_cols > 0
     return sector[keep], row[keep], c_lo[keep], n_cols[keep]
 

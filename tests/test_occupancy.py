@@ -465,3 +465,34 @@ def test_occupancy_command_refuses_a_log_without_sonar(tmp_path, capsys):
     carmen.write_text("ODOM 0 0 0 0 0 0 0.0 host 0.0\n")
     assert main(["occupancy", str(carmen), "--out", str(tmp_path / "o")]) == 1
     assert "error" in capsys.readouterr().err
+
+
+def test_strips_cover_exactly_the_cells_in_each_sector(spec):
+    """The row strips hold every cell whose centre lies in a beam's sector, and no other."""
+    from diktiometric.occupancy import _sector_strips
+
+    rng = np.random.default_rng(9)
+    n = 40
+    apex = rng.uniform(-2.0, 2.0, (n, 2))
+    axis = rng.uniform(-math.pi, math.pi, n)
+    axis[:4] = [0.0, math.pi / 2, math.pi, -math.pi / 2]  # edge rays near the axes
+    reach = rng.uniform(0.05, 3.0, n)
+    sector, row, c_lo, n_cols = _sector_strips(spec, apex, axis, BETA, reach)
+    xs, ys = spec.centres_xy()
+    gx, gy = np.meshgrid(xs, ys)
+    for k in range(n):
+        dx, dy = gx - apex[k, 0], gy - apex[k, 1]
+        along = dx * math.cos(axis[k]) + dy * math.sin(axis[k])
+        across = dy * math.cos(axis[k]) - dx * math.sin(axis[k])
+        # Strictly inside, with a margin of 1e-9 m for cells on the boundary itself.
+        inside = (np.hypot(dx, dy) < reach[k] - 1e-9) & (
+            np.abs(across) < along * math.tan(BETA) - 1e-9
+        )
+        strict_out = (np.hypot(dx, dy) > reach[k] + 1e-9) | (
+            np.abs(across) > along * math.tan(BETA) + 1e-9
+        )
+        got = np.zeros(spec.shape, dtype=bool)
+        for r, c0, m in zip(row[sector == k], c_lo[sector == k], n_cols[sector == k], strict=True):
+            got[r, c0 : c0 + m] = True
+        assert np.all(got[inside]), k
+        assert not np.any(got & strict_out), k
