@@ -202,7 +202,7 @@ def _figure(path: Path, view, title: str, visible=None) -> None:
         f"{len(view.chains)} chains (ellipses: 3σ × 10)",
         fontsize=10,
     )
-    ax.legend(loc="upper right", fontsize=8)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110, bbox_inches="tight")
     plt.close(fig)
