@@ -67,7 +67,7 @@ class Costmap:
         bounds checks): ``moves`` per cell, a bit mask of the allowed steps (bit d for
         ``STEPS[d]``: the target cell open and, for a diagonal, both cells beside it open);
         ``factor`` per cell; ``rows``/``cols`` of every padded cell. Built on first use."""
-        if not self._search_lists:
+        if "moves" not in self._search_lists:
             rows_n, cols_n = self.spec.shape
             open_pad = np.zeros((rows_n + 2, cols_n + 2), dtype=bool)
             open_pad[1:-1, 1:-1] = ~self.blocked

@@ -193,7 +193,7 @@ def test_compiled_dijkstra_agrees_with_astar():
     start = spec.centre_of([free[0][0]], [free[0][1]])[0]
     for r, c in free[rng.choice(len(free), 20, replace=False)]:
         goal = spec.centre_of([r], [c])[0]
-        a, d = plan(cm, start, goal), plan(cm, start, goal, method="dijkstra")
+        d, a = plan(cm, start, goal, method="dijkstra"), plan(cm, start, goal)
         assert a.reachable == d.reachable
         if a.reachable:
             assert a.cost == pytest.approx(d.cost, rel=2e-4)
