@@ -66,6 +66,8 @@ class MapFormatError(DiktiometricError):
     """A map.yaml or map image that cannot be read; the message names the file and field."""
 
 
+MAX_CELLS = 50_000_000  # 400 MB of float64 log-odds: more is a mistake, not a map
+
 # --- the grid's geometry ----------------------------------------------------------------------
 
 
@@ -85,6 +87,10 @@ class GridSpec:
         rows, cols = self.shape
         if rows < 1 or cols < 1:
             raise ConfigError(f"grid: shape must be at least 1 x 1, got {self.shape}")
+        if rows * cols > MAX_CELLS:
+            raise ConfigError(
+                f"grid: {rows} x {cols} cells is over {MAX_CELLS:,} (a coarser resolution_m?)"
+            )
         object.__setattr__(self, "origin_xy", (float(self.origin_xy[0]), float(self.origin_xy[1])))
         object.__setattr__(self, "shape", (int(rows), int(cols)))
 
@@ -98,8 +104,12 @@ class GridSpec:
         """A grid covering ``(xmin, ymin, xmax, ymax)`` plus a margin. The origin is put half a
         cell off the resolution lattice so that walls on round coordinates (whole metres) fall
         in the middle of a cell row or column rather than on the edge between two."""
-        xmin, ymin, xmax, ymax = bounds_xy
+        xmin, ymin, xmax, ymax = (float(v) for v in bounds_xy)
         r = float(resolution_m)
+        if not (r > 0 and math.isfinite(r)):
+            raise ConfigError(f"grid: resolution_m must be positive, got {resolution_m}")
+        if not all(math.isfinite(v) for v in (xmin, ymin, xmax, ymax, margin_m)):
+            raise ConfigError(f"grid: bounds and margin must be finite, got {bounds_xy}")
         x0 = math.floor((xmin - margin_m) / r) * r - r / 2
         y0 = math.floor((ymin - margin_m) / r) * r - r / 2
         cols = int(math.ceil((xmax + margin_m - x0) / r))

@@ -209,6 +209,10 @@ def test_bad_configuration_is_refused():
         GridSpec((0, 0), 0.0, (10, 10))
     with pytest.raises(ConfigError):
         GridSpec((0, 0), 0.05, (0, 10))
+    with pytest.raises(ConfigError, match="resolution"):
+        GridSpec.around((0, 0, 10, 10), 0.0)
+    with pytest.raises(ConfigError, match="cells"):
+        GridSpec.around((0, 0, 100, 100), 0.001)
     with pytest.raises(ConfigError):
         SonarModel(l_occupied=-1.0)
     with pytest.raises(ConfigError):
