@@ -292,7 +292,12 @@ def sonar_logodds_update(
     (overlapping beams); the caller sums. ``T_grid_robot`` is the robot pose [x, y, theta] in
     the grid's frame. Flat index = ``row * cols + col``.
     """
-    x, y, th = (float(v) for v in np.asarray(T_grid_robot, dtype=float))
+    pose = np.asarray(T_grid_robot, dtype=float).reshape(-1)
+    if pose.shape != (3,) or not np.all(np.isfinite(pose)):
+        raise ConfigError(f"occupancy: the pose must be 3 finite numbers, got {pose.tolist()}")
+    if np.any(np.isnan(ring.ranges_m)):
+        raise ConfigError("occupancy: a sonar range is NaN (no echo is inf, not NaN)")
+    x, y, th = (float(v) for v in pose)
     c, s = math.cos(th), math.sin(th)
     off = np.asarray(ring.offsets_robot_xy, dtype=float)
     apex = np.column_stack([x + c * off[:, 0] - s * off[:, 1], y + s * off[:, 0] + c * off[:, 1]])

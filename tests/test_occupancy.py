@@ -202,6 +202,10 @@ def test_degenerate_readings_and_poses(spec):
     assert np.all(delta >= 0)  # an echo at the transducer leaves no free cone
     grid, poses = build_grid([], spec)
     assert poses.shape == (0, 3) and np.all(grid.logodds == 0)
+    with pytest.raises(ConfigError, match="pose"):
+        h.update_sonar(np.array([0.0, math.nan, 0.0]), one_beam(2.0))
+    with pytest.raises(ConfigError, match="NaN"):
+        h.update_sonar(np.zeros(3), one_beam(math.nan))
 
 
 def test_bad_configuration_is_refused():
