@@ -163,3 +163,30 @@ def test_on_a_route_the_factor_graph_is_at_least_as_accurate_and_honest():
     lo, hi = s["factor_graph"]["nees_interval_95"]
     # a loose check on one route (few samples): within twice the 95 % interval's upper end
     assert s["factor_graph"]["anees"] < 2 * hi
+
+
+def test_a_dropped_ending_constrains_its_corner_across_the_edge_only():
+    from diktiometric.views import EndingReason
+
+    rng = np.random.default_rng(0)
+    place = FactorGraphPlace()
+    v0 = square_view(np.zeros(3), rng, ids=(0, 1, 2), sigma=0.05)
+    place.merge(LocalView(v0.corners, v0.chains), [], np.zeros(3), view_index=0)
+    T1 = np.array([0.5, 0.4, 0.2])
+    # view 1 sees corners 0, 1 and wall 1-2 up to an occluded ending halfway along it
+    xy = transform_points(inverse(T1), np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 1.5]]))
+    cs = (
+        Corner(10, xy[0], np.eye(2) * 1e-4, CornerKind.CONCAVE, math.pi / 2, 1e-6),
+        Corner(11, xy[1], np.eye(2) * 1e-4, CornerKind.CONCAVE, math.pi / 2, 1e-6),
+        Corner(12, xy[2], np.eye(2) * 1e-4, CornerKind.ENDING, ending_reason=EndingReason.OCCLUDED),
+    )
+    v1 = LocalView(cs, (Chain((10, 11, 12)),))
+    before = place.graph.corner_covariances([2])[0]
+    r = place.merge(
+        v1, [(0, 10), (1, 11)], T1, view_index=1, odometry=(0, T1, np.diag([0.05, 0.05, 0.02]) ** 2)
+    )
+    assert r.topology.dropped_view_ids == (12,) and r.info["ending_lines"] == 1
+    after = r.view.corner(2).cov
+    assert after[0, 0] < 0.6 * before[0, 0]  # across the wall x = 4: better known
+    assert after[1, 1] == pytest.approx(before[1, 1], rel=0.05)  # along it: no information
+    assert np.linalg.norm(r.view.corner(2).xy - SQUARE[2]) < 0.03

@@ -32,6 +32,26 @@ from sensors.geometry import transform_points
 
 # The first view fixes the place frame: its pose is the identity to this standard deviation.
 FRAME_SIGMA = 1e-6
+# An ending that is only the last point seen of an edge still lies on the edge's line: it
+# constrains the corner it was merged into across the edge, and this loosely along it (m; the
+# matcher's ``ending_along_sigma_m``).
+ENDING_ALONG_SIGMA_M = 5.0
+
+
+def _line_constraint_cov(view: LocalView, view_id: int) -> np.ndarray | None:
+    """Covariance of an ending corner as a point free along its edge (view frame), or None if
+    the edge direction is unknown (no chain neighbour)."""
+    c = view.corner(view_id)
+    before, after = view.neighbours(view_id)
+    nbr = before if before is not None else after
+    if nbr is None:
+        return None
+    d = c.xy - view.corner(nbr).xy
+    n = float(np.linalg.norm(d))
+    if n <= 0:
+        return None
+    u = d / n
+    return c.cov + ENDING_ALONG_SIGMA_M**2 * np.outer(u, u)
 
 
 class FactorGraphPlace:
@@ -120,6 +140,16 @@ class FactorGraphPlace:
             if mc.id not in self._var_of or mc.id in replaced:
                 self._new_var(mc.id, transform_points(T, c.xy)[0])
             g.add_corner_measurement(view_index, self._var_of[mc.id], c.xy, c.cov)
+        # a dropped ending of the view (an edge's last point seen) lies on the line of the edge
+        # whose corner it was merged into: a factor free along that edge (not in the paper)
+        n_lines = 0
+        for v in topology.dropped_view_ids:
+            cov = _line_constraint_cov(view, v)
+            target = topology.view_to_new.get(v)
+            if cov is None or target not in self._var_of:
+                continue
+            g.add_corner_measurement(view_index, self._var_of[target], view.corner(v).xy, cov)
+            n_lines += 1
         n_rel = 0
         if relations:
             sources = [(view, topology.view_measured())]
@@ -146,6 +176,7 @@ class FactorGraphPlace:
             method="factor-graph",
             info={
                 "relations": n_rel,
+                "ending_lines": n_lines,
                 "factors": g.n_factors,
                 "T_place_view": g.view_pose(view_index),
             },
