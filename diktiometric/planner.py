@@ -194,6 +194,9 @@ def plan(
         raise ConfigError(f"planner: method must be 'astar' or 'dijkstra', got {method!r}")
     spec = costmap.spec
     rows_n, cols_n = spec.shape
+    for name, xy in (("start", start_xy), ("goal", goal_xy)):
+        if not np.all(np.isfinite(np.asarray(xy, dtype=float)[:2])):
+            raise ConfigError(f"planner: the {name} must be finite, got {list(xy)}")
     (sr,), (sc,) = spec.cell_of(np.asarray(start_xy, dtype=float)[:2])
     (gr,), (gc,) = spec.cell_of(np.asarray(goal_xy, dtype=float)[:2])
     none = np.zeros((0, 2))

@@ -105,6 +105,8 @@ def test_reasons_for_bad_ends():
     assert plan(cm, (-1.0, 0.5), (3.0, 2.0)).reason == "outside the grid"
     res = plan(cm, (3.0, 2.0), (3.0, 2.0))
     assert res.reachable and res.length_m == 0.0
+    with pytest.raises(ConfigError, match="goal"):
+        plan(cm, (3.0, 2.0), (math.nan, 1.0))
 
 
 def test_no_corner_cutting_between_blocked_cells():
