@@ -380,6 +380,19 @@ def test_entropy_targets_lie_at_the_reachable_frontier():
         SonmapConfig(separation_m=0.0)
 
 
+def test_information_gain_sums_entropy_within_the_radius():
+    from diktiometric.sonmap import information_gain
+
+    h = np.ones((41, 41))  # every cell unknown: one bit each
+    gain = information_gain(h, 0.05, 0.5)
+    yy, xx = np.mgrid[-10:11, -10:11]
+    in_disk = int(((xx * xx + yy * yy) * 0.05**2 <= 0.5**2).sum())
+    assert gain[20, 20] == pytest.approx(in_disk)
+    assert gain[0, 0] < gain[20, 20]  # a corner sees a quarter of the disk inside the grid
+    h[:, 21:] = 0.0  # the right half known
+    assert information_gain(h, 0.05, 0.5)[20, 20] < in_disk
+
+
 # --- fig3: the acceptance figures ---------------------------------------------------------------
 
 
