@@ -460,6 +460,7 @@ def test_view_replays_a_carmen_log(tmp_path):
     assert len(laser) == 181 and np.all(np.hypot(laser[:, 0] - 1.0, laser[:, 1]) > 1.99)
 
 
+@pytest.mark.realdata
 def test_view_replays_the_real_intel_log(shared_data, tmp_path):
     from viz.snapshot import read_rrd_state
 
