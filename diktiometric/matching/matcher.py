@@ -63,6 +63,7 @@ class MatchConfig:
     max_verified: int = 6  # best-supported distinct hypotheses that go to the EKF
     gate_chi2: float = 9.21  # Mahalanobis gate, χ²(2) at 99 %
     min_pairs: int = 3  # correspondences of a validated hypothesis: 2 points + 1 checked
+    min_pairs_one_corner: int = 3  # ... seeded by one sharp corner (depth one); +1 if blunt
     ending_weight: float = 0.5  # support of an ending-corner correspondence
     comparable_support: float = 0.75  # rivals within this fraction of the best are "comparable"
     distinct_m: float = 0.25  # hypotheses further apart than this are different
@@ -218,7 +219,13 @@ def _verify(
     for _ in range(2):
         pairs = _gate_and_assign(D, P, view, place, cv, cp, config)
         n_real = int(view.point[pairs[:, 1]].sum()) if pairs.size else 0
-        if n_real < n_seed or len(pairs) < config.min_pairs:
+        need = config.min_pairs
+        if single:
+            # One corner fixes theta by its edges' directions; a corner of nearly 180° or a
+            # lone ending also fits a half-turned place, so it needs more confirmation.
+            sharp = view.real[seed_v[0]] and abs(view.width_rad[seed_v[0]] - np.pi) > np.deg2rad(30)
+            need = config.min_pairs_one_corner + (0 if sharp else 1)
+        if n_real < n_seed or len(pairs) < need:
             return None
         D, P = estimate_displacement(place.xy, place.cov, view.xy, view.cov, pairs, D)
     n_end = pairs.shape[0] - n_real
