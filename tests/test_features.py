@@ -255,3 +255,16 @@ def test_a_laser_ahead_of_the_robot_centre_gives_corners_in_the_robot_frame():
     for edge in view.chains[0].edges:  # every edge's line passes through two true corners
         n = np.array([math.cos(edge.alpha_rad), math.sin(edge.alpha_rad)])
         assert np.sum(np.abs(truth @ n - edge.rho_m) < 0.02) == 2 and edge.rho_m >= 0
+
+
+def test_a_corner_seen_only_at_grazing_incidence_is_ambiguous_not_missed():
+    world = _world({**ROOM, "polygon": [[0, 0], [8, 0], [8, 6], [0, 6]]}, start=(5.5, 5.4, 0))
+    truth = true_corners(world)
+    pose = np.array([5.5, 5.4, 0.0])
+    scan = _scan(world, pose)
+    k = next(i for i, xy in enumerate(truth.xy) if np.allclose(xy, [0, 6]))
+    strict = visible_corners(world, truth, pose, scan)  # the top wall meets the beam at 84°
+    row = list(strict.world_index).index(k)
+    assert strict.ambiguous[row]
+    lax = visible_corners(world, truth, pose, scan, max_incidence_rad=math.pi / 2)
+    assert not lax.ambiguous[list(lax.world_index).index(k)]

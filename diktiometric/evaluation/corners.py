@@ -17,12 +17,17 @@ is over 180° (a room's corner seen from inside). A polyline's end (one segment)
   ``radius_m`` (6 m) and the laser's range;
 - the nominal beams of the scan, cast without noise, hit **each** of its two edges at least
   ``min_points`` times (the fewest points the extractor fits an edge to): a corner whose edge
-  is hidden or seen under too few beams cannot be detected from that scan.
+  is hidden or seen under too few beams cannot be detected from that scan;
+- the beam to the vertex meets each edge at no more than ``max_incidence_rad`` (80°) from its
+  normal: a surface seen more obliquely is sampled, near the vertex, at ``r·dphi/cos(incidence)``
+  (over 5.8 beam spacings), too sparsely to tie it to the vertex; this is the classic limit of
+  laser line extraction (the adaptive breakpoint of Borges & Aldon uses the same 10° margin).
 
 A corner that passes the first two tests but has between 1 and ``min_points - 1`` hits on an
-edge, or lies within ``tolerance_m`` beyond ``radius_m``, is *ambiguous*: a detection that
-matches it is neither a true nor a false positive, and it is not counted as missed. This keeps
-precision and recall fair at the edges of what a scan can show.
+edge, or is seen only more obliquely than ``max_incidence_rad``, or lies within ``tolerance_m``
+beyond ``radius_m``, is *ambiguous*: a detection that matches it is neither a true nor a false
+positive, and it is not counted as missed. This keeps precision and recall fair at the edges
+of what a scan can show.
 
 **Matching.** Detected real corners (convex and concave) within ``radius_m`` of the robot are
 matched one-to-one, nearest first, to true corners of the same kind within ``tolerance_m``
@@ -154,6 +159,7 @@ def visible_corners(
     radius_m: float = 6.0,
     min_points: int = 5,
     tolerance_m: float = 0.1,
+    max_incidence_rad: float = math.radians(80.0),
 ) -> VisibleCorners:
     """The true corners a scan taken at ``T_world_robot`` can show (module docstring)."""
     empty = VisibleCorners(np.zeros((0, 2)), (), np.zeros(0, bool), np.zeros(0, int))
@@ -186,7 +192,15 @@ def visible_corners(
     hits = R + rng[ok, None] * np.column_stack([np.cos(dirs[ok]), np.sin(dirs[ok])])
     n_a = _hits_on(hits, truth.xy[cand], truth.ray_a[cand], truth.len_a[cand])
     n_b = _hits_on(hits, truth.xy[cand], truth.ray_b[cand], truth.len_b[cand])
-    seen = (n_a >= min_points) & (n_b >= min_points)
+    # Incidence of the beam to the vertex on each edge: past max_incidence_rad from the
+    # normal a surface is sampled too sparsely near the vertex to be tied to it.
+    u = truth.xy[cand] - R
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    cos_a = np.abs(truth.ray_a[cand, 0] * u[:, 1] - truth.ray_a[cand, 1] * u[:, 0])
+    cos_b = np.abs(truth.ray_b[cand, 0] * u[:, 1] - truth.ray_b[cand, 1] * u[:, 0])
+    facing = np.minimum(cos_a, cos_b) >= math.cos(max_incidence_rad)
+    hit = (n_a >= min_points) & (n_b >= min_points)
+    seen = hit & facing
     partly = ~seen & (n_a >= 1) & (n_b >= 1)
     beyond = dist[cand] > radius_m
     keep = seen | partly
@@ -331,11 +345,14 @@ def evaluate_views(
     radius_m: float = 6.0,
     tolerance_m: float = 0.1,
     min_points: int = 5,
+    max_incidence_rad: float = math.radians(80.0),
 ) -> CornerScore:
     """Precision, recall, RMSE and NEES of the views of scans taken at known true poses."""
     truth = true_corners(world)
     total = CornerScore()
     for T, scan, view in zip(poses_world_robot, scans, views, strict=True):
-        vis = visible_corners(world, truth, T, scan, radius_m, min_points, tolerance_m)
+        vis = visible_corners(
+            world, truth, T, scan, radius_m, min_points, tolerance_m, max_incidence_rad
+        )
         total.add(score_view(view, vis, radius_m, tolerance_m))
     return total
