@@ -598,12 +598,17 @@ class RerunSink:
         data = rows.data
         if kind == "transform":
             poses = np.vstack(data)
-            half = 0.5 * poses[:, 2]
-            zeros = np.zeros(len(poses))
-            columns = rr.Transform3D.columns(
-                translation=np.column_stack([poses[:, 0], poses[:, 1], zeros]),
-                quaternion=np.column_stack([zeros, zeros, np.sin(half), np.cos(half)]),
-            )
+            n = len(poses)
+            translation = np.zeros((n, 3), dtype=np.float32)
+            translation[:, :2] = poses[:, :2]
+            quaternion = np.zeros((n, 4), dtype=np.float32)  # xyzw about z
+            quaternion[:, 2] = np.sin(0.5 * poses[:, 2])
+            quaternion[:, 3] = np.cos(0.5 * poses[:, 2])
+            ones = np.ones(n, dtype=np.int32)
+            columns = [
+                _column(rr.Transform3D.descriptor_translation(), translation, ones),
+                _column(rr.Transform3D.descriptor_quaternion(), quaternion, ones),
+            ]
         elif kind == "posed_points":
             lengths = [len(p) for _, p in data]
             poses = np.vstack([T for T, _ in data])
@@ -704,24 +709,35 @@ class RerunSink:
                 )
             ]
         elif kind == "scalar":
-            columns = rr.Scalars.columns(scalars=np.asarray(data, dtype=float))
+            values = pa.array(np.asarray(data, dtype=np.float64))
+            columns = [
+                rr.ComponentColumn(
+                    rr.Scalars.descriptor_scalars(), _Arrow(values), lengths=np.ones(len(data))
+                )
+            ]
         else:  # pragma: no cover - a programming error, not input
             raise AssertionError(kind)
         self.rec.send_columns(path, indexes=indexes, columns=columns)
 
 
 def _posed_points(poses: np.ndarray, points: list[np.ndarray], lengths: list[int]) -> np.ndarray:
-    """Each row's points (frame b) through its own pose T_a_b, in one vectorised pass."""
-    local = _stack_xy(points)
-    if not len(local):
-        return local
-    # trigonometry once per row, not once per point
-    c = np.repeat(np.cos(poses[:, 2]), lengths)
-    s = np.repeat(np.sin(poses[:, 2]), lengths)
-    tx = np.repeat(poses[:, 0], lengths)
-    ty = np.repeat(poses[:, 1], lengths)
-    x, y = local[:, 0], local[:, 1]
-    return np.column_stack([tx + c * x - s * y, ty + s * x + c * y])
+    """Each row's points (frame b) through its own pose T_a_b, float32 (N, 2)."""
+    out = np.empty((sum(lengths), 2), dtype=np.float32)
+    start = 0
+    # one small matrix product per row beats repeating the pose for every point
+    for (x, y, theta), p, n in zip(poses, points, lengths, strict=True):
+        if n:
+            c, s = np.cos(theta), np.sin(theta)
+            out[start : start + n] = p @ np.array([[c, s], [-s, c]]) + (x, y)
+            start += n
+    return out
+
+
+def _column(descriptor, values: np.ndarray, lengths) -> rr.ComponentColumn:
+    """A column of fixed-size float32 vectors (N, k), straight to arrow."""
+    values = np.ascontiguousarray(values, dtype=np.float32)
+    array = pa.FixedSizeListArray.from_arrays(pa.array(values.reshape(-1)), values.shape[1])
+    return rr.ComponentColumn(descriptor, _Arrow(array), lengths=lengths)
 
 
 def _fixed_strips_column(strips: np.ndarray, lengths: list[int]) -> list:
@@ -748,39 +764,36 @@ def _sonar_rows(rows: list) -> tuple[np.ndarray, np.ndarray, list[int]]:
     n_vertices = CONE_ARC_POINTS + 2
     if not rows:
         return np.zeros((0, n_vertices, 2)), np.zeros((0, 2)), []
-    if len({r[1].shape for r in rows}) > 1:  # rings of different sizes: one at a time
+    geometry = {(r[1].shape, r[2].tobytes(), r[3].tobytes(), r[4]) for r in rows}
+    if len(geometry) > 1:  # rings of different make: one at a time
         parts = [sonar_cones_world_xy(*r) for r in rows]
         return (
             np.concatenate([c for c, _ in parts]),
             _stack_xy([e for _, e in parts]),
             [len(e) for _, e in parts],
         )
-    T = np.stack([r[0] for r in rows])  # (n, 3)
+    _, _, angles, offsets, half = rows[0]
+    # every ring has the same make: the arc's unit directions are computed once
+    spread = np.linspace(-half, half, CONE_ARC_POINTS)
+    arc_a = angles[:, None] + spread[None, :]  # (m, P)
+    unit = np.stack([np.cos(arc_a), np.sin(arc_a)], axis=-1)  # (m, P, 2)
     ranges = np.stack([r[1] for r in rows])  # (n, m)
-    angles = np.stack([r[2] for r in rows])
-    offsets = np.stack([r[3] for r in rows])  # (n, m, 2)
-    half = np.array([r[4] for r in rows])
     ok = np.isfinite(ranges)
-    ring_of = np.nonzero(ok)[0]
-    r, a, apex, h = ranges[ok], angles[ok], offsets[ok], half[ring_of]
-    spread = np.linspace(-1.0, 1.0, CONE_ARC_POINTS)[None, :] * h[:, None]
-    arc_a = a[:, None] + spread
-    arc = apex[:, None, :] + r[:, None, None] * np.stack([np.cos(arc_a), np.sin(arc_a)], axis=-1)
-    cones = np.concatenate([apex[:, None, :], arc, apex[:, None, :]], axis=1)
-    echoes = apex + r[:, None] * np.column_stack([np.cos(a), np.sin(a)])
-    Tk = T[ring_of]
-    c, s = np.cos(Tk[:, 2]), np.sin(Tk[:, 2])
-    cx, cy = cones[..., 0], cones[..., 1]
-    cones_w = np.stack(
-        [
-            Tk[:, 0, None] + c[:, None] * cx - s[:, None] * cy,
-            Tk[:, 1, None] + s[:, None] * cx + c[:, None] * cy,
-        ],
-        axis=-1,
-    )
-    ex, ey = echoes[:, 0], echoes[:, 1]
-    echoes_w = np.column_stack([Tk[:, 0] + c * ex - s * ey, Tk[:, 1] + s * ex + c * ey])
-    return cones_w, echoes_w, ok.sum(axis=1).tolist()
+    ring_of, sensor_of = np.nonzero(ok)
+    r = ranges[ok]
+    apex = offsets[sensor_of]  # (K, 2), robot frame
+    cones = np.empty((len(r), n_vertices, 2))
+    cones[:, 0] = apex
+    cones[:, -1] = apex
+    cones[:, 1:-1] = apex[:, None, :] + r[:, None, None] * unit[sensor_of]
+    T = np.stack([row[0] for row in rows])[ring_of]  # (K, 3)
+    c, s = np.cos(T[:, 2])[:, None], np.sin(T[:, 2])[:, None]
+    x, y = cones[..., 0], cones[..., 1]
+    world = np.empty_like(cones)
+    world[..., 0] = T[:, 0, None] + c * x - s * y
+    world[..., 1] = T[:, 1, None] + s * x + c * y
+    echoes = world[:, 1 + CONE_ARC_POINTS // 2]  # the arc's middle point lies on the axis
+    return world, echoes, ok.sum(axis=1).tolist()
 
 
 def _stack_xy(arrays: list[np.ndarray]) -> np.ndarray:

@@ -11,11 +11,15 @@ Each runs with the do-nothing sink and with the rerun sink saving an ``.rrd`` (`
 into memory, and with the sink's worker thread, ``_thread``). The sink is opened before the
 clock starts; handing it the world, every step, and closing it (which waits until everything
 is written) are timed. Variants alternate so that drift on a shared machine hits all alike;
-each figure is the median over ``repeats`` runs of the mean time per step.
+each figure is the median over ``repeats`` runs of the mean time per step: wall time (what
+a user waits) and process CPU time (``_cpu_``: all threads, including rerun's encoders; less
+disturbed by other processes on a shared machine). ``load_average_1min`` says how busy the
+machine was.
 """
 
 from __future__ import annotations
 
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -32,14 +36,14 @@ def _robot_run(world, sink) -> tuple[float, int]:
     from sensors.robot import SimRobot, drive_route
 
     robot = SimRobot(world, np.random.default_rng(SEED))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     sink.world(segments_by_material(world), world.start_pose, robot.radius_m)
     steps = 0
     for obs, _ in drive_route(robot, world.route_xy):
         log_observation(sink, obs)
         steps += 1
     sink.close()
-    return time.perf_counter() - t0, steps
+    return time.perf_counter() - t0, time.process_time() - c0, steps
 
 
 def _simulate_run(world, out: Path, sink, full: bool = False) -> tuple[float, int]:
@@ -49,11 +53,11 @@ def _simulate_run(world, out: Path, sink, full: bool = False) -> tuple[float, in
 
     model = extract_local_view if full else None
     grid = OccupancyGrid(GridSpec.for_world(world)) if full else None
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     result = simulate_run(world, out, seed=SEED, figure=False, sink=sink, model=model, grid=grid)
     if sink is not None:
         sink.close()
-    return time.perf_counter() - t0, result.steps
+    return time.perf_counter() - t0, time.process_time() - c0, result.steps
 
 
 def run(repeats: int = 15) -> dict:
@@ -91,16 +95,21 @@ def run(repeats: int = 15) -> dict:
         for fn in variants.values():  # warm-up: imports, caches
             fn()
         per_step: dict[str, list[float]] = {k: [] for k in variants}
+        cpu_per_step: dict[str, list[float]] = {k: [] for k in variants}
         steps = 0
         for _ in range(repeats):
             for name, fn in variants.items():
-                dt, steps = fn()
+                dt, cpu, steps = fn()
                 per_step[name].append(dt / steps * 1e3)
+                cpu_per_step[name].append(cpu / steps * 1e3)
         rrd_bytes = {k: (tmp / f"{k}.rrd").stat().st_size for k in ("robot", "full")}
     med = {k: float(np.median(v)) for k, v in per_step.items()}
+    cpu = {k: float(np.median(v)) for k, v in cpu_per_step.items()}
     out: dict = {"world": WORLD, "seed": SEED, "steps": steps, "repeats": repeats}
+    out["load_average_1min"] = round(os.getloadavg()[0], 2)
     for name, value in med.items():
         out[f"{name}_ms_per_step"] = round(value, 4)
+        out[f"{name}_cpu_ms_per_step"] = round(cpu[name], 4)
     for base, variant in (
         ("robot_null", "robot_rerun_memory"),
         ("robot_null", "robot_rerun_rrd"),
@@ -110,6 +119,7 @@ def run(repeats: int = 15) -> dict:
     ):
         out[f"{variant}_overhead_pct"] = round(100.0 * (med[variant] / med[base] - 1.0), 2)
         out[f"{variant}_added_ms_per_step"] = round(med[variant] - med[base], 4)
+        out[f"{variant}_cpu_overhead_pct"] = round(100.0 * (cpu[variant] / cpu[base] - 1.0), 2)
     out["robot_rrd_bytes"] = rrd_bytes["robot"]
     out["simulate_full_rrd_bytes"] = rrd_bytes["full"]
     out["goal_overhead_pct"] = 10.0
