@@ -159,7 +159,9 @@ def test_on_a_route_the_factor_graph_is_at_least_as_accurate_and_honest():
     errs, places, merges = run_route(world, np.random.default_rng(2), RouteConfig())
     assert places >= 1 and merges >= 5
     s = {m: e.summary() for m, e in errs.items()}
-    assert s["factor_graph"]["rmse_m"] <= s["wls"]["rmse_m"] * 1.05
+    assert s["factor_graph"]["rmse_m"] <= s["wls"]["rmse_m"]
+    # along a route too, internal relations keep the corners' angles closer to the truth
+    assert s["wls"]["angle_error_deg"]["mean"] < 0.6 * s["classical"]["angle_error_deg"]["mean"]
     lo, hi = s["factor_graph"]["nees_interval_95"]
     # a loose check on one route (few samples): within twice the 95 % interval's upper end
     assert s["factor_graph"]["anees"] < 2 * hi
