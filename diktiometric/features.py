@@ -167,12 +167,13 @@ def _chains(
     cfg: FeatureConfig,
     sigma_r: float,
     full: bool,
-) -> tuple[list[tuple[int, int]], bool]:
-    """Runs ``[i, j)`` of beam indices (possibly past ``n`` when wrapping round a full turn)
-    that form chains, and whether a single chain closes all round."""
+) -> tuple[list[tuple[int, int]], bool, int]:
+    """Runs ``[i, j)`` of beams that form chains, counted from beam ``start`` (just after a
+    break, so no run wraps round), whether a single chain closes all round, and ``start``."""
     n = r.shape[0]
     dphi = np.abs(np.diff(phi, append=phi[0] + _TWO_PI if full else phi[-1]))
-    nxt = np.roll(np.arange(n), -1)
+    nxt = np.arange(1, n + 1)
+    nxt[-1] = 0
     r_min = np.minimum(r, r[nxt])
     with np.errstate(invalid="ignore"):
         dphi_c = np.minimum(dphi, cfg.jump_lambda_rad * 0.5)
@@ -184,18 +185,18 @@ def _chains(
     if not full:
         linked[-1] = False
     if linked.all():
-        return [(0, n)], True
-    # Start after a break so that no run wraps, except through the end of the arrays.
+        return [(0, n)], True, 0
+    # Start after the last break, so that no run wraps round the end of the beams; runs are
+    # returned counted from that start.
     breaks = np.flatnonzero(~linked)
     start = int(breaks[-1] + 1) % n if full else 0
     runs = []
-    i = start
-    for b in np.concatenate([breaks[breaks >= start], breaks[breaks < start] + n]):
-        b = int(b)
-        if valid[i % n]:
+    i = 0
+    for b in ((breaks - start) % n).tolist() if start else breaks.tolist():
+        if valid[(i + start) % n]:
             runs.append((i, b + 1))
         i = b + 1
-    return runs, False
+    return runs, False, start
 
 
 def _split(P: _Points, thr: np.ndarray, i0: int, i1: int, min_pts: int) -> list[int]:
@@ -398,14 +399,23 @@ def extract_local_view(
     full = span >= _TWO_PI - 0.5 * step
 
     r_safe = np.where(valid, r_all, np.inf)
-    runs, closed_all = _chains(np.where(valid, r_all, 0.0), phi_all, valid, cfg, sigma_r, full)
+    runs, closed_all, start = _chains(
+        np.where(valid, r_all, 0.0), phi_all, valid, cfg, sigma_r, full
+    )
 
-    # Beam-ordered arrays, unrolled twice for a full turn so that runs past n are contiguous.
-    order = np.concatenate([np.arange(n), np.arange(n)]) if full else np.arange(n)
+    # Beam-ordered arrays starting just after a break, so that no chain wraps; a chain that
+    # closes all round needs two turns, to start again at one of its cuts.
+    if closed_all:
+        order = np.concatenate([np.arange(n), np.arange(n)])
+        wrapped = np.arange(2 * n) >= n
+    else:
+        order = np.concatenate([np.arange(start, n), np.arange(start)])
+        wrapped = np.arange(n) >= n - start
     r_o = np.where(valid, r_all, 1.0)[order]
-    phi_o = phi_all[order] + np.where(order != np.arange(order.shape[0]), _TWO_PI, 0.0)
+    phi_o = phi_all[order] + np.where(wrapped, _TWO_PI, 0.0)
     xy_o = np.column_stack([r_o * np.cos(phi_o), r_o * np.sin(phi_o)])
     P = _Points(xy_o, r_o, phi_o, np.full(r_o.shape, sigma_r**2), sigma_a**2)
+    P.beam = order.tolist()
     thr = np.maximum(cfg.split_sigmas * np.sqrt(sigma_r**2 + (sigma_a * r_o) ** 2), cfg.split_min_m)
 
     pieces: list[list[tuple[int, int]]] = []  # per chain, the runs [i, j) that are edges
@@ -804,7 +814,7 @@ def _add_ending(
 ) -> int:
     """The ending corner at the start (side -1) or end (+1) of an edge."""
     i = piece[0] if side < 0 else piece[1] - 1
-    beam = i % n
+    beam = P.beam[i]
     qx, qy = P.xy[i].tolist()
     ca, sa = math.cos(line.alpha_rad), math.sin(line.alpha_rad)
     off = ca * qx + sa * qy - line.rho_m
