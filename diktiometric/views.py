@@ -182,6 +182,19 @@ def _line_jacobians(view_chains: tuple[Chain, ...]) -> dict[int, dict[tuple[int,
     return out
 
 
+_PAIRS: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _pairs(k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (a < b) of k items; cached, as numpy's triu_indices is slow per call."""
+    got = _PAIRS.get(k)
+    if got is None:
+        got = np.triu_indices(k, 1)
+        if k <= 256:
+            _PAIRS[k] = got
+    return got
+
+
 def internal_relations(
     corners: tuple[Corner, ...] | list[Corner], chains: tuple[Chain, ...], pairs: str = "all"
 ) -> tuple[InternalRelation, ...]:
@@ -205,7 +218,7 @@ def internal_relations(
     jac = _line_jacobians(chains)
     line_cov = {(ci, ei): e.cov for ci, ch in enumerate(chains) for ei, e in enumerate(ch.edges)}
     chain_of = {cid: ci for ci, ch in enumerate(chains) for cid in ch.corner_ids}
-    ia, ib = np.triu_indices(K, 1)
+    ia, ib = _pairs(K)
     if pairs == "chain":
         chain_idx = np.array([chain_of.get(c.id, -1 - k) for k, c in enumerate(real)])
         keep = chain_idx[ia] == chain_idx[ib]
