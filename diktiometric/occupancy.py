@@ -226,14 +226,21 @@ def entropy_bits(p: np.ndarray) -> np.ndarray:
 
 
 def _sector_strips(
-    spec: GridSpec, apex_xy: np.ndarray, axis_rad: np.ndarray, half_angle: float, reach: np.ndarray
+    spec: GridSpec,
+    apex_xy: np.ndarray,
+    axis_rad: np.ndarray,
+    half_angle: float,
+    reach: np.ndarray,
+    inner: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Row strips of circular sectors: for every sector and every grid row whose centre line
     crosses it, the first column and the count of the cells whose centres lie in the sector.
 
     A sector (half-angle under 90°) is the disk of radius ``reach`` around the apex cut by the
     wedge between its two edge rays; on the line of a row's centres each is an x interval, so
-    the strip is their intersection. Returns ``(sector, row, first_col, n_cols)``.
+    the strip is their intersection. With ``inner``, the cells whose centres lie in the disk
+    of that radius are taken out (an annular sector: up to two strips a row). Returns
+    ``(sector, row, first_col, n_cols)``.
     """
     res = spec.resolution_m
     ox, oy = spec.origin_xy
@@ -269,7 +276,21 @@ def _sector_strips(
     x_hi = apex_xy[sector, 0] + dx_hi
     c_lo = np.clip(np.ceil((x_lo - ox) / res - 0.5), 0, cols_n).astype(np.int64)
     c_hi = np.clip(np.floor((x_hi - ox) / res - 0.5), -1, cols_n - 1).astype(np.int64)
-    n_cols = np.where(inside_disk, np.maximum(c_hi - c_lo + 1, 0), 0)
+    c_hi = np.where(inside_disk, c_hi, c_lo - 1)
+    if inner is not None:
+        # Split each row's strip around the inner disk's columns [i_lo, i_hi].
+        r_in = inner[sector]
+        half_in = np.sqrt(np.maximum(r_in * r_in - dy * dy, 0.0))
+        ax_s = apex_xy[sector, 0]
+        i_lo = np.ceil((ax_s - half_in - ox) / res - 0.5).astype(np.int64)
+        i_hi = np.floor((ax_s + half_in - ox) / res - 0.5).astype(np.int64)
+        hole = (np.abs(dy) <= r_in) & (i_lo <= i_hi)
+        left_hi = np.where(hole, np.minimum(c_hi, i_lo - 1), c_hi)
+        right_lo = np.where(hole, np.maximum(c_lo, i_hi + 1), c_hi + 1)
+        sector = np.concatenate([sector, sector])
+        row = np.concatenate([row, row])
+        c_lo, c_hi = np.concatenate([c_lo, right_lo]), np.concatenate([left_hi, c_hi])
+    n_cols = np.maximum(c_hi - c_lo + 1, 0)
     keep = n_cols > 0
     return sector[keep], row[keep], c_lo[keep], n_cols[keep]
 
@@ -287,10 +308,12 @@ def sonar_logodds_update(
     occupied arc is conditioned on the cells' present state (Elfes); without, every arc cell
     gets the unconditioned share.
 
-    Only the cells of row strips covering each beam's sector are touched, all beams in one
-    vectorised pass (no loop over cells or beams). A cell may appear several times
-    (overlapping beams); the caller sums. ``T_grid_robot`` is the robot pose [x, y, theta] in
-    the grid's frame. Flat index = ``row * cols + col``.
+    Only the cells of row strips covering each beam's sector are touched: one set of strips
+    for the free cones, one for the occupied arcs (annular sectors), each evaluated for all
+    beams in one vectorised pass (no loop over cells or beams). A cell may appear several
+    times (overlapping beams); the caller sums; zero deltas may be among them.
+    ``T_grid_robot`` is the robot pose [x, y, theta] in the grid's frame. Flat index =
+    ``row * cols + col``.
     """
     pose = np.asarray(T_grid_robot, dtype=float).reshape(-1)
     if pose.shape != (3,) or not np.all(np.isfinite(pose)):
@@ -312,80 +335,99 @@ def sonar_logodds_update(
     if not np.any(use):
         return empty
     apex, axis, ranges, echo, reach = apex[use], axis[use], ranges[use], echo[use], reach[use]
-    sector, row, c_lo, n_cols = _sector_strips(spec, apex, axis, beta, reach)
-    total = int(n_cols.sum())
-    if total == 0:
-        return empty
-
+    f32 = np.float32
     res = spec.resolution_m
     ux, uy = np.cos(axis), np.sin(axis)
-    f32 = np.float32
-    # Per beam constants.
-    free_end = np.where(echo, ranges - eps, reach)
-    l_free = np.where(echo, model.l_free, model.l_free_no_echo)
-    safe_r = np.where(echo, ranges, 1.0)
-    dilution = np.minimum(1.0, model.arc_reference_m / (2.0 * beta * np.maximum(safe_r, 1e-6)))
-    l_occ = np.where(echo, model.l_occupied * dilution, 0.0)
-    l_max = f32(model.l_occupied)
-    # A non-positive free end (an echo nearer than the arc half-width) leaves no free cone.
-    inv_free2 = np.where(free_end > 0, 1.0 / np.maximum(free_end, 1e-6) ** 2, 1e12)
-    arc_r = np.where(echo, ranges, -1e3)  # no arc without an echo
-
-    def per_cell(v: np.ndarray) -> np.ndarray:
-        """Per strip (or per beam through ``sector``) values repeated over the strip's cells."""
-        return np.repeat(v.astype(f32), n_cols)
-
-    # Along/across the beam axis of each strip's first cell; they change linearly along it.
-    dx0 = spec.origin_xy[0] + (c_lo + 0.5) * res - apex[sector, 0]
-    dy = spec.origin_xy[1] + (row + 0.5) * res - apex[sector, 1]
-    usx, usy = ux[sector], uy[sector]
-    start = np.cumsum(n_cols) - n_cols
-    k = np.arange(total, dtype=f32) - per_cell(start)
-    along = per_cell(dx0 * usx + dy * usy) + k * per_cell(res * usx)
-    across = per_cell(dy * usx - dx0 * usy) - k * per_cell(res * usy)
-    a2 = along * along
-    c2 = across * across
-    rho2 = a2 + c2
-    rho = np.sqrt(rho2)
-    # Angular weight 1 - t^2, t = tan(phi) / tan(beta), zero outside the cone (the strips
-    # over-cover the sector by a little). Every strip cell lies in the sector's polygon, which
-    # has the apex as a vertex and the rest in front, so along >= 0 holds without a test.
     inv_tan2 = f32(1.0 / math.tan(beta) ** 2)
-    ang = np.maximum(1.0 - (c2 / np.maximum(a2, f32(1e-12))) * inv_tan2, 0.0)
-    if model.min_range_m > 0:
-        ang[rho < f32(model.min_range_m)] = 0.0
-    if model.free_profile == "flat":
-        radial_free = (rho2 * per_cell(inv_free2[sector]) < 1.0).astype(f32)
-    else:
-        radial_free = np.maximum(1.0 - rho2 * per_cell(inv_free2[sector]), 0.0)
-    z = (rho - per_cell(arc_r[sector])) * f32(1.0 / eps)
-    radial_occ = np.maximum(1.0 - z * z, 0.0)
-    flat_base = row * spec.shape[1] + c_lo - start
-    # Free and occupied parts exclude each other: the free cone ends before the arc begins.
-    occ_w = (ang if model.arc_angular_power == 1.0 else ang ** f32(model.arc_angular_power)) * (
-        radial_occ
-    )
-    occ_delta = occ_w * per_cell(l_occ[sector])
-    if prior_logodds is not None and model.condition_arc:
-        # Elfes' conditioning: the echo came from a cell of the arc that is not empty, so the
-        # arc's evidence goes to its cells in proportion to their present p(occupied) (twice
-        # it, so an unknown cell keeps its share), renormalised per beam to the same total and
-        # capped at a near echo's full l_occupied for any one cell. Only arc cells take part.
-        on_arc = np.flatnonzero(occ_w > 0)
-        if on_arc.size:
-            beam_of = np.repeat(sector, n_cols)[on_arc]
-            flat_arc = np.repeat(flat_base, n_cols)[on_arc] + on_arc
-            w0 = occ_w[on_arc]
-            p_now = 1.0 / (1.0 + np.exp(-prior_logodds.reshape(-1)[flat_arc]))
-            w = w0 * (2.0 * p_now)
-            n_beams = ranges.shape[0]
-            total0 = np.bincount(beam_of, weights=w0, minlength=n_beams)
-            total1 = np.bincount(beam_of, weights=w, minlength=n_beams)
-            scale = total0 / np.maximum(total1, 1e-12)
-            occ_delta[on_arc] = np.minimum(w * scale[beam_of] * l_occ[beam_of], l_max)
-    delta = ang * per_cell(l_free[sector]) * radial_free + occ_delta
-    nz = np.flatnonzero(delta)
-    return np.repeat(flat_base, n_cols)[nz] + nz, delta[nz].astype(float)
+
+    def cells(sector, row, c_lo, n_cols):
+        """Flat index, along and across (beam frame, metres) of the cells of some strips, and
+        a function repeating per-strip values over their cells."""
+        total = int(n_cols.sum())
+        start = np.cumsum(n_cols) - n_cols
+
+        def per_cell(v: np.ndarray) -> np.ndarray:
+            return np.repeat(np.asarray(v).astype(f32), n_cols)
+
+        # Along/across of each strip's first cell; they change linearly along the strip.
+        dx0 = spec.origin_xy[0] + (c_lo + 0.5) * res - apex[sector, 0]
+        dy = spec.origin_xy[1] + (row + 0.5) * res - apex[sector, 1]
+        usx, usy = ux[sector], uy[sector]
+        k = np.arange(total, dtype=f32) - per_cell(start)
+        along = per_cell(dx0 * usx + dy * usy) + k * per_cell(res * usx)
+        across = per_cell(dy * usx - dx0 * usy) - k * per_cell(res * usy)
+        flat = np.arange(total) + np.repeat(row * spec.shape[1] + c_lo - start, n_cols)
+        return flat, along, across, per_cell
+
+    def angular(along: np.ndarray, across: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Angular weight 1 - t^2 (t = tan(phi) / tan(beta)), zero outside the cone, and
+        rho^2. Every strip cell lies in its sector, so along >= 0 without a test."""
+        a2 = along * along
+        c2 = across * across
+        return np.maximum(1.0 - (c2 / np.maximum(a2, f32(1e-12))) * inv_tan2, 0.0), a2 + c2
+
+    out_flat, out_delta = [], []
+    # Free cones: up to the arc for an echo (R - eps), up to the clearing limit for none.
+    free_end = np.where(echo, ranges - eps, reach)
+    has_free = free_end > 0
+    if np.any(has_free):
+        strips = _sector_strips(spec, apex, axis, beta, np.where(has_free, free_end, 0.0))
+        if strips[3].size:
+            sector = strips[0]
+            flat, along, across, per_cell = cells(*strips)
+            ang, rho2 = angular(along, across)
+            l_free = np.where(echo, model.l_free, model.l_free_no_echo)
+            delta = ang * per_cell(l_free[sector])
+            if model.free_profile == "elfes":
+                delta *= np.maximum(1.0 - rho2 / per_cell(free_end[sector] ** 2), 0.0)
+            if model.min_range_m > 0:
+                delta[rho2 < f32(model.min_range_m**2)] = 0.0
+            out_flat.append(flat)
+            out_delta.append(delta)
+    # Occupied arcs: |rho - R| <= eps, spread over the beam's width and the range
+    # uncertainty, diluted with the arc's width.
+    if np.any(echo):
+        e = np.flatnonzero(echo)
+        inner = np.zeros(apex.shape[0])
+        inner[e] = ranges[e] - eps
+        outer = np.where(echo, ranges + eps, 0.0)
+        strips = _sector_strips(spec, apex, axis, beta, outer, inner)
+        if strips[3].size:
+            sector, n_cols = strips[0], strips[3]
+            flat, along, across, per_cell = cells(*strips)
+            ang, rho2 = angular(along, across)
+            rho = np.sqrt(rho2)
+            z = (rho - per_cell(np.where(echo, ranges, 0.0)[sector])) * f32(1.0 / eps)
+            radial = np.maximum(1.0 - z * z, 0.0)
+            if model.arc_angular_power != 1.0:
+                ang = ang ** f32(model.arc_angular_power)
+            occ_w = ang * radial
+            if model.min_range_m > 0:
+                occ_w[rho < f32(model.min_range_m)] = 0.0
+            safe_r = np.where(echo, ranges, 1.0)
+            dilution = np.minimum(1.0, model.arc_reference_m / (2.0 * beta * safe_r))
+            l_occ = np.where(echo, model.l_occupied * dilution, 0.0)
+            on = np.flatnonzero(occ_w)
+            flat, occ_w = flat[on], occ_w[on]
+            beam_of = np.repeat(sector, n_cols)[on]
+            if prior_logodds is not None and model.condition_arc:
+                # Elfes' conditioning: the echo came from a cell of the arc that is not empty,
+                # so the arc's evidence goes to its cells in proportion to their present
+                # p(occupied) (twice it, so an unknown cell keeps its share), renormalised
+                # per beam to the same total and capped at l_occupied for any one cell.
+                p_now = 1.0 / (1.0 + np.exp(-prior_logodds.reshape(-1)[flat]))
+                w = occ_w * (2.0 * p_now)
+                total0 = np.bincount(beam_of, weights=occ_w, minlength=apex.shape[0])
+                total1 = np.bincount(beam_of, weights=w, minlength=apex.shape[0])
+                scale = total0 / np.maximum(total1, 1e-12)
+                delta = np.minimum(w * scale[beam_of] * l_occ[beam_of], model.l_occupied)
+            else:
+                delta = occ_w * l_occ[beam_of]
+            out_flat.append(flat)
+            out_delta.append(delta)
+    if not out_flat:
+        return empty
+    return np.concatenate(out_flat), np.concatenate(out_delta).astype(float)
 
 
 # --- the grid ---------------------------------------------------------------------------------
