@@ -498,19 +498,26 @@ def test_strips_cover_exactly_the_cells_in_each_sector(spec):
     axis = rng.uniform(-math.pi, math.pi, n)
     axis[:4] = [0.0, math.pi / 2, math.pi, -math.pi / 2]  # edge rays near the axes
     reach = rng.uniform(0.05, 3.0, n)
-    sector, row, c_lo, n_cols = _sector_strips(spec, apex, axis, BETA, reach)
+    inner = np.where(np.arange(n) % 2 == 0, 0.0, reach * rng.uniform(0.2, 0.95, n))
+    sector, row, c_lo, n_cols = _sector_strips(spec, apex, axis, BETA, reach, inner)
     xs, ys = spec.centres_xy()
     gx, gy = np.meshgrid(xs, ys)
     for k in range(n):
         dx, dy = gx - apex[k, 0], gy - apex[k, 1]
+        rho = np.hypot(dx, dy)
         along = dx * math.cos(axis[k]) + dy * math.sin(axis[k])
         across = dy * math.cos(axis[k]) - dx * math.sin(axis[k])
-        # Strictly inside, with a margin of 1e-9 m for cells on the boundary itself.
-        inside = (np.hypot(dx, dy) < reach[k] - 1e-9) & (
-            np.abs(across) < along * math.tan(BETA) - 1e-9
+        # Strictly inside, with a margin of 1e-9 m for cells on the boundary itself; odd
+        # sectors are annular (the cells within ``inner`` are left out).
+        inside = (
+            (rho < reach[k] - 1e-9)
+            & (np.abs(across) < along * math.tan(BETA) - 1e-9)
+            & ((rho > inner[k] + 1e-9) | (inner[k] == 0))
         )
-        strict_out = (np.hypot(dx, dy) > reach[k] + 1e-9) | (
-            np.abs(across) > along * math.tan(BETA) + 1e-9
+        strict_out = (
+            (rho > reach[k] + 1e-9)
+            | (np.abs(across) > along * math.tan(BETA) + 1e-9)
+            | ((rho < inner[k] - 1e-9) & (inner[k] > 0))
         )
         got = np.zeros(spec.shape, dtype=bool)
         for r, c0, m in zip(row[sector == k], c_lo[sector == k], n_cols[sector == k], strict=True):
