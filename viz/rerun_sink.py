@@ -119,20 +119,21 @@ class _Rows:
 
 
 class _GrowingXY:
-    """An append-only (n, 2) array. ``view()`` is a snapshot: later appends never write into
-    it (they go past its end, or into a new, larger array)."""
+    """An append-only (n, 2) array; ``view()`` is the (n, 2) part filled so far."""
 
     def __init__(self, capacity: int = 256) -> None:
         self._xy = np.empty((capacity, 2))
         self._n = 0
 
-    def append(self, x: float, y: float) -> None:
-        if self._n == len(self._xy):
-            grown = np.empty((2 * len(self._xy), 2))
-            grown[: self._n] = self._xy
+    def extend(self, xy: np.ndarray) -> None:
+        xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+        need = self._n + len(xy)
+        if need > len(self._xy):
+            grown = np.empty((max(need, 2 * len(self._xy)), 2))
+            grown[: self._n] = self._xy[: self._n]
             self._xy = grown
-        self._xy[self._n] = (x, y)
-        self._n += 1
+        self._xy[self._n : need] = xy
+        self._n = need
 
     def __len__(self) -> int:
         return self._n
@@ -345,8 +346,8 @@ class RerunSink:
         self._rec_time_set = False
 
     def robot(self, T_odom_robot: np.ndarray, T_world_robot_true: np.ndarray | None) -> None:
+        # the paths are grown from these poses when the batch is sent
         self._add("robot/odometry", "transform", np.asarray(T_odom_robot, dtype=float))
-        self._grow_path("odometry", T_odom_robot)
         if T_world_robot_true is not None:
             if not self._true_body_logged:
                 self.rec.log(
@@ -360,7 +361,6 @@ class RerunSink:
                 )
                 self._true_body_logged = True
             self._add("robot/true", "transform", np.asarray(T_world_robot_true, dtype=float))
-            self._grow_path("true", T_world_robot_true)
             self._T_world_robot = np.asarray(T_world_robot_true, dtype=float)
         else:
             self._T_world_robot = np.asarray(T_odom_robot, dtype=float)
@@ -448,12 +448,10 @@ class RerunSink:
         self._cycles_buffered = 0
         self._last_flush = time.perf_counter()
         if batch:
-            # paths are append-only: a view of what exists now is a consistent snapshot
-            paths = {which: p.view() for which, p in self._paths.items()}
             if self._queue is None:
-                self._send_batch(batch, paths)
+                self._send_batch(batch)
             else:
-                self._queue.put((batch, paths))
+                self._queue.put(batch)
         if wait and self._queue is not None:
             self._queue.join()
             self._raise_worker_error()
@@ -478,7 +476,7 @@ class RerunSink:
                 if item is None:
                     return
                 if self._worker_error is None:
-                    self._send_batch(*item)
+                    self._send_batch(item)
             except BaseException as exc:  # handed to the caller at its next flush
                 self._worker_error = exc
             finally:
@@ -489,9 +487,9 @@ class RerunSink:
             exc, self._worker_error = self._worker_error, None
             raise RuntimeError("rerun sink: sending a batch failed") from exc
 
-    def _send_batch(self, batch: list, paths: dict[str, np.ndarray]) -> None:
+    def _send_batch(self, batch: list) -> None:
         for path, kind, rows in batch:
-            self._send(path, kind, rows, paths)
+            self._send(path, kind, rows)
 
     def _set_recording_time(self) -> None:
         if not self._rec_time_set:
@@ -579,10 +577,46 @@ class RerunSink:
             ),
         )
 
-    def _grow_path(self, which: str, pose: np.ndarray) -> None:
+    def _send_path(self, which: str, rows: _Rows, poses: np.ndarray) -> None:
+        """Grow the ``which`` path by a batch's poses and send its rows.
+
+        A row holding the whole path would make a long run quadratic. Each row holds the
+        path since this batch began; ``robot/paths/{which}/before`` holds the path up to
+        there, one row per batch: latest-at, the two always join into the whole path.
+        """
         path = self._paths[which]
-        path.append(pose[0], pose[1])
-        self._add(f"robot/paths/{which}", "path", len(path))
+        n0 = len(path)
+        path.extend(poses[:, :2])
+        full = path.view()
+        start = max(n0 - 1, 0)
+        entity = f"robot/paths/{which}"
+        if start > 0:
+            self.rec.send_columns(
+                f"{entity}/before",
+                indexes=[
+                    rr.TimeColumn("cycle", sequence=rows.cycles[:1]),
+                    rr.TimeColumn("sim_time", duration=rows.stamps_s[:1]),
+                ],
+                columns=[
+                    rr.ComponentColumn(
+                        rr.LineStrips2D.descriptor_strips(),
+                        _strips_batch([full[_thinned(start + 1)]]),
+                        lengths=[1],
+                    )
+                ],
+            )
+        strips = [full[start : n0 + k + 1] for k in range(len(poses))]
+        self.rec.send_columns(
+            entity,
+            indexes=_time_columns(rows),
+            columns=[
+                rr.ComponentColumn(
+                    rr.LineStrips2D.descriptor_strips(),
+                    _strips_batch(strips),
+                    lengths=np.ones(len(strips), dtype=np.int32),
+                )
+            ],
+        )
 
     def _add(self, path: str, kind: str, item) -> None:
         rows = self._rows.get((path, kind))
@@ -590,11 +624,8 @@ class RerunSink:
             rows = self._rows[(path, kind)] = _Rows()
         rows.add(self._cycle, self._stamp_s, item)
 
-    def _send(self, path: str, kind: str, rows: _Rows, paths: dict[str, np.ndarray]) -> None:
-        indexes = [
-            rr.TimeColumn("cycle", sequence=np.asarray(rows.cycles, dtype=np.int64)),
-            rr.TimeColumn("sim_time", duration=np.asarray(rows.stamps_s, dtype=float)),
-        ]
+    def _send(self, path: str, kind: str, rows: _Rows) -> None:
+        indexes = _time_columns(rows)
         data = rows.data
         if kind == "transform":
             poses = np.vstack(data)
@@ -609,6 +640,9 @@ class RerunSink:
                 _column(rr.Transform3D.descriptor_translation(), translation, ones),
                 _column(rr.Transform3D.descriptor_quaternion(), quaternion, ones),
             ]
+            which = path.rsplit("/", 1)[1]
+            if which in self._paths:
+                self._send_path(which, rows, poses)
         elif kind == "posed_points":
             lengths = [len(p) for _, p in data]
             poses = np.vstack([T for T, _ in data])
@@ -678,36 +712,6 @@ class RerunSink:
                     lengths=lengths,
                 )
             ]
-        elif kind == "path":
-            # A row holding the whole path would make a long run quadratic. Each row holds
-            # the path since this batch began; ``{path}/before`` holds the path up to there,
-            # one row per batch: latest-at, the two always join into the whole path.
-            which = path.rsplit("/", 1)[1]
-            full = paths[which]
-            start = max(data[0] - 2, 0)
-            if start > 0:
-                self.rec.send_columns(
-                    f"{path}/before",
-                    indexes=[
-                        rr.TimeColumn("cycle", sequence=rows.cycles[:1]),
-                        rr.TimeColumn("sim_time", duration=rows.stamps_s[:1]),
-                    ],
-                    columns=[
-                        rr.ComponentColumn(
-                            rr.LineStrips2D.descriptor_strips(),
-                            _strips_batch([full[_thinned(start + 1)]]),
-                            lengths=[1],
-                        )
-                    ],
-                )
-            strips = [full[start:n] for n in data]
-            columns = [
-                rr.ComponentColumn(
-                    rr.LineStrips2D.descriptor_strips(),
-                    _strips_batch(strips),
-                    lengths=np.ones(len(strips), dtype=np.int32),
-                )
-            ]
         elif kind == "scalar":
             values = pa.array(np.asarray(data, dtype=np.float64))
             columns = [
@@ -718,6 +722,13 @@ class RerunSink:
         else:  # pragma: no cover - a programming error, not input
             raise AssertionError(kind)
         self.rec.send_columns(path, indexes=indexes, columns=columns)
+
+
+def _time_columns(rows: _Rows) -> list:
+    return [
+        rr.TimeColumn("cycle", sequence=np.asarray(rows.cycles, dtype=np.int64)),
+        rr.TimeColumn("sim_time", duration=np.asarray(rows.stamps_s, dtype=float)),
+    ]
 
 
 def _posed_points(poses: np.ndarray, points: list[np.ndarray], lengths: list[int]) -> np.ndarray:
