@@ -199,7 +199,7 @@ def _chains(
     return runs, False, start
 
 
-def _split(P: _Points, thr: np.ndarray, i0: int, i1: int, min_pts: int) -> list[int]:
+def _split(P: _Points, thr: np.ndarray, i0: int, i1: int) -> list[int]:
     """Iterative end-point fit of run ``[i0, i1)``: the sorted cut indices inside it."""
     cuts = []
     stack = [(i0, i1)]
@@ -526,7 +526,7 @@ def _to_robot_frame(T_robot_sensor: np.ndarray, corners, chains, points_xy):
 
 def _segment(P: _Points, thr: np.ndarray, i0: int, i1: int, cfg: FeatureConfig) -> list[int]:
     """Split-and-merge of run ``[i0, i1)``: the cut indices, ends included."""
-    bounds = [i0, *_split(P, thr, i0, i1, cfg.min_points), i1]
+    bounds = [i0, *_split(P, thr, i0, i1), i1]
     # Moving a cut changes both neighbours' lines, which may make them mergeable (a cut the
     # end-point fit placed badly): repeat until nothing changes.
     for _ in range(cfg.segment_rounds):
@@ -650,13 +650,11 @@ class _ViewBuilder:
         return cid
 
 
-def _turn(line_a: Line, line_b: Line, pa_end: np.ndarray, pb_start: np.ndarray) -> float:
-    """Signed turn (radians) from edge a to edge b, walking along the chain."""
-    ta = np.array([-math.sin(line_a.alpha_rad), math.cos(line_a.alpha_rad)])
-    tb = np.array([-math.sin(line_b.alpha_rad), math.cos(line_b.alpha_rad)])
-    # Walking in beam order (counter-clockwise round the sensor) with rho >= 0 goes along +t.
-    del pa_end, pb_start
-    return math.atan2(ta[0] * tb[1] - ta[1] * tb[0], ta @ tb)
+def _turn(line_a: Line, line_b: Line) -> float:
+    """Signed turn (radians) from edge a to edge b, walking along the chain: in beam order
+    (counter-clockwise round the sensor) with rho >= 0 the walk goes along +t = n rotated +90°,
+    so the turn is the signed angle from t_a to t_b, i.e. alpha_b - alpha_a wrapped."""
+    return (line_b.alpha_rad - line_a.alpha_rad + math.pi) % _TWO_PI - math.pi
 
 
 def _emit_chains(
@@ -674,7 +672,7 @@ def _emit_chains(
         joins.append(_corner_between(P, group[a], piece_b, lines[a], lines[b], cfg, sigma_r))
     # Cut the run into chains at failed joins.
     if closed and m > 1 and all(j is not None for j in joins):
-        ids = [_add_real(builder, j) for j in joins]
+        ids = [builder.add(**j) for j in joins]
         ids = ids[-1:] + ids[:-1]  # corner k sits at the start of edge k
         builder.chains.append(Chain(tuple(ids), tuple(lines), closed=True))
         return
@@ -728,7 +726,7 @@ def _emit_chains(
 
 def _corner_between(P, piece_a, piece_b, la: Line, lb: Line, cfg, sigma_r):
     """The real corner joining two consecutive edges, or None if they do not meet there."""
-    turn = _turn(la, lb, None, None)
+    turn = _turn(la, lb)
     if abs(turn) < cfg.min_turn_rad or abs(turn) > math.pi - cfg.min_turn_rad:
         return None
     p, J1, J2 = _intersect(la.alpha_rad, la.rho_m, lb.alpha_rad, lb.rho_m)
@@ -745,10 +743,6 @@ def _corner_between(P, piece_a, piece_b, la: Line, lb: Line, cfg, sigma_r):
     kind = CornerKind.CONCAVE if width < math.pi else CornerKind.CONVEX
     width_var = float(la.cov[0, 0] + lb.cov[0, 0])
     return dict(xy=p, cov=0.5 * (cov + cov.T), kind=kind, width_rad=width, width_var=width_var)
-
-
-def _add_real(builder, j) -> int:
-    return builder.add(**j)
 
 
 def _emit_open(
@@ -788,7 +782,7 @@ def _emit_open(
         )
     ]
     for k in range(first, last):
-        ids.append(_add_real(builder, joins[k]))
+        ids.append(builder.add(**joins[k]))
     ids.append(
         _add_ending(
             builder,
