@@ -93,6 +93,17 @@ def run(repeats: int = 200) -> dict:
             "note": "same moves and costs, compiled, whole grid; graph built once per costmap",
         }
     cluttered = _cluttered(np.random.default_rng(0))
+    # The near-obstacle cost weakens the octile heuristic (cells cost up to 3x near walls):
+    # without it, the search closes far fewer cells.
+    plain = build_costmap(cluttered, pspec, PlannerConfig(robot_radius_m=0.25, near_cost=0.0))
+    result = plan(plain, start, goal)
+    figures["astar_200x200_cluttered_no_near_cost"] = {
+        **time_ms(lambda: plan(plain, start, goal), plan_repeats, warmup=1),
+        "goal_ms": PLAN_GOAL_MS,
+        "reachable": result.reachable,
+        "expanded": result.expanded,
+        "path_length_m": result.length_m if result.reachable else None,
+    }
     # A new costmap with the padded lists A* reads (what a replan after a grid update pays).
     figures["costmap_200x200_for_astar"] = time_ms(
         lambda: build_costmap(cluttered, pspec, config).search_lists(), plan_repeats, warmup=1
