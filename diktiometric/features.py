@@ -1,14 +1,16 @@
 """LASMAP Model: a laser scan becomes a local view of corners (paper, section 2).
 
-The pipeline, all in the scan's sensor frame (the robot frame for the simulator), metres and
-radians:
+The pipeline works in the scan's sensor frame, in metres and radians; the view it returns is in
+the robot frame (the same for the simulator; moved by ``scan.T_robot_sensor`` for a laser
+mounted off the robot's centre). See docs/features.md for the whole story.
 
 1. **Chains.** Echo points in beam order are split wherever a beam has no echo or two
    consecutive points are further apart than a range-dependent threshold (the adaptive
    breakpoint of Borges & Aldon, 2004: ``r sin(dphi) / sin(lambda - dphi) + 3 sigma_r``).
 2. **Edges.** Each chain is cut by split-and-merge (iterative end-point fit, then merging of
    neighbours whose joint total-least-squares fit passes a chi-square test), the cut points are
-   moved to the point that fits best, and every edge is refitted by total least squares. Each
+   moved to the point that fits best, a point at a cut that fits both lines joins neither, a
+   few off-line end points are trimmed, and every edge is refitted by total least squares. Each
    line ``(alpha, rho)`` gets the covariance of that estimator under the scan's noise model:
    a point's error is ``range_sigma_m`` along its beam and ``r * angle_sigma_rad`` across it,
    projected onto the line's normal (first-order sandwich formula).
@@ -61,8 +63,8 @@ class FeatureConfig:
     """Tuning of the Model step; lengths in metres, angles in radians.
 
     ``range_sigma_m`` / ``angle_sigma_rad`` override the scan's own noise figures when set
-    (real logs do not carry them); ``*_floor`` values are lower bounds on the noise used for
-    the thresholds only, never for the covariances.
+    (real logs do not carry them); ``split_min_m`` and ``jump_min_m`` are lower bounds of the
+    thresholds only, never of the covariances.
     """
 
     jump_lambda_rad: float = math.radians(10.0)  # Borges–Aldon worst incidence angle
@@ -91,6 +93,12 @@ class FeatureConfig:
         for name in ("jump_lambda_rad", "split_sigmas", "jump_sigmas", "merge_z"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"features: {name} must be positive")
+        for name in ("range_sigma_m", "angle_sigma_rad", "max_range_m"):
+            v = getattr(self, name)
+            if v is not None and not (math.isfinite(v) and v >= 0 and (v > 0 or name[0] == "a")):
+                raise ConfigError(f"features: {name} must be a positive number, got {v}")
+        if self.segment_rounds < 1 or self.trim_max < 0 or self.refine_window < 0:
+            raise ConfigError("features: segment_rounds >= 1, trim_max >= 0, refine_window >= 0")
         if not 0 < self.jump_lambda_rad < math.pi / 2:
             raise ConfigError("features: jump_lambda_rad must be in (0, pi/2)")
         if self.relations not in ("all", "chain", "none"):

@@ -138,7 +138,15 @@ def test_the_same_scan_gives_the_same_view():
 
 
 @pytest.mark.parametrize(
-    "bad", [{"min_points": 2}, {"split_sigmas": 0}, {"relations": "some"}, {"jump_lambda_rad": 2.0}]
+    "bad",
+    [
+        {"min_points": 2},
+        {"split_sigmas": 0},
+        {"relations": "some"},
+        {"jump_lambda_rad": 2.0},
+        {"range_sigma_m": -0.01},
+        {"max_range_m": float("nan")},
+    ],
 )
 def test_bad_config_is_a_config_error(bad):
     with pytest.raises(ConfigError):
