@@ -249,21 +249,26 @@ def _verify_best(
     config: MatchConfig,
     min_support: int,
     free_space: tuple | None = None,
-    exhaustive: bool = False,
+    plausible: np.ndarray | None = None,
 ) -> tuple[list[_Verified], int]:
-    """Verify the best-supported distinct seeds (stable order: support, then seed order)."""
+    """Verify the best-supported distinct seeds (stable order: support, then seed order).
+
+    Seeds that can no longer rival the best validated hypothesis in support are skipped, except
+    those ``plausible`` under the odometric prior (when the prior may select)."""
     order = np.argsort(-seeds.support, kind="stable")
     verified: list[_Verified] = []
     tried: list[np.ndarray] = []
     for k in order:
         if seeds.support[k] < min_support:
             break  # not even its own seed is consistent
-        if (
-            not exhaustive
-            and verified
-            and seeds.support[k] < config.comparable_support * max(h.support for h in verified)
+        if verified and seeds.support[k] < config.comparable_support * max(
+            h.support for h in verified
         ):
-            break  # no longer a possible rival of the best validated hypothesis
+            # no longer a possible rival of the best validated hypothesis in support
+            if plausible is None:
+                break
+            if not plausible[k]:
+                continue
         if any(not _distinct(seeds.D[k], t, config) for t in tried):
             continue
         tried.append(seeds.D[k])
@@ -279,6 +284,19 @@ def _verify_best(
         if len(tried) >= config.max_verified:
             break
     return verified, len(tried)
+
+
+def _plausible(seeds: Seeds, prior, prior_cov, config: MatchConfig) -> np.ndarray:
+    """(H,) bool: the seed's D is within the prior gate of the odometric estimate (the seed's
+    own uncertainty taken as 10 cm and 2°)."""
+    if seeds.D.shape[0] == 0:
+        return np.zeros(0, dtype=bool)
+    e = seeds.D - np.asarray(prior, float)
+    e[:, 2] = wrap_angle(e[:, 2])
+    S = np.asarray(prior_cov, float) + np.diag([0.1**2, 0.1**2, np.deg2rad(2.0) ** 2])
+    d2 = np.einsum("ni,ij,nj->n", e, np.linalg.inv(S), e)
+    gate = config.prior_gate_chi2 if config.prior_gate_chi2 is not None else 36.0
+    return d2 <= gate
 
 
 def _distinct(a: np.ndarray, b: np.ndarray, config: MatchConfig) -> bool:
@@ -344,8 +362,9 @@ def match_views(
     if config.free_space_check and len(view.points_xy) and len(place.points_xy):
         free_space = (_echoes(view), _echoes(place))
     # With a prior that may select, rivals of lower support are verified too.
-    exhaustive = prior_T_place_view is not None and config.prior_selects
-    verified, n_tried = _verify_best(seeds, tv, tp, C, config, 2, free_space, exhaustive)
+    select = prior_T_place_view is not None and config.prior_selects
+    plausible = _plausible(seeds, prior_T_place_view, prior_cov, config) if select else None
+    verified, n_tried = _verify_best(seeds, tv, tp, C, config, 2, free_space, plausible)
     n_hyp = int(seeds.D.shape[0])
     if not verified:
         # Depth one: too few shared point corners for a pair; one corner and the directions
@@ -353,7 +372,8 @@ def match_views(
         singles = single_seed_hypotheses(
             tv, tp, C, config.support_radius_m, tree, place_real, config.direction_tol_rad
         )
-        more, n_more = _verify_best(singles, tv, tp, C, config, 1, free_space, exhaustive)
+        plausible = _plausible(singles, prior_T_place_view, prior_cov, config) if select else None
+        more, n_more = _verify_best(singles, tv, tp, C, config, 1, free_space, plausible)
         verified, n_tried, n_hyp = more, n_tried + n_more, n_hyp + int(singles.D.shape[0])
     if n_hyp == 0:
         return _refuse("no hypothesis: no view corner is compatible with the place")
