@@ -14,6 +14,11 @@ explored are the maxima of this entropy function over the map." Here:
 5. each candidate is scored by its information gain: the entropy (bits) of the cells within
    ``gain_radius_m`` of it, the most that sensing there could remove. Targets are returned
    best first.
+
+SONMAP also reviews the other agents' proposals (:func:`review_proposal`, section 4.2): it
+vetoes a target the grid says is occupied, too near an obstacle for the robot, or cut off (the
+paper's example: a LASMAP target on a cell the grid holds occupied), with the nearest
+reachable cell as its counter-proposal.
 """
 
 from __future__ import annotations
@@ -111,4 +116,81 @@ def entropy_targets(
     ]
 
 
-__all__ = ["EntropyTarget", "SonmapConfig", "entropy_targets", "information_gain", "entropy_bits"]
+@dataclass(frozen=True)
+class SonmapReview:
+    """SONMAP's review of another agent's proposed target (paper, section 4.2).
+
+    ``accept`` False is a veto with its ``reason``; ``consensus`` in [0, 1] is how sure the
+    grid is that the robot fits at the target (1 - the highest p(occupied) within the robot's
+    radius), 0 on a veto. ``counter_xy`` is SONMAP's counter-proposal for a vetoed target: the
+    reachable cell nearest to it (None if there is none or the target was accepted).
+    """
+
+    accept: bool
+    consensus: float
+    reason: str
+    counter_xy: tuple[float, float] | None = None
+
+
+def review_proposal(
+    grid: OccupancyGrid,
+    T_grid_robot: np.ndarray,
+    target_xy: np.ndarray,
+    planner: PlannerConfig = PlannerConfig(),
+) -> SonmapReview:
+    """Review a target proposed by another agent (e.g. LASMAP near an ending corner): veto it
+    when it lies outside the grid, on or within the robot's radius of an occupied cell, or
+    where the robot cannot get to (unknown cells allowed: SONMAP objects only to what it knows
+    is in the way); else accept it. A veto comes with the nearest reachable cell as a
+    counter-proposal."""
+    from dataclasses import replace
+
+    from scipy import ndimage
+
+    spec = grid.spec
+    target = np.asarray(target_xy, dtype=float)[:2]
+    if not np.all(np.isfinite(target)):
+        raise ConfigError(f"sonmap: the target must be finite, got {list(target)}")
+    costmap = build_costmap(grid.probability(), spec, replace(planner, allow_unknown=True))
+    reach = reachable_mask(costmap, np.asarray(T_grid_robot, dtype=float)[:2])
+
+    def counter() -> tuple[float, float] | None:
+        if not reach.any():
+            return None
+        # Nearest reachable cell to the target (Euclidean, through the distance transform's
+        # indices of the nearest zero).
+        _, (ri, ci) = ndimage.distance_transform_edt(~reach, return_indices=True)
+        (r,), (c,) = spec.cell_of(target)
+        r = int(np.clip(r, 0, spec.shape[0] - 1))
+        c = int(np.clip(c, 0, spec.shape[1] - 1))
+        x, y = spec.centre_of(np.array([ri[r, c]]), np.array([ci[r, c]]))[0]
+        return (float(x), float(y))
+
+    (r,), (c,) = spec.cell_of(target)
+    if not spec.inside(np.array([r]), np.array([c]))[0]:
+        return SonmapReview(False, 0.0, "outside the occupancy grid", counter())
+    if costmap.occupied[r, c]:
+        return SonmapReview(False, 0.0, "occupied in the occupancy grid", counter())
+    if costmap.blocked[r, c]:
+        return SonmapReview(False, 0.0, "within the robot's radius of an occupied cell", counter())
+    if not reach[r, c]:
+        return SonmapReview(False, 0.0, "unreachable in the occupancy grid", counter())
+    res = spec.resolution_m
+    k = int(math.ceil(planner.robot_radius_m / res))
+    r0, r1 = max(r - k, 0), min(r + k + 1, spec.shape[0])
+    c0, c1 = max(c - k, 0), min(c + k + 1, spec.shape[1])
+    rr, cc = np.mgrid[r0:r1, c0:c1]
+    disk = (rr - r) ** 2 + (cc - c) ** 2 <= k * k
+    p_max = float(grid.probability()[r0:r1, c0:c1][disk].max())
+    return SonmapReview(True, 1.0 - p_max, "reachable and clear in the occupancy grid")
+
+
+__all__ = [
+    "EntropyTarget",
+    "SonmapConfig",
+    "SonmapReview",
+    "entropy_bits",
+    "entropy_targets",
+    "information_gain",
+    "review_proposal",
+]

@@ -524,3 +524,26 @@ def test_strips_cover_exactly_the_cells_in_each_sector(spec):
             got[r, c0 : c0 + m] = True
         assert np.all(got[inside]), k
         assert not np.any(got & strict_out), k
+
+
+def test_sonmap_reviews_proposals_on_fig3(fig3_grid):
+    from diktiometric.planner import PlannerConfig, build_costmap, reachable_mask
+    from diktiometric.sonmap import review_proposal
+
+    world, grid, poses = fig3_grid
+    robot = poses[-1]
+    ok = review_proposal(grid, robot, (4.0, 7.5))  # room A, where the robot has been
+    assert ok.accept and ok.consensus > 0.5 and ok.counter_xy is None
+    reach = reachable_mask(
+        build_costmap(grid.probability(), grid.spec, PlannerConfig(allow_unknown=True)), robot
+    )
+    for target, reason in (((10.0, 3.0), "occupied"), ((13.0, 5.0), "unreachable")):
+        review = review_proposal(grid, robot, target)
+        assert not review.accept and review.consensus == 0.0 and reason in review.reason
+        # The counter-proposal is a reachable cell on this side of the glass, near the target.
+        cx, cy = review.counter_xy
+        (r,), (c,) = grid.spec.cell_of(np.array([[cx, cy]]))
+        assert reach[r, c] and cx < 10.0
+        assert math.hypot(cx - target[0], cy - target[1]) < 3.5
+    out = review_proposal(grid, robot, (-50.0, 0.0))
+    assert not out.accept and "outside" in out.reason
