@@ -371,7 +371,6 @@ def evaluation():
     return ev
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("world", ["fig3", "office"])
 def test_simulated_pairs_up_to_1_5_m_meet_the_goals(evaluation, world):
     ev = evaluation
@@ -384,7 +383,6 @@ def test_simulated_pairs_up_to_1_5_m_meet_the_goals(evaluation, world):
     assert s["err_m_median"] <= 0.01 and s["err_deg_median"] <= 0.3
 
 
-@pytest.mark.slow
 def test_simulated_corridor_gives_refusals_not_false_matches(evaluation):
     ev = evaluation
     pairs, _ = ev.simulated_pairs("corridor", seed=1, per_band=40, bands=ev.BANDS_M[:3])
@@ -449,6 +447,7 @@ def test_match_eval_command_writes_the_results(tmp_path):
     assert main(["match-eval", "x.clf", "--out", str(tmp_path)]) == 1
 
 
+@pytest.mark.realdata
 def test_real_intel_pairs_are_evaluated(shared_data, evaluation):
     """The real log goes through: a few pairs of reference scans are matched and scored."""
     ev = evaluation
