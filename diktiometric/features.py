@@ -383,6 +383,11 @@ def extract_local_view(
     cfg = config
     phi_all = np.asarray(scan.angles_rad, dtype=float)
     r_all = np.asarray(scan.ranges_m, dtype=float)
+    if phi_all.shape[0] > 1 and not np.all(np.diff(phi_all) > 0):
+        # Everything below walks the beams counter-clockwise (that fixes convex vs concave).
+        keep = np.isfinite(phi_all)
+        order = np.argsort(phi_all[keep], kind="stable")
+        phi_all, r_all = phi_all[keep][order], r_all[keep][order]
     max_r = cfg.max_range_m if cfg.max_range_m is not None else scan.max_range_m
     with np.errstate(invalid="ignore"):
         valid = np.isfinite(r_all) & np.isfinite(phi_all) & (r_all > 0.0)

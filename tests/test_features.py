@@ -128,6 +128,20 @@ def test_degenerate_scans_give_an_empty_or_partial_view(name):
         assert reasons.count(EndingReason.NO_ECHO) == 4
 
 
+def test_beams_in_clockwise_order_give_the_same_corners():
+    import dataclasses
+
+    world = resolve_world("fig3")
+    scan = _scan(world, [5.0, 1.2, 0.4], seed=3)
+    flipped = dataclasses.replace(
+        scan, angles_rad=scan.angles_rad[::-1], ranges_m=scan.ranges_m[::-1]
+    )
+    a, b = extract_local_view(scan), extract_local_view(flipped)
+    assert len(a.real_corners()) >= 2
+    assert np.allclose(a.corners_xy, b.corners_xy)
+    assert [c.kind for c in a.corners] == [c.kind for c in b.corners]
+
+
 def test_the_same_scan_gives_the_same_view():
     world = resolve_world("fig3")
     scan = _scan(world, [5.0, 1.2, 0.4], seed=3)
