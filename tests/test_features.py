@@ -290,3 +290,16 @@ def test_a_corner_seen_only_at_grazing_incidence_is_ambiguous_not_missed():
     assert strict.ambiguous[row]
     lax = visible_corners(world, truth, pose, scan, max_incidence_rad=math.pi / 2)
     assert not lax.ambiguous[list(lax.world_index).index(k)]
+
+
+def test_features_command_evaluates_a_simulated_run_log(tmp_path):
+    import json
+
+    from diktiometric.cli import main
+
+    assert main(["simulate", "--world", "fig3", "--out", str(tmp_path / "run"), "--no-figure"]) == 0
+    out = tmp_path / "feat"
+    assert main(["features", str(tmp_path / "run" / "run.jsonl"), "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["evaluation"]["precision"] >= 0.95
+    assert summary["evaluation"]["recall"] >= 0.9

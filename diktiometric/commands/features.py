@@ -3,8 +3,9 @@
 Reads a log (CARMEN ``.clf``/``.log[.gz]`` or this project's run log) or simulates a world's
 route (``--world``), extracts the local view of every scan, draws scan ``--scan K`` (points,
 fitted edges, corners coloured by kind, ending corners marked with their reason) and writes
-``summary.json`` with the counts; on simulated data also the detection precision and recall
-against the true visible corners and the position RMSE and NEES (docs/features.md).
+``summary.json`` with the counts; on simulated data (``--world``, or a run log that names its
+world and holds true poses) also the detection precision and recall against the true visible
+corners and the position RMSE and NEES (docs/features.md).
 """
 
 from __future__ import annotations
@@ -41,12 +42,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _scans_of_log(path: Path):
-    """(scans, true poses or None) of a log file: a CARMEN log or a run log."""
+    """(scans, true poses or None, world name or None) of a CARMEN log or a run log."""
     from sensors.logs import open_log
 
-    obs = [o for o in open_log(path) if o.scan is not None]
+    log_doc = open_log(path)
+    obs = [o for o in log_doc if o.scan is not None]
     poses = [o.true_pose for o in obs]
-    return [o.scan for o in obs], (poses if obs and all(p is not None for p in poses) else None)
+    header = getattr(log_doc, "header", None)
+    world_name = getattr(header, "world", None)
+    has_poses = bool(obs) and all(p is not None for p in poses)
+    return [o.scan for o in obs], (poses if has_poses else None), world_name
 
 
 def run(args: argparse.Namespace) -> int:
@@ -73,8 +78,13 @@ def run(args: argparse.Namespace) -> int:
         scans, poses = [o.scan for o in obs], [o.true_pose for o in obs]
         source = f"world {world.name}, seed {args.seed}"
     else:
-        scans, poses = _scans_of_log(args.log)
+        scans, poses, world_name = _scans_of_log(args.log)
         source = str(args.log)
+        if world_name and poses is not None:
+            # A simulated run log knows its world and true poses: evaluate it too.
+            from sensors.world import resolve_world
+
+            world = resolve_world(world_name)
     if not scans:
         raise ConfigError(f"{source}: no laser scans")
     draw = args.scan or [0]
