@@ -173,6 +173,7 @@ def test_entity_tree_static_and_temporal(tmp_path):
 
 
 def test_recording_holds_the_known_answers(tmp_path):
+    from viz.rerun_sink import ENDING_CLASS_IDS
     from viz.snapshot import joined_path, read_rrd_state
 
     state = read_rrd_state(_record(tmp_path), cycle=1)
@@ -204,7 +205,12 @@ def test_recording_holds_the_known_answers(tmp_path):
     (edge,) = state.get("local_view/edges", "LineStrips2D:strips")
     np.testing.assert_allclose(edge, [[1, 0], [1, 1], [0, 1]])
     np.testing.assert_allclose(state.get("local_view/ending", "Points2D:positions"), [[0, 1]])
-    assert state.get("local_view/ending", "Points2D:labels") == ["occluded"]
+    # the ending reason is the point's class, whose annotation label the viewer shows
+    occluded = ENDING_CLASS_IDS[EndingReason.OCCLUDED]
+    assert state.get("local_view/ending", "Points2D:class_ids") == [occluded]
+    context = state.get("", "AnnotationContext:context")
+    labels = {c["class_id"]: c["class_description"]["info"]["label"] for c in context[0]}
+    assert labels[occluded] == "occluded" and labels[1] == "convex"
     # corners in the world view: view frame through the true pose (1.01, 3, pi/2)
     np.testing.assert_allclose(
         state.get("world/local_view/corners", "Points2D:positions"),

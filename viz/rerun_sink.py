@@ -5,7 +5,8 @@ Entity-path tree (one tree; the map and negotiation issues extend it under ``map
 
 ```
 /                                 AnnotationContext: corner kinds (class ids 1 convex,
-                                  2 concave, 3 ending) — static
+                                  2 concave, 3 ending) and ending reasons (10 occluded,
+                                  11 no_echo, 12 field_of_view, 13 depth_jump) — static
 world                             y-up mirror (rerun's 2D views draw y down) — static
 world/obstacles/{material}        LineStrips2D of the obstacle segments (wall, glass,
                                   absorber) — static, simulation only
@@ -32,7 +33,8 @@ local_view/robot                  LineStrips2D: the robot's disk — static
 local_view/scan                   Points2D: the scan points the view was built from
 local_view/edges                  LineStrips2D: one strip per chain through its corners
 local_view/corners                Points2D by kind (class ids), every corner
-local_view/ending                 Points2D: ending corners, larger, labelled with the reason
+local_view/ending                 Points2D: ending corners, larger; class id = the reason,
+                                  shown as its label
 local_view/covariances            LineStrips2D: 2-sigma ellipses of the corners
 grid                              y-up mirror — static
 grid/occupancy                    Transform3D: origin of cell (0, 0), scale = cell size
@@ -69,7 +71,7 @@ import numpy as np
 import pyarrow as pa
 import rerun as rr
 
-from diktiometric.views import CornerKind, LocalView
+from diktiometric.views import CornerKind, EndingReason, LocalView
 from sensors.geometry import transform_points
 from viz.blueprint import build_blueprint
 from viz.style import (
@@ -86,6 +88,10 @@ log = logging.getLogger(__name__)
 
 APP_ID = "diktiometric"
 CORNER_CLASS_IDS = {CornerKind.CONVEX: 1, CornerKind.CONCAVE: 2, CornerKind.ENDING: 3}
+# ending corners carry their reason as a class: its annotation label is the text shown, so no
+# string is sent per point (strings cost ~1 us each to send)
+ENDING_CLASS_IDS = {reason: 10 + k for k, reason in enumerate(EndingReason)}
+UNKNOWN_ENDING_CLASS_ID = 19
 MAX_PATH_POINTS = 2000  # longer paths are thinned per row (a row holds the whole path)
 CONE_ARC_POINTS = 7
 ELLIPSE_POINTS = 17
@@ -242,9 +248,14 @@ def local_view_arrays(view: LocalView) -> dict[str, np.ndarray | list]:
         "class_ids": kinds,
         "edges": edges,
         "ending_xy": xy[ending],
-        "ending_labels": [
-            str(c.ending_reason or "ending") for c, e in zip(corners, ending, strict=True) if e
-        ],
+        "ending_class_ids": np.fromiter(
+            (
+                ENDING_CLASS_IDS.get(c.ending_reason, UNKNOWN_ENDING_CLASS_ID)
+                for c, e in zip(corners, ending, strict=True)
+                if e
+            ),
+            dtype=np.uint16,
+        ),
     }
 
 
@@ -395,8 +406,8 @@ class RerunSink:
         corners = (parts["corners_xy"], parts["class_ids"])
         self._add("local_view/corners", "classed_points", corners)
         self._add("local_view/edges", "strips", parts["edges"])
-        ending = (parts["ending_xy"], parts["ending_labels"])
-        self._add("local_view/ending", "labelled_points", ending)
+        ending = (parts["ending_xy"], parts["ending_class_ids"])
+        self._add("local_view/ending", "classed_points", ending)
         self._add("local_view/covariances", "ellipses", (parts["corners_xy"], parts["covs"]))
         if self._T_world_robot is not None:
             placed = (self._T_world_robot, parts["corners_xy"], parts["class_ids"])
@@ -506,6 +517,11 @@ class RerunSink:
                     (CORNER_CLASS_IDS[k], str(k), rgb(CORNER_COLOURS[str(k)]))
                     for k in (CornerKind.CONVEX, CornerKind.CONCAVE, CornerKind.ENDING)
                 ]
+                + [
+                    (cid, str(reason), rgb(CORNER_COLOURS["ending"]))
+                    for reason, cid in ENDING_CLASS_IDS.items()
+                ]
+                + [(UNKNOWN_ENDING_CLASS_ID, "ending", rgb(CORNER_COLOURS["ending"]))]
             ),
             static=True,
         )
@@ -513,7 +529,6 @@ class RerunSink:
             rec.log(root, _Y_UP, static=True)
         # the look of the per-cycle entities, logged once: static components join the
         # positions logged every cycle, and a single colour or radius applies to them all
-        ending = CORNER_CLASS_IDS[CornerKind.ENDING]
         looks = {
             "world/laser": rr.Points2D.from_fields(colors=[rgb(LASER_COLOUR)], radii=[0.025]),
             "world/laser_map": rr.Points2D.from_fields(colors=[(150, 150, 150)], radii=[0.02]),
@@ -539,9 +554,7 @@ class RerunSink:
                 colors=[rgb(EDGE_COLOUR)], radii=[0.02]
             ),
             "local_view/corners": rr.Points2D.from_fields(radii=[0.06]),
-            "local_view/ending": rr.Points2D.from_fields(
-                class_ids=[ending], radii=[0.12], show_labels=True
-            ),
+            "local_view/ending": rr.Points2D.from_fields(radii=[0.12], show_labels=True),
             "local_view/covariances": rr.LineStrips2D.from_fields(
                 colors=[(90, 90, 90)], radii=[0.006]
             ),
@@ -671,23 +684,20 @@ class RerunSink:
             columns = _points_column(echoes, lengths)
         elif kind == "classed_points":
             lengths = [len(p) for p, _ in data]
-            columns = rr.Points2D.columns(
-                positions=_stack_xy([p for p, _ in data]),
-                class_ids=np.concatenate([c for _, c in data]).astype(np.uint16),
-            ).partition(lengths)
+            columns = [
+                _column(
+                    rr.Points2D.descriptor_positions(), _stack_xy([p for p, _ in data]), lengths
+                ),
+                _class_id_column([c for _, c in data], lengths),
+            ]
         elif kind == "posed_classed_points":
             lengths = [len(p) for _, p, _ in data]
             poses = np.vstack([T for T, _, _ in data])
-            columns = rr.Points2D.columns(
-                positions=_posed_points(poses, [p for _, p, _ in data], lengths),
-                class_ids=np.concatenate([c for _, _, c in data]).astype(np.uint16),
-            ).partition(lengths)
-        elif kind == "labelled_points":
-            lengths = [len(p) for p, _ in data]
-            columns = rr.Points2D.columns(
-                positions=_stack_xy([p for p, _ in data]),
-                labels=[s for _, labels in data for s in labels],
-            ).partition(lengths)
+            positions = _posed_points(poses, [p for _, p, _ in data], lengths)
+            columns = [
+                _column(rr.Points2D.descriptor_positions(), positions, lengths),
+                _class_id_column([c for _, _, c in data], lengths),
+            ]
         elif kind == "ellipses":
             # all the batch's ellipses in one vectorised pass
             lengths = [len(xy) for xy, _ in data]
@@ -742,6 +752,13 @@ def _posed_points(poses: np.ndarray, points: list[np.ndarray], lengths: list[int
             out[start : start + n] = p @ np.array([[c, s], [-s, c]]) + (x, y)
             start += n
     return out
+
+
+def _class_id_column(class_ids: list[np.ndarray], lengths) -> rr.ComponentColumn:
+    ids = np.concatenate(class_ids).astype(np.uint16) if class_ids else np.zeros(0, np.uint16)
+    return rr.ComponentColumn(
+        rr.Points2D.descriptor_class_ids(), _Arrow(pa.array(ids)), lengths=lengths
+    )
 
 
 def _column(descriptor, values: np.ndarray, lengths) -> rr.ComponentColumn:

@@ -236,7 +236,11 @@ def _draw_local_view(ax, state: RecordingState) -> None:
             ax, corners, state.get("local_view/corners", "Points2D:class_ids"), 18
         )
     ending = _xy(state.get("local_view/ending", "Points2D:positions"))
-    labels = state.get("local_view/ending", "Points2D:labels") or []
+    from viz.rerun_sink import ENDING_CLASS_IDS
+
+    reasons = {cid: str(reason) for reason, cid in ENDING_CLASS_IDS.items()}
+    ids = state.get("local_view/ending", "Points2D:class_ids") or []
+    labels = [reasons.get(i, "ending") for i in ids]
     if len(ending):
         ax.scatter(*ending.T, s=90, facecolors="none", edgecolors=CORNER_COLOURS["ending"], lw=1.2)
         for (x, y), text in zip(ending, labels, strict=False):
