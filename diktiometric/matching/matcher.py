@@ -423,7 +423,7 @@ def match_views(
         pcov = np.asarray(prior_cov, float)
         d2 = np.array([_prior_d2(h, prior, pcov) for h in pool])
         order2 = np.argsort(d2, kind="stable")
-        first, second = pool[order2[0]], pool[order2[1]]
+        first = pool[order2[0]]
         separated = d2[order2[1]] - d2[order2[0]] >= config.prior_margin_chi2
         if separated and first is not best:
             ambiguous = True
@@ -447,7 +447,6 @@ def match_views(
                 n_hyp,
                 ambiguous=True,
             )
-        del second
     elif ambiguous and not has_prior:
         return _refuse(
             f"ambiguous: {len(rivals)} hypotheses with comparable support "
