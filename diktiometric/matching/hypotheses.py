@@ -7,11 +7,16 @@ interpretation tree, cut at depth two):
    they are of the same kind and, for real corners, their angular widths agree within a gate
    and so do the lengths of their adjacent edges — exactly where both ends of an edge are real
    corners, as a lower bound where an end is an ending corner (the edge may go on unseen).
-2. **Seeds** (the tree's depth-two nodes): pairs of real view corners ``(a, b)`` against pairs
-   of place corners ``(p, q)`` that are unary-compatible and keep the internal relation
-   ``|a - b| = |p - q|`` within its gate. Each seed fixes one displacement D.
-3. **Support** (extension of the branch): every view corner is predicted into the place with
-   that D and counted if a compatible place corner lies within a small radius (a k-d tree).
+2. **Seeds** (the tree's depth-two nodes): pairs of point corners of the view ``(a, b)``
+   (real corners, and ending corners where a surface really ends) against pairs of place
+   corners ``(p, q)`` that are unary-compatible, keep the internal relation
+   ``|a - b| = |p - q|`` within its gate, and whose edges leave both corners the same way
+   under the seed's rotation. Each seed fixes one displacement D.
+3. **Support** (extension of the branch): every point corner of the view is predicted into the
+   place with that D and counted if a compatible place corner lies within a small radius (a
+   k-d tree) with its edges leaving alike.
+4. **Depth one**, only when no pair seed validates: one point corner and the bearings of its
+   edges fix D (``single_seed_hypotheses``).
 
 Why not the full interpretation tree or joint compatibility (JCBB): their cost grows with the
 number of corners in the worst case exponentially, and in the rectilinear scenes of buildings
