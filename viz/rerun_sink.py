@@ -434,11 +434,17 @@ class RerunSink:
             self.rec.log("grid/occupancy", place)
             self.rec.log("grid/entropy", place)
             self._grid_placement = placement
-        # x + 0.5 truncated = x rounded, for x >= 0
-        grey = (255.5 - 255.0 * np.clip(prob, 0.0, 1.0)).astype(np.uint8)
+        # x + 0.5 truncated = x rounded, for x >= 0; in place, one buffer
+        grey = np.multiply(prob, -255.0)
+        grey += 255.5
+        np.clip(grey, 0.0, 255.0, out=grey)
+        grey = grey.astype(np.uint8)
         self.rec.log("grid/occupancy/image", rr.Image(grey, color_model="L"))
         # entropy in 1/255 bit steps: a quarter of the bytes of float32, and plenty to see
-        ent_u8 = (0.5 + 255.0 * np.clip(ent, 0.0, 1.0)).astype(np.uint8)
+        ent_u8 = np.multiply(ent, 255.0)
+        ent_u8 += 0.5
+        np.clip(ent_u8, 0.0, 255.0, out=ent_u8)
+        ent_u8 = ent_u8.astype(np.uint8)
         self.rec.log(
             "grid/entropy/image",
             rr.DepthImage(ent_u8, meter=255.0, colormap="viridis", depth_range=(0.0, 255.0)),
