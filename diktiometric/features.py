@@ -543,13 +543,13 @@ def _segment(P: _Points, thr: np.ndarray, i0: int, i1: int, cfg: FeatureConfig) 
     # Moving a cut changes both neighbours' lines, which may make them mergeable (a cut the
     # end-point fit placed badly): repeat until nothing changes.
     for _ in range(cfg.segment_rounds):
-        before = list(bounds)
+        before = len(bounds)
         bounds = _merge(P, bounds, cfg)
         bounds = _absorb_tiny(P, bounds, cfg.min_points)
         bounds = _refine(P, bounds, cfg)
         bounds = _merge_shallow(P, bounds, cfg)
-        if bounds == before or len(bounds) <= 2:
-            break
+        if len(bounds) == before or len(bounds) <= 2:
+            break  # only cuts moved: another round would place them about the same
     return bounds
 
 
