@@ -266,7 +266,7 @@ class RerunSink:
         self,
         recording: rr.RecordingStream,
         *,
-        flush_every: int = 64,
+        flush_every: int = 256,
         max_latency_s: float = 0.5,
         background: bool = False,
     ) -> None:
@@ -865,7 +865,7 @@ def open_rerun_sink(
     web_port: int | None = None,
     recording: rr.RecordingStream | None = None,
     occupancy: bool = True,
-    flush_every: int = 64,
+    flush_every: int = 256,
     max_latency_s: float = 0.5,
     background: bool = False,
 ) -> tuple[RerunSink, ServeInfo | None]:
