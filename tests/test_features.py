@@ -303,3 +303,15 @@ def test_features_command_evaluates_a_simulated_run_log(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["evaluation"]["precision"] >= 0.95
     assert summary["evaluation"]["recall"] >= 0.9
+
+
+def test_an_evaluation_with_nothing_to_score_writes_nulls_not_nan(tmp_path):
+    import json
+
+    from diktiometric.cli import main
+
+    out = tmp_path / "o"
+    assert main(["features", "--world", "fig3", "--radius", "0.3", "--out", str(out)]) == 0
+    ev = json.loads((out / "summary.json").read_text())["evaluation"]
+    assert ev["precision"] is None and ev["true_positives"] == 0
+    assert main(["features", "--world", "fig3", "--radius", "-1", "--out", str(out)]) == 1

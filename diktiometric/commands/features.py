@@ -64,6 +64,8 @@ def run(args: argparse.Namespace) -> int:
     from diktiometric.results import write_json
     from sensors.errors import ConfigError
 
+    if not args.radius > 0:
+        raise ConfigError(f"--radius must be positive, got {args.radius}")
     config = FeatureConfig(range_sigma_m=args.range_sigma)
     world = None
     if args.world:
@@ -148,7 +150,7 @@ def run(args: argparse.Namespace) -> int:
     write_json(args.out / "summary.json", summary)
     ev = summary.get("evaluation")
     line = f"{len(scans)} scans, {summary['corners']} corners {kinds}"
-    if ev:
+    if ev and ev["precision"] is not None and ev["recall"] is not None and ev["mean_nees"]:
         line += (
             f"; precision {ev['precision']:.3f} recall {ev['recall']:.3f} "
             f"RMSE {ev['position_rmse_m'] * 100:.2f} cm mean NEES {ev['mean_nees']:.2f}"

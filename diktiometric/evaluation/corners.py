@@ -278,17 +278,22 @@ class CornerScore:
         return (float(lo), float(hi))
 
     def summary(self) -> dict:
+        """Plain JSON figures; a figure that has no samples (no detection, no match) is None."""
         lo, hi = self.nees_interval()
+
+        def num(v: float) -> float | None:
+            return None if math.isnan(v) else float(v)
+
         return {
             "true_positives": self.true_positives,
             "false_positives": self.false_positives,
             "false_negatives": self.false_negatives,
             "ignored_ambiguous": self.ignored,
-            "precision": self.precision,
-            "recall": self.recall,
-            "position_rmse_m": self.rmse_m,
-            "mean_nees": self.mean_nees,
-            "nees_95_interval": [lo, hi],
+            "precision": num(self.precision),
+            "recall": num(self.recall),
+            "position_rmse_m": num(self.rmse_m),
+            "mean_nees": num(self.mean_nees),
+            "nees_95_interval": [num(lo), num(hi)],
             "nees_consistent": bool(lo <= self.mean_nees <= hi) if self.nees else False,
             "by_kind": {
                 k: dict(zip(("tp", "fp", "fn"), v, strict=True)) for k, v in self.by_kind.items()
