@@ -199,7 +199,10 @@ def _verify(
     P0 = None
     if single:
         P0 = np.diag([1e6, 1e6, (0.5 * config.direction_tol_rad) ** 2])
-    D, P = estimate_displacement(place.xy, place.cov, view.xy, view.cov, pairs, D_seed, P0)
+    # The seed's D is already close (exact for two noiseless corners): two iterations do.
+    D, P = estimate_displacement(
+        place.xy, place.cov, view.xy, view.cov, pairs, D_seed, P0, iterations=2
+    )
     # Candidates: compatible pairs not absurdly far under the seed's D (cheap pre-filter): a
     # point within a metre, an ending corner within half a metre of the place corner's edge
     # line (it may lie anywhere along it), its edges leaving alike.
@@ -227,7 +230,7 @@ def _verify(
             need = config.min_pairs_one_corner + (0 if sharp else 1)
         if n_real < n_seed or len(pairs) < need:
             return None
-        D, P = estimate_displacement(place.xy, place.cov, view.xy, view.cov, pairs, D)
+        D, P = estimate_displacement(place.xy, place.cov, view.xy, view.cov, pairs, D, iterations=3)
     n_end = pairs.shape[0] - n_real
     return _Verified(D, P, pairs, n_real + config.ending_weight * n_end, n_real)
 
