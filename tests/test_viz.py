@@ -263,6 +263,19 @@ def test_batching_does_not_change_what_arrives(tmp_path):
         assert len(m) == len(cells) and cells == expected
 
 
+def test_long_paths_join_across_windows_and_batches(tmp_path):
+    """Paths are cut into 32-cycle windows inside batches: every cycle still shows the whole
+    path, whatever the batch size."""
+    from viz.snapshot import joined_path, read_rrd_state
+
+    runs = [_record(tmp_path, cycles=75, flush_every=n, view=False) for n in (1, 40, 256)]
+    for cycle in (0, 31, 32, 33, 40, 63, 64, 74):
+        whole = [joined_path(read_rrd_state(r, cycle), "true") for r in runs]
+        expected = np.column_stack([np.full(cycle + 1, 1.01), 2.0 + np.arange(cycle + 1)])
+        for w in whole:
+            np.testing.assert_allclose(w, expected, atol=1e-5)
+
+
 def test_laser_map_keeps_one_point_per_cell():
     from viz.rerun_sink import RerunSink, new_recording
 

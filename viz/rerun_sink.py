@@ -23,7 +23,7 @@ robot/true                        Transform3D T_world_robot (simulation only)
 robot/true/body                   LineStrips2D: disk and heading (robot frame) — static
 robot/odometry                    Transform3D T_odom_robot
 robot/odometry/body               LineStrips2D — static
-robot/paths/true                  LineStrip2D: the true path, since the current batch began
+robot/paths/true                  LineStrip2D: the true path of the last (up to 32) cycles
 robot/paths/true/before           LineStrip2D: the true path before that (the two join up)
 robot/paths/odometry              LineStrip2D: the odometric path, likewise
 robot/paths/odometry/before
@@ -92,7 +92,8 @@ CORNER_CLASS_IDS = {CornerKind.CONVEX: 1, CornerKind.CONCAVE: 2, CornerKind.ENDI
 # string is sent per point (strings cost ~1 us each to send)
 ENDING_CLASS_IDS = {reason: 10 + k for k, reason in enumerate(EndingReason)}
 UNKNOWN_ENDING_CLASS_ID = 19
-MAX_PATH_POINTS = 2000  # longer paths are thinned per row (a row holds the whole path)
+MAX_PATH_POINTS = 2000  # a longer path is thinned in its ``before`` rows
+PATH_WINDOW = 32  # cycles: a path row holds at most this many new points
 CONE_ARC_POINTS = 7
 ELLIPSE_POINTS = 17
 LASER_MAP_CELL_M = 0.05
@@ -599,32 +600,36 @@ class RerunSink:
     def _send_path(self, which: str, rows: _Rows, poses: np.ndarray) -> None:
         """Grow the ``which`` path by a batch's poses and send its rows.
 
-        A row holding the whole path would make a long run quadratic. Each row holds the
-        path since this batch began; ``robot/paths/{which}/before`` holds the path up to
-        there, one row per batch: latest-at, the two always join into the whole path.
+        A row holding the whole path would make a long run quadratic. The batch is cut into
+        windows of PATH_WINDOW cycles: each row holds the path since its window began, and
+        ``robot/paths/{which}/before`` holds the path up to there, one row per window:
+        latest-at, the two always join into the whole path.
         """
         path = self._paths[which]
         n0 = len(path)
         path.extend(poses[:, :2])
         full = path.view()
-        start = max(n0 - 1, 0)
+        k_all = np.arange(len(poses))
+        window_first = (k_all // PATH_WINDOW) * PATH_WINDOW  # row index of each window start
+        starts = np.maximum(n0 + window_first - 1, 0)  # first path index each row holds
         entity = f"robot/paths/{which}"
-        if start > 0:
+        firsts = [k for k in range(0, len(poses), PATH_WINDOW) if starts[k] > 0]
+        if firsts:
             self.rec.send_columns(
                 f"{entity}/before",
                 indexes=[
-                    rr.TimeColumn("cycle", sequence=rows.cycles[:1]),
-                    rr.TimeColumn("sim_time", duration=rows.stamps_s[:1]),
+                    rr.TimeColumn("cycle", sequence=[rows.cycles[k] for k in firsts]),
+                    rr.TimeColumn("sim_time", duration=[rows.stamps_s[k] for k in firsts]),
                 ],
                 columns=[
                     rr.ComponentColumn(
                         rr.LineStrips2D.descriptor_strips(),
-                        _strips_batch([full[_thinned(start + 1)]]),
-                        lengths=[1],
+                        _strips_batch([full[_thinned(starts[k] + 1)] for k in firsts]),
+                        lengths=np.ones(len(firsts), dtype=np.int32),
                     )
                 ],
             )
-        strips = [full[start : n0 + k + 1] for k in range(len(poses))]
+        strips = [full[starts[k] : n0 + k + 1] for k in k_all]
         self.rec.send_columns(
             entity,
             indexes=_time_columns(rows),

@@ -3,6 +3,7 @@
 A step is one observation on fig3's route (seed 1, 86 steps), at three levels:
 
 - ``robot``: move and sense (``drive_route``) and hand the observation to the sink;
+  ``robot_marginal``: the same step without the once-per-run costs (from 1 and 3 laps);
 - ``simulate``: the runner (``simulate_run``), which also writes the run log;
 - ``simulate_full``: what ``diktiometric simulate --rrd`` does, also computing every scan's
   local view and fusing the sonar into the occupancy grid for the sink.
@@ -30,7 +31,7 @@ WORLD = "fig3"
 SEED = 1
 
 
-def _robot_run(world, sink) -> tuple[float, int]:
+def _robot_run(world, sink, laps: int = 1) -> tuple[float, float, int]:
     from diktiometric.simulation import segments_by_material
     from diktiometric.sink import log_observation
     from sensors.robot import SimRobot, drive_route
@@ -39,9 +40,10 @@ def _robot_run(world, sink) -> tuple[float, int]:
     t0, c0 = time.perf_counter(), time.process_time()
     sink.world(segments_by_material(world), world.start_pose, robot.radius_m)
     steps = 0
-    for obs, _ in drive_route(robot, world.route_xy):
-        log_observation(sink, obs)
-        steps += 1
+    for _ in range(laps):  # a later lap drives the route again from where the last ended
+        for obs, _ in drive_route(robot, world.route_xy):
+            log_observation(sink, obs)
+            steps += 1
     sink.close()
     return time.perf_counter() - t0, time.process_time() - c0, steps
 
@@ -85,6 +87,8 @@ def run(repeats: int = 15) -> dict:
             "robot_rerun_memory": lambda: _robot_run(world, memory_sink()),
             "robot_rerun_rrd": lambda: _robot_run(world, rrd_sink("robot")),
             "robot_rerun_rrd_thread": lambda: _robot_run(world, rrd_sink("thread", True)),
+            "robot_3laps_null": lambda: _robot_run(world, NullSink(), laps=3),
+            "robot_3laps_rerun_rrd": lambda: _robot_run(world, rrd_sink("laps"), laps=3),
             "simulate_null": lambda: _simulate_run(world, tmp / "s0", None),
             "simulate_rerun_rrd": lambda: _simulate_run(world, tmp / "s1", rrd_sink("sim")),
             "simulate_full_null": lambda: _simulate_run(world, tmp / "f0", NullSink(), True),
@@ -96,12 +100,14 @@ def run(repeats: int = 15) -> dict:
             fn()
         per_step: dict[str, list[float]] = {k: [] for k in variants}
         cpu_per_step: dict[str, list[float]] = {k: [] for k in variants}
-        steps = 0
+        totals: dict[str, list[tuple[float, float, int]]] = {k: [] for k in variants}
         for _ in range(repeats):
             for name, fn in variants.items():
-                dt, cpu, steps = fn()
-                per_step[name].append(dt / steps * 1e3)
-                cpu_per_step[name].append(cpu / steps * 1e3)
+                dt, cpu, n = fn()
+                per_step[name].append(dt / n * 1e3)
+                cpu_per_step[name].append(cpu / n * 1e3)
+                totals[name].append((dt, cpu, n))
+        steps = totals["robot_null"][0][2]
         rrd_bytes = {k: (tmp / f"{k}.rrd").stat().st_size for k in ("robot", "full")}
     med = {k: float(np.median(v)) for k, v in per_step.items()}
     cpu = {k: float(np.median(v)) for k, v in cpu_per_step.items()}
@@ -120,6 +126,20 @@ def run(repeats: int = 15) -> dict:
         out[f"{variant}_overhead_pct"] = round(100.0 * (med[variant] / med[base] - 1.0), 2)
         out[f"{variant}_added_ms_per_step"] = round(med[variant] - med[base], 4)
         out[f"{variant}_cpu_overhead_pct"] = round(100.0 * (cpu[variant] / cpu[base] - 1.0), 2)
+    # the marginal step: (3 laps - 1 lap) / (their difference in steps), without the sink's
+    # once-per-run costs (the world, the last batch, the file's end)
+    for sink_name in ("null", "rerun_rrd"):
+        one = np.median(np.array([t[:2] for t in totals[f"robot_{sink_name}"]]), axis=0)
+        three = np.median(np.array([t[:2] for t in totals[f"robot_3laps_{sink_name}"]]), axis=0)
+        extra = totals[f"robot_3laps_{sink_name}"][0][2] - steps
+        out[f"robot_marginal_{sink_name}_ms_per_step"] = round((three[0] - one[0]) / extra * 1e3, 4)
+        out[f"robot_marginal_{sink_name}_cpu_ms_per_step"] = round(
+            (three[1] - one[1]) / extra * 1e3, 4
+        )
+    for kind in ("", "cpu_"):
+        null = out[f"robot_marginal_null_{kind}ms_per_step"]
+        rerun = out[f"robot_marginal_rerun_rrd_{kind}ms_per_step"]
+        out[f"robot_marginal_rerun_rrd_{kind}overhead_pct"] = round(100 * (rerun / null - 1), 2)
     out["robot_rrd_bytes"] = rrd_bytes["robot"]
     out["simulate_full_rrd_bytes"] = rrd_bytes["full"]
     out["goal_overhead_pct"] = 10.0
