@@ -12,10 +12,10 @@ Each runs with the do-nothing sink and with the rerun sink saving an ``.rrd`` (`
 into memory, and with the sink's worker thread, ``_thread``). The sink is opened before the
 clock starts; handing it the world, every step, and closing it (which waits until everything
 is written) are timed. Variants alternate so that drift on a shared machine hits all alike;
-each figure is the median over ``repeats`` runs of the mean time per step: wall time (what
-a user waits) and process CPU time (``_cpu_``: all threads, including rerun's encoders; less
-disturbed by other processes on a shared machine). ``load_average_1min`` says how busy the
-machine was.
+each figure is the median (``_min_``: the minimum) over ``repeats`` runs of the mean time per
+step: wall time (what a user waits) and process CPU time (``_cpu_``: all threads, including
+rerun's encoders; less disturbed by other processes on a shared machine).
+``load_average_1min`` says how busy the machine was.
 """
 
 from __future__ import annotations
@@ -126,6 +126,9 @@ def run(repeats: int = 15) -> dict:
         out[f"{variant}_overhead_pct"] = round(100.0 * (med[variant] / med[base] - 1.0), 2)
         out[f"{variant}_added_ms_per_step"] = round(med[variant] - med[base], 4)
         out[f"{variant}_cpu_overhead_pct"] = round(100.0 * (cpu[variant] / cpu[base] - 1.0), 2)
+        # the least disturbed runs: on a shared machine the minimum is the steadiest figure
+        low = {k: min(per_step[k]) for k in (base, variant)}
+        out[f"{variant}_min_overhead_pct"] = round(100.0 * (low[variant] / low[base] - 1.0), 2)
     # the marginal step: (3 laps - 1 lap) / (their difference in steps), without the sink's
     # once-per-run costs (the world, the last batch, the file's end)
     for sink_name in ("null", "rerun_rrd"):
