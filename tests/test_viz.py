@@ -130,8 +130,10 @@ EXPECTED_TEMPORAL = {
     "robot/paths/odometry",
     "world/laser",
     "world/laser_map",
+    "world/sonar",
     "world/sonar/cones",
     "world/sonar/echoes",
+    "world/local_view",
     "world/local_view/corners",
     "local_view/scan",
     "local_view/corners",
@@ -174,19 +176,22 @@ def test_entity_tree_static_and_temporal(tmp_path):
 
 def test_recording_holds_the_known_answers(tmp_path):
     from viz.rerun_sink import ENDING_CLASS_IDS
-    from viz.snapshot import joined_path, read_rrd_state
+    from viz.snapshot import joined_path, positions_in_world, read_rrd_state
 
     state = read_rrd_state(_record(tmp_path), cycle=1)
     assert state.cycles == [0, 1, 2]
     # laser: sensor point (1, 0) at true pose (1.01, 3, pi/2) lands at (1.01, 4); (-2, 0) at
     # (1.01, 1)
-    laser = np.asarray(state.get("world/laser", "Points2D:positions"))
+    laser = positions_in_world(state, "world/laser")
     np.testing.assert_allclose(laser, [[1.01, 4.0], [1.01, 1.0]], atol=1e-5)
+    # logged in the sensor frame, under the sensor's pose
+    sensor_xy = state.get("world/laser", "Points2D:positions")
+    np.testing.assert_allclose(sensor_xy, [[1, 0], [-2, 0]], atol=1e-6)
     np.testing.assert_allclose(
         state.get("local_view/scan", "Points2D:positions"), [[1.0, 0.0], [-2.0, 0.0]], atol=1e-6
     )
     # sonar: two echoes, on the cone axes: 1.5 m ahead (north) and 0.5 m behind (south)
-    echoes = np.asarray(state.get("world/sonar/echoes", "Points2D:positions"))
+    echoes = positions_in_world(state, "world/sonar/echoes")
     np.testing.assert_allclose(echoes, [[1.01, 4.5], [1.01, 2.5]], atol=1e-5)
     assert len(state.get("world/sonar/cones", "LineStrips2D:strips")) == 2
     # poses: translation and heading of both robots at cycle 1
@@ -213,7 +218,7 @@ def test_recording_holds_the_known_answers(tmp_path):
     assert labels[occluded] == "occluded" and labels[1] == "convex"
     # corners in the world view: view frame through the true pose (1.01, 3, pi/2)
     np.testing.assert_allclose(
-        state.get("world/local_view/corners", "Points2D:positions"),
+        positions_in_world(state, "world/local_view/corners"),
         [[1.01, 4], [0.01, 4], [0.01, 3]],
         atol=1e-5,
     )
@@ -238,7 +243,7 @@ def test_grid_image_and_its_placement(tmp_path):
 
 
 def test_batching_does_not_change_what_arrives(tmp_path):
-    from viz.snapshot import joined_path, read_rrd_state
+    from viz.snapshot import joined_path, positions_in_world, read_rrd_state
 
     # batches of 1, 2 and 64 cycles, sent by the worker thread or synchronously
     runs = [_record(tmp_path, cycles=5, flush_every=n) for n in (1, 2, 64)]
@@ -258,7 +263,7 @@ def test_batching_does_not_change_what_arrives(tmp_path):
     for flushed in runs:
         m = read_rrd_state(flushed, 4).get("world/laser_map", "Points2D:positions")
         cells = {tuple(np.floor(np.asarray(p) / 0.05).astype(int)) for p in m}
-        hits = [read_rrd_state(flushed, c).get("world/laser", "Points2D:positions") for c in (0, 4)]
+        hits = [positions_in_world(read_rrd_state(flushed, c), "world/laser") for c in (0, 4)]
         expected = {tuple(np.floor(np.asarray(p) / 0.05).astype(int)) for h in hits for p in h}
         assert len(m) == len(cells) and cells == expected
 
@@ -326,11 +331,12 @@ def test_vectorised_sonar_rows_match_one_ring_at_a_time():
         bearings = np.arange(24) * np.pi / 12
         offsets = 0.25 * np.column_stack([np.cos(bearings), np.sin(bearings)])
         rows.append((rng.uniform(-3, 3, 3), ranges, bearings, offsets, 0.2))
-    cones, echoes, lengths = _sonar_rows(rows)
-    one = [sonar_cones_world_xy(*r) for r in rows]
-    np.testing.assert_allclose(cones, np.concatenate([c for c, _ in one]), atol=1e-12)
-    np.testing.assert_allclose(echoes, np.concatenate([e for _, e in one]), atol=1e-12)
-    assert lengths == [len(e) for _, e in one]
+    for world in (True, False):
+        cones, echoes, lengths = _sonar_rows(rows, world=world)
+        one = [sonar_cones_world_xy(r[0] if world else np.zeros(3), *r[1:]) for r in rows]
+        np.testing.assert_allclose(cones, np.concatenate([c for c, _ in one]), atol=1e-12)
+        np.testing.assert_allclose(echoes, np.concatenate([e for _, e in one]), atol=1e-12)
+        assert lengths == [len(e) for _, e in one]
 
 
 def test_blueprint_names_its_views():
@@ -401,7 +407,7 @@ def corridor_run(tmp_path_factory):
 
 
 def test_simulate_rrd_streams_the_world_local_views_and_grid(corridor_run):
-    from viz.snapshot import joined_path, read_rrd_state
+    from viz.snapshot import joined_path, positions_in_world, read_rrd_state
 
     rrd = corridor_run / "r.rrd"
     _verify(rrd)
@@ -417,7 +423,7 @@ def test_simulate_rrd_streams_the_world_local_views_and_grid(corridor_run):
     x, y, _ = state.get("robot/true", "Transform3D:translation")[0]
     T = np.array([x, y, 2 * np.arctan2(q[2], q[3])])
     local = np.asarray(state.get("local_view/scan", "Points2D:positions"))
-    hits = np.asarray(state.get("world/laser", "Points2D:positions"))
+    hits = positions_in_world(state, "world/laser")
     assert len(local) > 100 and len(hits) > 100
     from scipy.spatial import cKDTree
 
@@ -459,7 +465,7 @@ def test_view_replays_a_run_log_with_its_world(corridor_run, tmp_path):
 
 def test_view_replays_a_carmen_log(tmp_path):
     """Three FLASER scans of a wall 2 m ahead; no world, no sonar: no obstacles, no grid."""
-    from viz.snapshot import read_rrd_state
+    from viz.snapshot import positions_in_world, read_rrd_state
 
     lines = []
     for k in range(3):
@@ -475,7 +481,7 @@ def test_view_replays_a_carmen_log(tmp_path):
     assert not any(p.startswith("world/obstacles") for p in state.paths())
     assert "grid/occupancy/image" not in state.entities
     np.testing.assert_allclose(state.get("robot/odometry", "Transform3D:translation"), [[1, 0, 0]])
-    laser = np.asarray(state.get("world/laser", "Points2D:positions"))
+    laser = positions_in_world(state, "world/laser")
     assert len(laser) == 181 and np.all(np.hypot(laser[:, 0] - 1.0, laser[:, 1]) > 1.99)
 
 

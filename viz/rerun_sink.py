@@ -10,14 +10,18 @@ Entity-path tree (one tree; the map and negotiation issues extend it under ``map
 world                             y-up mirror (rerun's 2D views draw y down) — static
 world/obstacles/{material}        LineStrips2D of the obstacle segments (wall, glass,
                                   absorber) — static, simulation only
-world/laser                       Points2D: the current scan's hits
+world/laser                       Transform3D T_world_sensor + Points2D: the current scan's
+                                  hits, in the sensor frame
 world/laser_map                   Points2D: the laser hits so far (of every 4th cycle),
                                   one per 5 cm cell, updated once per batch
+world/sonar                       Transform3D T_world_robot of the ring's reading
 world/sonar/cones                 LineStrips2D: the beam cone of each echoing transducer,
-                                  out to its echo
-world/sonar/echoes                Points2D: the echo points on the cone axes
-world/local_view/corners          Points2D: the current local view's corners placed at the
-                                  robot's (true, else odometric) pose, by kind
+                                  out to its echo (robot frame)
+world/sonar/echoes                Points2D: the echo points on the cone axes (robot frame)
+world/local_view                  Transform3D T_world_view: the robot's (true, else
+                                  odometric) pose at the scan
+world/local_view/corners          Points2D: the current local view's corners by kind (view
+                                  frame)
 robot                             y-up mirror — static
 robot/true                        Transform3D T_world_robot (simulation only)
 robot/true/body                   LineStrips2D: disk and heading (robot frame) — static
@@ -653,39 +657,31 @@ class RerunSink:
         data = rows.data
         if kind == "transform":
             poses = np.vstack(data)
-            n = len(poses)
-            translation = np.zeros((n, 3), dtype=np.float32)
-            translation[:, :2] = poses[:, :2]
-            quaternion = np.zeros((n, 4), dtype=np.float32)  # xyzw about z
-            quaternion[:, 2] = np.sin(0.5 * poses[:, 2])
-            quaternion[:, 3] = np.cos(0.5 * poses[:, 2])
-            ones = np.ones(n, dtype=np.int32)
-            columns = [
-                _column(rr.Transform3D.descriptor_translation(), translation, ones),
-                _column(rr.Transform3D.descriptor_quaternion(), quaternion, ones),
-            ]
+            columns = _pose_columns(poses)
             which = path.rsplit("/", 1)[1]
             if which in self._paths:
                 self._send_path(which, rows, poses)
         elif kind == "posed_points":
+            # the points stay in their own frame; the entity's transform places them
             lengths = [len(p) for _, p in data]
             poses = np.vstack([T for T, _ in data])
-            positions = _posed_points(poses, [p for _, p in data], lengths)
-            columns = _points_column(positions, lengths)
+            local = [p for _, p in data]
+            columns = _pose_columns(poses) + _points_column(_stack_xy(local), lengths)
             if path == "world/laser":
                 # the overview needs no every scan: one in LASER_MAP_EVERY feeds it
-                ends = np.cumsum(lengths)
-                keep = [
-                    positions[e - n : e]
-                    for k, (e, n) in enumerate(zip(ends, lengths, strict=True))
-                    if (rows.cycles[k] % LASER_MAP_EVERY) == 0
-                ]
+                keep = [k for k, c in enumerate(rows.cycles) if c % LASER_MAP_EVERY == 0]
                 if keep:
-                    self._grow_laser_map(np.vstack(keep), rows.cycles[-1], rows.stamps_s[-1])
+                    kept = _posed_points(
+                        poses[keep], [local[k] for k in keep], [lengths[k] for k in keep]
+                    )
+                    self._grow_laser_map(kept, rows.cycles[-1], rows.stamps_s[-1])
         elif kind == "points":
             columns = _points_column(_stack_xy(data), [len(p) for p in data])
         elif kind == "sonar":
-            cones, echoes, lengths = _sonar_rows(data)
+            # cones and echoes in the robot frame, under the ring's pose
+            cones, echoes, lengths = _sonar_rows(data, world=False)
+            poses = np.vstack([row[0] for row in data])
+            self.rec.send_columns(path, indexes=indexes, columns=_pose_columns(poses))
             self.rec.send_columns(
                 f"{path}/cones",
                 indexes=indexes,
@@ -702,11 +698,15 @@ class RerunSink:
                 _class_id_column([c for _, c in data], lengths),
             ]
         elif kind == "posed_classed_points":
+            # the corners stay in the view frame, under the view's pose one level up
             lengths = [len(p) for _, p, _ in data]
             poses = np.vstack([T for T, _, _ in data])
-            positions = _posed_points(poses, [p for _, p, _ in data], lengths)
+            parent = path.rsplit("/", 1)[0]
+            self.rec.send_columns(parent, indexes=indexes, columns=_pose_columns(poses))
             columns = [
-                _column(rr.Points2D.descriptor_positions(), positions, lengths),
+                _column(
+                    rr.Points2D.descriptor_positions(), _stack_xy([p for _, p, _ in data]), lengths
+                ),
                 _class_id_column([c for _, _, c in data], lengths),
             ]
         elif kind == "ellipses":
@@ -743,6 +743,21 @@ class RerunSink:
         else:  # pragma: no cover - a programming error, not input
             raise AssertionError(kind)
         self.rec.send_columns(path, indexes=indexes, columns=columns)
+
+
+def _pose_columns(poses: np.ndarray) -> list:
+    """Transform3D columns (translation, rotation about z) of SE(2) poses (n, 3), one a row."""
+    n = len(poses)
+    translation = np.zeros((n, 3), dtype=np.float32)
+    translation[:, :2] = poses[:, :2]
+    quaternion = np.zeros((n, 4), dtype=np.float32)  # xyzw
+    quaternion[:, 2] = np.sin(0.5 * poses[:, 2])
+    quaternion[:, 3] = np.cos(0.5 * poses[:, 2])
+    ones = np.ones(n, dtype=np.int32)
+    return [
+        _column(rr.Transform3D.descriptor_translation(), translation, ones),
+        _column(rr.Transform3D.descriptor_quaternion(), quaternion, ones),
+    ]
 
 
 def _time_columns(rows: _Rows) -> list:
@@ -797,15 +812,16 @@ def _points_column(positions_xy: np.ndarray, lengths: list[int]) -> list:
     return [rr.ComponentColumn(rr.Points2D.descriptor_positions(), _Arrow(array), lengths=lengths)]
 
 
-def _sonar_rows(rows: list) -> tuple[np.ndarray, np.ndarray, list[int]]:
+def _sonar_rows(rows: list, world: bool = True) -> tuple[np.ndarray, np.ndarray, list[int]]:
     """Cone outlines ``(K, CONE_ARC_POINTS + 2, 2)`` and echoes ``(K, 2)`` of the echoing
-    transducers of many rings (world frame), and how many belong to each ring."""
+    transducers of many rings, and how many belong to each ring: in the world frame, or
+    (``world=False``) each in its own ring's robot frame."""
     n_vertices = CONE_ARC_POINTS + 2
     if not rows:
         return np.zeros((0, n_vertices, 2)), np.zeros((0, 2)), []
     geometry = {(r[1].shape, r[2].tobytes(), r[3].tobytes(), r[4]) for r in rows}
     if len(geometry) > 1:  # rings of different make: one at a time
-        parts = [sonar_cones_world_xy(*r) for r in rows]
+        parts = [sonar_cones_world_xy(r[0] if world else np.zeros(3), *r[1:]) for r in rows]
         return (
             np.concatenate([c for c, _ in parts]),
             _stack_xy([e for _, e in parts]),
@@ -825,14 +841,16 @@ def _sonar_rows(rows: list) -> tuple[np.ndarray, np.ndarray, list[int]]:
     cones[:, 0] = apex
     cones[:, -1] = apex
     cones[:, 1:-1] = apex[:, None, :] + r[:, None, None] * unit[sensor_of]
+    middle = 1 + CONE_ARC_POINTS // 2  # the arc's middle point lies on the axis: the echo
+    if not world:
+        return cones, cones[:, middle], ok.sum(axis=1).tolist()
     T = np.stack([row[0] for row in rows])[ring_of]  # (K, 3)
     c, s = np.cos(T[:, 2])[:, None], np.sin(T[:, 2])[:, None]
     x, y = cones[..., 0], cones[..., 1]
-    world = np.empty_like(cones)
-    world[..., 0] = T[:, 0, None] + c * x - s * y
-    world[..., 1] = T[:, 1, None] + s * x + c * y
-    echoes = world[:, 1 + CONE_ARC_POINTS // 2]  # the arc's middle point lies on the axis
-    return world, echoes, ok.sum(axis=1).tolist()
+    world_xy = np.empty_like(cones)
+    world_xy[..., 0] = T[:, 0, None] + c * x - s * y
+    world_xy[..., 1] = T[:, 1, None] + s * x + c * y
+    return world_xy, world_xy[:, middle], ok.sum(axis=1).tolist()
 
 
 def _stack_xy(arrays: list[np.ndarray]) -> np.ndarray:

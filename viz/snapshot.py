@@ -102,6 +102,24 @@ def joined_path(state: RecordingState, which: str) -> np.ndarray:
     return now[0]
 
 
+def positions_in_world(
+    state: RecordingState, entity: str, component: str = "Points2D:positions"
+) -> np.ndarray:
+    """An entity's 2D positions through its own and its ancestors' transforms, up to (not
+    including) its top-level root, e.g. ``world/laser`` (sensor frame) into the world frame."""
+    xy = _xy(state.get(entity, component))
+    return _through_transforms(state, entity, xy)
+
+
+def _through_transforms(state: RecordingState, entity: str, xy: np.ndarray) -> np.ndarray:
+    parts = entity.split("/")
+    for depth in range(len(parts), 1, -1):  # the entity itself first, the root excluded
+        pose = _pose_of(state, "/".join(parts[:depth]))
+        if pose is not None and len(xy):
+            xy = _apply(pose, xy)
+    return xy
+
+
 def _pose_of(state: RecordingState, entity: str) -> np.ndarray | None:
     t = _one(state.get(entity, "Transform3D:translation"))
     q = _one(state.get(entity, "Transform3D:quaternion"))
@@ -203,15 +221,17 @@ def _draw_world(ax, state: RecordingState) -> None:
     seen = _xy(state.get("world/laser_map", "Points2D:positions"))
     if len(seen):
         ax.scatter(*seen.T, s=0.5, color="#9a9a9a", lw=0, label="laser hits so far")
-    laser = _xy(state.get("world/laser", "Points2D:positions"))
+    laser = positions_in_world(state, "world/laser")
     if len(laser):
         ax.scatter(*laser.T, s=2, color=LASER_COLOUR, lw=0, label="laser hits")
-    for k, cone in enumerate(_strips(state.get("world/sonar/cones", "LineStrips2D:strips"))):
+    cones = _strips(state.get("world/sonar/cones", "LineStrips2D:strips"))
+    for k, cone in enumerate(cones):
+        cone = _through_transforms(state, "world/sonar/cones", cone)
         ax.plot(*cone.T, color=SONAR_COLOUR, lw=0.6, label="sonar cones" if k == 0 else None)
-    echoes = _xy(state.get("world/sonar/echoes", "Points2D:positions"))
+    echoes = positions_in_world(state, "world/sonar/echoes")
     if len(echoes):
         ax.scatter(*echoes.T, s=10, color=SONAR_COLOUR, marker="s", label="sonar echoes")
-    corners = _xy(state.get("world/local_view/corners", "Points2D:positions"))
+    corners = positions_in_world(state, "world/local_view/corners")
     if len(corners):
         _draw_points_by_class(
             ax, corners, state.get("world/local_view/corners", "Points2D:class_ids"), 16
