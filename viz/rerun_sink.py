@@ -76,6 +76,7 @@ import pyarrow as pa
 import rerun as rr
 
 from diktiometric.views import CornerKind, EndingReason, LocalView
+from sensors.errors import ConfigError
 from sensors.geometry import transform_points
 from viz.blueprint import build_blueprint
 from viz.style import (
@@ -486,7 +487,8 @@ class RerunSink:
             self._queue.put(None)
             self._worker.join()
             self._worker = None
-        self.rec.flush()
+        # bounded: a viewer that went away must not hold the robot's process forever
+        self.rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
         self._closed = True
 
     # --- internals ---------------------------------------------------------------------
@@ -868,6 +870,20 @@ def _thinned(n: int) -> np.ndarray:
 # --- opening a sink ------------------------------------------------------------------------
 
 
+VIEWER_PORT = 9876  # where a spawned viewer listens (rerun's default)
+FLUSH_TIMEOUT_S = 60.0
+
+
+def _port_open(host: str, port: int, timeout_s: float = 2.0) -> bool:
+    import socket
+
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s):
+            return True
+    except OSError:
+        return False
+
+
 @dataclass(frozen=True)
 class ServeInfo:
     grpc_url: str
@@ -904,7 +920,28 @@ def open_rerun_sink(
         Path(rrd).parent.mkdir(parents=True, exist_ok=True)
         rec.save(str(rrd), default_blueprint=blueprint)
     elif viewer:
-        rec.spawn(default_blueprint=blueprint)
+        import shutil
+        import sys
+
+        import rerun.sinks
+
+        # the viewer ships beside this Python (the rerun-sdk wheel's CLI), found even when
+        # that folder is not on PATH
+        beside = Path(sys.executable).with_name("rerun")
+        exe = str(beside) if beside.exists() else shutil.which("rerun")
+        try:
+            rerun.sinks.spawn(executable_path=exe, default_blueprint=blueprint, recording=rec)
+        except RuntimeError as exc:
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise ConfigError(
+                f"cannot spawn the rerun viewer ({first}); use --rrd FILE or --serve instead"
+            ) from exc
+        # a viewer that cannot open a window (no display) exits at once: say so rather than
+        # stream into nothing and wait for it at the end
+        if not _port_open("127.0.0.1", VIEWER_PORT):
+            raise ConfigError(
+                "the rerun viewer did not start (no display?); use --rrd FILE or --serve instead"
+            )
     else:
         grpc_url = rec.serve_grpc(grpc_port=grpc_port, default_blueprint=blueprint)
         rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=grpc_url)
