@@ -504,6 +504,10 @@ def test_view_errors_are_one_clear_line(tmp_path):
     assert out.returncode == 1 and "none.log" in out.stderr and "Traceback" not in out.stderr
     out = _cli("view", tmp_path / "none.log", check=False)
     assert out.returncode == 1 and "--viewer, --serve or --rrd" in out.stderr
+    out = _cli(
+        "view", tmp_path / "none.log", "--rrd", tmp_path / "x.rrd", "--limit", "0", check=False
+    )
+    assert out.returncode == 1 and "--limit" in out.stderr
     bad = tmp_path / "bad.log"
     bad.write_text("FLASER 3 1.0 1.0\n")
     out = _cli("view", bad, "--rrd", tmp_path / "x.rrd", check=False)

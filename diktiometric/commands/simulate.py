@@ -94,6 +94,10 @@ def run(args: argparse.Namespace) -> int:
 
     world = resolve_world(args.world)
     route = load_route(args.route) if args.route else None
+    if args.grid_every < 1:
+        from sensors.errors import ConfigError
+
+        raise ConfigError(f"simulate: --grid-every must be >= 1, got {args.grid_every}")
     sink = open_live_sink(args, occupancy=True)
     model = grid = None
     if sink is not None:
@@ -115,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
         sink=sink,
         model=model,
         grid=grid,
-        grid_every=max(1, args.grid_every),
+        grid_every=args.grid_every,
     )
     close_live_sink(args, sink)
     if result.figure_path is not None:

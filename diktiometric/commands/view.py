@@ -46,6 +46,10 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("view: choose where to: --viewer, --serve or --rrd FILE")
     if args.every < 1:
         raise ConfigError(f"view: --every must be >= 1, got {args.every}")
+    if args.limit is not None and args.limit < 1:
+        raise ConfigError(f"view: --limit must be >= 1, got {args.limit}")
+    if args.grid_every < 1:
+        raise ConfigError(f"view: --grid-every must be >= 1, got {args.grid_every}")
     if args.snapshot and not args.rrd:
         raise ConfigError("view: --snapshot renders the saved recording: give --rrd FILE too")
     options = {}
@@ -80,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
         radius_m=radius_m,
         segments_by_material=segments_by_material(world) if world is not None else None,
         grid=grid,
-        grid_every=max(1, args.grid_every),
+        grid_every=args.grid_every,
     )
     close_live_sink(args, sink)
     kind = "CARMEN log" if isinstance(log, CarmenLog) else "run log"
