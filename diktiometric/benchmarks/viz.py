@@ -10,11 +10,11 @@ A step is one observation on fig3's route (seed 1, 86 steps), at three levels:
 
 Each runs with the do-nothing sink and with the rerun sink saving an ``.rrd`` (``robot`` also
 into memory, and with the sink's worker thread, ``_thread``). The sink is opened before the
-clock starts; handing it the world, every step, and closing it (which waits until everything
-is written) are timed. Variants alternate so that drift on a shared machine hits all alike;
-each figure is the median (``_min_``: the minimum) over ``repeats`` runs of the mean time per
-step: wall time (what a user waits) and process CPU time (``_cpu_``: all threads, including
-rerun's encoders; less disturbed by other processes on a shared machine).
+clock starts; handing it the world, every step, and closing it and its recording (which waits
+until everything is written) are timed. Variants alternate so that drift on a shared machine
+hits all alike. Each figure is the median (``_min_``: the minimum) over ``repeats`` runs of
+the mean time per step: wall time (what a user waits) and process CPU time (``_cpu_``: all
+threads, including rerun's encoders; less disturbed by other processes on a shared machine).
 ``load_average_1min`` says how busy the machine was.
 """
 
@@ -31,6 +31,15 @@ WORLD = "fig3"
 SEED = 1
 
 
+def _finish(sink) -> None:
+    """Close the sink and, for rerun, end its recording (an .rrd's footer is written then):
+    timed here, so that no run's teardown falls into the next run's time."""
+    sink.close()
+    rec = getattr(sink, "rec", None)
+    if rec is not None:
+        rec.disconnect()
+
+
 def _robot_run(world, sink, laps: int = 1) -> tuple[float, float, int]:
     from diktiometric.simulation import segments_by_material
     from diktiometric.sink import log_observation
@@ -44,7 +53,7 @@ def _robot_run(world, sink, laps: int = 1) -> tuple[float, float, int]:
         for obs, _ in drive_route(robot, world.route_xy):
             log_observation(sink, obs)
             steps += 1
-    sink.close()
+    _finish(sink)
     return time.perf_counter() - t0, time.process_time() - c0, steps
 
 
@@ -58,7 +67,7 @@ def _simulate_run(world, out: Path, sink, full: bool = False) -> tuple[float, in
     t0, c0 = time.perf_counter(), time.process_time()
     result = simulate_run(world, out, seed=SEED, figure=False, sink=sink, model=model, grid=grid)
     if sink is not None:
-        sink.close()
+        _finish(sink)
     return time.perf_counter() - t0, time.process_time() - c0, result.steps
 
 
