@@ -568,7 +568,7 @@ def test_serve_starts_the_web_viewer_and_stops(tmp_path):
 
 
 def test_covariance_ellipses_span_two_sigma_along_the_principal_axes():
-    from viz.rerun_sink import covariance_ellipses
+    from viz.drawables import covariance_ellipses
 
     rot = np.array([[np.cos(0.5), -np.sin(0.5)], [np.sin(0.5), np.cos(0.5)]])
     covs = np.stack([np.diag([0.01, 0.04]), rot @ np.diag([0.09, 0.01]) @ rot.T])
@@ -584,3 +584,36 @@ def test_covariance_ellipses_span_two_sigma_along_the_principal_axes():
         m = np.einsum("ni,ij,nj->n", d, np.linalg.inv(cov), d)
         np.testing.assert_allclose(m, 4.0, rtol=1e-9)
     assert covariance_ellipses(np.zeros((0, 2)), np.zeros((0, 2, 2))).shape[0] == 0
+
+
+def test_static_local_view_figure_draws_the_corners_without_rerun(tmp_path):
+    """The static figures share the views' drawables (viz.drawables) but never import rerun."""
+    code = (
+        "import sys, numpy as np\n"
+        "from tests.test_viz import _view\n"
+        "from viz.figures import plot_local_view\n"
+        f"plot_local_view({str(tmp_path / 'lv.png')!r}, _view(), 'hand-made view')\n"
+        "print('rerun' in sys.modules)\n"
+    )
+    out = subprocess.run(
+        [PY, "-c", code], capture_output=True, text=True, check=True, cwd=Path(__file__).parents[1]
+    )
+    assert out.stdout.strip() == "False"
+    assert (tmp_path / "lv.png").stat().st_size > 5_000
+
+
+def test_drawn_local_view_places_corners_by_kind():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from viz.figures import draw_local_view
+
+    fig, ax = plt.subplots()
+    draw_local_view(ax, _view(), T_world_view=np.array([1.0, 2.0, np.pi / 2]))
+    by_label = {c.get_label(): c.get_offsets() for c in ax.collections if c.get_label()}
+    np.testing.assert_allclose(by_label["convex"], [[1.0, 3.0]], atol=1e-9)
+    np.testing.assert_allclose(by_label["concave"], [[0.0, 3.0]], atol=1e-9)
+    np.testing.assert_allclose(by_label["ending"], [[0.0, 2.0]], atol=1e-9)
+    plt.close(fig)

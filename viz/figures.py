@@ -7,6 +7,8 @@ from pathlib import Path
 import numpy as np
 
 from viz.style import (
+    CORNER_COLOURS,
+    EDGE_COLOUR,
     LASER_COLOUR,
     MATERIAL_COLOURS,
     MATERIAL_STYLES,
@@ -15,6 +17,9 @@ from viz.style import (
     new_figure,
     save_figure,
 )
+
+# corner kinds and the class ids the views give them (viz.drawables.CORNER_CLASS_IDS)
+CORNER_KIND_IDS = {"convex": 1, "concave": 2, "ending": 3}
 
 
 def draw_world(ax, segments_by_material: dict[str, np.ndarray]) -> None:
@@ -62,6 +67,43 @@ def plot_simulated_run(
     ax.plot(*true_xy.T, "-", color=PATH_COLOURS["true"], lw=1.4, label="true path")
     ax.plot(*odom_xy.T, "-", color=PATH_COLOURS["odometry"], lw=1.0, label="odometry")
     ax.plot(*true_xy[0], "o", color=PATH_COLOURS["true"], ms=6)
+    ax.set_title(title)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+    save_figure(fig, path)
+    return Path(path)
+
+
+def draw_local_view(ax, view, T_world_view: np.ndarray | None = None) -> None:
+    """A local view's scan points, chain edges and corners (coloured by kind, ending corners
+    ringed) in its own frame, or placed by ``T_world_view`` [x, y, theta]."""
+    from sensors.geometry import transform_points
+    from viz.drawables import local_view_arrays
+
+    def place(xy: np.ndarray) -> np.ndarray:
+        xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+        return xy if T_world_view is None else transform_points(T_world_view, xy)
+
+    parts = local_view_arrays(view)
+    points = place(view.points_xy)
+    if len(points):
+        ax.scatter(*points.T, s=1.5, color=LASER_COLOUR, lw=0, label="scan")
+    for k, edge in enumerate(parts["edges"]):
+        ax.plot(*place(edge).T, color=EDGE_COLOUR, lw=1.2, label="chain edges" if k == 0 else None)
+    xy = place(parts["corners_xy"])
+    for kind, cid in CORNER_KIND_IDS.items():
+        mask = parts["class_ids"] == cid
+        if np.any(mask):
+            ax.scatter(*xy[mask].T, s=18, color=CORNER_COLOURS[kind], zorder=5, label=kind)
+    ending = place(parts["ending_xy"])
+    if len(ending):
+        ax.scatter(*ending.T, s=80, facecolors="none", edgecolors=CORNER_COLOURS["ending"], lw=1.1)
+
+
+def plot_local_view(path: str | Path, view, title: str) -> Path:
+    """One local view in its own frame (the robot at the origin), as a PNG."""
+    fig, ax = new_figure()
+    ax.plot(0.0, 0.0, "o", color="#777777", ms=6)
+    draw_local_view(ax, view)
     ax.set_title(title)
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     save_figure(fig, path)

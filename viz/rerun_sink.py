@@ -75,10 +75,17 @@ import numpy as np
 import pyarrow as pa
 import rerun as rr
 
-from diktiometric.views import CornerKind, EndingReason, LocalView
+from diktiometric.views import CornerKind, LocalView
 from sensors.errors import ConfigError
 from sensors.geometry import transform_points
 from viz.blueprint import build_blueprint
+from viz.drawables import (
+    CORNER_CLASS_IDS,
+    ENDING_CLASS_IDS,
+    UNKNOWN_ENDING_CLASS_ID,
+    covariance_ellipses,
+    local_view_arrays,
+)
 from viz.style import (
     CORNER_COLOURS,
     EDGE_COLOUR,
@@ -92,15 +99,9 @@ from viz.style import (
 log = logging.getLogger(__name__)
 
 APP_ID = "diktiometric"
-CORNER_CLASS_IDS = {CornerKind.CONVEX: 1, CornerKind.CONCAVE: 2, CornerKind.ENDING: 3}
-# ending corners carry their reason as a class: its annotation label is the text shown, so no
-# string is sent per point (strings cost ~1 us each to send)
-ENDING_CLASS_IDS = {reason: 10 + k for k, reason in enumerate(EndingReason)}
-UNKNOWN_ENDING_CLASS_ID = 19
 MAX_PATH_POINTS = 2000  # a longer path is thinned in its ``before`` rows
 PATH_WINDOW = 32  # cycles: a path row holds at most this many new points
 CONE_ARC_POINTS = 7
-ELLIPSE_POINTS = 17
 LASER_MAP_CELL_M = 0.05
 LASER_MAP_EVERY = 4  # cycles: the laser map is an overview, one scan in four feeds it
 ROOTS_2D = ("world", "robot", "local_view", "grid", "map")
@@ -199,70 +200,6 @@ def sonar_cones_world_xy(
     shape = cones.shape
     cones_w = transform_points(T_world_robot, cones.reshape(-1, 2)).reshape(shape)
     return cones_w, transform_points(T_world_robot, echoes)
-
-
-def covariance_ellipses(
-    centres_xy: np.ndarray, covs: np.ndarray, n_sigma: float = 2.0
-) -> np.ndarray:
-    """(N, ELLIPSE_POINTS, 2) closed n-sigma ellipses of 2x2 covariances.
-
-    Closed form for symmetric 2x2 matrices [[a, b], [b, c]] (``np.linalg.eigh`` costs ~10 us a
-    matrix here): eigenvalues (a + c) / 2 +- sqrt(((a - c) / 2)^2 + b^2), major axis at
-    atan2(2b, a - c) / 2.
-    """
-    centres_xy = np.asarray(centres_xy, dtype=float).reshape(-1, 2)
-    covs = np.asarray(covs, dtype=float).reshape(-1, 2, 2)
-    a, c = covs[:, 0, 0], covs[:, 1, 1]
-    b = 0.5 * (covs[:, 0, 1] + covs[:, 1, 0])
-    mid, half = 0.5 * (a + c), np.hypot(0.5 * (a - c), b)
-    major = n_sigma * np.sqrt(np.clip(mid + half, 0.0, None))
-    minor = n_sigma * np.sqrt(np.clip(mid - half, 0.0, None))
-    phi = 0.5 * np.arctan2(2.0 * b, a - c)
-    t = np.linspace(0.0, 2.0 * np.pi, ELLIPSE_POINTS)
-    u = major[:, None] * np.cos(t)[None, :]
-    v = minor[:, None] * np.sin(t)[None, :]
-    cp, sp = np.cos(phi)[:, None], np.sin(phi)[:, None]
-    x = centres_xy[:, 0, None] + cp * u - sp * v
-    y = centres_xy[:, 1, None] + sp * u + cp * v
-    return np.stack([x, y], axis=-1)
-
-
-def local_view_arrays(view: LocalView) -> dict[str, np.ndarray | list]:
-    """The drawable parts of a local view (view frame): corner xy, covariances and class ids,
-    chain polylines, ending corners with their reasons."""
-    corners = view.corners
-    n = len(corners)
-    if n:
-        xy = np.array([c.xy for c in corners], dtype=float).reshape(n, 2)
-        covs = np.array([c.cov for c in corners], dtype=float).reshape(n, 2, 2)
-    else:
-        xy, covs = np.zeros((0, 2)), np.zeros((0, 2, 2))
-    kinds = np.fromiter((CORNER_CLASS_IDS[c.kind] for c in corners), dtype=np.uint16, count=n)
-    row = {c.id: k for k, c in enumerate(corners)}
-    edges = []
-    for chain in view.chains:
-        rows = [row[i] for i in chain.corner_ids if i in row]
-        if len(rows) < 2:
-            continue
-        if chain.closed:
-            rows.append(rows[0])
-        edges.append(xy[rows])
-    ending = kinds == CORNER_CLASS_IDS[CornerKind.ENDING]
-    return {
-        "corners_xy": xy,
-        "covs": covs,
-        "class_ids": kinds,
-        "edges": edges,
-        "ending_xy": xy[ending],
-        "ending_class_ids": np.fromiter(
-            (
-                ENDING_CLASS_IDS.get(c.ending_reason, UNKNOWN_ENDING_CLASS_ID)
-                for c, e in zip(corners, ending, strict=True)
-                if e
-            ),
-            dtype=np.uint16,
-        ),
-    }
 
 
 class RerunSink:

@@ -256,7 +256,7 @@ def _draw_local_view(ax, state: RecordingState) -> None:
             ax, corners, state.get("local_view/corners", "Points2D:class_ids"), 18
         )
     ending = _xy(state.get("local_view/ending", "Points2D:positions"))
-    from viz.rerun_sink import ENDING_CLASS_IDS
+    from viz.drawables import ENDING_CLASS_IDS
 
     reasons = {cid: str(reason) for reason, cid in ENDING_CLASS_IDS.items()}
     ids = state.get("local_view/ending", "Points2D:class_ids") or []
