@@ -113,6 +113,8 @@ def simulate_run(
         raise ConfigError(f"world '{world.name}' has no built-in route: give --route")
     if step_m <= 0:
         raise ConfigError("step_m must be positive")
+    if grid_every < 1:
+        raise ConfigError(f"grid_every must be >= 1, got {grid_every}")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     log_path = out_dir / RUN_LOG_NAME

@@ -219,8 +219,8 @@ def replay(
     ``every`` keeps one observation in ``every``; ``limit`` stops after that many kept ones.
     Returns the number of observations handed over. The sink is flushed, not closed.
     """
-    if every < 1:
-        raise ValueError("every must be >= 1")
+    if every < 1 or grid_every < 1:
+        raise ValueError(f"every and grid_every must be >= 1, got {every} and {grid_every}")
     count = 0
     for k, obs in enumerate(observations):
         if k % every:
