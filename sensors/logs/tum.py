@@ -12,11 +12,11 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from sensors.atomic import write_bytes
 from sensors.errors import LogFormatError
 
 _FIELDS = ["t", "x", "y", "z", "qx", "qy", "qz", "qw"]
@@ -102,17 +102,7 @@ def write_tum(
     ):
         lines.append(f"{t!r} {x!r} {y!r} 0.0 0.0 0.0 {z_!r} {w_!r}")
     data = ("\n".join(lines) + "\n").encode("utf-8")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_bytes(path, data)
 
 
 __all__ = ["read_tum", "write_tum"]
