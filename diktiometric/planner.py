@@ -95,6 +95,15 @@ class Costmap:
             )
         return self._search_lists
 
+    def labels(self) -> np.ndarray:
+        """Connected components (4-connectivity) of the unblocked cells, 0 on blocked ones;
+        built on first use."""
+        if "labels" not in self._search_lists:
+            from scipy import ndimage
+
+            self._search_lists["labels"] = ndimage.label(~self.blocked)[0]
+        return self._search_lists["labels"]
+
     def graph(self):
         """The same moves as a scipy CSR matrix over unpadded flat cells (row * cols + col),
         weighted by step length times the target cell's factor; built on first use."""
@@ -186,12 +195,20 @@ def plan(
     """The cheapest 8-connected path from the cell of ``start_xy`` to the cell of ``goal_xy``
     (grid frame, metres).
 
-    ``method="astar"`` is PP's A* in pure Python (stops at the goal). ``"dijkstra"`` runs
-    scipy's compiled Dijkstra over the same moves and costs from the start to every cell (no
-    early stop, but in C); both give the same costs, ties may pick different paths.
+    ``method="astar"`` (default) is A* with a compiled inner loop: Dijkstra on the costs
+    reduced by the octile heuristic (``w(u, v) - h(u) + h(v)``, never negative because the
+    heuristic is consistent), which closes cells in exactly A*'s order of ``g + h``; scipy's
+    Dijkstra has no stop at a goal, only a bound on the distance, so the bound starts small and
+    doubles until the goal is reached (:func:`_plan_astar_compiled`). ``"astar-python"`` is
+    the first round's A* in pure Python (stops at the goal; a 1e-4 heuristic inflation breaks
+    ties). ``"dijkstra"`` runs scipy's compiled Dijkstra from the start to every cell (no
+    bound). All give the optimal cost (A* in Python within 0.01 %); ties may pick different
+    paths.
     """
-    if method not in ("astar", "dijkstra"):
-        raise ConfigError(f"planner: method must be 'astar' or 'dijkstra', got {method!r}")
+    if method not in ("astar", "astar-python", "dijkstra"):
+        raise ConfigError(
+            f"planner: method must be 'astar', 'astar-python' or 'dijkstra', got {method!r}"
+        )
     spec = costmap.spec
     rows_n, cols_n = spec.shape
     for name, xy in (("start", start_xy), ("goal", goal_xy)):
@@ -209,6 +226,8 @@ def plan(
 
     if method == "dijkstra":
         return _plan_dijkstra(costmap, (sr, sc), (gr, gc))
+    if method == "astar":
+        return _plan_astar_compiled(costmap, (sr, sc), (gr, gc))
     # Flat indices on a grid padded by one blocked cell: no bounds checks in the loop.
     w = cols_n + 2
     lists = costmap.search_lists()
@@ -264,6 +283,85 @@ def plan(
     return PlanResult(True, "ok", path_xy, length, float(g[goal]), expanded)
 
 
+def _path_result(costmap: Costmap, cells: np.ndarray, expanded: int) -> PlanResult:
+    """A found path (flat unpadded cell indices, start to goal): its centres, its length and
+    its cost summed again along its steps (step length times the entered cell's factor)."""
+    spec = costmap.spec
+    cols_n = spec.shape[1]
+    rows, cols = cells // cols_n, cells % cols_n
+    path_xy = spec.centre_of(rows, cols)
+    steps = np.linalg.norm(np.diff(path_xy, axis=0), axis=1)
+    cost = float(np.sum(steps * costmap.factor[rows[1:], cols[1:]]))
+    return PlanResult(True, "ok", path_xy, float(np.sum(steps)), cost, expanded)
+
+
+# The compiled A*'s heuristic is the octile distance mixed with a little of the Euclidean one
+# (both consistent, so the mix is too): octile paths across open space are not unique, every
+# cell of the parallelogram between start and goal lies on one, and Dijkstra on the reduced
+# costs would close them all (it cannot break ties towards the goal); the Euclidean part gives
+# cells off the straight line a small positive reduced cost.
+TIE_MIX = 0.01
+LIMIT_START_CELLS = 0.5
+LIMIT_GROWTH = 2.0
+
+
+def _plan_astar_compiled(costmap: Costmap, start: tuple, goal: tuple) -> PlanResult:
+    """A* as Dijkstra on reduced costs, in scipy's compiled Dijkstra.
+
+    With the octile heuristic ``h`` (metres to the goal; consistent, since a step of ``k``
+    cells costs at least ``k`` times the resolution and the octile distance obeys the
+    triangle inequality), the reduced weight ``w(u, v) - h(u) + h(v)`` is never negative and
+    a path's reduced cost is its cost minus ``h(start)``: Dijkstra on it closes cells in
+    increasing ``g + h``, which is A*'s order. scipy's Dijkstra cannot stop at a goal, only at
+    a distance ``limit``: the search runs with a limit that starts at a tenth of ``h(start)``
+    (plus two cells) and doubles until the goal is within it, so it closes at most the cells
+    of A* with ``f`` up to twice the goal's reduced cost (geometric rounds: at most about
+    twice A*'s work). ``expanded`` counts the cells reached over all rounds.
+    """
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    spec = costmap.spec
+    rows_n, cols_n = spec.shape
+    graph = costmap.graph()
+    lists = costmap._search_lists
+    if "graph_src" not in lists:
+        lists["graph_src"] = np.repeat(np.arange(graph.shape[0]), np.diff(graph.indptr))
+    src = lists["graph_src"]
+    flat = np.arange(rows_n * cols_n)
+    dr = np.abs(flat // cols_n - goal[0])
+    dc = np.abs(flat % cols_n - goal[1])
+    h = (
+        (1.0 - TIE_MIX) * (np.maximum(dr, dc) + (math.sqrt(2.0) - 1.0) * np.minimum(dr, dc))
+        + TIE_MIX * np.sqrt(dr * dr + dc * dc)
+    ) * spec.resolution_m
+    # Reduced weights; rounding may leave -1e-16 where the heuristic is exact, and scipy reads
+    # an explicit zero as no edge, so the floor is a tiny positive weight (1e-12 m).
+    reduced = graph.data - h[src] + h[graph.indices]
+    np.maximum(reduced, 1e-12, out=reduced)
+    rgraph = csr_matrix((reduced, graph.indices, graph.indptr), shape=graph.shape)
+    s = int(start[0]) * cols_n + int(start[1])
+    t = int(goal[0]) * cols_n + int(goal[1])
+    labels = costmap.labels()
+    if labels[start] != labels[goal]:
+        # Not connected (4-connectivity is exactly what the moves reach): a search would close
+        # the start's whole component and stop.
+        size = int(np.count_nonzero(labels == labels[start]))
+        return PlanResult(False, "goal unreachable", np.zeros((0, 2)), math.inf, math.inf, size)
+    limit = LIMIT_START_CELLS * spec.resolution_m
+    expanded = 0
+    while True:
+        dist, pred = dijkstra(rgraph, indices=s, return_predecessors=True, limit=limit)
+        expanded += int(np.isfinite(dist).sum())
+        if np.isfinite(dist[t]):
+            break
+        limit *= LIMIT_GROWTH
+    cells = [t]
+    while cells[-1] != s:
+        cells.append(int(pred[cells[-1]]))
+    return _path_result(costmap, np.asarray(cells[::-1]), expanded)
+
+
 def _plan_dijkstra(costmap: Costmap, start: tuple, goal: tuple) -> PlanResult:
     from scipy.sparse.csgraph import dijkstra
 
@@ -288,12 +386,11 @@ def reachable_mask(costmap: Costmap, start_xy: np.ndarray) -> np.ndarray:
     """Cells the robot's centre can reach from ``start_xy`` through unblocked cells. Empty if
     the start is blocked or outside. 4-connectivity is exactly what :func:`plan` can reach: it
     takes a diagonal step only when both orthogonal cells beside it are open."""
-    from scipy import ndimage
 
     spec = costmap.spec
     (sr,), (sc,) = spec.cell_of(np.asarray(start_xy, dtype=float)[:2])
     out = np.zeros(spec.shape, dtype=bool)
     if not spec.inside(np.array([sr]), np.array([sc]))[0] or costmap.blocked[sr, sc]:
         return out
-    labels, _ = ndimage.label(~costmap.blocked)
+    labels = costmap.labels()
     return labels == labels[sr, sc]

@@ -202,3 +202,53 @@ def test_compiled_dijkstra_agrees_with_astar():
             assert np.allclose(d.path_xy[0], a.path_xy[0]) and np.allclose(d.path_xy[-1], goal)
     with pytest.raises(ConfigError):
         plan(cm, start, start, method="bfs")
+
+
+@pytest.mark.parametrize("seed", [3, 8])
+def test_compiled_astar_python_astar_and_dijkstra_agree(seed):
+    """The compiled A* (Dijkstra on heuristic-reduced costs, doubling bound) and the pure-Python
+    A* return the optimal cost of the plain Dijkstra; the compiled one's path is a valid
+    8-connected path without corner cutting whose summed cost is that cost."""
+    rng = np.random.default_rng(seed)
+    prob, spec = empty(rows=50, cols=60)
+    prob[rng.random(spec.shape) < 0.08] = 0.95
+    wall_x(prob, spec, 1.5, gap=(0.3, 0.9))
+    cm = build_costmap(prob, spec, PlannerConfig(robot_radius_m=0.0, near_cost=2.0))
+    free = np.argwhere(~cm.blocked)
+    start = spec.centre_of([free[0][0]], [free[0][1]])[0]
+    assert reachable_mask(cm, start).sum() > 0.5 * len(free)  # the scene is mostly connected
+    checked = 0
+    for r, c in free[rng.choice(len(free), 15, replace=False)]:
+        goal = spec.centre_of([r], [c])[0]
+        a = plan(cm, start, goal)
+        p = plan(cm, start, goal, method="astar-python")
+        d = plan(cm, start, goal, method="dijkstra")
+        assert a.reachable == p.reachable == d.reachable
+        if not a.reachable:
+            assert a.reason == "goal unreachable"
+            continue
+        checked += 1
+        assert a.cost == pytest.approx(d.cost, rel=1e-9)
+        assert p.cost == pytest.approx(d.cost, rel=2e-4)
+        rows, cols = spec.cell_of(a.path_xy)
+        dr, dc = np.diff(rows), np.diff(cols)
+        assert np.all(np.maximum(np.abs(dr), np.abs(dc)) == 1)
+        assert not cm.blocked[rows, cols].any()
+        diag = (dr != 0) & (dc != 0)
+        assert not cm.blocked[rows[:-1][diag] + dr[diag], cols[:-1][diag]].any()
+        assert not cm.blocked[rows[:-1][diag], cols[:-1][diag] + dc[diag]].any()
+        steps = np.hypot(dr, dc) * RES
+        assert np.sum(steps * cm.factor[rows[1:], cols[1:]]) == pytest.approx(a.cost, rel=1e-12)
+    assert checked >= 8
+
+
+def test_compiled_astar_closes_fewer_cells_than_dijkstra_in_open_space():
+    """The heuristic steers the compiled A*: across an open grid it reaches a thin band around
+    the straight line, not the whole grid (the tie-breaking Euclidean part at work)."""
+    prob, spec = empty(rows=80, cols=80)
+    cm = build_costmap(prob, spec, PlannerConfig(robot_radius_m=0.0, near_cost=0.0))
+    a = plan(cm, (0.1, 0.1), (3.9, 3.9))
+    d = plan(cm, (0.1, 0.1), (3.9, 3.9), method="dijkstra")
+    assert a.cost == pytest.approx(d.cost, rel=1e-12)
+    assert d.expanded == 80 * 80
+    assert a.expanded < 0.1 * d.expanded
