@@ -242,6 +242,36 @@ def test_grid_image_and_its_placement(tmp_path):
     )
 
 
+def test_later_grids_arrive_whole_at_their_own_cycles(tmp_path):
+    """The first grid is logged whole (frame, format, pixels); later ones of the same format
+    travel as pixel columns in the batch: each cycle still shows its own grid."""
+    from viz.rerun_sink import RerunSink, new_recording
+    from viz.snapshot import read_rrd_state
+
+    rec = new_recording()
+    mem = rec.memory_recording()
+    sink = RerunSink(rec, flush_every=3, background=False)
+    grids = [np.full((2, 3), p) for p in (0.0, 0.5, 1.0, 0.25, 0.75)]
+    for k, prob in enumerate(grids):
+        sink.set_time(k, float(k))
+        sink.occupancy(prob, np.full_like(prob, 0.2 * k), np.array([-1.0, -2.0]), 0.1)
+    sink.close()
+    path = tmp_path / "grids.rrd"
+    path.write_bytes(mem.drain_as_bytes())
+    for k, prob in enumerate(grids):
+        state = read_rrd_state(path, k)
+        fmt = state.get("grid/occupancy/image", "Image:format")[0]
+        assert (fmt["height"], fmt["width"]) == (2, 3)
+        grey = np.frombuffer(bytes(state.get("grid/occupancy/image", "Image:buffer")[0]), np.uint8)
+        assert grey.tolist() == [round(255 * (1 - prob[0, 0]))] * 6, k
+        ent = state.get("grid/entropy/image", "DepthImage:buffer")[0]
+        assert np.frombuffer(bytes(ent), np.uint8).tolist() == [round(51 * k)] * 6, k
+        assert state.get("grid/entropy/image", "DepthImage:meter") == [255.0]
+    # the frame was logged once, at the first grid
+    chunks = [c for c in _chunks(path) if c.entity_path == "/grid/occupancy"]
+    assert sum(c.num_rows for c in chunks if not c.is_static) == 1
+
+
 def test_batching_does_not_change_what_arrives(tmp_path):
     from viz.snapshot import joined_path, positions_in_world, read_rrd_state
 

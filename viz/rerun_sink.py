@@ -238,7 +238,7 @@ class RerunSink:
             self._worker = threading.Thread(target=self._work, name="rerun-sink", daemon=True)
             self._worker.start()
         self._rec_time_set = False
-        self._grid_placement: tuple[float, float, float] | None = None
+        self._grid_placement: tuple | None = None
         self._laser_map: list[np.ndarray] = []
         self._laser_map_keys = np.zeros(0, dtype=np.int64)
         self._log_static_frame()
@@ -368,30 +368,34 @@ class RerunSink:
         if prob.ndim != 2 or ent.shape != prob.shape:
             raise ValueError(f"occupancy: grids of shapes {prob.shape} and {ent.shape}")
         placement = (float(origin_xy[0]), float(origin_xy[1]), float(resolution_m))
-        self._set_recording_time()
-        if placement != self._grid_placement:  # the grid's frame: logged when it changes
+        # x + 0.5 truncated = x rounded, for x >= 0; in place, one buffer
+        grey = np.multiply(prob, -255.0)
+        grey += 255.5
+        np.clip(grey, 0.0, 255.0, out=grey)
+        grey = grey.astype(np.uint8)
+        # entropy in 1/255 bit steps: a quarter of the bytes of float32, and plenty to see
+        ent_u8 = np.multiply(ent, 255.0)
+        ent_u8 += 0.5
+        np.clip(ent_u8, 0.0, 255.0, out=ent_u8)
+        ent_u8 = ent_u8.astype(np.uint8)
+        if (placement, prob.shape) != self._grid_placement:
+            # the grid's frame and the images' format, logged when they change (at the first
+            # grid, in practice only then), each with the full image of this cycle
+            self._set_recording_time()
             place = rr.Transform3D(
                 translation=[placement[0], placement[1], 0.0],
                 scale=[placement[2], placement[2], 1.0],
             )
             self.rec.log("grid/occupancy", place)
             self.rec.log("grid/entropy", place)
-            self._grid_placement = placement
-        # x + 0.5 truncated = x rounded, for x >= 0; in place, one buffer
-        grey = np.multiply(prob, -255.0)
-        grey += 255.5
-        np.clip(grey, 0.0, 255.0, out=grey)
-        grey = grey.astype(np.uint8)
-        self.rec.log("grid/occupancy/image", rr.Image(grey, color_model="L"))
-        # entropy in 1/255 bit steps: a quarter of the bytes of float32, and plenty to see
-        ent_u8 = np.multiply(ent, 255.0)
-        ent_u8 += 0.5
-        np.clip(ent_u8, 0.0, 255.0, out=ent_u8)
-        ent_u8 = ent_u8.astype(np.uint8)
-        self.rec.log(
-            "grid/entropy/image",
-            rr.DepthImage(ent_u8, meter=255.0, colormap="viridis", depth_range=(0.0, 255.0)),
-        )
+            self.rec.log("grid/occupancy/image", rr.Image(grey, color_model="L"))
+            self.rec.log("grid/entropy/image", rr.DepthImage(ent_u8))
+            self._grid_placement = (placement, prob.shape)
+            return
+        # later grids of the same format: their pixels only, sent in one column a batch (one
+        # log call per image cost ~1 ms, most of it the SDK's per-call work)
+        self._add("grid/occupancy/image", "image_buffer", grey)
+        self._add("grid/entropy/image", "depth_buffer", ent_u8)
 
     def scalar(self, name: str, value: float) -> None:
         self._add(f"stats/{name}", "scalar", float(value))
@@ -507,6 +511,10 @@ class RerunSink:
             "local_view/ending": rr.Points2D.from_fields(radii=[0.12], show_labels=True),
             "local_view/covariances": rr.LineStrips2D.from_fields(
                 colors=[(90, 90, 90)], radii=[0.006]
+            ),
+            # entropy in 1/255 bit steps, 0..1 bit
+            "grid/entropy/image": rr.DepthImage.from_fields(
+                meter=255.0, colormap="viridis", depth_range=(0.0, 255.0)
             ),
         }
         for path, look in looks.items():
@@ -672,6 +680,15 @@ class RerunSink:
                     lengths=lengths,
                 )
             ]
+        elif kind in ("image_buffer", "depth_buffer"):
+            descriptor = (
+                rr.Image.descriptor_buffer()
+                if kind == "image_buffer"
+                else rr.DepthImage.descriptor_buffer()
+            )
+            columns = [
+                rr.ComponentColumn(descriptor, _bytes_batch(data), lengths=np.ones(len(data)))
+            ]
         elif kind == "scalar":
             values = pa.array(np.asarray(data, dtype=np.float64))
             columns = [
@@ -717,6 +734,14 @@ def _posed_points(poses: np.ndarray, points: list[np.ndarray], lengths: list[int
             out[start : start + n] = p @ np.array([[c, s], [-s, c]]) + (x, y)
             start += n
     return out
+
+
+def _bytes_batch(images: list[np.ndarray]) -> _Arrow:
+    """One blob (list of uint8) per image, straight to arrow."""
+    offsets = np.zeros(len(images) + 1, dtype=np.int32)
+    offsets[1:] = np.cumsum([im.size for im in images])
+    flat = np.concatenate([im.reshape(-1) for im in images])
+    return _Arrow(pa.ListArray.from_arrays(pa.array(offsets), pa.array(flat)))
 
 
 def _class_id_column(class_ids: list[np.ndarray], lengths) -> rr.ComponentColumn:
