@@ -325,6 +325,44 @@ def test_laser_map_keeps_one_point_per_cell():
     assert sum(len(m) for m in sink._laser_map) == 3
 
 
+def test_batched_local_view_arrays_match_one_view_at_a_time():
+    """The sink builds a batch's local-view arrays in one pass: the same as the drawables'
+    per-view arrays, for real views (fig3), an empty one and a closed chain."""
+    from diktiometric.features import extract_local_view
+    from diktiometric.simulation import observations_of
+    from sensors.world import resolve_world
+    from viz.drawables import local_view_arrays
+    from viz.rerun_sink import batch_local_view_arrays
+
+    observations = observations_of(resolve_world("fig3"), seed=1)[:12]
+    views = [extract_local_view(o.scan) for o in observations if o.scan is not None]
+    closed = LocalView(corners=_view().corners, chains=(Chain((0, 1, 2), closed=True),))
+    views = [views[0], LocalView(corners=()), closed, *views[1:], LocalView(corners=())]
+    batch = batch_local_view_arrays(views)
+    ones = [local_view_arrays(v) for v in views]
+    assert batch["corner_counts"] == [len(v.corners) for v in views]
+    np.testing.assert_array_equal(batch["corners_xy"], np.vstack([o["corners_xy"] for o in ones]))
+    np.testing.assert_array_equal(batch["covs"], np.concatenate([o["covs"] for o in ones]))
+    np.testing.assert_array_equal(
+        batch["class_ids"], np.concatenate([o["class_ids"] for o in ones])
+    )
+    edges, n_edges = batch["edges"]
+    assert n_edges == [len(o["edges"]) for o in ones]
+    assert sum(n_edges) > len(views)  # real views have chains
+    for got, want in zip(edges, [e for o in ones for e in o["edges"]], strict=True):
+        np.testing.assert_array_equal(got, want)
+    assert len(edges[n_edges[0] + n_edges[1]]) == 4  # the closed chain comes back to its start
+    ending_xy, ending_ids, n_ending = batch["ending"]
+    assert n_ending == [len(o["ending_xy"]) for o in ones]
+    np.testing.assert_array_equal(ending_xy, np.vstack([o["ending_xy"] for o in ones]))
+    np.testing.assert_array_equal(ending_ids, np.concatenate([o["ending_class_ids"] for o in ones]))
+    points, n_points = batch["points"]
+    assert n_points == [len(v.points_xy) for v in views]
+    np.testing.assert_array_equal(
+        points, np.vstack([v.points_xy for v in views if len(v.points_xy)])
+    )
+
+
 def test_empty_scan_and_ring_give_empty_rows(tmp_path):
     from viz.rerun_sink import RerunSink, new_recording
     from viz.snapshot import read_rrd_state

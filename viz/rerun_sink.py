@@ -110,7 +110,7 @@ _Y_UP = rr.Transform3D(mat3x3=np.diag([1.0, -1.0, 1.0]))
 
 @dataclass
 class _Rows:
-    """Rows of one entity waiting to be sent in one columnar call."""
+    """Rows of one entity (or of one group of entities) waiting to be sent in columns."""
 
     cycles: list[int] = field(default_factory=list)
     stamps_s: list[float] = field(default_factory=list)
@@ -343,18 +343,9 @@ class RerunSink:
         self._add("world/sonar", "sonar", row)
 
     def local_view(self, view: LocalView) -> None:
-        parts = local_view_arrays(view)
-        # the points the view was built from, in the view frame
-        self._add("local_view/scan", "points", np.asarray(view.points_xy, float).reshape(-1, 2))
-        corners = (parts["corners_xy"], parts["class_ids"])
-        self._add("local_view/corners", "classed_points", corners)
-        self._add("local_view/edges", "strips", parts["edges"])
-        ending = (parts["ending_xy"], parts["ending_class_ids"])
-        self._add("local_view/ending", "classed_points", ending)
-        self._add("local_view/covariances", "ellipses", (parts["corners_xy"], parts["covs"]))
-        if self._T_world_robot is not None:
-            placed = (self._T_world_robot, parts["corners_xy"], parts["class_ids"])
-            self._add("world/local_view/corners", "posed_classed_points", placed)
+        # kept as it is: its arrays are built at the flush, for all the batch's views at once
+        # (per view, the small numpy calls cost more than the numbers they move)
+        self._add("local_view", "local_view", (view, self._T_world_robot))
 
     def occupancy(
         self,
@@ -599,7 +590,60 @@ class RerunSink:
             rows = self._rows[(path, kind)] = _Rows()
         rows.add(self._cycle, self._stamp_s, item)
 
+    def _send_local_views(self, rows: _Rows) -> None:
+        """The batch's local views: their scan points, corners, chain edges, ending corners and
+        ellipses (view frame), and the corners placed at the robot's pose in the world view."""
+        parts = batch_local_view_arrays([view for view, _ in rows.data])
+        indexes = _time_columns(rows)
+        n_corners = parts["corner_counts"]
+        send = self.rec.send_columns
+        send("local_view/scan", indexes=indexes, columns=_points_column(*parts["points"]))
+        corners = [
+            _column(rr.Points2D.descriptor_positions(), parts["corners_xy"], n_corners),
+            _class_id_column([parts["class_ids"]], n_corners),
+        ]
+        send("local_view/corners", indexes=indexes, columns=corners)
+        edges, n_edges = parts["edges"]
+        strips = rr.ComponentColumn(
+            rr.LineStrips2D.descriptor_strips(), _strips_batch(edges), lengths=n_edges
+        )
+        send("local_view/edges", indexes=indexes, columns=[strips])
+        ending_xy, ending_ids, n_ending = parts["ending"]
+        ending = [
+            _column(rr.Points2D.descriptor_positions(), ending_xy, n_ending),
+            _class_id_column([ending_ids], n_ending),
+        ]
+        send("local_view/ending", indexes=indexes, columns=ending)
+        ellipses = covariance_ellipses(parts["corners_xy"], parts["covs"])
+        send(
+            "local_view/covariances",
+            indexes=indexes,
+            columns=_fixed_strips_column(ellipses, n_corners),
+        )
+        placed = [k for k, (_, T) in enumerate(rows.data) if T is not None]
+        if not placed:
+            return
+        if len(placed) < len(rows.data):  # views before the robot's first pose: not placed
+            sub = _Rows([rows.cycles[k] for k in placed], [rows.stamps_s[k] for k in placed])
+            first = np.concatenate([[0], np.cumsum(n_corners)])
+            keep = np.concatenate([np.arange(first[k], first[k + 1]) for k in placed])
+            corners = [
+                _column(
+                    rr.Points2D.descriptor_positions(),
+                    parts["corners_xy"][keep],
+                    [n_corners[k] for k in placed],
+                ),
+                _class_id_column([parts["class_ids"][keep]], [n_corners[k] for k in placed]),
+            ]
+            indexes = _time_columns(sub)
+        poses = np.vstack([rows.data[k][1] for k in placed])
+        send("world/local_view", indexes=indexes, columns=_pose_columns(poses))
+        send("world/local_view/corners", indexes=indexes, columns=corners)
+
     def _send(self, path: str, kind: str, rows: _Rows) -> None:
+        if kind == "local_view":
+            self._send_local_views(rows)
+            return
         indexes = _time_columns(rows)
         data = rows.data
         if kind == "transform":
@@ -734,6 +778,60 @@ def _posed_points(poses: np.ndarray, points: list[np.ndarray], lengths: list[int
             out[start : start + n] = p @ np.array([[c, s], [-s, c]]) + (x, y)
             start += n
     return out
+
+
+def batch_local_view_arrays(views: list[LocalView]) -> dict:
+    """What ``viz.drawables.local_view_arrays`` gives, for many views at once (view frames):
+    the corners of all of them stacked, and how many belong to each view.
+
+    Keys: ``corners_xy`` (N, 2), ``covs`` (N, 2, 2), ``class_ids`` (N,), ``corner_counts``;
+    ``points`` = (stacked scan points, count per view); ``edges`` = (chain polylines, count
+    per view); ``ending`` = (ending corners' xy, their reason class ids, count per view).
+    """
+    corners = [c for view in views for c in view.corners]
+    n = len(corners)
+    counts = [len(view.corners) for view in views]
+    if n:
+        xy = np.array([c.xy for c in corners], dtype=float).reshape(n, 2)
+        covs = np.array([c.cov for c in corners], dtype=float).reshape(n, 2, 2)
+    else:
+        xy, covs = np.zeros((0, 2)), np.zeros((0, 2, 2))
+    kinds = np.fromiter((CORNER_CLASS_IDS[c.kind] for c in corners), dtype=np.uint16, count=n)
+    ending = kinds == CORNER_CLASS_IDS[CornerKind.ENDING]
+    ending_ids = np.fromiter(
+        (
+            ENDING_CLASS_IDS.get(c.ending_reason, UNKNOWN_ENDING_CLASS_ID)
+            for c, e in zip(corners, ending, strict=True)
+            if e
+        ),
+        dtype=np.uint16,
+    )
+    first = np.concatenate([[0], np.cumsum(counts)]).astype(int)
+    ending_so_far = np.concatenate([[0], np.cumsum(ending)])
+    n_ending = (ending_so_far[first[1:]] - ending_so_far[first[:-1]]).tolist()
+    edges: list[np.ndarray] = []
+    n_edges = []
+    for view, base in zip(views, first[:-1].tolist(), strict=True):
+        row = {c.id: base + k for k, c in enumerate(view.corners)}
+        before = len(edges)
+        for chain in view.chains:
+            rows = [row[i] for i in chain.corner_ids if i in row]
+            if len(rows) < 2:
+                continue
+            if chain.closed:
+                rows.append(rows[0])
+            edges.append(xy[rows])
+        n_edges.append(len(edges) - before)
+    points = [np.asarray(view.points_xy, dtype=float).reshape(-1, 2) for view in views]
+    return {
+        "corners_xy": xy,
+        "covs": covs,
+        "class_ids": kinds,
+        "corner_counts": counts,
+        "points": (_stack_xy(points), [len(p) for p in points]),
+        "edges": (edges, n_edges),
+        "ending": (xy[ending], ending_ids, n_ending),
+    }
 
 
 def _bytes_batch(images: list[np.ndarray]) -> _Arrow:
