@@ -189,11 +189,51 @@ class SonarModel:
     condition_arc: bool = True
     free_profile: str = "flat"
     arc_angular_power: float = 1.0
+    specular_memory: bool = False
+    incidence_limit_rad: float = math.radians(30.0)
+    occlusion_logodds: float | None = 3.0
+    occlusion_bins: int = 32
+    arc_share: str = "elfes"
+    arc_width: str = "cell"
+    arc_refill: bool = False
 
     @classmethod
     def elfes(cls) -> SonarModel:
-        """Elfes' model: his fading free profile, occupied evidence 1.5, free -0.4."""
-        return cls(l_occupied=1.5, l_free=-0.4, l_free_no_echo=-0.2, free_profile="elfes")
+        """Elfes' model: his fading free profile, occupied evidence 1.5, free -0.4, and no
+        memory of echo directions (a free cone clears whatever it covers)."""
+        return cls(
+            l_occupied=1.5,
+            l_free=-0.4,
+            l_free_no_echo=-0.2,
+            free_profile="elfes",
+            specular_memory=False,
+            occlusion_logodds=None,
+            arc_width="first_round",
+        )
+
+    @classmethod
+    def bayes_arc(cls) -> SonarModel:
+        """The default with the arc shared by Bayes' rule (odds, cut-off refilled): fewer
+        false walls (strict agreement over 0.90 on fig3) but fewer glass cells at p >= 0.8."""
+        return cls(arc_share="odds", arc_refill=True)
+
+    @classmethod
+    def preset(cls, name: str) -> SonarModel:
+        """A model by name: ``default``, ``elfes``, ``bayes-arc``, ``first-round``."""
+        presets = {
+            "default": cls,
+            "elfes": cls.elfes,
+            "bayes-arc": cls.bayes_arc,
+            "first-round": cls.first_round,
+        }
+        if name not in presets:
+            raise ConfigError(f"sonar model: unknown preset {name!r}, choose from {list(presets)}")
+        return presets[name]()
+
+    @classmethod
+    def first_round(cls) -> SonarModel:
+        """This project's first-round model: the default without the specular memory."""
+        return cls(occlusion_logodds=None, arc_width="first_round")
 
     def __post_init__(self) -> None:
         if not self.l_occupied > 0:
@@ -204,6 +244,23 @@ class SonarModel:
             raise ConfigError("sonar model: no_echo_clear_m >= 0 and arc_reference_m > 0")
         if not self.clamp_logodds > 0:
             raise ConfigError(f"sonar model: clamp_logodds must be > 0, got {self.clamp_logodds}")
+        if not 0.0 < self.incidence_limit_rad < math.pi / 2:
+            raise ConfigError(
+                "sonar model: incidence_limit_rad must lie in (0, pi/2), got "
+                f"{self.incidence_limit_rad}"
+            )
+        if self.arc_share not in ("odds", "elfes"):
+            raise ConfigError(
+                f"sonar model: arc_share must be 'odds' or 'elfes', got {self.arc_share!r}"
+            )
+        if self.arc_width not in ("cell", "first_round"):
+            raise ConfigError(
+                f"sonar model: arc_width must be 'cell' or 'first_round', got {self.arc_width!r}"
+            )
+        if self.occlusion_bins < 1:
+            raise ConfigError(
+                f"sonar model: occlusion_bins must be >= 1, got {self.occlusion_bins}"
+            )
         if self.free_profile not in ("flat", "elfes"):
             raise ConfigError(
                 f"sonar model: free_profile must be 'flat' or 'elfes', got {self.free_profile!r}"
@@ -301,12 +358,16 @@ def sonar_logodds_update(
     ring: SonarRing,
     model: SonarModel = SonarModel(),
     prior_logodds: np.ndarray | None = None,
+    echo_memory: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The inverse-model evidence of one ring reading: ``(flat_cell_index, delta_logodds)``.
 
     With ``prior_logodds`` (the grid before this reading) and ``model.condition_arc``, the
     occupied arc is conditioned on the cells' present state (Elfes); without, every arc cell
-    gets the unconditioned share.
+    gets the unconditioned share. With ``echo_memory`` (the grid's record of the directions
+    its cells echoed from, see :class:`OccupancyGrid`) and ``model.specular_memory``, the free
+    cone spares a cell in proportion to the chance that a surface there, facing the way it
+    echoed, would have reflected this reading away.
 
     Only the cells of row strips covering each beam's sector are touched: one set of strips
     for the free cones, one for the occupied arcs (annular sectors), each evaluated for all
@@ -315,6 +376,74 @@ def sonar_logodds_update(
     ``T_grid_robot`` is the robot pose [x, y, theta] in the grid's frame. Flat index =
     ``row * cols + col``.
     """
+    flat, delta, _ = _ring_evidence(spec, T_grid_robot, ring, model, prior_logodds, echo_memory)
+    return flat, delta
+
+
+def _arc_halfwidth(model: SonarModel, range_sigma_m: float, resolution_m: float) -> float:
+    """Half-width (metres) of the occupied arc around a reading's range.
+
+    ``"cell"`` (default): two range sigmas plus half a cell's diagonal, so that a cell holding
+    any point within two sigmas of the range is in the arc (its centre may lie up to half a
+    diagonal from the echoing point). ``"first_round"``: ``max(2 sigma, resolution)``, which
+    at 5 cm cells and a 2 cm sigma leaves out a cell whose centre is 5 cm off a reading 2.5
+    sigma short of the surface.
+    """
+    if model.arc_width == "first_round":
+        return max(2.0 * range_sigma_m, resolution_m)
+    return 2.0 * range_sigma_m + 0.5 * math.sqrt(2.0) * resolution_m
+
+
+def _doubled_direction(
+    axis: np.ndarray, along: np.ndarray, across: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """cos and sin of twice the direction (grid frame) of the ray from a transducer to each
+    cell, from the beam's axis angle and the cell's along/across offsets (beam frame)."""
+    rho2 = np.maximum(along * along + across * across, 1e-12)
+    c2p = (along * along - across * across) / rho2
+    s2p = 2.0 * along * across / rho2
+    c2a, s2a = np.cos(2.0 * axis), np.sin(2.0 * axis)
+    return c2a * c2p - s2a * s2p, s2a * c2p + c2a * s2p
+
+
+def specular_miss_probability(
+    memory: np.ndarray, cos2_ray: np.ndarray, sin2_ray: np.ndarray, limit_rad: float
+) -> np.ndarray:
+    """The chance that a surface in a cell would reflect a ray away (no echo), from the cell's
+    echo memory ``(3, n)``: the summed weight of its echoes and the weighted sums of the cos
+    and sin of twice their directions.
+
+    A surface echoes a ray only within ``limit_rad`` of its normal, so a cell that echoed along
+    direction ``e`` has its normal within ``e +- limit``; taking it uniform there, a ray at
+    ``delta`` (0 to 90°, lines being unoriented) from ``e`` misses it with probability
+    ``clip(delta / (2 limit), 0, 1)``. Echoes from many directions (a corner, a pillar, noise)
+    leave a short mean doubled-angle vector ``R`` in [0, 1] (no idea of the normal): the
+    chance is scaled by ``R``. Zero for cells that never echoed.
+    """
+    w = memory[0]
+    out = np.zeros(w.shape, dtype=np.float32)
+    seen = w > 0
+    if not np.any(seen):
+        return out
+    c = memory[1][seen] / w[seen]
+    s = memory[2][seen] / w[seen]
+    r = np.minimum(np.sqrt(c * c + s * s), 1.0)
+    cos2d = (c * cos2_ray[seen] + s * sin2_ray[seen]) / np.maximum(r, 1e-9)
+    delta = 0.5 * np.arccos(np.clip(cos2d, -1.0, 1.0))
+    out[seen] = np.clip(delta / (2.0 * limit_rad), 0.0, 1.0) * r
+    return out
+
+
+def _ring_evidence(
+    spec: GridSpec,
+    T_grid_robot: np.ndarray,
+    ring: SonarRing,
+    model: SonarModel,
+    prior_logodds: np.ndarray | None,
+    echo_memory: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray, tuple | None]:
+    """:func:`sonar_logodds_update` plus the arcs' echoes for the echo memory:
+    ``(flat, delta, (arc_flat, arc_delta, cos2_dir, sin2_dir) or None)``."""
     pose = np.asarray(T_grid_robot, dtype=float).reshape(-1)
     if pose.shape != (3,) or not np.all(np.isfinite(pose)):
         raise ConfigError(f"occupancy: the pose must be 3 finite numbers, got {pose.tolist()}")
@@ -327,11 +456,11 @@ def sonar_logodds_update(
     axis = th + np.asarray(ring.angles_rad, dtype=float)
     ranges = np.asarray(ring.ranges_m, dtype=float)
     beta = float(ring.half_angle_rad)
-    eps = max(2.0 * float(ring.range_sigma_m), spec.resolution_m)
+    eps = _arc_halfwidth(model, float(ring.range_sigma_m), spec.resolution_m)
     echo = np.isfinite(ranges)
     reach = np.where(echo, ranges + eps, min(model.no_echo_clear_m, float(ring.max_range_m)))
     use = reach > model.min_range_m
-    empty = np.zeros(0, dtype=np.int64), np.zeros(0)
+    empty = np.zeros(0, dtype=np.int64), np.zeros(0), None
     if not np.any(use):
         return empty
     apex, axis, ranges, echo, reach = apex[use], axis[use], ranges[use], echo[use], reach[use]
@@ -367,6 +496,7 @@ def sonar_logodds_update(
         return np.maximum(1.0 - (c2 / np.maximum(a2, f32(1e-12))) * inv_tan2, 0.0), a2 + c2
 
     out_flat, out_delta = [], []
+    arcs = None
     # Free cones: up to the arc for an echo (R - eps), up to the clearing limit for none.
     free_end = np.where(echo, ranges - eps, reach)
     has_free = free_end > 0
@@ -382,6 +512,33 @@ def sonar_logodds_update(
                 delta *= np.maximum(1.0 - rho2 / per_cell(free_end[sector] ** 2), 0.0)
             if model.min_range_m > 0:
                 delta[rho2 < f32(model.min_range_m**2)] = 0.0
+            if prior_logodds is not None and model.occlusion_logodds is not None:
+                # Sound does not pass through a wall: a cell behind one the grid already holds
+                # occupied, in the same thin angular slice of the beam, is not cleared.
+                nb = model.occlusion_bins
+                t = across / np.maximum(along, f32(1e-6)) * f32(1.0 / math.tan(beta))
+                key = np.repeat(sector, strips[3]) * nb + np.clip(
+                    ((t + 1.0) * (0.5 * nb)).astype(np.int64), 0, nb - 1
+                )
+                wall = prior_logodds.reshape(-1)[flat] > model.occlusion_logodds
+                if np.any(wall):
+                    rho = np.sqrt(rho2)
+                    first = np.full(apex.shape[0] * nb, np.inf, dtype=np.float32)
+                    np.minimum.at(first, key[wall], rho[wall])
+                    delta[rho > first[key] + f32(0.5 * res)] = 0.0
+            if echo_memory is not None and model.specular_memory:
+                # A cell that echoed from another direction may hold a surface this reading
+                # slid off (specular reflection): clear it only by the chance it would echo.
+                mem_w = echo_memory[0, flat]
+                hit = np.flatnonzero(mem_w > 0)
+                if hit.size:
+                    c2, s2 = _doubled_direction(
+                        per_cell(axis[sector])[hit], along[hit], across[hit]
+                    )
+                    miss = specular_miss_probability(
+                        echo_memory[:, flat[hit]], c2, s2, model.incidence_limit_rad
+                    )
+                    delta[hit] *= 1.0 - miss
             out_flat.append(flat)
             out_delta.append(delta)
     # Occupied arcs: |rho - R| <= eps, spread over the beam's width and the range
@@ -415,31 +572,58 @@ def sonar_logodds_update(
                 # so the arc's evidence goes to its cells in proportion to their present
                 # p(occupied) (twice it, so an unknown cell keeps its share), renormalised
                 # per beam to the same total and capped at l_occupied for any one cell.
-                p_now = 1.0 / (1.0 + np.exp(-prior_logodds.reshape(-1)[flat]))
-                w = occ_w * (2.0 * p_now)
+                prior = prior_logodds.reshape(-1)[flat]
+                if model.arc_share == "odds":
+                    # Exactly one arc cell echoed: the chance it was cell i is proportional to
+                    # its odds p / (1 - p) (Bayes over the arc's cells).
+                    w = occ_w * np.exp(np.clip(prior, -8.0, 8.0))
+                else:
+                    w = occ_w * (2.0 / (1.0 + np.exp(-prior)))
                 total0 = np.bincount(beam_of, weights=occ_w, minlength=apex.shape[0])
                 total1 = np.bincount(beam_of, weights=w, minlength=apex.shape[0])
                 scale = total0 / np.maximum(total1, 1e-12)
                 delta = np.minimum(w * scale[beam_of] * l_occ[beam_of], model.l_occupied)
+                if model.arc_refill:
+                    # What the cap cut off goes to the arc's other cells, in the same
+                    # proportions (twice: the cap is rarely hit after that).
+                    n_beams = apex.shape[0]
+                    for _ in range(2):
+                        want = np.bincount(beam_of, weights=occ_w, minlength=n_beams) * l_occ
+                        left = want - np.bincount(beam_of, weights=delta, minlength=n_beams)
+                        room = delta < model.l_occupied - 1e-9
+                        w_room = np.where(room, w, 0.0)
+                        tot = np.bincount(beam_of, weights=w_room, minlength=n_beams)
+                        add = w_room * (np.maximum(left, 0.0) / np.maximum(tot, 1e-12))[beam_of]
+                        delta = np.minimum(delta + add, model.l_occupied)
             else:
                 delta = occ_w * l_occ[beam_of]
             out_flat.append(flat)
             out_delta.append(delta)
+            if model.specular_memory:
+                c2, s2 = _doubled_direction(axis[beam_of], along[on], across[on])
+                arcs = (flat, delta, c2, s2)
     if not out_flat:
         return empty
-    return np.concatenate(out_flat), np.concatenate(out_delta).astype(float)
+    return np.concatenate(out_flat), np.concatenate(out_delta).astype(float), arcs
 
 
 # --- the grid ---------------------------------------------------------------------------------
 
 
 class OccupancyGrid:
-    """Log-odds occupancy grid. ``logodds[row, col]`` starts at 0 (p = 0.5)."""
+    """Log-odds occupancy grid. ``logodds[row, col]`` starts at 0 (p = 0.5).
+
+    With ``model.specular_memory`` the grid also keeps ``echo_memory`` (3, rows * cols): per
+    cell, the summed occupied evidence of the echoes it got and the evidence-weighted sums of
+    the cos and sin of twice the direction (transducer to cell) they came from; the free cones
+    of later readings read it (:func:`specular_miss_probability`).
+    """
 
     def __init__(self, spec: GridSpec, model: SonarModel = SonarModel()) -> None:
         self.spec = spec
         self.model = model
         self.logodds = np.zeros(spec.shape, dtype=float)
+        self.echo_memory = np.zeros((3, spec.size)) if model.specular_memory else None
         self.n_updates = 0
 
     def update_sonar(self, T_grid_robot: np.ndarray, ring: SonarRing) -> None:
@@ -447,10 +631,17 @@ class OccupancyGrid:
 
         The evidence of the ring's readings is summed, then the grid is clamped once.
         """
-        flat, delta = sonar_logodds_update(self.spec, T_grid_robot, ring, self.model, self.logodds)
+        flat, delta, arcs = _ring_evidence(
+            self.spec, T_grid_robot, ring, self.model, self.logodds, self.echo_memory
+        )
         self.n_updates += 1
         if flat.size == 0:
             return
+        if arcs is not None and self.echo_memory is not None:
+            arc_flat, arc_delta, c2, s2 = arcs
+            w = arc_delta.astype(float)
+            for k, v in enumerate((w, w * c2, w * s2)):
+                np.add.at(self.echo_memory[k], arc_flat, v)
         cells = self.logodds.reshape(-1)
         np.add.at(cells, flat, delta)  # unbuffered: a cell in two beams gets both
         clamp = self.model.clamp_logodds

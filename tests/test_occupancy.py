@@ -191,6 +191,105 @@ def test_conditioning_moves_arc_evidence_off_known_free_cells(spec):
     assert lo_at(cond, x, y) > lo_at(plain, x, y)  # the not-empty side gets more
 
 
+def test_occlusion_keeps_what_lies_behind_a_known_wall(spec):
+    """Sound does not pass through a wall the grid is sure of: a long reading clears up to
+    it (and the wall cell itself, which may be a specular surface it missed) but not behind
+    it; without occlusion it clears straight through."""
+    for model, behind_cleared in (
+        (SonarModel(), False),
+        (SonarModel(occlusion_logodds=None), True),
+    ):
+        g = fresh(spec, model)
+        (r,), (c,) = spec.cell_of(np.array([[1.0, 0.0]]))
+        g.logodds[r, c] = 3.5
+        g.update_sonar(np.zeros(3), one_beam(2.5))
+        assert lo_at(g, 0.5, 0.0) < 0
+        assert (lo_at(g, 1.5, 0.0) < 0) == behind_cleared
+        assert (lo_at(g, 2.0, 0.0) < 0) == behind_cleared
+        assert lo_at(g, 2.0, 0.3) < 0  # beside the wall's slice the cone still clears
+
+
+def test_arc_covers_the_cell_on_the_surface_of_a_short_reading(spec):
+    """A reading 2.5 sigma short of a surface at 2.0 m: the cell centred on the surface holds
+    points within two sigmas of the range, so the default arc (2 sigma + half a cell's
+    diagonal) reaches it; the first round's max(2 sigma, cell) stops at its centre."""
+    ring = one_beam(1.95)
+    default, first = fresh(spec), fresh(spec, SonarModel.first_round())
+    default.update_sonar(np.zeros(3), ring)
+    first.update_sonar(np.zeros(3), ring)
+    assert lo_at(default, 2.0, 0.0) > 0.3
+    assert lo_at(first, 2.0, 0.0) < 1e-4
+
+
+def test_bayes_arc_shares_by_odds_and_refills_what_the_cap_cuts(spec):
+    """Arc shared by odds: a cell known occupied takes most of the echo; what the per-cell
+    cap cuts off goes to the arc's other cells, so the arc's total stays that of the
+    unconditioned arc (within the refill's two passes)."""
+    prior = np.zeros(spec.shape)
+    (r,), (c,) = spec.cell_of(np.array([[2.0, 0.0]]))
+    prior[r, c] = 3.0
+    ring = one_beam(2.0)
+    plain_model = SonarModel(condition_arc=False)
+    _, plain = sonar_logodds_update(spec, np.zeros(3), ring, plain_model)
+    _, elfes = sonar_logodds_update(spec, np.zeros(3), ring, SonarModel(), prior)
+    _, odds = sonar_logodds_update(spec, np.zeros(3), ring, SonarModel(arc_share="odds"), prior)
+    flat_b, bayes = sonar_logodds_update(spec, np.zeros(3), ring, SonarModel.bayes_arc(), prior)
+    total = plain[plain > 0].sum()
+    assert elfes[elfes > 0].sum() <= total + 1e-6
+    assert odds[odds > 0].sum() < 0.9 * total  # the known cell hit the cap, the rest is lost
+    assert bayes[bayes > 0].sum() == pytest.approx(total, rel=1e-3)
+    assert bayes.max() == pytest.approx(SonarModel().l_occupied)
+    assert flat_b[np.argmax(bayes)] == r * spec.shape[1] + c
+
+
+def test_specular_miss_probability_from_the_echo_directions():
+    from diktiometric.occupancy import specular_miss_probability
+
+    limit = math.radians(30.0)
+    one = np.array([[1.0], [1.0], [0.0]])  # one echo along 0° (doubled angle 0)
+    for ray_deg, expect in ((0, 0.0), (30, 0.5), (60, 1.0), (90, 1.0), (180, 0.0), (-15, 0.25)):
+        a = math.radians(2 * ray_deg)
+        got = specular_miss_probability(
+            one, np.array([math.cos(a)]), np.array([math.sin(a)]), limit
+        )
+        assert got[0] == pytest.approx(expect, abs=1e-6)
+    # Echoes from two perpendicular directions (a corner): no idea of the normal, no sparing.
+    corner = np.array([[2.0], [0.0], [0.0]])
+    assert specular_miss_probability(corner, np.array([1.0]), np.array([0.0]), limit)[0] == 0
+    never = np.zeros((3, 1))
+    assert specular_miss_probability(never, np.array([0.0]), np.array([1.0]), limit)[0] == 0
+
+
+def test_specular_memory_spares_a_cell_seen_head_on_from_an_oblique_reading(spec):
+    """A cell that echoed along +x is not cleared by a long reading crossing it at 79° (a
+    surface facing +x would have reflected that reading away); without the memory it is."""
+    out = {}
+    for memory in (True, False):
+        g = fresh(spec, SonarModel(specular_memory=memory, occlusion_logodds=None))
+        g.update_sonar(np.zeros(3), one_beam(1.0))
+        before = lo_at(g, 1.0, 0.0)
+        assert before > 0
+        T = np.array([0.8, -1.0, math.atan2(1.0, 0.2)])
+        g.update_sonar(T, one_beam(2.5))
+        out[memory] = lo_at(g, 1.0, 0.0) - before
+    assert out[True] == pytest.approx(0.0, abs=1e-6)
+    assert out[False] < -0.05
+
+
+def test_model_presets():
+    assert SonarModel.preset("default") == SonarModel()
+    assert SonarModel.preset("elfes").free_profile == "elfes"
+    assert SonarModel.preset("bayes-arc").arc_share == "odds"
+    first = SonarModel.preset("first-round")
+    assert first.occlusion_logodds is None and first.arc_width == "first_round"
+    with pytest.raises(ConfigError, match="preset"):
+        SonarModel.preset("nope")
+    with pytest.raises(ConfigError, match="arc_share"):
+        SonarModel(arc_share="max")
+    with pytest.raises(ConfigError, match="incidence"):
+        SonarModel(incidence_limit_rad=2.0)
+
+
 def test_degenerate_readings_and_poses(spec):
     g = fresh(spec, SonarModel(no_echo_clear_m=0.0))
     g.update_sonar(np.zeros(3), one_beam(math.inf))
@@ -409,11 +508,14 @@ def fig3_grid():
 
 
 def test_fig3_glass_wall_is_occupied(fig3_grid):
+    """Every cell the glass pane passes through (201, its two ends at the outer wall
+    included) ends at p >= 0.8 along the built-in route."""
     world, grid, _ = fig3_grid
     stats = obstacle_cell_stats(grid, world, "glass")["glass-partition"]
-    assert stats["observed"] >= 0.9 * stats["cells"]
-    assert stats["occupied_fraction_of_observed"] >= 0.85
-    assert stats["p_median_observed"] >= 0.9
+    assert stats["cells"] == 201
+    assert stats["observed"] == stats["cells"]
+    assert stats["occupied_fraction"] == 1.0
+    assert stats["p_median"] >= 0.95
 
 
 def test_fig3_observed_cells_agree_with_truth(fig3_grid):
@@ -421,6 +523,20 @@ def test_fig3_observed_cells_agree_with_truth(fig3_grid):
     a = agreement(grid, rasterise_world(world, grid.spec))
     assert a.tolerant >= 0.90
     assert a.strict >= 0.85
+
+
+def test_fig3_bayes_arc_model_agrees_strictly():
+    """The Bayes-shared arc (SonarModel.bayes_arc) trades glass cells for fewer false walls:
+    strict agreement at least 0.895 (0.898-0.900 on seeds 1-3; docs/occupancy.md)."""
+    from sensors.robot import SimRobot, drive_route
+    from sensors.world import resolve_world
+
+    world = resolve_world("fig3")
+    robot = SimRobot(world, np.random.default_rng(1))
+    observations = [obs for obs, _ in drive_route(robot, world.route_xy)]
+    grid, _ = build_grid(observations, GridSpec.for_world(world, 0.05), SonarModel.bayes_arc())
+    a = agreement(grid, rasterise_world(world, grid.spec))
+    assert a.strict >= 0.895 and a.tolerant >= 0.93
 
 
 @pytest.mark.parametrize("allow_unknown", [False, True])

@@ -27,9 +27,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--model",
-        choices=("default", "elfes"),
+        choices=("default", "elfes", "bayes-arc", "first-round"),
         default="default",
-        help="sonar model: this project's (default) or Elfes' as he wrote it",
+        help="sonar model: this project's (default), Elfes' as he wrote it, the default with "
+        "the arc shared by Bayes' rule, or the first round's (docs/occupancy.md)",
     )
     parser.add_argument(
         "--goal",
@@ -88,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
     radius = world.robot_radius_m if world is not None else 0.25
     from diktiometric.occupancy import SonarModel
 
-    model = SonarModel.elfes() if args.model == "elfes" else SonarModel()
+    model = SonarModel.preset(args.model)
     grid, poses = build_grid(observations, spec, model, pose=pose, robot_radius_m=radius)
     goals = args.goal if args.goal else DEFAULT_GOALS.get(world.name if world else "", [])
     summary = summarise(grid, poses, world if pose == "true" else None, goals, radius)
