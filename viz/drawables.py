@@ -16,9 +16,10 @@ ELLIPSE_POINTS = 17
 
 
 def covariance_ellipses(
-    centres_xy: np.ndarray, covs: np.ndarray, n_sigma: float = 2.0
+    centres_xy: np.ndarray, covs: np.ndarray, n_sigma: float = 2.0, n_points: int = ELLIPSE_POINTS
 ) -> np.ndarray:
-    """(N, ELLIPSE_POINTS, 2) closed n-sigma ellipses of 2x2 covariances.
+    """(N, n_points, 2) closed n-sigma ellipses of 2x2 covariances (static figures ask for
+    more points than the live views' ELLIPSE_POINTS, which are sent every cycle).
 
     Closed form for symmetric 2x2 matrices [[a, b], [b, c]] (``np.linalg.eigh`` costs ~10 us a
     matrix here): eigenvalues (a + c) / 2 +- sqrt(((a - c) / 2)^2 + b^2), major axis at
@@ -32,7 +33,7 @@ def covariance_ellipses(
     major = n_sigma * np.sqrt(np.clip(mid + half, 0.0, None))
     minor = n_sigma * np.sqrt(np.clip(mid - half, 0.0, None))
     phi = 0.5 * np.arctan2(2.0 * b, a - c)
-    t = np.linspace(0.0, 2.0 * np.pi, ELLIPSE_POINTS)
+    t = np.linspace(0.0, 2.0 * np.pi, n_points)
     u = major[:, None] * np.cos(t)[None, :]
     v = minor[:, None] * np.sin(t)[None, :]
     cp, sp = np.cos(phi)[:, None], np.sin(phi)[:, None]

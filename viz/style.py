@@ -1,41 +1,133 @@
-"""One look shared by every static figure: colours of materials, corner kinds and paths."""
+"""One look shared by every static figure (and the rerun views): colours of materials, corner
+kinds, paths, estimators and matcher methods; how figures are made and saved.
+
+Matplotlib is imported only inside the functions, so importing this module stays cheap (the
+rerun sink and the snapshot reader take their colours from here too).
+"""
 
 from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
 
 MATERIAL_COLOURS = {"wall": "#222222", "glass": "#3b8fd9", "absorber": "#b5651d"}
 MATERIAL_STYLES = {"wall": "-", "glass": "--", "absorber": "-."}
 PATH_COLOURS = {"true": "#1a9850", "odometry": "#d73027", "estimate": "#4575b4"}
 CORNER_COLOURS = {"convex": "#e41a1c", "concave": "#377eb8", "ending": "#ff7f00"}
+# ending corners: one marker per EndingReason value (diktiometric.views.EndingReason)
+ENDING_MARKERS = {"occluded": "x", "no_echo": "s", "field_of_view": "D", "depth_jump": "^"}
 LASER_COLOUR = "#7b3294"
 SONAR_COLOUR = "#41ab5d"
+TRUTH_COLOUR = "#000000"  # true corners, markers of the known answer
+TRUE_WALL_COLOUR = "#999999"  # the true room drawn under an estimate
+SENSOR_COLOUR = "#000000"
+# one colour per estimator of the views integration (diktiometric.evaluation.merging)
+# (the paper's literal WLS and the all-C++ factor graph are the variants run beside them)
+ESTIMATOR_COLOURS = {
+    "classical": "#d62728",
+    "wls": "#2ca02c",
+    "factor_graph": "#9467bd",
+    "wls_paper_literal": "#bcbd22",
+    "factor_graph_cpp": "#17becf",
+}
+ESTIMATOR_LABELS = {
+    "classical": "classical fusion",
+    "wls": "paper WLS",
+    "factor_graph": "factor graph",
+    "wls_paper_literal": "paper WLS, literal: one step, widths as distances",
+    "factor_graph_cpp": "factor graph, widths as distances (all C++)",
+}
+# the two views of Fig. 2 (a): the old extended view E and the new local view L
+PLACE_COLOUR = "#1f77b4"
+VIEW_COLOUR = "#ff7f0e"
+# one colour per self-location method (diktiometric.evaluation.matching.METHODS)
+METHOD_COLOURS = {
+    "corners": "#1f77b4",
+    "corners-paper": "#ff7f0e",
+    "icp": "#2ca02c",
+    "corners+icp": "#d62728",
+}
+FALLBACK_COLOURS = ("#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf")
+GOAL_LINE_COLOUR = "#000000"  # acceptance thresholds drawn across bar charts
+# occupancy and entropy maps
+OCCUPANCY_CMAP = "gray_r"
+ENTROPY_CMAP = "magma"
+TARGET_COLOUR = "#00e000"  # SONMAP exploration targets (on the dark entropy map)
+REACHABLE_COLOURS = {True: "#2ca02c", False: "#d62728"}  # planner goals reachable or not
 FIGSIZE_IN = (9.0, 6.5)
 DPI = 130
+LEGEND = {"loc": "upper left", "bbox_to_anchor": (1.01, 1.0), "fontsize": 8}
 
 
-def new_figure(figsize=FIGSIZE_IN):
-    """A matplotlib figure on the Agg backend (no display needed)."""
+def method_colour(name: str, k: int = 0) -> str:
+    """The colour of a matcher method; an unknown name takes the k-th fallback colour."""
+    return METHOD_COLOURS.get(name, FALLBACK_COLOURS[k % len(FALLBACK_COLOURS)])
+
+
+def _pyplot():
     import matplotlib
 
+    # Agg: figures are files, no display needed (a forced switch would break an open GUI)
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=figsize, dpi=DPI)
-    ax.set_aspect("equal")
-    ax.grid(True, lw=0.3, alpha=0.5)
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
+    return plt
+
+
+def new_figure(figsize: tuple[float, float] = FIGSIZE_IN) -> tuple[Any, Any]:
+    """A (figure, axes) pair on the Agg backend for a map in metres: equal aspect, light grid."""
+    fig, ax = _pyplot().subplots(figsize=figsize, dpi=DPI)
+    style_map_axes(ax)
     return fig, ax
 
 
-def save_figure(fig, path) -> None:
-    """Save atomically and close."""
-    import matplotlib.pyplot as plt
+def new_panels(
+    nrows: int,
+    ncols: int,
+    figsize: tuple[float, float],
+    maps: bool = True,
+    **subplots_kw: Any,
+) -> tuple[Any, Any]:
+    """A (figure, axes array) of several panels; ``maps`` styles every panel as a map in
+    metres (equal aspect, grid, x/y labels), otherwise only a light grid."""
+    fig, axes = _pyplot().subplots(
+        nrows, ncols, figsize=figsize, dpi=DPI, squeeze=False, **subplots_kw
+    )
+    for ax in axes.ravel():
+        if maps:
+            style_map_axes(ax)
+        else:
+            ax.grid(True, lw=0.3, alpha=0.5)
+    return fig, axes
 
+
+def style_map_axes(ax: Any, frame: str | None = None) -> None:
+    """Equal aspect, light grid and metre labels (naming ``frame`` when given)."""
+    ax.set_aspect("equal")
+    ax.grid(True, lw=0.3, alpha=0.5)
+    where = f", {frame} frame" if frame else ""
+    ax.set_xlabel(f"x [m{where}]")
+    ax.set_ylabel(f"y [m{where}]")
+
+
+def legend_outside(ax: Any) -> None:
+    """The legend right of the axes (maps keep their whole area)."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(**LEGEND)
+
+
+def save_figure(fig: Any, path: str | Path) -> Path:
+    """Save atomically (a reader never sees half a file; the suffix picks the format) and close
+    the figure."""
+    plt = _pyplot()
     from diktiometric.results import atomic_path
 
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, bbox_inches="tight")
-    plt.close(fig)
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, bbox_inches="tight")
+    finally:
+        plt.close(fig)
+    return Path(path)
 
 
 # rerun live views use the same look: the same colours as 8-bit RGB

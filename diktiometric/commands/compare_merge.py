@@ -83,88 +83,24 @@ def run(args: argparse.Namespace) -> int:
     write_json(out / "summary.json", summary)
     write_text(out / "table.md", table_markdown(summary))
     scene = fig2_scene(np.random.default_rng(args.seed), fig2_config)
-    figure_fig2(scene, fig2_merges(scene, fig2_config), out / "fig2.png")
+    _figure_fig2(scene, fig2_merges(scene, fig2_config), out / "fig2.png")
     print(table_markdown(summary))
     print(f"wrote {out / 'table.md'}, {out / 'summary.json'}, {out / 'fig2.png'}")
     return 0
 
 
-def figure_fig2(scene, merges: dict, path, magnify: float = 15.0) -> None:
-    """Four panels after the paper's Fig. 2: (a) E and L, (b) classical, (c) internal relations
-    (paper WLS), (d) factor graph. Errors from the true room are drawn ``magnify`` times larger
-    (a few cm on a 6 m room would not show), 3σ ellipses likewise."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    from diktiometric.results import atomic_path
+def _figure_fig2(scene, merges: dict, path) -> None:
+    """fig2.png from one Fig. 2 scene: its parts as plain data, drawn by viz."""
     from sensors.geometry import transform_points
+    from viz.figures import plot_fig2
 
-    truth = scene.truth.xy
-    ids = sorted(truth)
-    true_xy = np.array([truth[i] for i in ids])
-
-    def magnified(xy_by_id: dict) -> np.ndarray:
-        return np.array([truth[i] + magnify * (xy_by_id[i] - truth[i]) for i in ids])
-
-    def draw(ax, view, color, label, ellipses=True):
-        by_id = {c.id: c for c in view.corners}
-        xy = magnified({i: by_id[i].xy for i in ids})
-        loop = np.vstack([xy, xy[:1]])
-        ax.plot(loop[:, 0], loop[:, 1], "-o", color=color, ms=3, lw=1.4, label=label)
-        if ellipses:
-            t = np.linspace(0, 2 * np.pi, 50)
-            circle = np.column_stack([np.cos(t), np.sin(t)])
-            for i, p in zip(ids, xy, strict=True):
-                L = np.linalg.cholesky(by_id[i].cov)
-                e = p + magnify * 3.0 * circle @ L.T
-                ax.plot(e[:, 0], e[:, 1], color=color, lw=0.6, alpha=0.7)
-
-    fig, axes = plt.subplots(2, 2, figsize=(11, 9), sharex=True, sharey=True)
-    panels = [
-        ("(a) extended view E and local view L (through D)", None),
-        ("(b) classical fusion: common corners only", "classical"),
-        ("(c) internal relations: paper's WLS", "wls"),
-        ("(d) factor graph (iSAM2, D estimated)", "factor_graph"),
-    ]
-    for ax, (title, method) in zip(axes.ravel(), panels, strict=True):
-        loop = np.vstack([true_xy, true_xy[:1]])
-        ax.plot(loop[:, 0], loop[:, 1], "--", color="0.6", lw=1.0, label="true walls")
-        if method is None:
-            draw(ax, scene.place, "tab:blue", "E (old extended view)")
-            L_place = transform_points(scene.T_place_view, scene.view.corners_xy)
-            seen = [p for p, _ in scene.pairs]
-            lm = np.array(
-                [truth[p] + magnify * (q - truth[p]) for p, q in zip(seen, L_place, strict=True)]
-            )
-            ax.plot(lm[:, 0], lm[:, 1], "-s", color="tab:orange", ms=4, label="L through D")
-            ax.plot(*scene.T_place_view_true[:2], "k^", ms=8, label="robot (L's origin)")
-        else:
-            view, t_ms = merges[method]
-            draw(
-                ax,
-                view,
-                {"classical": "tab:red", "wls": "tab:green"}.get(method, "tab:purple"),
-                f"N ({t_ms:.2f} ms)",
-            )
-            by_id = {c.id: c.xy for c in view.corners}
-            worst = 0.0
-            for k, i in enumerate(ids):
-                a, b, c = by_id[ids[k - 1]], by_id[i], by_id[ids[(k + 1) % len(ids)]]
-                u, v = a - b, c - b
-                ang = np.degrees(np.arctan2(abs(u[0] * v[1] - u[1] * v[0]), u @ v))
-                worst = max(worst, abs(ang - 90.0))
-            title += f"\nworst wall angle off 90°: {worst:.2f}°"
-        ax.set_title(title, fontsize=10)
-        ax.set_aspect("equal")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="upper right")
-    fig.suptitle(
-        f"Views integration after the paper's Fig. 2 (errors and 3σ ellipses ×{magnify:g})"
+    plot_fig2(
+        path,
+        true_xy_by_id=dict(scene.truth.xy),
+        place=scene.place,
+        # L's corners through the matcher's D, next to the place corners they were paired with
+        view_place_xy=transform_points(scene.T_place_view, scene.view.corners_xy),
+        view_ids=[p for p, _ in scene.pairs],
+        robot_place_xy=scene.T_place_view_true[:2],
+        merges=merges,
     )
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)

@@ -134,12 +134,17 @@ def run(args: argparse.Namespace) -> int:
             truth_vis[i] = vis
         summary["evaluation"] = {"radius_m": args.radius, "tolerance_m": 0.1, **total.summary()}
 
+    from viz.figures import plot_scan_features
+
     args.out.mkdir(parents=True, exist_ok=True)
     figures = []
     for k in draw:
         k = k % len(scans)
         path = args.out / f"scan_{k:05d}.png"
-        _figure(path, views[k], f"{source} — scan {k}", truth_vis.get(k))
+        vis = truth_vis.get(k)
+        # ambiguous true corners are neither to be found nor false if found: not drawn
+        truth_xy = None if vis is None else vis.xy[~vis.ambiguous]
+        plot_scan_features(path, views[k], f"{source} — scan {k}", truth_xy)
         figures.append(path.name)
     summary["figures"] = figures
     cfg_doc = dataclasses.asdict(config)
@@ -158,73 +163,3 @@ def run(args: argparse.Namespace) -> int:
     print(line)
     print(f"wrote {args.out / 'summary.json'} and {', '.join(figures)}")
     return 0
-
-
-_COLOURS = {"convex": "tab:red", "concave": "tab:blue", "ending": "tab:orange"}
-_MARKERS = {"occluded": "x", "no_echo": "s", "field_of_view": "D", "depth_jump": "^"}
-
-
-def _figure(path: Path, view, title: str, visible=None) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    from diktiometric.results import atomic_path
-
-    fig, ax = plt.subplots(figsize=(9, 9))
-    p = view.points_xy
-    ax.plot(p[:, 0], p[:, 1], ".", ms=2.5, color="0.55", label="echo points")
-    ax.plot(0, 0, "k^", ms=9, label="sensor")
-    for chain in view.chains:
-        xy = np.array([view.corner(i).xy for i in chain.corner_ids])
-        if chain.closed:
-            xy = np.vstack([xy, xy[:1]])
-        ax.plot(xy[:, 0], xy[:, 1], "-", lw=1.6, color="tab:green")
-    seen = set()
-    for c in view.corners:
-        kind = str(c.kind)
-        marker = _MARKERS[str(c.ending_reason)] if c.ending_reason else "o"
-        label = kind if c.ending_reason is None else f"ending: {c.ending_reason}"
-        ax.plot(
-            *c.xy,
-            marker,
-            ms=8 if c.is_real else 6,
-            mfc="none" if not c.is_real else _COLOURS[kind],
-            mec=_COLOURS[kind],
-            mew=1.5,
-            label=None if label in seen else label,
-        )
-        seen.add(label)
-        if c.is_real:
-            _ellipse(ax, c.xy, c.cov, _COLOURS[kind])
-    if visible is not None and visible.xy.shape[0]:
-        ok = ~visible.ambiguous
-        ax.plot(
-            visible.xy[ok, 0], visible.xy[ok, 1], "k+", ms=14, mew=1.0, label="true visible corner"
-        )
-    ax.set_aspect("equal")
-    ax.grid(True, lw=0.3)
-    ax.set_xlabel("x (m, robot frame)")
-    ax.set_ylabel("y (m, robot frame)")
-    n_real = len(view.real_corners())
-    ax.set_title(
-        f"{title}\n{n_real} corners, {len(view) - n_real} ending corners, "
-        f"{len(view.chains)} chains (ellipses: 3σ × 10)",
-        fontsize=10,
-    )
-    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, bbox_inches="tight")
-    plt.close(fig)
-
-
-def _ellipse(ax, xy, cov, colour) -> None:
-    import numpy as np
-
-    w, v = np.linalg.eigh(cov)
-    t = np.linspace(0, 2 * np.pi, 40)
-    # Scaled up so a centimetre ellipse shows at room scale.
-    e = v @ (np.sqrt(np.maximum(w, 0))[:, None] * 3 * 10 * np.vstack([np.cos(t), np.sin(t)]))
-    ax.plot(xy[0] + e[0], xy[1] + e[1], "-", lw=0.6, color=colour)

@@ -117,7 +117,9 @@ def run(args: argparse.Namespace) -> int:
     write_json(out / "pairs.json", rows)
     text = ev.table(summary)
     write_text(out / "table.md", f"# match-eval: {source}\n\n{text}")
-    ev.plot(summary, out / "match-eval.png", f"match-eval: {source}")
+    from viz.figures import plot_match_eval
+
+    plot_match_eval(summary, out / "match-eval.png", f"match-eval: {source}")
     print(f"match-eval: {source}, {len(pairs)} pairs\n{text}")
     print(f"results in {out}")
     return 0
