@@ -408,22 +408,44 @@ def test_vectorised_sonar_rows_match_one_ring_at_a_time():
 
 
 def test_blueprint_names_its_views():
-    from viz.blueprint import build_blueprint
+    """Issue 7's names: the views world, local view and occupancy (grid and entropy); the
+    timelines cycle (the time panel's) and sim_time."""
+    from viz.blueprint import TIMELINES, build_blueprint
 
     for occupancy in (True, False):
         bp = build_blueprint(occupancy=occupancy)
-        names = _view_names(bp.root_container)
-        assert {"world", "local view", "cycle", "log"} <= names
-        assert ({"occupancy", "entropy"} <= names) == occupancy
+        views, containers = _named(bp.root_container)
+        expected = {"world", "local view", "stats", "log"}
+        if occupancy:
+            expected |= {"grid", "entropy"}
+        assert set(views) == expected
+        assert ("occupancy" in containers) == occupancy
+        assert "+ /world/**" in views["world"] and "+ /robot/**" in views["world"]
+        assert views["local view"] == ["+ /local_view/**"]
+        if occupancy:
+            assert containers["occupancy"] == ["grid", "entropy"]
+            assert "+ /grid/occupancy/**" in views["grid"]
+            assert "+ /grid/entropy/**" in views["entropy"]
+        assert bp.time_panel.timeline == TIMELINES[0] == "cycle"
+    assert TIMELINES == ("cycle", "sim_time")
 
 
-def _view_names(node) -> set[str]:
-    out = set()
-    if getattr(node, "name", None) and hasattr(node, "class_identifier"):
-        out.add(node.name)
-    for child in getattr(node, "contents", []) or []:
-        out |= _view_names(child)
-    return out
+def _named(node) -> tuple[dict, dict]:
+    """Views by name (their contents) and containers by name (their children's names)."""
+    views, containers = {}, {}
+    name = getattr(node, "name", None)
+    children = list(getattr(node, "contents", []) or [])
+    if hasattr(node, "class_identifier"):
+        contents = node.contents if isinstance(node.contents, list) else [node.contents]
+        views[str(name)] = [str(c) for c in contents]
+        return views, containers
+    if name:
+        containers[str(name)] = [str(getattr(c, "name", "")) for c in children]
+    for child in children:
+        v, c = _named(child)
+        views |= v
+        containers |= c
+    return views, containers
 
 
 # --- files and commands ----------------------------------------------------------------------
