@@ -6,8 +6,10 @@ into a 5 cm grid, cycling through them. The plans run on 200 x 200 grids of 5 cm
 corner to corner: an empty grid, a seeded cluttered one (rectangular obstacles, inflated by the
 robot's radius, near-obstacle cost on), and a maze of walls with alternating gaps (the worst
 case: the search must visit most of the grid). Plan times exclude building the costmap, which
-is timed on its own (``costmap_200x200_for_*``); ``dijkstra_scipy_*`` is the compiled
-alternative engine on the same costmaps.
+is timed on its own (``costmap_200x200_for_*``). ``astar_*`` is PP's A* (``method="astar"``:
+Dijkstra on heuristic-reduced costs in scipy's compiled loop, under a doubling bound; its
+``expanded`` counts the cells reached over all its rounds), ``astar_python_*`` the first
+round's pure-Python A*, ``dijkstra_scipy_*`` scipy's plain Dijkstra over the whole grid.
 """
 
 from __future__ import annotations
@@ -87,6 +89,16 @@ def run(repeats: int = 200) -> dict:
             "expanded": result.expanded,
             "path_length_m": result.length_m if result.reachable else None,
         }
+        slow = plan(costmap, start, goal, "astar-python")
+        figures[name.replace("astar", "astar_python")] = {
+            **time_ms(lambda c=costmap: plan(c, start, goal, "astar-python"), plan_repeats, 1),
+            "goal_ms": PLAN_GOAL_MS,
+            "expanded": slow.expanded,
+            "cost_equal": bool(abs(slow.cost - result.cost) <= 2e-4 * max(result.cost, 1e-9))
+            if result.reachable
+            else None,
+            "note": "the first round's A*, pure Python heapq",
+        }
         figures[name.replace("astar", "dijkstra_scipy")] = {
             **time_ms(lambda c=costmap: plan(c, start, goal, "dijkstra"), plan_repeats, 1),
             "goal_ms": PLAN_GOAL_MS,
@@ -106,6 +118,9 @@ def run(repeats: int = 200) -> dict:
     }
     # A new costmap with the padded lists A* reads (what a replan after a grid update pays).
     figures["costmap_200x200_for_astar"] = time_ms(
+        lambda: build_costmap(cluttered, pspec, config).graph(), plan_repeats, warmup=1
+    )
+    figures["costmap_200x200_for_astar_python"] = time_ms(
         lambda: build_costmap(cluttered, pspec, config).search_lists(), plan_repeats, warmup=1
     )
     figures["costmap_200x200_for_dijkstra"] = time_ms(
