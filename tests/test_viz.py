@@ -323,6 +323,12 @@ def test_laser_map_keeps_one_point_per_cell():
     assert sum(len(m) for m in sink._laser_map) == 2
     sink._grow_laser_map(np.array([[0.07, 0.01]]), 2, 2.0)  # the next cell along x
     assert sum(len(m) for m in sink._laser_map) == 3
+    # each cell is drawn at its centre, negative cells too
+    sink._grow_laser_map(np.array([[-0.01, -1.02], [-0.04, -1.04], [0.07, 0.02]]), 3, 3.0)
+    centres = np.vstack(sink._laser_map)
+    np.testing.assert_allclose(
+        centres, [[0.025, 0.025], [1.025, 0.025], [0.075, 0.025], [-0.025, -1.025]], atol=1e-6
+    )
 
 
 def test_batched_local_view_arrays_match_one_view_at_a_time():

@@ -12,8 +12,8 @@ world/obstacles/{material}        LineStrips2D of the obstacle segments (wall, g
                                   absorber) — static, simulation only
 world/laser                       Transform3D T_world_sensor + Points2D: the current scan's
                                   hits, in the sensor frame
-world/laser_map                   Points2D: the laser hits so far (of every 4th cycle),
-                                  one per 5 cm cell, updated once per batch
+world/laser_map                   Points2D: the 5 cm cells hit by the laser so far (of
+                                  every 4th cycle), at their centres, updated once per batch
 world/sonar                       Transform3D T_world_robot of the ring's reading
 world/sonar/cones                 LineStrips2D: the beam cone of each echoing transducer,
                                   out to its echo (robot frame)
@@ -170,6 +170,15 @@ def _strips_batch(strips: list[np.ndarray]) -> _Arrow:
     offsets = np.zeros(len(strips) + 1, dtype=np.int32)
     offsets[1:] = np.cumsum([len(s) for s in strips])
     points = pa.FixedSizeListArray.from_arrays(pa.array(inner.reshape(-1)), 2)
+    return _Arrow(pa.ListArray.from_arrays(pa.array(offsets), points))
+
+
+def _flat_strips_batch(vertices_xy: np.ndarray, lengths: np.ndarray) -> _Arrow:
+    """Strips given as all their vertices (N, 2) one strip after another, and their lengths."""
+    offsets = np.zeros(len(lengths) + 1, dtype=np.int32)
+    np.cumsum(lengths, out=offsets[1:])
+    flat = np.ascontiguousarray(vertices_xy, dtype=np.float32).reshape(-1)
+    points = pa.FixedSizeListArray.from_arrays(pa.array(flat), 2)
     return _Arrow(pa.ListArray.from_arrays(pa.array(offsets), points))
 
 
@@ -516,18 +525,26 @@ class RerunSink:
         return [disk_outline(radius_m), np.array([[0.0, 0.0], [radius_m, 0.0]])]
 
     def _grow_laser_map(self, points_world_xy: np.ndarray, cycle: int, stamp_s: float) -> None:
-        """Every laser hit so far, one per LASER_MAP_CELL_M cell, sent once per flush: on a
-        real log (no true world) it draws the building; in simulation, what the laser saw."""
+        """The LASER_MAP_CELL_M cells hit so far, one point (the cell's centre) a cell, sent once
+        per flush: on a real log (no true world) it draws the building; in simulation, what
+        the laser saw. Cells are int64 keys kept sorted: a plain sort and a binary search
+        cost a tenth of ``np.unique(..., return_index=True)``."""
         if not len(points_world_xy):
             return
-        cells = np.floor(points_world_xy / LASER_MAP_CELL_M).astype(np.int64)
-        keys = (cells[:, 0] << 32) ^ (cells[:, 1] & 0xFFFFFFFF)
-        keys, first = np.unique(keys, return_index=True)
-        fresh = ~np.isin(keys, self._laser_map_keys, assume_unique=True)
-        if not np.any(fresh):
+        cells = np.floor(np.asarray(points_world_xy) / LASER_MAP_CELL_M).astype(np.int64)
+        keys = np.sort((cells[:, 0] << 32) | (cells[:, 1] & 0xFFFFFFFF))
+        keys = keys[np.concatenate([[True], keys[1:] != keys[:-1]])]
+        known = self._laser_map_keys
+        if len(known):
+            at = np.minimum(np.searchsorted(known, keys), len(known) - 1)
+            keys = keys[known[at] != keys]
+        if not len(keys):
             return
-        self._laser_map_keys = np.union1d(self._laser_map_keys, keys[fresh])
-        self._laser_map.append(points_world_xy[first[fresh]])
+        self._laser_map_keys = np.sort(np.concatenate([known, keys]))
+        cx = keys >> 32  # arithmetic shift: negative cells come back negative
+        cy = (keys & 0xFFFFFFFF).astype(np.uint32).view(np.int32)
+        centres = (np.column_stack([cx, cy]) + 0.5) * LASER_MAP_CELL_M
+        self._laser_map.append(centres.astype(np.float32))
         self.rec.send_columns(
             "world/laser_map",
             indexes=[
@@ -571,15 +588,18 @@ class RerunSink:
                     )
                 ],
             )
-        strips = [full[starts[k] : n0 + k + 1] for k in k_all]
+        # row k holds full[starts[k] : n0 + k + 1]: all rows' vertices in one gather
+        lengths = n0 + k_all + 1 - starts
+        ends = np.cumsum(lengths)
+        index = np.arange(ends[-1]) + np.repeat(starts - (ends - lengths), lengths)
         self.rec.send_columns(
             entity,
             indexes=_time_columns(rows),
             columns=[
                 rr.ComponentColumn(
                     rr.LineStrips2D.descriptor_strips(),
-                    _strips_batch(strips),
-                    lengths=np.ones(len(strips), dtype=np.int32),
+                    _flat_strips_batch(full[index], lengths),
+                    lengths=np.ones(len(lengths), dtype=np.int32),
                 )
             ],
         )
