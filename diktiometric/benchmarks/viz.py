@@ -6,7 +6,8 @@ A step is one observation on fig3's route (seed 1, 86 steps), at three levels:
   ``robot_marginal``: the same step without the once-per-run costs (from 1 and 3 laps);
 - ``simulate``: the runner (``simulate_run``), which also writes the run log;
 - ``simulate_full``: what ``diktiometric simulate --rrd`` does, also computing every scan's
-  local view and fusing the sonar into the occupancy grid for the sink.
+  local view and fusing the sonar into the occupancy grid for the sink; ``simulate_full_3laps``
+  the same over three laps of the route (``simulate_full_marginal``: from 1 and 3 laps).
 
 Each runs with the do-nothing sink and with the rerun sink saving an ``.rrd`` (``robot`` also
 into memory, and with the sink's worker thread, ``_thread``). The sink is opened before the
@@ -57,15 +58,20 @@ def _robot_run(world, sink, laps: int = 1) -> tuple[float, float, int]:
     return time.perf_counter() - t0, time.process_time() - c0, steps
 
 
-def _simulate_run(world, out: Path, sink, full: bool = False) -> tuple[float, int]:
+def _simulate_run(
+    world, out: Path, sink, full: bool = False, laps: int = 1
+) -> tuple[float, float, int]:
     from diktiometric.features import extract_local_view
     from diktiometric.occupancy import GridSpec, OccupancyGrid
     from diktiometric.simulation import simulate_run
 
     model = extract_local_view if full else None
     grid = OccupancyGrid(GridSpec.for_world(world)) if full else None
+    route = np.vstack([world.route_xy] * laps)  # a later lap drives the route again
     t0, c0 = time.perf_counter(), time.process_time()
-    result = simulate_run(world, out, seed=SEED, figure=False, sink=sink, model=model, grid=grid)
+    result = simulate_run(
+        world, out, seed=SEED, route_xy=route, figure=False, sink=sink, model=model, grid=grid
+    )
     if sink is not None:
         _finish(sink)
     return time.perf_counter() - t0, time.process_time() - c0, result.steps
@@ -104,6 +110,12 @@ def run(repeats: int = 15) -> dict:
             "simulate_full_rerun_rrd": lambda: _simulate_run(
                 world, tmp / "f1", rrd_sink("full"), True
             ),
+            "simulate_full_3laps_null": lambda: _simulate_run(
+                world, tmp / "g0", NullSink(), True, laps=3
+            ),
+            "simulate_full_3laps_rerun_rrd": lambda: _simulate_run(
+                world, tmp / "g1", rrd_sink("full3"), True, laps=3
+            ),
         }
         for fn in variants.values():  # warm-up: imports, caches
             fn()
@@ -131,6 +143,8 @@ def run(repeats: int = 15) -> dict:
         ("robot_null", "robot_rerun_rrd_thread"),
         ("simulate_null", "simulate_rerun_rrd"),
         ("simulate_full_null", "simulate_full_rerun_rrd"),
+        ("robot_3laps_null", "robot_3laps_rerun_rrd"),
+        ("simulate_full_3laps_null", "simulate_full_3laps_rerun_rrd"),
     ):
         out[f"{variant}_overhead_pct"] = round(100.0 * (med[variant] / med[base] - 1.0), 2)
         out[f"{variant}_added_ms_per_step"] = round(med[variant] - med[base], 4)
@@ -140,19 +154,25 @@ def run(repeats: int = 15) -> dict:
         out[f"{variant}_min_overhead_pct"] = round(100.0 * (low[variant] / low[base] - 1.0), 2)
     # the marginal step: (3 laps - 1 lap) / (their difference in steps), without the sink's
     # once-per-run costs (the world, the last batch, the file's end)
-    for sink_name in ("null", "rerun_rrd"):
-        one = np.median(np.array([t[:2] for t in totals[f"robot_{sink_name}"]]), axis=0)
-        three = np.median(np.array([t[:2] for t in totals[f"robot_3laps_{sink_name}"]]), axis=0)
-        extra = totals[f"robot_3laps_{sink_name}"][0][2] - steps
-        out[f"robot_marginal_{sink_name}_ms_per_step"] = round((three[0] - one[0]) / extra * 1e3, 4)
-        out[f"robot_marginal_{sink_name}_cpu_ms_per_step"] = round(
-            (three[1] - one[1]) / extra * 1e3, 4
-        )
-    for kind in ("", "cpu_"):
-        null = out[f"robot_marginal_null_{kind}ms_per_step"]
-        rerun = out[f"robot_marginal_rerun_rrd_{kind}ms_per_step"]
-        out[f"robot_marginal_rerun_rrd_{kind}overhead_pct"] = round(100 * (rerun / null - 1), 2)
+    for level in ("robot", "simulate_full"):
+        one_steps = totals[f"{level}_null"][0][2]
+        for sink_name in ("null", "rerun_rrd"):
+            one = np.median(np.array([t[:2] for t in totals[f"{level}_{sink_name}"]]), axis=0)
+            three = np.median(
+                np.array([t[:2] for t in totals[f"{level}_3laps_{sink_name}"]]), axis=0
+            )
+            extra = totals[f"{level}_3laps_{sink_name}"][0][2] - one_steps
+            name = f"{level}_marginal_{sink_name}"
+            out[f"{name}_ms_per_step"] = round((three[0] - one[0]) / extra * 1e3, 4)
+            out[f"{name}_cpu_ms_per_step"] = round((three[1] - one[1]) / extra * 1e3, 4)
+        for kind in ("", "cpu_"):
+            null = out[f"{level}_marginal_null_{kind}ms_per_step"]
+            rerun = out[f"{level}_marginal_rerun_rrd_{kind}ms_per_step"]
+            out[f"{level}_marginal_rerun_rrd_{kind}overhead_pct"] = round(
+                100 * (rerun / null - 1), 2
+            )
     out["robot_rrd_bytes"] = rrd_bytes["robot"]
     out["simulate_full_rrd_bytes"] = rrd_bytes["full"]
+    out["simulate_full_3laps_steps"] = totals["simulate_full_3laps_null"][0][2]
     out["goal_overhead_pct"] = 10.0
     return out
