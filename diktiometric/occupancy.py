@@ -13,28 +13,45 @@ centre at distance ``rho`` and off-axis angle ``phi`` is inside the beam when ``
 Off-axis angles are measured as ``t = tan(phi) / tan(beta)`` (no arctan per cell; for a 12.5°
 beam it differs from ``phi / beta`` by under 2 %). Angular weight ``A = 1 - t**2``.
 
-* **Echo at range R.** The arc half-width is ``eps = max(2 sigma_r, resolution)``.
+* **Echo at range R.** The arc half-width is ``eps = 2 sigma_r + resolution * sqrt(2) / 2``
+  (``arc_width="cell"``): a cell is in the arc when any of it may lie within two sigmas of the
+  range (the first round's ``max(2 sigma_r, resolution)`` is ``arc_width="first_round"``).
   Free cone, ``rho < R - eps``: ``dl = l_free * A * F(rho)``, where the radial profile ``F`` is
   ``1`` (``free_profile="flat"``, the default) or Elfes' ``1 - (rho / (R - eps))**2``
   (``"elfes"``: firm near the transducer, fading towards the arc).
-  Occupied arc, ``|rho - R| <= eps``: ``dl = l_occupied * k * A * (1 - ((rho - R) / eps)**2)``,
-  with the dilution ``k = min(1, arc_reference_m / (2 beta R))``: the echo came from one point
-  of the arc, so a wide (far) arc says less about each of its cells than a narrow (near) one.
-  With ``condition_arc`` (Elfes' normalisation, default on) the arc's evidence is shared in
-  proportion to each cell's present p(occupied), renormalised to the same total per beam and
-  capped at ``l_occupied`` per cell: arc cells already known empty get little, the surface that
-  echoed gets the rest.
+  Occupied arc, ``|rho - R| <= eps``:
+  ``dl = l_occupied * k * A**arc_angular_power * (1 - ((rho - R) / eps)**2)``, with the
+  dilution ``k = min(1, arc_reference_m / (2 beta R))``: the echo came from one point of the
+  arc, so a wide (far) arc says less about each of its cells than a narrow (near) one. The
+  arc's angular weight is squared by default (``arc_angular_power=2``): an echo is heard
+  through the transducer's pattern twice, on the way out and on the way back, so its
+  two-way sensitivity off the axis is the square of the one-way pattern that weighs the free
+  cone. With ``condition_arc`` (default on) the arc's evidence is shared in proportion to
+  each cell's present p(occupied) (``arc_share="elfes"``: Elfes' normalisation) or to its
+  odds (``"odds"``: Bayes' rule for "one cell of the arc echoed"), renormalised to the same
+  total per beam and capped at ``l_occupied`` per cell (``arc_refill`` gives what the cap cut
+  off to the arc's other cells).
+* **Occlusion** (``occlusion_logodds``, default 3): sound does not pass through a wall. In
+  every thin angular slice of a beam (``occlusion_bins`` per beam), the free cone stops just
+  behind the first cell the grid already holds occupied above that log-odds; that cell is
+  still cleared (it may be a specular surface the reading slid off, or a smear).
 * **No echo** (``inf``: nothing in range, or a surface seen beyond the incidence limit that
   reflected the sound away — glass at a steep angle does this). It clears only up to
   ``no_echo_clear_m``, with the weaker ``l_free_no_echo``, because a specular surface further
   away would otherwise be erased by every reading that slid off it.
+* **Specular memory** (``specular_memory``, off by default): the grid remembers the
+  directions its cells echoed from and a free cone spares a cell in proportion to the chance
+  that a surface there, facing the way it echoed, would have reflected the reading away
+  (:func:`specular_miss_probability`). It keeps glass, but it keeps the smear of wide arcs just
+  as firmly (doors close; docs/occupancy.md has the figures), so it is an option.
 
 The defaults were chosen on ``fig3`` (docs/occupancy.md has the sweep): with the flat profile
 the front of a wall is carved cleanly by the readings that pass in front of it, and occupied
 evidence (+2.0) outweighs one free pass (-0.2) because a glass cell is seen at a good
 incidence by few readings but swept by many oblique ones that slid off it.
 :meth:`SonarModel.elfes` is the model as Elfes wrote it (his radial profile, weaker occupied
-evidence) for comparison.
+evidence) for comparison; :meth:`SonarModel.first_round` is this project's first model;
+:meth:`SonarModel.bayes_arc` shares the arc by odds (fewer false walls, fewer glass cells).
 
 The grid frame is a :class:`GridSpec` in the frame of the poses given to the update (the
 simulator's world frame, odometry, or later the explorer's estimate). Arrays are indexed
@@ -174,9 +191,14 @@ class SonarModel:
     (metres) under which an echo's evidence is not diluted. ``no_echo_clear_m`` is how far a
     reading with no echo clears, from the transducer (metres). ``min_range_m`` ignores cells
     nearer than that to the transducer. ``clamp_logodds`` bounds every cell (±4 ≈ p 0.018 to
-    0.982). ``free_profile`` is ``"flat"`` or ``"elfes"``; ``condition_arc`` turns Elfes'
-    arc normalisation on; ``arc_angular_power`` > 1 narrows the arc's angular profile to
-    ``A**power`` (thinner walls and wider doors, but fewer glass cells seen occupied).
+    0.982). ``free_profile`` is ``"flat"`` or ``"elfes"``; ``condition_arc`` turns the arc's
+    conditioning on, ``arc_share`` (``"elfes"`` or ``"odds"``) says how, ``arc_refill`` hands
+    on what the per-cell cap cuts off; ``arc_angular_power`` raises the arc's angular weight
+    (2: the two-way beam pattern); ``arc_width`` is ``"cell"`` or ``"first_round"``.
+    ``occlusion_logodds`` (None: off) is the log-odds above which a known cell stops the free
+    cone behind it, per slice of ``occlusion_bins`` per beam. ``specular_memory`` with
+    ``incidence_limit_rad`` (radians from the normal beyond which a surface does not echo)
+    spares cells whose echo directions say this reading would have slid off them.
     """
 
     l_occupied: float = 2.0
@@ -188,7 +210,7 @@ class SonarModel:
     clamp_logodds: float = 4.0
     condition_arc: bool = True
     free_profile: str = "flat"
-    arc_angular_power: float = 1.0
+    arc_angular_power: float = 2.0
     specular_memory: bool = False
     incidence_limit_rad: float = math.radians(30.0)
     occlusion_logodds: float | None = 3.0
@@ -209,6 +231,7 @@ class SonarModel:
             specular_memory=False,
             occlusion_logodds=None,
             arc_width="first_round",
+            arc_angular_power=1.0,
         )
 
     @classmethod
@@ -232,8 +255,9 @@ class SonarModel:
 
     @classmethod
     def first_round(cls) -> SonarModel:
-        """This project's first-round model: the default without the specular memory."""
-        return cls(occlusion_logodds=None, arc_width="first_round")
+        """This project's first-round model: no occlusion, the narrower arc, one-way angular
+        weight on the arc."""
+        return cls(occlusion_logodds=None, arc_width="first_round", arc_angular_power=1.0)
 
     def __post_init__(self) -> None:
         if not self.l_occupied > 0:
