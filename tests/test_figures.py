@@ -116,6 +116,7 @@ def captured(monkeypatch):
     import viz.figures.local_view
     import viz.figures.matching
     import viz.figures.merging
+    import viz.figures.occupancy
     import viz.figures.run
     import viz.style
 
@@ -131,7 +132,14 @@ def captured(monkeypatch):
 
         return save
 
-    for mod in (viz.figures.run, viz.figures.local_view, viz.figures.merging, viz.figures.matching):
+    modules = (
+        viz.figures.run,
+        viz.figures.local_view,
+        viz.figures.merging,
+        viz.figures.matching,
+        viz.figures.occupancy,
+    )
+    for mod in modules:
         monkeypatch.setattr(mod, "save_figure", keep(mod.__name__.rsplit(".", 1)[-1]))
     return figs
 
@@ -153,6 +161,15 @@ def _run_args(laser_xy=None, sonar_xy=None):
     return walls, true_xy, odom_xy, laser, sonar
 
 
+def _grid_args():
+    """A 4 m x 3 m grid at 0.5 m: free but for an occupied right-hand column."""
+    p = np.full((6, 8), 0.2)
+    p[:, -1] = 0.9
+    entropy = np.linspace(0.0, 1.0, 48).reshape(6, 8)
+    walls, true_xy, _, _, _ = _run_args()
+    return p, entropy, (0.0, 4.0, 0.0, 3.0), walls, true_xy
+
+
 # --- every figure writes a PNG from tiny plain data --------------------------------------------
 
 
@@ -161,6 +178,7 @@ def test_every_figure_function_writes_a_png(tmp_path):
         plot_fig2,
         plot_local_view,
         plot_match_eval,
+        plot_occupancy,
         plot_scan_features,
         plot_simulated_run,
     )
@@ -180,6 +198,7 @@ def test_every_figure_function_writes_a_png(tmp_path):
             {"classical": (_room_view({}), 0.4), "wls": (_room_view({}), 3.0)},
         ),
         plot_match_eval(_summary(), tmp_path / "me.png", "match-eval"),
+        plot_occupancy(tmp_path / "grid.png", *_grid_args()),
     ]
     for path in written:
         _assert_png(path)
@@ -358,3 +377,38 @@ def test_match_eval_bars_follow_the_summary_in_the_method_colours(tmp_path, capt
     assert err[0] == pytest.approx(0.2)  # 2 mm in cm
     labels = [t.get_text() for t in success.get_legend().get_texts()]
     assert labels == ["corners", "icp"]
+
+
+def test_occupancy_figure_shows_the_grids_targets_and_goals(tmp_path, captured):
+    import matplotlib.colors as mcolors
+
+    from viz.figures import plot_occupancy
+    from viz.style import REACHABLE_COLOURS, TARGET_COLOUR
+
+    p, entropy, extent, walls, path_xy = _grid_args()
+    targets = [(np.array([1.0, 1.0]), 12.4), (np.array([2.0, 2.5]), 3.0)]
+    goals = [(np.array([3.75, 1.0]), False), (np.array([0.5, 0.5]), True)]
+    plot_occupancy(
+        tmp_path / "grid.png", p, entropy, extent, walls, path_xy, "true", targets, goals
+    )
+    (fig,) = captured["occupancy"]
+    occ, ent = fig.axes[0], fig.axes[1]
+    np.testing.assert_allclose(occ.images[0].get_array(), p)
+    np.testing.assert_allclose(ent.images[0].get_array(), entropy)
+    assert occ.images[0].get_extent() == list(extent)
+    texts = [t.get_text() for t in ent.texts]
+    assert texts == ["1: 12b", "2: 3b"]
+    assert all(mcolors.same_color(t.get_color(), TARGET_COLOUR) for t in ent.texts)
+    lines = {ln.get_label(): ln for ln in occ.lines}
+    np.testing.assert_allclose(lines["goal unreachable"].get_xydata(), [[3.75, 1.0]])
+    np.testing.assert_allclose(lines["goal reachable"].get_xydata(), [[0.5, 0.5]])
+    assert mcolors.same_color(lines["goal unreachable"].get_color(), REACHABLE_COLOURS[False])
+    np.testing.assert_allclose(lines["true path"].get_xydata(), path_xy)
+    assert "wall" in lines and "glass" in lines
+
+
+def test_occupancy_figure_without_world_path_or_targets(tmp_path):
+    from viz.figures import plot_occupancy
+
+    p, entropy, extent, _, _ = _grid_args()
+    _assert_png(plot_occupancy(tmp_path / "grid.png", p, entropy, extent), min_bytes=1_000)

@@ -5,7 +5,8 @@ One module per subject, every figure importable from here:
 - ``viz.figures.run``: the world and a simulated run (``simulate`` → run.png);
 - ``viz.figures.local_view``: local views, the features command's scan figure (scan_K.png);
 - ``viz.figures.merging``: the views integration after the paper's Fig. 2 (fig2.png);
-- ``viz.figures.matching``: the self-location evaluation (match-eval.png).
+- ``viz.figures.matching``: the self-location evaluation (match-eval.png);
+- ``viz.figures.occupancy``: SONMAP's grid, entropy and targets (grid.png).
 
 Matplotlib loads when a figure is drawn, not on import.
 """
@@ -19,6 +20,7 @@ from viz.figures.local_view import (
 )
 from viz.figures.matching import plot_match_eval
 from viz.figures.merging import plot_fig2, worst_right_angle_deg
+from viz.figures.occupancy import plot_occupancy
 from viz.figures.run import draw_world, plot_simulated_run
 
 __all__ = [
@@ -29,6 +31,7 @@ __all__ = [
     "plot_fig2",
     "plot_local_view",
     "plot_match_eval",
+    "plot_occupancy",
     "plot_scan_features",
     "plot_simulated_run",
     "worst_right_angle_deg",
