@@ -85,9 +85,8 @@ def draw_local_view(
         if np.any(mask):
             ax.scatter(*xy[mask].T, s=24, color=CORNER_COLOURS[kind], zorder=5, label=kind)
     if ellipse_magnify is not None:
-        real = parts["class_ids"] != CORNER_KIND_IDS["ending"]
-        for kind in ("convex", "concave"):
-            mask = real & (parts["class_ids"] == CORNER_KIND_IDS[kind])
+        for kind in ("convex", "concave"):  # real corners only, as the features figure always did
+            mask = parts["class_ids"] == CORNER_KIND_IDS[kind]
             covs = parts["covs"][mask]
             if T_world_view is not None:
                 c, s = np.cos(T_world_view[2]), np.sin(T_world_view[2])
