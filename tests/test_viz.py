@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import socket
 import subprocess
@@ -343,7 +344,12 @@ def test_batched_local_view_arrays_match_one_view_at_a_time():
     observations = observations_of(resolve_world("fig3"), seed=1)[:12]
     views = [extract_local_view(o.scan) for o in observations if o.scan is not None]
     closed = LocalView(corners=_view().corners, chains=(Chain((0, 1, 2), closed=True),))
-    views = [views[0], LocalView(corners=()), closed, *views[1:], LocalView(corners=())]
+    # corner ids that are not their positions (and a chain naming a missing corner)
+    renumbered = LocalView(
+        corners=tuple(dataclasses.replace(c, id=7 - c.id) for c in _view().corners),
+        chains=(Chain((5, 6, 7)), Chain((7, 3))),
+    )
+    views = [views[0], LocalView(corners=()), closed, renumbered, *views[1:], LocalView(())]
     batch = batch_local_view_arrays(views)
     ones = [local_view_arrays(v) for v in views]
     assert batch["corner_counts"] == [len(v.corners) for v in views]
@@ -352,12 +358,13 @@ def test_batched_local_view_arrays_match_one_view_at_a_time():
     np.testing.assert_array_equal(
         batch["class_ids"], np.concatenate([o["class_ids"] for o in ones])
     )
-    edges, n_edges = batch["edges"]
+    vertices, strip_lengths, n_edges = batch["edges"]
     assert n_edges == [len(o["edges"]) for o in ones]
     assert sum(n_edges) > len(views)  # real views have chains
-    for got, want in zip(edges, [e for o in ones for e in o["edges"]], strict=True):
-        np.testing.assert_array_equal(got, want)
-    assert len(edges[n_edges[0] + n_edges[1]]) == 4  # the closed chain comes back to its start
+    want = [e for o in ones for e in o["edges"]]
+    assert strip_lengths.tolist() == [len(e) for e in want]
+    np.testing.assert_array_equal(vertices, np.vstack(want))
+    assert strip_lengths[n_edges[0] + n_edges[1]] == 4  # the closed chain comes back to its start
     ending_xy, ending_ids, n_ending = batch["ending"]
     assert n_ending == [len(o["ending_xy"]) for o in ones]
     np.testing.assert_array_equal(ending_xy, np.vstack([o["ending_xy"] for o in ones]))

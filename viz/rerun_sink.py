@@ -623,9 +623,11 @@ class RerunSink:
             _class_id_column([parts["class_ids"]], n_corners),
         ]
         send("local_view/corners", indexes=indexes, columns=corners)
-        edges, n_edges = parts["edges"]
+        vertices, strip_lengths, n_edges = parts["edges"]
         strips = rr.ComponentColumn(
-            rr.LineStrips2D.descriptor_strips(), _strips_batch(edges), lengths=n_edges
+            rr.LineStrips2D.descriptor_strips(),
+            _flat_strips_batch(vertices, strip_lengths),
+            lengths=n_edges,
         )
         send("local_view/edges", indexes=indexes, columns=[strips])
         ending_xy, ending_ids, n_ending = parts["ending"]
@@ -829,19 +831,27 @@ def batch_local_view_arrays(views: list[LocalView]) -> dict:
     first = np.concatenate([[0], np.cumsum(counts)]).astype(int)
     ending_so_far = np.concatenate([[0], np.cumsum(ending)])
     n_ending = (ending_so_far[first[1:]] - ending_so_far[first[:-1]]).tolist()
-    edges: list[np.ndarray] = []
+    # the chains' polylines as one gather of corner rows: ``index`` lists every vertex
+    index: list[int] = []
+    strip_lengths: list[int] = []
     n_edges = []
-    for view, base in zip(views, first[:-1].tolist(), strict=True):
-        row = {c.id: base + k for k, c in enumerate(view.corners)}
-        before = len(edges)
+    ids = [c.id for c in corners]
+    for view, base, count in zip(views, first[:-1].tolist(), counts, strict=True):
+        before = len(strip_lengths)
+        sequential = ids[base : base + count] == list(range(count))  # as extraction numbers
+        row = None if sequential else {c.id: base + k for k, c in enumerate(view.corners)}
         for chain in view.chains:
-            rows = [row[i] for i in chain.corner_ids if i in row]
+            if row is None:
+                rows = [base + i for i in chain.corner_ids if 0 <= i < count]
+            else:
+                rows = [row[i] for i in chain.corner_ids if i in row]
             if len(rows) < 2:
                 continue
             if chain.closed:
                 rows.append(rows[0])
-            edges.append(xy[rows])
-        n_edges.append(len(edges) - before)
+            index += rows
+            strip_lengths.append(len(rows))
+        n_edges.append(len(strip_lengths) - before)
     points = [np.asarray(view.points_xy, dtype=float).reshape(-1, 2) for view in views]
     return {
         "corners_xy": xy,
@@ -849,7 +859,11 @@ def batch_local_view_arrays(views: list[LocalView]) -> dict:
         "class_ids": kinds,
         "corner_counts": counts,
         "points": (_stack_xy(points), [len(p) for p in points]),
-        "edges": (edges, n_edges),
+        "edges": (
+            xy[np.asarray(index, dtype=np.intp)],
+            np.asarray(strip_lengths, dtype=np.int32),
+            n_edges,
+        ),
         "ending": (xy[ending], ending_ids, n_ending),
     }
 
