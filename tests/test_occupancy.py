@@ -527,16 +527,22 @@ def test_fig3_observed_cells_agree_with_truth(fig3_grid):
 
 def test_fig3_bayes_arc_model_agrees_strictly():
     """The Bayes-shared arc (SonarModel.bayes_arc) trades glass cells for fewer false walls:
-    strict agreement at least 0.895 (0.898-0.900 on seeds 1-3; docs/occupancy.md)."""
+    strict agreement at least 0.90 (0.901-0.902 on seeds 1-3; docs/occupancy.md), and the
+    right-hand side stays cut off."""
     from sensors.robot import SimRobot, drive_route
     from sensors.world import resolve_world
 
     world = resolve_world("fig3")
     robot = SimRobot(world, np.random.default_rng(1))
     observations = [obs for obs, _ in drive_route(robot, world.route_xy)]
-    grid, _ = build_grid(observations, GridSpec.for_world(world, 0.05), SonarModel.bayes_arc())
+    grid, poses = build_grid(observations, GridSpec.for_world(world, 0.05), SonarModel.bayes_arc())
     a = agreement(grid, rasterise_world(world, grid.spec))
-    assert a.strict >= 0.895 and a.tolerant >= 0.93
+    assert a.strict >= 0.90 and a.tolerant >= 0.93
+    from diktiometric.planner import PlannerConfig, build_costmap, reachable_mask
+
+    cm = build_costmap(grid.probability(), grid.spec, PlannerConfig(allow_unknown=True))
+    xs, _ = grid.spec.centres_xy()
+    assert not reachable_mask(cm, poses[0])[:, xs > 10.0].any()
 
 
 @pytest.mark.parametrize("allow_unknown", [False, True])
