@@ -1,6 +1,6 @@
 """GUIEX speed: what the rerun sink adds to the time per simulated step (goal: at most 10 %).
 
-A step is one observation on fig3's route (seed 1, 86 steps), at three levels:
+A step is one observation on fig3's route (seed 1; ``steps`` says how many), at three levels:
 
 - ``robot``: move and sense (``drive_route``) and hand the observation to the sink;
   ``robot_marginal``: the same step without the once-per-run costs (from 1 and 3 laps);
