@@ -58,7 +58,10 @@ Timelines: ``cycle`` (sequence) and ``sim_time`` (duration, the observation's st
 Speed: per-cycle data is buffered and sent in columns (``send_columns``) every
 ``flush_every`` cycles or ``max_latency_s`` of wall time, whichever comes first; one columnar
 call costs about as much as one ``log`` call, so batching is what keeps the sink cheap. A live
-viewer lags by at most that latency (or one cycle, if a cycle takes longer).
+viewer lags by at most that latency (or one cycle, if a cycle takes longer). Local views are
+kept as they are and turned into arrays for a whole batch at once; an occupancy grid after the
+first (same frame and format) sends its pixels only, in the batch. Measured figures:
+``docs/viz.md`` (``diktiometric bench viz``).
 """
 
 from __future__ import annotations
