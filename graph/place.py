@@ -187,3 +187,54 @@ class PlaceGraph:
         Pose2 tangent convention)."""
         self._values()
         return np.asarray(self._isam.marginalCovariance(view_key(view_index)))
+
+
+def locate_view(
+    T_place_view_guess: np.ndarray,
+    corners_place_xy: np.ndarray,
+    corner_covs_place: np.ndarray,
+    corners_view_xy: np.ndarray,
+    corner_covs_view: np.ndarray,
+    previous: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
+    max_iterations: int = 20,
+) -> np.ndarray:
+    """The pose ``T_place_view`` (``[x, y, theta]``, m and rad) of a new view from its paired
+    corners, by a small batch Levenberg–Marquardt problem of its own (not the place's graph).
+
+    ``corners_place_xy`` (n, 2) are the place's current estimates with their marginal
+    covariances ``corner_covs_place`` (n, 2, 2), as priors; ``corners_view_xy`` (n, 2) and
+    ``corner_covs_view`` (n, 2, 2) the same corners measured in the view's frame.
+    ``previous = (T_place_prev, cov_prev, T_prev_this, cov_odometry)`` adds the previous view
+    (a prior at its estimate, covariance in its Pose2 tangent frame) and the odometry between
+    the two. The correlations between the place's corners are ignored: this is a starting value
+    (and the pose the merge topology compares edges in), not an estimate that is kept.
+    """
+    P = np.asarray(corners_place_xy, float).reshape(-1, 2)
+    Q = np.asarray(corners_view_xy, float).reshape(-1, 2)
+    if len(P) != len(Q):
+        raise ConfigError(f"locate_view: {len(P)} place corners against {len(Q)} view corners")
+    x, y, t = np.asarray(T_place_view_guess, float)
+    graph = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+    me = view_key(1)
+    values.insert(me, gtsam.Pose2(x, y, t))
+    for i in range(len(P)):
+        k = corner_key(i)
+        values.insert(k, P[i])
+        graph.add(gtsam.PriorFactorPoint2(k, P[i], gaussian(corner_covs_place[i], "corner")))
+        graph.add(gtsam_unstable.DeltaFactor(me, k, Q[i], gaussian(corner_covs_view[i], "corner")))
+    if previous is not None:
+        T_prev, cov_prev, T_prev_this, cov_odo = previous
+        prev = view_key(0)
+        px, py, pt = np.asarray(T_prev, float)
+        values.insert(prev, gtsam.Pose2(px, py, pt))
+        graph.add(gtsam.PriorFactorPose2(prev, gtsam.Pose2(px, py, pt), gaussian(cov_prev)))
+        ox, oy, ot = np.asarray(T_prev_this, float)
+        graph.add(gtsam.BetweenFactorPose2(prev, me, gtsam.Pose2(ox, oy, ot), gaussian(cov_odo)))
+    if graph.size() == 0:
+        return np.array([x, y, t])
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(int(max_iterations))
+    result = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
+    p = result.atPose2(me)
+    return np.array([p.x(), p.y(), p.theta()])

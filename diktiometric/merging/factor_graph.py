@@ -24,9 +24,9 @@ from diktiometric.merging.common import (
     rotation,
 )
 from diktiometric.merging.relations import view_distances, view_widths
-from diktiometric.merging.topology import build_topology
+from diktiometric.merging.topology import build_topology, is_point
 from diktiometric.views import LocalView
-from graph.place import PlaceGraph
+from graph.place import PlaceGraph, locate_view
 from sensors.errors import ConfigError
 from sensors.geometry import transform_points
 
@@ -87,6 +87,39 @@ class FactorGraphPlace:
         place.view = extended
         return place
 
+    def _locate(
+        self,
+        view: LocalView,
+        pairs: list[tuple[int, int]],
+        T_guess: np.ndarray,
+        odometry: tuple[int, np.ndarray, np.ndarray],
+    ) -> np.ndarray:
+        """The view's pose from its paired point corners (place estimates and marginals) and
+        the odometry from the previous view (its estimate and marginal).
+
+        Why: after a turn, odometry alone can be off by ~0.3 rad (σ of a 90° turn is 0.22
+        rad); the topology then compared edge directions and ending extents in a wrong frame
+        and kept far-off endings as new corners, which the graph could not repair (office
+        route, an ending 0.7 m off with NEES in the thousands)."""
+        prev, T_prev_this, cov_odo = odometry
+        pts = [
+            (p, v)
+            for p, v in pairs
+            if p in self._var_of and is_point(self.view.corner(p)) and is_point(view.corner(v))
+        ]
+        if not pts or prev not in self.graph.view_ids:
+            return T_guess
+        vars_ = [self._var_of[p] for p, _ in pts]
+        g = self.graph
+        return locate_view(
+            T_guess,
+            g.corners_xy(vars_),
+            g.corner_covariances(vars_),
+            np.array([view.corner(v).xy for _, v in pts]),
+            np.array([view.corner(v).cov for _, v in pts]),
+            previous=(g.view_pose(prev), g.view_covariance(prev), T_prev_this, cov_odo),
+        )
+
     def merge(
         self,
         view: LocalView,
@@ -99,6 +132,7 @@ class FactorGraphPlace:
         relations: bool = True,
         place_relations: bool = False,
         width_as: str = "angle",
+        locate: bool = True,
     ) -> MergeResult:
         """Add a local view to the place and re-estimate it incrementally.
 
@@ -108,6 +142,10 @@ class FactorGraphPlace:
         prior. The first view of an empty place fixes the frame (its pose is the identity).
         ``width_as``: ``"angle"`` (a Python angle factor, as the WLS's angle rows) or
         ``"distance"`` (law of cosines, ``RangeFactor2``, all C++).
+        ``locate`` (with odometry and no ``cov_T``): first re-estimate the starting pose from
+        the paired point corners and the odometry (``graph.place.locate_view``), because the
+        topology compares edges in that pose and new corners start from it; False keeps the
+        given ``T_place_view`` (the first round's behaviour).
         """
         if width_as not in ("angle", "distance"):
             raise ConfigError(f"width_as must be 'angle' or 'distance', got {width_as!r}")
@@ -118,6 +156,9 @@ class FactorGraphPlace:
         elif cov_T is None and odometry is None:
             raise ConfigError("a view merged into a place needs cov_T (a D prior) or odometry")
         check_displacement(T, np.zeros((3, 3)) if cov_T is None else cov_T)
+        pairs = list(pairs)
+        if locate and not first and cov_T is None and odometry is not None:
+            T = self._locate(view, pairs, T, odometry)
         topology = build_topology(self.view, view, pairs, T)
         g = self.graph
         g.add_view(view_index, T)
