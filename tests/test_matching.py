@@ -374,10 +374,12 @@ def evaluation():
 @pytest.mark.parametrize("world", ["fig3", "office"])
 def test_simulated_pairs_up_to_1_5_m_meet_the_goals(evaluation, world):
     ev = evaluation
-    pairs, _ = ev.simulated_pairs(world, seed=1, per_band=50, bands=ev.BANDS_M[:3])
-    out = ev.evaluate(pairs, ("corners",))
-    s = ev.summarise(out, ev.BANDS_M[:3])["methods"]["corners"]["up_to_1.5m"]
-    assert s["n"] == 150
+    # The command's sampling (120 pairs in each of all its bands, seed 1), so that the test
+    # measures the figure of `match-eval` itself: 50 a band once hid a 94 % on fig3.
+    pairs, _ = ev.simulated_pairs(world, seed=1, per_band=120, bands=ev.BANDS_M)
+    out = ev.evaluate([p for p in pairs if p.band < 3], ("corners",))
+    s = ev.summarise(out, ev.BANDS_M)["methods"]["corners"]["up_to_1.5m"]
+    assert s["n"] == 360
     assert s["success_rate"] >= 0.95
     assert s["false_match_rate"] <= 0.01
     assert s["err_m_median"] <= 0.01 and s["err_deg_median"] <= 0.3
