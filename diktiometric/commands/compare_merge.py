@@ -29,6 +29,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--worlds", nargs="+", default=list(DEFAULT_WORLDS), help="worlds (names or files) of (b)"
     )
+    parser.add_argument(
+        "--odometry-covariance",
+        choices=("monte_carlo", "first_order"),
+        default="monte_carlo",
+        help="covariance of the factor graph's odometry factor in (b) and (b'): sampled from "
+        "the motion model (default) or first order (the first round's)",
+    )
+    parser.add_argument(
+        "--no-locate",
+        action="store_true",
+        help="the factor graph starts a view from odometry (or the matcher's D) as given, "
+        "without re-estimating it from the paired corners first (the first round's)",
+    )
     parser.add_argument("--out", required=True, help="results folder")
 
 
@@ -58,7 +71,10 @@ def run(args: argparse.Namespace) -> int:
     worlds = (
         [resolve_world(w) for w in args.worlds] if args.route_trials or args.feature_trials else []
     )
-    fig2_config, route_config = Fig2Config(), RouteConfig()
+    fig2_config = Fig2Config()
+    route_config = RouteConfig(
+        odometry_covariance=args.odometry_covariance, locate_views=not args.no_locate
+    )
     write_json(
         out / "config.json",
         {

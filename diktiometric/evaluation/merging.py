@@ -345,8 +345,25 @@ class RouteConfig:
     max_views_per_place: int = 10
     min_corners: int = 2
     relations: bool = True  # internal relations in the WLS and factor-graph merges
+    # covariance of the factor graph's odometry factor: "monte_carlo" samples the motion model
+    # (``evaluation.matching.odometry_covariance_mc``); "first_order" is the first round's
+    odometry_covariance: str = "monte_carlo"
+    odometry_mc_samples: int = 500
+    # the factor graph re-estimates a view's starting pose from its paired corners and the
+    # odometry before the merge topology (False: the first round's, odometry as given)
+    locate_views: bool = True
 
     def __post_init__(self) -> None:
+        if self.odometry_covariance not in ("monte_carlo", "first_order"):
+            raise ConfigError(
+                "RouteConfig.odometry_covariance must be 'monte_carlo' or 'first_order', got "
+                f"{self.odometry_covariance!r}"
+            )
+        if self.odometry_mc_samples < 10:
+            raise ConfigError(
+                "RouteConfig.odometry_mc_samples must be at least 10, got "
+                f"{self.odometry_mc_samples}"
+            )
         if self.min_common < 2:
             raise ConfigError(f"RouteConfig.min_common must be at least 2, got {self.min_common}")
 
@@ -491,6 +508,40 @@ def _odometry_cov(delta: np.ndarray, config: OdometryConfig = OdometryConfig()) 
     return A @ cov @ A.T + np.diag([1e-6, 1e-6, 1e-6])
 
 
+def _odometry_cov_mc(
+    delta: np.ndarray,
+    rng: np.random.Generator,
+    config: OdometryConfig = OdometryConfig(),
+    samples: int = 500,
+) -> np.ndarray:
+    """The same covariance as ``_odometry_cov`` (Pose2 tangent frame at the motion, same floor)
+    but by Monte Carlo over the four-parameter motion model, shared with the matching
+    evaluation (``evaluation.matching.odometry_covariance_mc``).
+
+    Why: first order is optimistic after big turns — over the four routes, the odometry
+    between consecutive views has mean NEES 12.1 (3 DOF) on turns over 1 rad with it, 3.3 with
+    this (3.5 against 2.9 over all steps). A turn on the spot keeps the first order, which is
+    exact for it (the heading is linear in the noise)."""
+    from diktiometric.evaluation.matching import odometry_covariance_mc
+
+    if decompose(delta)[1] < _PURE_ROTATION_M:
+        return _odometry_cov(delta, config)
+    _, cov = odometry_covariance_mc(np.array([np.zeros(3), delta]), config, rng, samples)
+    A = np.eye(3)
+    c, s = math.cos(delta[2]), math.sin(delta[2])
+    A[:2, :2] = [[c, s], [-s, c]]
+    return A @ cov @ A.T + np.diag([1e-6, 1e-6, 1e-6])
+
+
+def _odometry_cov_of(
+    config: RouteConfig, odometry: OdometryConfig, rng: np.random.Generator
+) -> Callable[[np.ndarray], np.ndarray]:
+    """The factor graph's odometry covariance as ``config`` asks (``rng``: Monte Carlo's)."""
+    if config.odometry_covariance == "first_order":
+        return partial(_odometry_cov, config=odometry)
+    return partial(_odometry_cov_mc, rng=rng, config=odometry, samples=config.odometry_mc_samples)
+
+
 class _PlaceRun:
     """One place being built by the three methods side by side from the same views.
 
@@ -506,8 +557,12 @@ class _PlaceRun:
         errs: dict[str, Errors],
         tags: dict[int, int | None],
         relations: bool = True,
+        odometry_cov: Callable[[np.ndarray], np.ndarray] = _odometry_cov,
+        locate: bool = True,
     ):
         self.relations = relations
+        self.locate = locate
+        self.odometry_cov = odometry_cov
         self.first_pose_true = first_pose_true
         self.errs = errs
         self.n_views = 1
@@ -572,7 +627,7 @@ class _PlaceRun:
             self.errs[m].time_ms.append(t)
         if fg_guess is None:
             fg_guess = compose(self.fg.graph.view_pose(self.prev_index), odom_delta)
-        odo = (self.prev_index, odom_delta, _odometry_cov(odom_delta))
+        odo = (self.prev_index, odom_delta, self.odometry_cov(odom_delta))
         r, t = _timed(
             lambda: self.fg.merge(
                 view,
@@ -581,6 +636,7 @@ class _PlaceRun:
                 view_index=view.index,
                 odometry=odo,
                 relations=self.relations,
+                locate=self.locate,
             )
         )
         self.views["factor_graph"] = r.view
@@ -641,6 +697,10 @@ def run_route(
         raise ConfigError(f"world {world.name!r} has no route")
     corners = world_corners(world)
     robot = SimRobot(world, rng)
+    # the Monte Carlo covariances draw from their own generator, so they leave the scene's alone
+    odo_cov = _odometry_cov_of(
+        config, robot.config.odometry, np.random.default_rng(rng.integers(2**63))
+    )
     errs = {m: Errors() for m in METHODS}
     place: _PlaceRun | None = None
     prev_odom = None
@@ -668,7 +728,13 @@ def run_route(
                 continue
             place.close(corners[0], corners)
         place = _PlaceRun(
-            view, obs.true_pose, errs, {c.id: c.id for c in view.corners}, config.relations
+            view,
+            obs.true_pose,
+            errs,
+            {c.id: c.id for c in view.corners},
+            config.relations,
+            odo_cov,
+            config.locate_views,
         )
         n_places += 1
         prev_odom = obs.odom_pose
@@ -717,6 +783,9 @@ def run_route_features(
         raise ConfigError(f"world {world.name!r} has no route")
     corners = world_corners(world)
     robot = SimRobot(world, rng)
+    odo_cov = _odometry_cov_of(
+        config, robot.config.odometry, np.random.default_rng(rng.integers(2**63))
+    )
     errs = {m: Errors() for m in METHODS}
     place: _PlaceRun | None = None
     prev_odom = None
@@ -752,7 +821,9 @@ def run_route_features(
         prev_odom = obs.odom_pose
         if len(view.real_corners()) < config.min_corners:
             continue
-        place = _PlaceRun(view, obs.true_pose, errs, tags, config.relations)
+        place = _PlaceRun(
+            view, obs.true_pose, errs, tags, config.relations, odo_cov, config.locate_views
+        )
         n_places += 1
     if place is not None:
         place.close(corners[0], corners)
