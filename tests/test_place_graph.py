@@ -192,3 +192,112 @@ def test_a_dropped_ending_constrains_its_corner_across_the_edge_only():
     assert after[0, 0] < 0.6 * before[0, 0]  # across the wall x = 4: better known
     assert after[1, 1] == pytest.approx(before[1, 1], rel=0.05)  # along it: no information
     assert np.linalg.norm(r.view.corner(2).xy - SQUARE[2]) < 0.03
+
+
+def test_locate_view_recovers_a_pose_from_a_guess_a_turn_off():
+    from graph.place import locate_view
+
+    T_true = np.array([1.0, 0.5, 1.2])
+    covs = np.repeat(np.eye(2)[None] * 1e-4, 4, axis=0)
+    xy_view = transform_points(inverse(T_true), SQUARE)
+    T_prev = np.zeros(3)
+    # odometry 0.3 rad and 15 cm off, with a covariance that admits it
+    T_odo = T_true + np.array([0.15, -0.05, -0.3])
+    T = locate_view(
+        T_odo,
+        SQUARE,
+        covs,
+        xy_view,
+        covs,
+        previous=(T_prev, np.eye(3) * 1e-10, T_odo, np.diag([0.1, 0.1, 0.25]) ** 2),
+    )
+    assert np.allclose(T, T_true, atol=2e-3)
+    # no corners: the odometry alone
+    T = locate_view(
+        T_odo,
+        np.zeros((0, 2)),
+        np.zeros((0, 2, 2)),
+        np.zeros((0, 2)),
+        np.zeros((0, 2, 2)),
+        previous=(T_prev, np.eye(3) * 1e-10, T_odo, np.diag([0.1, 0.1, 0.25]) ** 2),
+    )
+    assert np.allclose(T, T_odo, atol=1e-6)
+
+
+def _office_place_after_a_turn(locate: bool, seed: int = 0) -> float:
+    """The place of the office route that failed in issue 5's second round: ten views from
+    (19, 3) facing +y, a 90° turn at the 9th, where odometry is 0.3 rad and 15 cm off (as it
+    was in that draw, about 1.4 σ of the motion model). Returns the largest corner error (m)."""
+    from diktiometric.evaluation.merging import _odometry_cov, synthetic_view, world_corners
+    from sensors.geometry import between, compose
+    from sensors.robot import SimRobot, drive_route
+
+    world = resolve_world("office")
+    robot = SimRobot(world, np.random.default_rng(0))
+    poses = [o.true_pose for o, _ in drive_route(robot, world.route_xy)][40:50]
+    assert np.allclose(poses[0], [19.0, 3.0, math.pi / 2], atol=0.01)
+    corners = world_corners(world)
+    rng = np.random.default_rng(seed)
+    views = [
+        synthetic_view(world, corners, p, rng, RouteConfig(), index=40 + k)
+        for k, p in enumerate(poses)
+    ]
+    place = FactorGraphPlace()
+    r = place.merge(views[0], [], np.zeros(3), view_index=40)
+    vertex_of = {n: v for v, n in r.topology.view_measured().items()}
+    turns = 0
+    for k in range(1, len(views)):
+        odo = between(poses[k - 1], poses[k])
+        if abs(odo[2]) > 1.0:
+            odo = odo + np.array([0.145, -0.026, -0.298])
+            turns += 1
+        guess = compose(place.graph.view_pose(39 + k), odo)
+        by_vertex = {v: n for n, v in vertex_of.items()}
+        pairs = [(by_vertex[c.id], c.id) for c in views[k].corners if c.id in by_vertex]
+        r = place.merge(
+            views[k],
+            pairs,
+            guess,
+            view_index=40 + k,
+            odometry=(39 + k, odo, _odometry_cov(odo)),
+            locate=locate,
+        )
+        for v, n in r.topology.view_measured().items():
+            vertex_of.setdefault(n, v)
+    assert turns == 1
+    T_place_world = inverse(poses[0])
+    return max(
+        float(
+            np.linalg.norm(c.xy - transform_points(T_place_world, corners[0][vertex_of[c.id]])[0])
+        )
+        for c in place.view.corners
+        if c.id in vertex_of
+    )
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_after_a_turn_with_odometry_off_the_view_is_located_from_its_corners(seed):
+    # the first round started the view (and compared edges for the topology) at the odometric
+    # pose: endings 0.6-0.9 m off, with NEES in the thousands
+    assert _office_place_after_a_turn(locate=False, seed=seed) > 0.3
+    assert _office_place_after_a_turn(locate=True, seed=seed) < 0.07
+
+
+def test_monte_carlo_odometry_covariance_is_honest_after_turns_where_first_order_is_not():
+    import gtsam
+
+    from diktiometric.evaluation.merging import _odometry_cov, _odometry_cov_mc
+    from sensors.odometry import Odometry
+
+    odo = Odometry()
+    for true, fo_min in (([0.0, 0.5, math.pi / 2], 4.0), ([-0.5, 0.0, math.pi], 10.0)):
+        true = np.array(true)
+        rng, mc_rng = np.random.default_rng(3), np.random.default_rng(4)
+        nees_fo, nees_mc = [], []
+        for _ in range(400):
+            d = odo.measure(true, rng)
+            e = gtsam.Pose2.Logmap(gtsam.Pose2(*d).between(gtsam.Pose2(*true)))
+            nees_fo.append(e @ np.linalg.solve(_odometry_cov(d), e))
+            nees_mc.append(e @ np.linalg.solve(_odometry_cov_mc(d, mc_rng), e))
+        assert np.mean(nees_fo) > fo_min  # 3 DOF: honest is 3
+        assert 2.4 < np.mean(nees_mc) < 3.6
