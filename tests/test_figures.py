@@ -24,26 +24,16 @@ def _imported_modules(path: Path) -> list[tuple[str, int]]:
     return out
 
 
-# Still drawing its own figure: another engineer was changing it while the others moved to viz
-# (docs/figures.md). The test fails once it no longer needs the exception, so that it goes.
-NOT_YET_MOVED = {"diktiometric/commands/occupancy.py"}
-
-
 def test_no_module_outside_viz_imports_matplotlib():
     """'The maths never imports plotting': sensors, graph and diktiometric (commands too) hand
     plain data to viz, which alone draws."""
-    bad, pending = [], set()
+    bad = []
     for pkg in ("sensors", "graph", "diktiometric"):
         for path in sorted((REPO / pkg).rglob("*.py")):
-            rel = path.relative_to(REPO).as_posix()
             for module, line in _imported_modules(path):
                 if module.split(".")[0] in ("matplotlib", "pylab"):
-                    if rel in NOT_YET_MOVED:
-                        pending.add(rel)
-                    else:
-                        bad.append(f"{rel}:{line}: imports {module}")
+                    bad.append(f"{path.relative_to(REPO)}:{line}: imports {module}")
     assert not bad, "\n".join(bad)
-    assert pending == NOT_YET_MOVED, f"moved to viz: drop {NOT_YET_MOVED - pending}"
 
 
 def test_evaluation_modules_do_not_import_viz():

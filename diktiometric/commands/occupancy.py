@@ -220,68 +220,25 @@ def summarise(grid, poses, world, goals, robot_radius_m: float) -> dict:
 
 
 def _figure(path, grid, poses, summary, world) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from diktiometric.results import atomic_path
+    """grid.png: the grid's probability and smoothed entropy as plain arrays, drawn by viz."""
     from diktiometric.sonmap import SonmapConfig, smoothed_entropy
+    from viz.figures import plot_occupancy
 
-    extent = grid.spec.extent_xy()
-    fig, axes = plt.subplots(1, 2, figsize=(14, 5.2), constrained_layout=True)
-    im0 = axes[0].imshow(
-        grid.probability(),
-        origin="lower",
-        extent=extent,
-        cmap="gray_r",
-        vmin=0,
-        vmax=1,
-        interpolation="nearest",
+    segments = None
+    if world is not None:
+        from diktiometric.simulation import segments_by_material
+
+        segments = segments_by_material(world)
+    plot_occupancy(
+        path,
+        probability=grid.probability(),
+        entropy_bits=smoothed_entropy(grid, SonmapConfig().smooth_sigma_m),
+        extent_xy=grid.spec.extent_xy(),
+        segments_by_material=segments,
+        path_xy=poses,
+        path_kind="true" if summary.get("pose") == "true" else "odometry",
+        targets=[(t["xy"], t["gain_bits"]) for t in summary["targets"]],
+        goals=[
+            (c["goal_xy"], c["unknown_allowed"]["reachable"]) for c in summary["planner_checks"]
+        ],
     )
-    axes[0].set_title("occupancy probability")
-    fig.colorbar(im0, ax=axes[0], shrink=0.8, label="p(occupied)")
-    im1 = axes[1].imshow(
-        smoothed_entropy(grid, SonmapConfig().smooth_sigma_m),
-        origin="lower",
-        extent=extent,
-        cmap="magma",
-        vmin=0,
-        vmax=1,
-        interpolation="nearest",
-    )
-    axes[1].set_title("smoothed cell entropy and SONMAP targets")
-    fig.colorbar(im1, ax=axes[1], shrink=0.8, label="bits")
-    for ax in axes:
-        if world is not None:
-            for a, b, m in zip(world.seg_a, world.seg_b, world.seg_material, strict=True):
-                ax.plot(
-                    [a[0], b[0]],
-                    [a[1], b[1]],
-                    color=("tab:red", "tab:cyan", "tab:green")[m],
-                    lw=0.6,
-                    ls="--" if m else "-",
-                )
-        if len(poses):
-            ax.plot(poses[:, 0], poses[:, 1], "-", color="tab:blue", lw=0.8)
-        ax.set_aspect("equal")
-        ax.set_xlabel("x [m]")
-        ax.set_ylabel("y [m]")
-    for k, t in enumerate(summary["targets"]):
-        x, y = t["xy"]
-        axes[1].plot(x, y, "o", mfc="none", mec="lime", ms=9)
-        axes[1].annotate(
-            f"{k + 1}: {t['gain_bits']:.0f}b",
-            (x, y),
-            color="lime",
-            fontsize=7,
-            xytext=(4, 4),
-            textcoords="offset points",
-        )
-    for check in summary["planner_checks"]:
-        gx, gy = check["goal_xy"]
-        reach = check["unknown_allowed"]["reachable"]
-        axes[0].plot(gx, gy, "x", color="tab:green" if reach else "tab:red", ms=9, mew=2)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
