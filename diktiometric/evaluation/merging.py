@@ -684,14 +684,10 @@ def _gt_displacement(
     )
 
 
-def run_route(
-    world: World, rng: np.random.Generator, config: RouteConfig = RouteConfig()
-) -> tuple[dict[str, Errors], int, int]:
-    """Drive one world's route once and merge its views into places with all three methods.
-
-    Returns the errors per method, the number of places and of merges.
-    """
-    from sensors.robot import SimRobot, drive_route
+def _route_setup(world: World, rng: np.random.Generator, config):
+    """What both route runners start from: the world's corners, a robot on the route's start
+    and the odometry factor's covariance function."""
+    from sensors.robot import SimRobot
 
     if len(world.route_xy) == 0:
         raise ConfigError(f"world {world.name!r} has no route")
@@ -701,6 +697,19 @@ def run_route(
     odo_cov = _odometry_cov_of(
         config, robot.config.odometry, np.random.default_rng(rng.integers(2**63))
     )
+    return corners, robot, odo_cov
+
+
+def run_route(
+    world: World, rng: np.random.Generator, config: RouteConfig = RouteConfig()
+) -> tuple[dict[str, Errors], int, int]:
+    """Drive one world's route once and merge its views into places with all three methods.
+
+    Returns the errors per method, the number of places and of merges.
+    """
+    from sensors.robot import drive_route
+
+    corners, robot, odo_cov = _route_setup(world, rng, config)
     errs = {m: Errors() for m in METHODS}
     place: _PlaceRun | None = None
     prev_odom = None
@@ -777,15 +786,9 @@ def run_route_features(
     ``truth_radius_m`` of a world vertex are scored."""
     from diktiometric.features import extract_local_view
     from diktiometric.matching.matcher import match_views
-    from sensors.robot import SimRobot, drive_route
+    from sensors.robot import drive_route
 
-    if len(world.route_xy) == 0:
-        raise ConfigError(f"world {world.name!r} has no route")
-    corners = world_corners(world)
-    robot = SimRobot(world, rng)
-    odo_cov = _odometry_cov_of(
-        config, robot.config.odometry, np.random.default_rng(rng.integers(2**63))
-    )
+    corners, robot, odo_cov = _route_setup(world, rng, config)
     errs = {m: Errors() for m in METHODS}
     place: _PlaceRun | None = None
     prev_odom = None
