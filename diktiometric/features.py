@@ -697,44 +697,26 @@ def _emit_chains(
         lines = lines[rot:] + lines[:rot]
         joins = joins[rot:] + joins[:rot]
         joins = joins[:-1]
-    sub = [0]
-    for k, j in enumerate(joins[: m - 1]):
-        if j is None:
-            _emit_open(
-                builder,
-                P,
-                group,
-                lines,
-                joins,
-                sub[0],
-                k,
-                n,
-                r_safe,
-                valid,
-                phi_all,
-                full,
-                cfg,
-                sigma_r,
-                sigma_a,
-            )
-            sub = [k + 1]
-    _emit_open(
-        builder,
-        P,
-        group,
-        lines,
-        joins,
-        sub[0],
-        m - 1,
-        n,
-        r_safe,
-        valid,
-        phi_all,
-        full,
-        cfg,
-        sigma_r,
-        sigma_a,
-    )
+    # Cut the run into open chains at failed joins: edges first..last of each.
+    cuts = [k for k, j in enumerate(joins[: m - 1]) if j is None]
+    for first, last in zip([0] + [k + 1 for k in cuts], cuts + [m - 1], strict=True):
+        _emit_open(
+            builder,
+            P,
+            group,
+            lines,
+            joins,
+            first,
+            last,
+            n,
+            r_safe,
+            valid,
+            phi_all,
+            full,
+            cfg,
+            sigma_r,
+            sigma_a,
+        )
 
 
 def _corner_between(P, piece_a, piece_b, la: Line, lb: Line, cfg, sigma_r):
