@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from diktiometric.occupancy import FREE_THRESH, OCCUPIED_THRESH, GridSpec
+from diktiometric.sonmap.occupancy import FREE_THRESH, OCCUPIED_THRESH, GridSpec
 from sensors.errors import ConfigError
 
 log = logging.getLogger(__name__)

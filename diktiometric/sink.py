@@ -2,7 +2,7 @@
 
 Library code never imports ``viz`` or rerun. It is handed a ``Sink`` (a :class:`NullSink` by
 default) and tells it, cycle by cycle, what the robot knows: plain numpy arrays, floats,
-strings and the plain frozen dataclasses of ``sensors.types`` and ``diktiometric.views`` —
+strings and the plain frozen dataclasses of ``sensors.types`` and ``diktiometric.lasmap.views`` —
 never objects with behaviour (no ``World``, no robot, no grid class).
 
 Frames: ``T_a_b`` = [x, y, theta] maps frame-b points into frame a (metres, radians). The
@@ -14,8 +14,8 @@ The calls of one cycle: ``set_time(cycle, stamp_s)`` first, then any of ``robot`
 ``sonar``, ``local_view``, ``occupancy``, ``scalar``, ``text``. ``world`` is called once, before
 the first cycle (it never changes: a sink logs it static). ``close`` flushes and ends.
 
-The entity-path tree a sink with paths (``viz.rerun_sink.RerunSink``) writes is documented in
-``viz/rerun_sink.py`` and ``docs/viz.md``.
+The entity-path tree a sink with paths (``viz.rerun.sink.RerunSink``) writes is documented in
+``viz/rerun/sink.py`` and ``docs/viz.md``.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from diktiometric.views import LocalView
+from diktiometric.lasmap.views import LocalView
 from sensors.geometry import compose
 from sensors.types import LaserScan, Observation, SonarRing
 
@@ -166,7 +166,7 @@ def log_local_view(sink: Sink, view: LocalView) -> None:
 
 
 class GridLike(Protocol):
-    """What ``feed_grid`` needs of an occupancy grid (``diktiometric.occupancy.OccupancyGrid``)."""
+    """What ``feed_grid`` needs of an occupancy grid (``diktiometric.sonmap.occupancy.OccupancyGrid``)."""
 
     spec: object
 
@@ -212,7 +212,7 @@ def replay(
     grid_every: int = 10,
 ) -> int:
     """Replay recorded observations into a sink, computing each scan's local view with
-    ``model`` on the way (e.g. ``diktiometric.features.extract_local_view``) and, when a
+    ``model`` on the way (e.g. ``diktiometric.lasmap.features.extract_local_view``) and, when a
     ``grid`` is given, fusing every sonar ring into it (sent every ``grid_every`` cycles and
     after the last).
 

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from diktiometric.evaluation.corners import evaluate_views, true_corners, visible_corners
-from diktiometric.features import FeatureConfig, extract_local_view
-from diktiometric.views import CornerKind, EndingReason
+from diktiometric.lasmap.features import FeatureConfig, extract_local_view
+from diktiometric.lasmap.views import CornerKind, EndingReason
 from sensors.errors import ConfigError
 from sensors.geometry import inverse, transform_points
 from sensors.laser import Laser, LaserConfig

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from diktiometric.views import Chain, Corner, CornerKind, EndingReason, LocalView
+from diktiometric.lasmap.views import Chain, Corner, CornerKind, EndingReason, LocalView
 
 REPO = Path(__file__).resolve().parents[1]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

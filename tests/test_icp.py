@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from diktiometric.matching import IcpConfig, icp_register
-from diktiometric.matching.icp import normals_2d
+from diktiometric.lasmap.matching import IcpConfig, icp_register
+from diktiometric.lasmap.matching.icp import normals_2d
 from sensors.errors import ConfigError
 from sensors.geometry import between, inverse, transform_points, wrap_angle
 

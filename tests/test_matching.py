@@ -10,13 +10,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from diktiometric.matching import (
+from diktiometric.lasmap.matching import (
     MatchConfig,
     estimate_displacement,
     estimate_displacement_sequential,
     match_views,
 )
-from diktiometric.views import Chain, Corner, CornerKind, EndingReason, LocalView
+from diktiometric.lasmap.views import Chain, Corner, CornerKind, EndingReason, LocalView
 from sensors.errors import ConfigError
 from sensors.geometry import between, inverse, transform_points, wrap_angle
 

@@ -9,7 +9,7 @@ import zlib
 import numpy as np
 import pytest
 
-from diktiometric.occupancy import (
+from diktiometric.sonmap.occupancy import (
     PGM_FREE,
     PGM_OCCUPIED,
     PGM_UNKNOWN,
@@ -28,7 +28,7 @@ from diktiometric.occupancy import (
     write_map_server,
     write_png,
 )
-from diktiometric.sonmap import SonmapConfig, entropy_targets
+from diktiometric.sonmap.strategy import SonmapConfig, entropy_targets
 from sensors.errors import ConfigError
 from sensors.sonar import Sonar, SonarConfig
 from sensors.types import SonarRing
@@ -243,7 +243,7 @@ def test_bayes_arc_shares_by_odds_and_refills_what_the_cap_cuts(spec):
 
 
 def test_specular_miss_probability_from_the_echo_directions():
-    from diktiometric.occupancy import specular_miss_probability
+    from diktiometric.sonmap.occupancy import specular_miss_probability
 
     limit = math.radians(30.0)
     one = np.array([[1.0], [1.0], [0.0]])  # one echo along 0° (doubled angle 0)
@@ -480,7 +480,7 @@ def test_entropy_targets_lie_at_the_reachable_frontier():
 
 
 def test_information_gain_sums_entropy_within_the_radius():
-    from diktiometric.sonmap import information_gain
+    from diktiometric.sonmap.strategy import information_gain
 
     h = np.ones((41, 41))  # every cell unknown: one bit each
     gain = information_gain(h, 0.05, 0.5)
@@ -612,7 +612,7 @@ def test_occupancy_command_refuses_a_log_without_sonar(tmp_path, capsys):
 
 def test_strips_cover_exactly_the_cells_in_each_sector(spec):
     """The row strips hold every cell whose centre lies in a beam's sector, and no other."""
-    from diktiometric.occupancy import _sector_strips
+    from diktiometric.sonmap.occupancy import _sector_strips
 
     rng = np.random.default_rng(9)
     n = 40
@@ -650,7 +650,7 @@ def test_strips_cover_exactly_the_cells_in_each_sector(spec):
 
 def test_sonmap_reviews_proposals_on_fig3(fig3_grid):
     from diktiometric.planner import PlannerConfig, build_costmap, reachable_mask
-    from diktiometric.sonmap import review_proposal
+    from diktiometric.sonmap.strategy import review_proposal
 
     world, grid, poses = fig3_grid
     robot = poses[-1]

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from diktiometric.evaluation.merging import RouteConfig, run_route
-from diktiometric.merging import FactorGraphPlace
-from diktiometric.views import Chain, Corner, CornerKind, InternalRelation, LocalView
+from diktiometric.lasmap.merging import FactorGraphPlace
+from diktiometric.lasmap.views import Chain, Corner, CornerKind, InternalRelation, LocalView
 from graph.angle import angle_factor
 from graph.keys import corner_key, describe, view_key
 from graph.place import PlaceGraph
@@ -168,7 +168,7 @@ def test_on_a_route_the_factor_graph_is_at_least_as_accurate_and_honest():
 
 
 def test_a_dropped_ending_constrains_its_corner_across_the_edge_only():
-    from diktiometric.views import EndingReason
+    from diktiometric.lasmap.views import EndingReason
 
     rng = np.random.default_rng(0)
     place = FactorGraphPlace()

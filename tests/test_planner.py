@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from diktiometric.occupancy import GridSpec
+from diktiometric.sonmap.occupancy import GridSpec
 from diktiometric.planner import PlannerConfig, build_costmap, plan, reachable_mask
 from sensors.errors import ConfigError
 

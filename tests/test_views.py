@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from diktiometric.features import extract_local_view
-from diktiometric.views import (
+from diktiometric.lasmap.features import extract_local_view
+from diktiometric.lasmap.views import (
     Chain,
     Corner,
     CornerKind,
@@ -90,8 +90,8 @@ def _meet(l1, l2):
 def test_distance_variance_counts_the_shared_edge():
     """Two corners on one edge: sampling the three lines gives the variance that
     internal_relations predicts, and leaving out the shared line's cross-covariance would not."""
-    from diktiometric.features import intersection_jacobians
-    from diktiometric.views import Line
+    from diktiometric.lasmap.features import intersection_jacobians
+    from diktiometric.lasmap.views import Line
 
     mean = [(0.3, 2.0), (1.5, 3.0), (2.6, 2.5)]  # (alpha, rho), meeting at 69° and 63°
     # The shared line (the middle one) is the least certain, so its cross-covariance matters.

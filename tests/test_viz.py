@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from diktiometric.sink import NullSink, Sink, log_observation, replay
-from diktiometric.views import Chain, Corner, CornerKind, EndingReason, LocalView
+from diktiometric.lasmap.views import Chain, Corner, CornerKind, EndingReason, LocalView
 from sensors.geometry import transform_points
 from sensors.types import LaserScan, Observation, SonarRing
 
@@ -74,7 +74,7 @@ def _record(
     view: bool = True,
     background: bool = True,
 ) -> Path:
-    from viz.rerun_sink import RerunSink, new_recording
+    from viz.rerun.sink import RerunSink, new_recording
 
     rec = new_recording()
     mem = rec.memory_recording()
@@ -115,7 +115,7 @@ def test_null_sink_is_a_sink_and_replay_counts_every_and_limit():
 
 
 def test_rerun_sink_is_a_sink():
-    from viz.rerun_sink import RerunSink, new_recording
+    from viz.rerun.sink import RerunSink, new_recording
 
     rec = new_recording()
     rec.memory_recording()
@@ -176,7 +176,7 @@ def test_entity_tree_static_and_temporal(tmp_path):
 
 
 def test_recording_holds_the_known_answers(tmp_path):
-    from viz.rerun_sink import ENDING_CLASS_IDS
+    from viz.rerun.sink import ENDING_CLASS_IDS
     from viz.snapshot import joined_path, positions_in_world, read_rrd_state
 
     state = read_rrd_state(_record(tmp_path), cycle=1)
@@ -246,7 +246,7 @@ def test_grid_image_and_its_placement(tmp_path):
 def test_later_grids_arrive_whole_at_their_own_cycles(tmp_path):
     """The first grid is logged whole (frame, format, pixels); later ones of the same format
     travel as pixel columns in the batch: each cycle still shows its own grid."""
-    from viz.rerun_sink import RerunSink, new_recording
+    from viz.rerun.sink import RerunSink, new_recording
     from viz.snapshot import read_rrd_state
 
     rec = new_recording()
@@ -313,7 +313,7 @@ def test_long_paths_join_across_windows_and_batches(tmp_path):
 
 
 def test_laser_map_keeps_one_point_per_cell():
-    from viz.rerun_sink import RerunSink, new_recording
+    from viz.rerun.sink import RerunSink, new_recording
 
     rec = new_recording()
     rec.memory_recording()
@@ -335,11 +335,11 @@ def test_laser_map_keeps_one_point_per_cell():
 def test_batched_local_view_arrays_match_one_view_at_a_time():
     """The sink builds a batch's local-view arrays in one pass: the same as the drawables'
     per-view arrays, for real views (fig3), an empty one and a closed chain."""
-    from diktiometric.features import extract_local_view
-    from diktiometric.simulation import observations_of
+    from diktiometric.lasmap.features import extract_local_view
+    from diktiometric.runners.simulate import observations_of
     from sensors.world import resolve_world
     from viz.drawables import local_view_arrays
-    from viz.rerun_sink import batch_local_view_arrays
+    from viz.rerun.sink import batch_local_view_arrays
 
     observations = observations_of(resolve_world("fig3"), seed=1)[:12]
     views = [extract_local_view(o.scan) for o in observations if o.scan is not None]
@@ -377,7 +377,7 @@ def test_batched_local_view_arrays_match_one_view_at_a_time():
 
 
 def test_empty_scan_and_ring_give_empty_rows(tmp_path):
-    from viz.rerun_sink import RerunSink, new_recording
+    from viz.rerun.sink import RerunSink, new_recording
     from viz.snapshot import read_rrd_state
 
     rec = new_recording()
@@ -402,7 +402,7 @@ def test_empty_scan_and_ring_give_empty_rows(tmp_path):
 
 
 def test_vectorised_sonar_rows_match_one_ring_at_a_time():
-    from viz.rerun_sink import _sonar_rows, sonar_cones_world_xy
+    from viz.rerun.sink import _sonar_rows, sonar_cones_world_xy
 
     rng = np.random.default_rng(3)
     rows = []
@@ -486,7 +486,7 @@ def _verify(rrd: Path) -> None:
 def test_saved_rrd_passes_rerun_verify_and_carries_the_blueprint(tmp_path):
     from rerun.chunk import RrdReader
 
-    from viz.rerun_sink import open_rerun_sink
+    from viz.rerun.sink import open_rerun_sink
 
     rrd = tmp_path / "out" / "run.rrd"
     sink, info = open_rerun_sink(rrd=rrd)
@@ -536,10 +536,10 @@ def test_simulate_rrd_streams_the_world_local_views_and_grid(corridor_run):
 
 def test_streaming_does_not_change_the_run(tmp_path):
     """The sink draws no random numbers and changes nothing the runner records."""
-    from diktiometric.simulation import simulate_run
+    from diktiometric.runners.simulate import simulate_run
     from sensors.logs import read_run_log
     from sensors.world import resolve_world
-    from viz.rerun_sink import RerunSink, new_recording
+    from viz.rerun.sink import RerunSink, new_recording
 
     world = resolve_world("corridor")
     rec = new_recording()

@@ -1,6 +1,6 @@
 """GUIEX: visualisation — live rerun views and static figures.
 
-- ``viz.rerun_sink``: the rerun sink (viewer, web viewer, .rrd, memory) and its entity tree;
+- ``viz.rerun.sink``: the rerun sink (viewer, web viewer, .rrd, memory) and its entity tree;
 - ``viz.blueprint``: the one blueprint (world, local view, occupancy/entropy, cycle, log);
 - ``viz.drawables``: what a local view is drawn as (plain numpy, shared);
 - ``viz.figures``: static PNG figures (matplotlib); ``viz.style``: their shared look;

@@ -11,7 +11,7 @@
 
 Timelines: ``cycle`` (the observation's index; the time panel opens on it) and ``sim_time``
 (its stamp). What never changes (the world, the bodies, colours and sizes, the y-up frames,
-the annotation classes) is logged static by ``viz.rerun_sink``.
+the annotation classes) is logged static by ``viz.rerun.sink``.
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from diktiometric.views import CornerKind, EndingReason, LocalView
+from diktiometric.lasmap.views import CornerKind, EndingReason, LocalView
 
 CORNER_CLASS_IDS = {CornerKind.CONVEX: 1, CornerKind.CONCAVE: 2, CornerKind.ENDING: 3}
 # ending corners carry their reason as a class: its annotation label is the text shown, so no

@@ -14,7 +14,7 @@ MATERIAL_COLOURS = {"wall": "#222222", "glass": "#3b8fd9", "absorber": "#b5651d"
 MATERIAL_STYLES = {"wall": "-", "glass": "--", "absorber": "-."}
 PATH_COLOURS = {"true": "#1a9850", "odometry": "#d73027", "estimate": "#4575b4"}
 CORNER_COLOURS = {"convex": "#e41a1c", "concave": "#377eb8", "ending": "#ff7f00"}
-# ending corners: one marker per EndingReason value (diktiometric.views.EndingReason)
+# ending corners: one marker per EndingReason value (diktiometric.lasmap.views.EndingReason)
 ENDING_MARKERS = {"occluded": "x", "no_echo": "s", "field_of_view": "D", "depth_jump": "^"}
 LASER_COLOUR = "#7b3294"
 SONAR_COLOUR = "#41ab5d"

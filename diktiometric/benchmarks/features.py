@@ -1,4 +1,4 @@
-"""Model step speed: ms per scan of :func:`diktiometric.features.extract_local_view`.
+"""Model step speed: ms per scan of :func:`diktiometric.lasmap.features.extract_local_view`.
 
 Scans: the 360-beam simulated scans along ``fig3``'s and ``office``'s routes (seed 1), and real
 scans of the logs in ``$DIKTIOMETRIC_DATA`` (default ``../shared/data`` beside the checkout):
@@ -47,7 +47,7 @@ def _sim_scans() -> list:
 
 
 def _bench(scans: list, repeats: int, config) -> dict:
-    from diktiometric.features import extract_local_view
+    from diktiometric.lasmap.features import extract_local_view
 
     k = iter(range(10**12))
 
@@ -63,7 +63,7 @@ def _bench(scans: list, repeats: int, config) -> dict:
 
 
 def run(repeats: int = 1000) -> dict:
-    from diktiometric.features import FeatureConfig
+    from diktiometric.lasmap.features import FeatureConfig
 
     out: dict = {}
     sim = _sim_scans()

@@ -19,8 +19,8 @@ GOAL_MS = 2.0
 
 
 def _scene(target_place_corners: int = 100):
-    from diktiometric.features import extract_local_view
-    from diktiometric.views import Chain, LocalView
+    from diktiometric.lasmap.features import extract_local_view
+    from diktiometric.lasmap.views import Chain, LocalView
     from sensors.geometry import between, transform_points
     from sensors.robot import SimRobot, drive_route
     from sensors.world import resolve_world
@@ -55,9 +55,9 @@ def _scene(target_place_corners: int = 100):
 
 
 def run(repeats: int = 300) -> dict:
-    from diktiometric.matching import MatchConfig, icp_register, match_views
-    from diktiometric.matching.ekf import estimate_displacement
-    from diktiometric.matching.matcher import table_of
+    from diktiometric.lasmap.matching import MatchConfig, icp_register, match_views
+    from diktiometric.lasmap.matching.ekf import estimate_displacement
+    from diktiometric.lasmap.matching.matcher import table_of
 
     view, place, truth, place_local = _scene()
     prior_cov = np.diag([0.1**2, 0.1**2, np.deg2rad(3.0) ** 2])

@@ -18,8 +18,8 @@ import math
 import numpy as np
 
 from diktiometric.benchmarks import time_ms
-from diktiometric.merging import FactorGraphPlace, merge_wls
-from diktiometric.views import Chain, Corner, CornerKind, InternalRelation, LocalView
+from diktiometric.lasmap.merging import FactorGraphPlace, merge_wls
+from diktiometric.lasmap.views import Chain, Corner, CornerKind, InternalRelation, LocalView
 from sensors.geometry import inverse, transform_points
 
 SIZES = (50, 200, 1000)

@@ -42,7 +42,7 @@ def _finish(sink) -> None:
 
 
 def _robot_run(world, sink, laps: int = 1) -> tuple[float, float, int]:
-    from diktiometric.simulation import segments_by_material
+    from diktiometric.runners.simulate import segments_by_material
     from diktiometric.sink import log_observation
     from sensors.robot import SimRobot, drive_route
 
@@ -61,9 +61,9 @@ def _robot_run(world, sink, laps: int = 1) -> tuple[float, float, int]:
 def _simulate_run(
     world, out: Path, sink, full: bool = False, laps: int = 1
 ) -> tuple[float, float, int]:
-    from diktiometric.features import extract_local_view
-    from diktiometric.occupancy import GridSpec, OccupancyGrid
-    from diktiometric.simulation import simulate_run
+    from diktiometric.lasmap.features import extract_local_view
+    from diktiometric.sonmap.occupancy import GridSpec, OccupancyGrid
+    from diktiometric.runners.simulate import simulate_run
 
     model = extract_local_view if full else None
     grid = OccupancyGrid(GridSpec.for_world(world)) if full else None
@@ -80,7 +80,7 @@ def _simulate_run(
 def run(repeats: int = 15) -> dict:
     from diktiometric.sink import NullSink
     from sensors.world import resolve_world
-    from viz.rerun_sink import RerunSink, new_recording, open_rerun_sink
+    from viz.rerun.sink import RerunSink, new_recording, open_rerun_sink
 
     world = resolve_world(WORLD)
     with tempfile.TemporaryDirectory(prefix="bench-viz-") as tmp:

@@ -60,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from diktiometric.features import FeatureConfig, extract_local_view
+    from diktiometric.lasmap.features import FeatureConfig, extract_local_view
     from diktiometric.results import write_json
     from sensors.errors import ConfigError
 

@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     import dataclasses
 
     from diktiometric.evaluation import matching as ev
-    from diktiometric.matching import IcpConfig, MatchConfig
+    from diktiometric.lasmap.matching import IcpConfig, MatchConfig
     from diktiometric.results import write_json, write_text
     from sensors.errors import ConfigError
 

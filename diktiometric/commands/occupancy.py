@@ -46,7 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from diktiometric.occupancy import GridSpec, build_grid
+    from diktiometric.sonmap.occupancy import GridSpec, build_grid
     from diktiometric.results import write_json
     from sensors.errors import ConfigError
     from sensors.world import World, resolve_world
@@ -87,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
         lo, hi = T[:, :2].min(axis=0) - reach, T[:, :2].max(axis=0) + reach
         spec = GridSpec.around((lo[0], lo[1], hi[0], hi[1]), args.resolution, 0.0)
     radius = world.robot_radius_m if world is not None else 0.25
-    from diktiometric.occupancy import SonarModel
+    from diktiometric.sonmap.occupancy import SonarModel
 
     model = SonarModel.preset(args.model)
     grid, poses = build_grid(observations, spec, model, pose=pose, robot_radius_m=radius)
@@ -99,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
 
     from pathlib import Path
 
-    from diktiometric.occupancy import write_map_server, write_png
+    from diktiometric.sonmap.occupancy import write_map_server, write_png
 
     out = Path(args.out)
     write_map_server(grid, out)
@@ -134,14 +134,14 @@ def summarise(grid, poses, world, goals, robot_radius_m: float) -> dict:
 
     import numpy as np
 
-    from diktiometric.occupancy import (
+    from diktiometric.sonmap.occupancy import (
         agreement,
         material_cells,
         obstacle_cell_stats,
         rasterise_world,
     )
     from diktiometric.planner import PlannerConfig, build_costmap, plan
-    from diktiometric.sonmap import entropy_targets
+    from diktiometric.sonmap.strategy import entropy_targets
 
     start = poses[0] if len(poses) else np.zeros(3)
     end = poses[-1] if len(poses) else np.zeros(3)
@@ -221,12 +221,12 @@ def summarise(grid, poses, world, goals, robot_radius_m: float) -> dict:
 
 def _figure(path, grid, poses, summary, world) -> None:
     """grid.png: the grid's probability and smoothed entropy as plain arrays, drawn by viz."""
-    from diktiometric.sonmap import SonmapConfig, smoothed_entropy
+    from diktiometric.sonmap.strategy import SonmapConfig, smoothed_entropy
     from viz.figures import plot_occupancy
 
     segments = None
     if world is not None:
-        from diktiometric.simulation import segments_by_material
+        from diktiometric.runners.simulate import segments_by_material
 
         segments = segments_by_material(world)
     plot_occupancy(

@@ -50,7 +50,7 @@ def open_live_sink(args: argparse.Namespace, occupancy: bool):
     """The rerun sink the live options ask for, or None (no live view asked for)."""
     if not (args.viewer or args.serve or args.rrd):
         return None
-    from viz.rerun_sink import open_rerun_sink
+    from viz.rerun.sink import open_rerun_sink
 
     sink, info = open_rerun_sink(
         rrd=args.rrd,
@@ -89,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
     import json
     import sys
 
-    from diktiometric.simulation import simulate_run
+    from diktiometric.runners.simulate import simulate_run
     from sensors.world import load_route, resolve_world
 
     world = resolve_world(args.world)
@@ -101,11 +101,11 @@ def run(args: argparse.Namespace) -> int:
     sink = open_live_sink(args, occupancy=True)
     model = grid = None
     if sink is not None:
-        from diktiometric.occupancy import GridSpec, OccupancyGrid
+        from diktiometric.sonmap.occupancy import GridSpec, OccupancyGrid
 
         grid = OccupancyGrid(GridSpec.for_world(world))
         if not args.no_local_views:
-            from diktiometric.features import extract_local_view
+            from diktiometric.lasmap.features import extract_local_view
 
             model = extract_local_view
     result = simulate_run(
@@ -123,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
     )
     close_live_sink(args, sink)
     if result.figure_path is not None:
-        from diktiometric.simulation import segments_by_material
+        from diktiometric.runners.simulate import segments_by_material
         from viz.figures import plot_simulated_run
 
         plot_simulated_run(

@@ -36,7 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from diktiometric.commands.simulate import close_live_sink, open_live_sink
-    from diktiometric.simulation import segments_by_material
+    from diktiometric.runners.simulate import segments_by_material
     from diktiometric.sink import replay
     from sensors.errors import ConfigError, WorldError
     from sensors.logs import CarmenLog, open_log
@@ -71,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
 
     model = None
     if not args.no_local_views:
-        from diktiometric.features import extract_local_view
+        from diktiometric.lasmap.features import extract_local_view
 
         model = extract_local_view
     sink = open_live_sink(args, occupancy=grid is not None)
@@ -103,7 +103,7 @@ def _grid_for(observations, world):
     """A SONMAP grid over the world, or over the poses plus the sonar's reach."""
     import numpy as np
 
-    from diktiometric.occupancy import GridSpec, OccupancyGrid
+    from diktiometric.sonmap.occupancy import GridSpec, OccupancyGrid
 
     if world is not None:
         return OccupancyGrid(GridSpec.for_world(world))

@@ -5,7 +5,7 @@ laser passes through glass) is a candidate: an obstacle vertex, or the end of a 
 on another segment (a partition meeting a wall: a T-junction). The segments leaving a junction
 cut the plane round it into wedges of free space; each wedge whose angle is not within
 ``min_turn_rad`` of 180° is a true corner *seen from inside that wedge*. Its kind follows the
-rule of :mod:`diktiometric.features`, from the obstacle's point of view: **convex** if the
+rule of :mod:`diktiometric.lasmap.features`, from the obstacle's point of view: **convex** if the
 obstacle's interior angle is under 180° (the free-space wedge is over 180°), **concave** if it
 is over 180° (a room's corner seen from inside). A polyline's end (one segment) is no corner.
 
@@ -42,7 +42,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from diktiometric.views import CornerKind, LocalView
+from diktiometric.lasmap.views import CornerKind, LocalView
 from sensors.geometry import inverse, transform_points
 from sensors.types import LaserScan
 from sensors.world import LASER_MATERIALS, World

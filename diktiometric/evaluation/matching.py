@@ -33,8 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
-from diktiometric.matching import IcpConfig, MatchConfig, icp_register, match_views
-from diktiometric.views import LocalView
+from diktiometric.lasmap.matching import IcpConfig, MatchConfig, icp_register, match_views
+from diktiometric.lasmap.views import LocalView
 from sensors.errors import ConfigError
 from sensors.geometry import between, compose, inverse, wrap_angle
 from sensors.odometry import OdometryConfig, decompose, motion_sigmas
@@ -166,7 +166,7 @@ def simulated_pairs(
     bands: tuple[tuple[float, float], ...] = BANDS_M,
 ) -> tuple[list[ViewPair], dict]:
     """Pairs of views of a simulated run along a world's route (seeded), and run facts."""
-    from diktiometric.features import extract_local_view
+    from diktiometric.lasmap.features import extract_local_view
     from sensors.robot import SimRobot, drive_route
     from sensors.world import resolve_world
 
@@ -206,7 +206,7 @@ def log_pairs(
 ) -> tuple[list[ViewPair], dict]:
     """Pairs of scans of a CARMEN log that have reference poses (TUM, keyed by the scans'
     stamps): truth from the reference, prior from the log's odometry over every scan between."""
-    from diktiometric.features import extract_local_view
+    from diktiometric.lasmap.features import extract_local_view
     from sensors.logs.carmen import read_carmen
     from sensors.logs.tum import read_tum
 

@@ -15,7 +15,7 @@ Two set-ups (issue 5):
   widths and consecutive distances measured independently. Views join the current place while
   they share ``min_common`` corners with it (ground-truth association: this module does not
   exercise the feature extractor or the matcher's hypothesis search); D for the classical and
-  WLS merges comes from ``diktiometric.matching.ekf.estimate_displacement`` on those pairs,
+  WLS merges comes from ``diktiometric.lasmap.matching.ekf.estimate_displacement`` on those pairs,
   the factor graph gets odometry between consecutive views instead and estimates D itself.
 
 Figures per method: corner position RMSE (m), angular error of corners (deg: estimated angle
@@ -35,8 +35,8 @@ from functools import partial
 
 import numpy as np
 
-from diktiometric.merging import FactorGraphPlace, merge_classical, merge_factor_graph, merge_wls
-from diktiometric.views import (
+from diktiometric.lasmap.merging import FactorGraphPlace, merge_classical, merge_factor_graph, merge_wls
+from diktiometric.lasmap.views import (
     Chain,
     Corner,
     CornerKind,
@@ -670,7 +670,7 @@ def _gt_displacement(
     method: str, E: LocalView, T0: np.ndarray, *, view: LocalView, pairs: list[tuple[int, int]]
 ) -> tuple[np.ndarray, np.ndarray]:
     """D and its covariance from known pairs: the matcher's EKF estimate, without its search."""
-    from diktiometric.matching.ekf import estimate_displacement
+    from diktiometric.lasmap.matching.ekf import estimate_displacement
 
     idx_p = {c.id: k for k, c in enumerate(E.corners)}
     idx_v = {c.id: k for k, c in enumerate(view.corners)}
@@ -779,13 +779,13 @@ def run_route_features(
     truth_radius_m: float = 0.15,
 ) -> tuple[dict[str, Errors], int, int]:
     """Like ``run_route`` but with the real pipeline: views from
-    ``diktiometric.features.extract_local_view`` on the simulated scans, pairs and D from
-    ``diktiometric.matching.matcher.match_views`` against the paper-WLS place (the same pairs
+    ``diktiometric.lasmap.features.extract_local_view`` on the simulated scans, pairs and D from
+    ``diktiometric.lasmap.matching.matcher.match_views`` against the paper-WLS place (the same pairs
     and D go to all three merges; the factor graph uses D only as a starting value, with
     odometry as its factor). A refused match starts a new place. Only real corners within
     ``truth_radius_m`` of a world vertex are scored."""
-    from diktiometric.features import extract_local_view
-    from diktiometric.matching.matcher import match_views
+    from diktiometric.lasmap.features import extract_local_view
+    from diktiometric.lasmap.matching.matcher import match_views
     from sensors.robot import drive_route
 
     corners, robot, odo_cov = _route_setup(world, rng, config)

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from diktiometric.views import LocalView
+from diktiometric.lasmap.views import LocalView
 from viz.drawables import covariance_ellipses, local_view_arrays
 from viz.style import (
     CORNER_COLOURS,
@@ -63,7 +63,7 @@ def draw_local_view(
     or placed by ``T_world_view`` [x, y, theta].
 
     Ending corners are ringed, or with ``ending_reasons`` drawn hollow with one marker per
-    :class:`~diktiometric.views.EndingReason`. With ``ellipse_magnify`` the real corners get
+    :class:`~diktiometric.lasmap.views.EndingReason`. With ``ellipse_magnify`` the real corners get
     their ``n_sigma`` covariance ellipses, that many times larger.
     """
     from sensors.geometry import transform_points

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from diktiometric.views import LocalView
+from diktiometric.lasmap.views import LocalView
 from viz.figures.local_view import draw_ellipses
 from viz.style import (
     ESTIMATOR_COLOURS,

@@ -12,12 +12,12 @@ matcher's ``(place_corner_id, view_corner_id)`` pairs and D = ``T_place_view`` w
 covariance, and return a ``MergeResult`` whose ``view`` is the new extended view.
 """
 
-from diktiometric.merging.classical import merge_classical
-from diktiometric.merging.common import MergeResult
-from diktiometric.merging.factor_graph import FactorGraphPlace, merge_factor_graph
-from diktiometric.merging.relations import DistanceMeasurement, view_distances
-from diktiometric.merging.topology import MergedCorner, MergeTopology, build_topology
-from diktiometric.merging.wls import merge_wls
+from diktiometric.lasmap.merging.classical import merge_classical
+from diktiometric.lasmap.merging.common import MergeResult
+from diktiometric.lasmap.merging.factor_graph import FactorGraphPlace, merge_factor_graph
+from diktiometric.lasmap.merging.relations import DistanceMeasurement, view_distances
+from diktiometric.lasmap.merging.topology import MergedCorner, MergeTopology, build_topology
+from diktiometric.lasmap.merging.wls import merge_wls
 
 __all__ = [
     "DistanceMeasurement",

@@ -17,15 +17,15 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from diktiometric.merging.common import (
+from diktiometric.lasmap.merging.common import (
     MergeResult,
     assemble_view,
     check_displacement,
     rotation,
 )
-from diktiometric.merging.relations import view_distances, view_widths
-from diktiometric.merging.topology import build_topology, is_point
-from diktiometric.views import LocalView
+from diktiometric.lasmap.merging.relations import view_distances, view_widths
+from diktiometric.lasmap.merging.topology import build_topology, is_point
+from diktiometric.lasmap.views import LocalView
 from graph.place import PlaceGraph, locate_view
 from sensors.errors import ConfigError
 from sensors.geometry import transform_points

@@ -5,9 +5,9 @@ symmetric ties, refusal where information lacks); ``icp_register`` is the scan-r
 baseline (open3d point-to-plane with 2D normals). See docs/matching.md.
 """
 
-from diktiometric.matching.ekf import estimate_displacement, estimate_displacement_sequential
-from diktiometric.matching.icp import IcpConfig, IcpResult, icp_register
-from diktiometric.matching.matcher import MATCHED, REFUSED, MatchConfig, MatchResult, match_views
+from diktiometric.lasmap.matching.ekf import estimate_displacement, estimate_displacement_sequential
+from diktiometric.lasmap.matching.icp import IcpConfig, IcpResult, icp_register
+from diktiometric.lasmap.matching.matcher import MATCHED, REFUSED, MatchConfig, MatchResult, match_views
 
 __all__ = [
     "MATCHED",

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from diktiometric.views import Chain, Corner, CornerKind, EndingReason, LocalView
+from diktiometric.lasmap.views import Chain, Corner, CornerKind, EndingReason, LocalView
 from sensors.errors import ConfigError
 from sensors.geometry import transform_points
 

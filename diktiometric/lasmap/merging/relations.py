@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from diktiometric.views import LocalView
+from diktiometric.lasmap.views import LocalView
 
 
 @dataclass(frozen=True)

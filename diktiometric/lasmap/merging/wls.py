@@ -40,22 +40,22 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from diktiometric.merging.common import (
+from diktiometric.lasmap.merging.common import (
     MergeResult,
     assemble_view,
     check_displacement,
     initial_estimate,
     rotation,
 )
-from diktiometric.merging.relations import (
+from diktiometric.lasmap.merging.relations import (
     DistanceMeasurement,
     WidthMeasurement,
     inner_angle_and_gradient,
     view_distances,
     view_widths,
 )
-from diktiometric.merging.topology import MergeTopology, build_topology
-from diktiometric.views import LocalView
+from diktiometric.lasmap.merging.topology import MergeTopology, build_topology
+from diktiometric.lasmap.views import LocalView
 from sensors.errors import ConfigError
 
 log = logging.getLogger(__name__)

@@ -15,7 +15,7 @@ import numpy as np
 
 from diktiometric.results import write_json
 from diktiometric.sink import GridLike, Sink, feed_grid, log_local_view, log_observation, send_grid
-from diktiometric.views import LocalView
+from diktiometric.lasmap.views import LocalView
 from sensors.errors import ConfigError
 from sensors.geometry import transform_points
 from sensors.robot import RobotConfig, SimRobot, drive_route
@@ -102,7 +102,7 @@ def simulate_run(
     (``viz.figures.plot_simulated_run``), keeping the runner free of plotting.
 
     ``sink`` receives what the robot senses, step by step (see ``diktiometric.sink``); with a
-    sink, ``model`` (e.g. ``diktiometric.features.extract_local_view``) computes each scan's
+    sink, ``model`` (e.g. ``diktiometric.lasmap.features.extract_local_view``) computes each scan's
     local view for it and ``grid`` (an ``OccupancyGrid`` in the world frame) fuses each sonar
     ring at the true pose, handed to the sink every ``grid_every`` steps and at the end.
     """

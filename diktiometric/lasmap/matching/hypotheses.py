@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from diktiometric.views import CornerKind, EndingReason, LocalView
+from diktiometric.lasmap.views import CornerKind, EndingReason, LocalView
 
 KIND_CODE = {CornerKind.CONVEX: 0, CornerKind.CONCAVE: 1, CornerKind.ENDING: 2}
 # An ending corner whose chain ends at a depth jump is where the surface really ends (the

@@ -3,7 +3,7 @@
 "This uncertainty is computed using the cell entropy function. Future positions to be
 explored are the maxima of this entropy function over the map." Here:
 
-1. cell entropy ``H(p)`` in bits (:func:`diktiometric.occupancy.entropy_bits`);
+1. cell entropy ``H(p)`` in bits (:func:`diktiometric.sonmap.occupancy.entropy_bits`);
 2. smoothed by a Gaussian of ``smooth_sigma_m`` (a single unknown cell is no place to go; a
    region of them is);
 3. restricted to the cells the robot's centre can reach (the planner's costmap with unknown
@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from diktiometric.occupancy import OccupancyGrid, entropy_bits
+from diktiometric.sonmap.occupancy import OccupancyGrid, entropy_bits
 from diktiometric.planner import PlannerConfig, build_costmap, reachable_mask
 from sensors.errors import ConfigError
 

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from diktiometric.views import (
+from diktiometric.lasmap.views import (
     Chain,
     Corner,
     CornerKind,

@@ -78,7 +78,7 @@ import numpy as np
 import pyarrow as pa
 import rerun as rr
 
-from diktiometric.views import CornerKind, LocalView
+from diktiometric.lasmap.views import CornerKind, LocalView
 from sensors.errors import ConfigError
 from sensors.geometry import transform_points
 from viz.blueprint import build_blueprint

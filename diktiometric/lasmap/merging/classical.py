@@ -13,14 +13,14 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from diktiometric.merging.common import (
+from diktiometric.lasmap.merging.common import (
     MergeResult,
     assemble_view,
     check_displacement,
     view_in_place,
 )
-from diktiometric.merging.topology import build_topology
-from diktiometric.views import LocalView
+from diktiometric.lasmap.merging.topology import build_topology
+from diktiometric.lasmap.views import LocalView
 
 
 def merge_classical(

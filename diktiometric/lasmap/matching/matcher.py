@@ -19,9 +19,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from diktiometric.matching.ekf import estimate_displacement, information, mahalanobis2
-from diktiometric.matching.freespace import first_echo_by_bearing, free_space_violation
-from diktiometric.matching.hypotheses import (
+from diktiometric.lasmap.matching.ekf import estimate_displacement, information, mahalanobis2
+from diktiometric.lasmap.matching.freespace import first_echo_by_bearing, free_space_violation
+from diktiometric.lasmap.matching.hypotheses import (
     CornerTable,
     Seeds,
     choose_seed_pairs,
@@ -31,8 +31,8 @@ from diktiometric.matching.hypotheses import (
     single_seed_hypotheses,
     unary_compatibility,
 )
-from diktiometric.matching.icp import normals_2d
-from diktiometric.views import LocalView
+from diktiometric.lasmap.matching.icp import normals_2d
+from diktiometric.lasmap.views import LocalView
 from sensors.errors import ConfigError
 from sensors.geometry import wrap_angle
 

@@ -6,8 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from diktiometric.merging.topology import MergeTopology
-from diktiometric.views import Corner, InternalRelation, LocalView
+from diktiometric.lasmap.merging.topology import MergeTopology
+from diktiometric.lasmap.views import Corner, InternalRelation, LocalView
 from sensors.errors import ConfigError
 from sensors.geometry import transform_points
 

@@ -1,0 +1,1 @@
+"""GUIEX's rerun side: the sink that streams the live views (viewer, web, ``.rrd``)."""
