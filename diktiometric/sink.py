@@ -166,7 +166,7 @@ def log_local_view(sink: Sink, view: LocalView) -> None:
 
 
 class GridLike(Protocol):
-    """What ``feed_grid`` needs of an occupancy grid (``diktiometric.sonmap.occupancy.OccupancyGrid``)."""
+    """What ``feed_grid`` needs of an occupancy grid (``sonmap.occupancy.OccupancyGrid``)."""
 
     spec: object
 

@@ -15,8 +15,20 @@ from diktiometric.evaluation.merging import (
     fig2_scene,
     run_fig2,
 )
-from diktiometric.lasmap.merging import build_topology, merge_classical, merge_factor_graph, merge_wls
-from diktiometric.lasmap.views import Chain, Corner, CornerKind, EndingReason, InternalRelation, LocalView
+from diktiometric.lasmap.merging import (
+    build_topology,
+    merge_classical,
+    merge_factor_graph,
+    merge_wls,
+)
+from diktiometric.lasmap.views import (
+    Chain,
+    Corner,
+    CornerKind,
+    EndingReason,
+    InternalRelation,
+    LocalView,
+)
 from sensors.errors import ConfigError
 from sensors.geometry import inverse, transform_points
 

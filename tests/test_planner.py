@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from diktiometric.sonmap.occupancy import GridSpec
 from diktiometric.planner import PlannerConfig, build_costmap, plan, reachable_mask
+from diktiometric.sonmap.occupancy import GridSpec
 from sensors.errors import ConfigError
 
 RES = 0.05

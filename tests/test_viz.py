@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from diktiometric.sink import NullSink, Sink, log_observation, replay
 from diktiometric.lasmap.views import Chain, Corner, CornerKind, EndingReason, LocalView
+from diktiometric.sink import NullSink, Sink, log_observation, replay
 from sensors.geometry import transform_points
 from sensors.types import LaserScan, Observation, SonarRing
 

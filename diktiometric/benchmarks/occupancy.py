@@ -43,8 +43,13 @@ def _maze(n: int = 200) -> np.ndarray:
 
 
 def run(repeats: int = 200) -> dict:
-    from diktiometric.sonmap.occupancy import GridSpec, OccupancyGrid, SonarModel, sonar_logodds_update
     from diktiometric.planner import PlannerConfig, build_costmap, plan
+    from diktiometric.sonmap.occupancy import (
+        GridSpec,
+        OccupancyGrid,
+        SonarModel,
+        sonar_logodds_update,
+    )
     from sensors.robot import SimRobot, drive_route
     from sensors.world import resolve_world
 

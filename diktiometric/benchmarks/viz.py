@@ -62,8 +62,8 @@ def _simulate_run(
     world, out: Path, sink, full: bool = False, laps: int = 1
 ) -> tuple[float, float, int]:
     from diktiometric.lasmap.features import extract_local_view
-    from diktiometric.sonmap.occupancy import GridSpec, OccupancyGrid
     from diktiometric.runners.simulate import simulate_run
+    from diktiometric.sonmap.occupancy import GridSpec, OccupancyGrid
 
     model = extract_local_view if full else None
     grid = OccupancyGrid(GridSpec.for_world(world)) if full else None

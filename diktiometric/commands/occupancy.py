@@ -46,8 +46,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from diktiometric.sonmap.occupancy import GridSpec, build_grid
     from diktiometric.results import write_json
+    from diktiometric.sonmap.occupancy import GridSpec, build_grid
     from sensors.errors import ConfigError
     from sensors.world import World, resolve_world
 
@@ -134,13 +134,13 @@ def summarise(grid, poses, world, goals, robot_radius_m: float) -> dict:
 
     import numpy as np
 
+    from diktiometric.planner import PlannerConfig, build_costmap, plan
     from diktiometric.sonmap.occupancy import (
         agreement,
         material_cells,
         obstacle_cell_stats,
         rasterise_world,
     )
-    from diktiometric.planner import PlannerConfig, build_costmap, plan
     from diktiometric.sonmap.strategy import entropy_targets
 
     start = poses[0] if len(poses) else np.zeros(3)

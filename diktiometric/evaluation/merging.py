@@ -35,7 +35,12 @@ from functools import partial
 
 import numpy as np
 
-from diktiometric.lasmap.merging import FactorGraphPlace, merge_classical, merge_factor_graph, merge_wls
+from diktiometric.lasmap.merging import (
+    FactorGraphPlace,
+    merge_classical,
+    merge_factor_graph,
+    merge_wls,
+)
 from diktiometric.lasmap.views import (
     Chain,
     Corner,

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
+from diktiometric.lasmap.views import LocalView
 from diktiometric.results import write_json
 from diktiometric.sink import GridLike, Sink, feed_grid, log_local_view, log_observation, send_grid
-from diktiometric.lasmap.views import LocalView
 from sensors.errors import ConfigError
 from sensors.geometry import transform_points
 from sensors.robot import RobotConfig, SimRobot, drive_route

@@ -29,8 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from diktiometric.sonmap.occupancy import OccupancyGrid, entropy_bits
 from diktiometric.planner import PlannerConfig, build_costmap, reachable_mask
+from diktiometric.sonmap.occupancy import OccupancyGrid, entropy_bits
 from sensors.errors import ConfigError
 
 log = logging.getLogger(__name__)

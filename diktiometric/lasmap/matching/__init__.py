@@ -7,7 +7,13 @@ baseline (open3d point-to-plane with 2D normals). See docs/matching.md.
 
 from diktiometric.lasmap.matching.ekf import estimate_displacement, estimate_displacement_sequential
 from diktiometric.lasmap.matching.icp import IcpConfig, IcpResult, icp_register
-from diktiometric.lasmap.matching.matcher import MATCHED, REFUSED, MatchConfig, MatchResult, match_views
+from diktiometric.lasmap.matching.matcher import (
+    MATCHED,
+    REFUSED,
+    MatchConfig,
+    MatchResult,
+    match_views,
+)
 
 __all__ = [
     "MATCHED",
