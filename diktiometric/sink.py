@@ -11,7 +11,8 @@ for it (the odometry starts at the world's start pose in simulation, so the two 
 cycle 0).
 
 The calls of one cycle: ``set_time(cycle, stamp_s)`` first, then any of ``robot``, ``laser``,
-``sonar``, ``local_view``, ``occupancy``, ``scalar``, ``text``. ``world`` is called once, before
+``sonar``, ``local_view``, ``occupancy``, ``map``, ``negotiation``, ``agent_message``,
+``scalar``, ``text``. ``world`` is called once, before
 the first cycle (it never changes: a sink logs it static). ``close`` flushes and ends.
 
 The entity-path tree a sink with paths (``viz.rerun.sink.RerunSink``) writes is documented in
@@ -21,7 +22,8 @@ The entity-path tree a sink with paths (``viz.rerun.sink.RerunSink``) writes is 
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -33,6 +35,47 @@ from sensors.types import LaserScan, Observation, SonarRing
 log = logging.getLogger(__name__)
 
 LEVELS = ("TRACE", "DEBUG", "INFO", "WARN", "ERROR", "CRITICAL")
+ARC_KINDS = ("corners", "icp", "odometry", "loop")
+
+
+@dataclass(frozen=True, eq=False)
+class PlaceDrawing:
+    """One place of the diktiometric map as the sink draws it: its frame in the world frame
+    (derived from the optimised network) and its local or extended view in the place frame."""
+
+    place_id: int
+    T_world_place: np.ndarray  # (3,) [x, y, theta]
+    view: LocalView  # corners, chains and points in the place frame
+    n_views: int  # 1: a local view; more: an extended view
+
+
+@dataclass(frozen=True)
+class ArcDrawing:
+    """An arc of the map between two places. ``kind`` says where its displacement came from:
+    ``corners`` (the corner matcher), ``icp`` (scan registration), ``odometry`` (odometry
+    alone), or ``loop`` (a loop closure); ``accepted`` is False for a closure the robust
+    solve rejected."""
+
+    source_id: int
+    target_id: int
+    kind: str
+    accepted: bool = True
+
+
+@dataclass(frozen=True, eq=False)
+class ProposalDrawing:
+    """One proposal of a negotiation round (the Proposal Mechanism, paper section 4.2).
+
+    ``consensus`` is the agreed consensus in [0, 1] (``nan`` while vetoed); ``vetoes`` holds
+    ``(agent, reason)`` pairs; ``counter_to`` is the id of the vetoed proposal this one
+    counters (None for a first proposal)."""
+
+    proposal_id: int
+    proposer: str  # "LASMAP", "SONMAP", ...
+    target_world_xy: np.ndarray  # (2,)
+    consensus: float
+    vetoes: tuple[tuple[str, str], ...] = ()
+    counter_to: int | None = None
 
 
 @runtime_checkable
@@ -82,6 +125,29 @@ class Sink(Protocol):
         """The occupancy grid: ``prob_grid[iy, ix]`` in [0, 1] (probability occupied) and its
         entropy [bits], cell (0, 0) has its lower-left corner at ``origin_xy`` (world frame)."""
 
+    def map(
+        self,
+        places: Sequence[PlaceDrawing],
+        arcs: Sequence[ArcDrawing],
+        current_place_id: int | None,
+    ) -> None:
+        """The diktiometric map after this cycle: every place (frame and view) and every arc,
+        and the place the robot is located in."""
+
+    def negotiation(
+        self,
+        round_id: int,
+        proposals: Sequence[ProposalDrawing],
+        chosen_id: int | None,
+        path_world_xy: np.ndarray,
+    ) -> None:
+        """One negotiation round: every proposal with its consensus, vetoes and counters, the
+        chosen one (None: nothing acceptable) and PP's planned path ``(K, 2)`` to it."""
+
+    def agent_message(self, sender: str, receiver: str, kind: str, text: str) -> None:
+        """A message between agents (``receiver`` ``"*"`` for a call to all), for the log of
+        the negotiation view."""
+
     def scalar(self, name: str, value: float) -> None:
         """A number of this cycle, plotted over time (``name`` like ``laser/points``)."""
 
@@ -117,6 +183,15 @@ class NullSink:
         pass
 
     def occupancy(self, prob_grid, entropy_grid, origin_xy, resolution_m) -> None:
+        pass
+
+    def map(self, places, arcs, current_place_id) -> None:
+        pass
+
+    def negotiation(self, round_id, proposals, chosen_id, path_world_xy) -> None:
+        pass
+
+    def agent_message(self, sender, receiver, kind, text) -> None:
         pass
 
     def scalar(self, name, value) -> None:
@@ -244,7 +319,11 @@ def replay(
 
 
 __all__ = [
+    "ARC_KINDS",
     "LEVELS",
+    "ArcDrawing",
+    "PlaceDrawing",
+    "ProposalDrawing",
     "GridLike",
     "NullSink",
     "Sink",

@@ -20,7 +20,15 @@ def strip(x):
     if isinstance(x, list):
         return [strip(v) for v in x]
     return x
-print(json.dumps({"run": sys.argv[2], "summary": strip(json.load(open(sys.argv[1])))}, sort_keys=True))
+def r(x):
+    if isinstance(x, float):
+        return float(f"{x:.9g}")
+    if isinstance(x, dict):
+        return {k: r(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [r(v) for v in x]
+    return x
+print(json.dumps({"run": sys.argv[2], "summary": r(strip(json.load(open(sys.argv[1]))))}, sort_keys=True))
 PY
 }
 for w in fig3 office; do

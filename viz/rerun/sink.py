@@ -400,6 +400,17 @@ class RerunSink:
         self._add("grid/occupancy/image", "image_buffer", grey)
         self._add("grid/entropy/image", "depth_buffer", ent_u8)
 
+    # The map of places and the negotiation are drawn under ``map/`` and ``negotiation/``
+    # (their paths are reserved above); until they are, the sink accepts and drops them.
+    def map(self, places, arcs, current_place_id) -> None:
+        pass
+
+    def negotiation(self, round_id, proposals, chosen_id, path_world_xy) -> None:
+        pass
+
+    def agent_message(self, sender, receiver, kind, text) -> None:
+        pass
+
     def scalar(self, name: str, value: float) -> None:
         self._add(f"stats/{name}", "scalar", float(value))
 
