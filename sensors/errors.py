@@ -20,6 +20,16 @@ class WorldError(DiktiometricError):
     """A world file that cannot be loaded; the message names the file and the field."""
 
 
+class DataError(DiktiometricError, ValueError):
+    """Data handed to a library function that it cannot take (arrays whose lengths differ,
+    corner ids out of order, a negative distance); the message names the value. It is also a
+    ``ValueError``, so code that catches that keeps working."""
+
+
+class MapFormatError(DiktiometricError):
+    """A map.yaml or map image that cannot be read; the message names the file and field."""
+
+
 class LogFormatError(DiktiometricError):
     """A log line that cannot be read; the message names the file and the line."""
 

@@ -16,6 +16,7 @@ def wrap_angle(theta_rad: np.ndarray | float) -> np.ndarray | float:
 
 
 def rot2(theta_rad: float) -> np.ndarray:
+    """The 2x2 rotation matrix of ``theta_rad``: ``R @ v`` turns ``v`` by theta."""
     c, s = np.cos(theta_rad), np.sin(theta_rad)
     return np.array([[c, -s], [s, c]])
 
@@ -43,11 +44,24 @@ def between(T_w_a: np.ndarray, T_w_b: np.ndarray) -> np.ndarray:
 def transform_points(T_a_b: np.ndarray, points_b_xy: np.ndarray) -> np.ndarray:
     """Points (N, 2) from frame b to frame a."""
     points_b_xy = np.asarray(points_b_xy, dtype=float).reshape(-1, 2)
-    c, s = np.cos(T_a_b[2]), np.sin(T_a_b[2])
-    R = np.array([[c, -s], [s, c]])
-    return points_b_xy @ R.T + np.asarray(T_a_b[:2])
+    return points_b_xy @ rot2(T_a_b[2]).T + np.asarray(T_a_b[:2])
 
 
 def polar_to_xy(ranges_m: np.ndarray, angles_rad: np.ndarray) -> np.ndarray:
     """Beam endpoints (N, 2) in the sensor frame."""
     return np.column_stack([ranges_m * np.cos(angles_rad), ranges_m * np.sin(angles_rad)])
+
+
+def points_in_polygon(px: np.ndarray, py: np.ndarray, polygon_xy: np.ndarray) -> np.ndarray:
+    """True where the point ``(px, py)`` (arrays of one shape) lies inside the closed polygon
+    ``(K, 2)`` by the even-odd rule; a point on the outline may fall either way."""
+    px, py = np.asarray(px, dtype=float), np.asarray(py, dtype=float)
+    inside = np.zeros(px.shape, dtype=bool)
+    xj, yj = polygon_xy[-1]
+    for xi, yi in polygon_xy:
+        crosses = (yi > py) != (yj > py)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x_at = (xj - xi) * (py - yi) / (yj - yi) + xi
+        inside ^= crosses & (px < x_at)
+        xj, yj = xi, yi
+    return inside

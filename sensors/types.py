@@ -10,6 +10,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sensors.errors import DataError
+
 
 def _frozen_array(values, dtype=float) -> np.ndarray:
     a = np.array(values, dtype=dtype)
@@ -36,7 +38,7 @@ class LaserScan:
         angles = _frozen_array(self.angles_rad)
         ranges = _frozen_array(self.ranges_m)
         if angles.shape != ranges.shape or angles.ndim != 1:
-            raise ValueError(
+            raise DataError(
                 f"laser scan: {angles.shape[0] if angles.ndim else 0} angles but "
                 f"{ranges.shape[0] if ranges.ndim else 0} ranges"
             )
@@ -80,7 +82,10 @@ class SonarRing:
         ranges = _frozen_array(self.ranges_m)
         offsets = _frozen_array(self.offsets_robot_xy).reshape(-1, 2)
         if not (angles.shape == ranges.shape == (offsets.shape[0],)):
-            raise ValueError("sonar ring: angles, ranges and offsets differ in length")
+            raise DataError(
+                f"sonar ring: {angles.size} angles, {ranges.size} ranges and "
+                f"{offsets.shape[0]} offsets differ in length"
+            )
         object.__setattr__(self, "angles_rad", angles)
         object.__setattr__(self, "ranges_m", ranges)
         object.__setattr__(self, "offsets_robot_xy", offsets)

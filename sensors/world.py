@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from sensors.errors import WorldError
+from sensors.geometry import points_in_polygon
 
 MATERIALS = ("wall", "glass", "absorber")
 LASER_MATERIALS = frozenset({"wall", "absorber"})
@@ -279,15 +280,63 @@ def world_from_dict(doc: dict, source: str = "<memory>") -> World:
     world = World(name, description, start, float(radius), tuple(obstacles), route, source)
     if world.clearance(start[:2]) < radius:
         raise _err(source, "robot.start", "the robot's disk overlaps an obstacle there")
+    inside = _solid_around(world, start[:2])
+    if inside is not None:
+        raise _err(
+            source,
+            "robot.start",
+            f"inside obstacle {world.obstacles[inside].name!r} (obstacles[{inside}])",
+        )
     return world
+
+
+def _solid_around(world: World, point_xy: np.ndarray, tolerance_m: float = 1e-6) -> int | None:
+    """The index of a closed obstacle the point lies inside as in a solid, or None.
+
+    A closed obstacle round the point is the wall that encloses the robot's space when every
+    other obstacle lies inside it or on its outline (a room's outer wall); one that leaves
+    another obstacle outside is a solid block the point is buried in (a pillar, a box).
+    """
+    x, y = float(point_xy[0]), float(point_xy[1])
+    for i, ob in enumerate(world.obstacles):
+        if not ob.closed or not points_in_polygon(np.array(x), np.array(y), ob.vertices_xy):
+            continue
+        others = [o.vertices_xy for k, o in enumerate(world.obstacles) if k != i]
+        if not others:
+            continue
+        pts = np.vstack(others)
+        within = points_in_polygon(pts[:, 0], pts[:, 1], ob.vertices_xy)
+        on_outline = _distance_to_outline(pts, ob.vertices_xy) <= tolerance_m
+        if not np.all(within | on_outline):
+            return i
+    return None
+
+
+def _distance_to_outline(points_xy: np.ndarray, polygon_xy: np.ndarray) -> np.ndarray:
+    """Distance (N,) from each point to the nearest edge of a closed polygon."""
+    a = polygon_xy
+    e = np.roll(polygon_xy, -1, axis=0) - a
+    w = points_xy[:, None, :] - a[None, :, :]
+    s = np.clip(np.einsum("nkj,kj->nk", w, e) / np.einsum("kj,kj->k", e, e), 0.0, 1.0)
+    closest = a[None, :, :] + s[..., None] * e[None, :, :]
+    return np.min(np.linalg.norm(points_xy[:, None, :] - closest, axis=2), axis=1)
+
+
+def _read_text(path: Path) -> str:
+    """The file's text; a file that cannot be read or is not UTF-8 text is a WorldError."""
+    try:
+        return path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise WorldError(f"{path}: cannot read: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise WorldError(
+            f"{path}: not a text file (byte {exc.start} is not UTF-8)"
+        ) from None
 
 
 def load_world(path: str | Path) -> World:
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise WorldError(f"{path}: cannot read: {exc.strerror}") from None
+    text = _read_text(path)
     try:
         doc = json.loads(text)
     except json.JSONDecodeError as exc:
@@ -321,10 +370,7 @@ def resolve_world(name_or_path: str | Path) -> World:
 def load_route(path: str | Path) -> np.ndarray:
     """A waypoint file: JSON ``[[x, y], ...]`` or text with one ``x y`` pair a line."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise WorldError(f"{path}: cannot read: {exc.strerror}") from None
+    text = _read_text(path)
     if text.lstrip().startswith("["):
         try:
             return _points(str(path), "route", json.loads(text), 1)

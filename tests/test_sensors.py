@@ -140,3 +140,17 @@ def test_route_reaches_every_waypoint_without_collision():
 def test_geometry_between_inverts_compose():
     a, d = np.array([1.0, 2.0, 0.5]), np.array([-0.3, 0.7, 2.9])
     np.testing.assert_allclose(between(a, compose(a, d)), d, atol=1e-12)
+
+
+def test_bad_data_raises_the_projects_error_the_cli_turns_into_one_line():
+    from sensors.errors import DataError, DiktiometricError
+    from sensors.types import LaserScan, SonarRing
+
+    with pytest.raises(DataError, match="3 angles but 2 ranges"):
+        LaserScan(np.zeros(3), np.ones(2), 8.0)
+    with pytest.raises(DataError, match="sonar ring: 2 angles, 2 ranges and 3 offsets"):
+        SonarRing(np.zeros(2), np.ones(2), np.zeros((3, 2)), 3.0, 0.2, 0.02)
+    robot = SimRobot(resolve_world("fig3"), np.random.default_rng(0))
+    with pytest.raises(DataError, match="translate_m must be >= 0"):
+        robot.execute(0.0, -1.0)
+    assert issubclass(DataError, DiktiometricError) and issubclass(DataError, ValueError)

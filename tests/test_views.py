@@ -17,6 +17,7 @@ from diktiometric.lasmap.views import (
     build_local_view,
     internal_relations,
 )
+from sensors.errors import ConfigError, DataError
 from sensors.laser import Laser, LaserConfig
 from sensors.world import world_from_dict
 
@@ -139,13 +140,13 @@ def test_relation_choices_and_widths_only():
     assert all(r.kind == "width" for r in none) and len(none) == 3
     d = next(r for r in every if r.ids == (0, 1))
     assert d.value == pytest.approx(1.0) and d.var == pytest.approx(2e-4)
-    with pytest.raises(ValueError):
+    with pytest.raises(ConfigError, match="pairs must be all, chain or none"):
         internal_relations(corners, chains, "some")
 
 
 def test_build_local_view_checks_ids_and_neighbours():
     ending = Corner(3, np.zeros(2), np.eye(2), CornerKind.ENDING)
-    with pytest.raises(ValueError, match="ids"):
+    with pytest.raises(DataError, match="ids"):
         build_local_view([_corner(1, [0, 0])], [])
     closed = build_local_view(
         [_corner(0, [0, 0]), _corner(1, [1, 0]), _corner(2, [1, 1])],

@@ -150,6 +150,44 @@ def test_bad_world_names_file_and_field(tmp_path, doc, field):
     assert str(path) in str(err.value) and f"'{field}'" in str(err.value)
 
 
+ROOM = {"name": "room", "material": "wall", "polygon": [[0, 0], [10, 0], [10, 6], [0, 6]]}
+BLOCK = {"name": "block", "material": "wall", "polygon": [[4, 2], [7, 2], [7, 5], [4, 5]]}
+
+
+@pytest.mark.parametrize(
+    ("start", "obstacles", "message"),
+    [
+        ([5.5, 3.5, 0], [ROOM, BLOCK], "inside obstacle 'block' (obstacles[1])"),  # deep inside
+        ([4.1, 3.5, 0], [ROOM, BLOCK], "overlaps an obstacle"),  # its disk crosses the edge
+        ([5.5, 3.5, 0], [BLOCK], None),  # a lone closed outline is the robot's room
+        (
+            [5.5, 3.5, 0],
+            [BLOCK, {"name": "wall", "material": "glass", "polyline": [[0, 0], [10, 0]]}],
+            "inside obstacle 'block' (obstacles[0])",  # a wall outside it: a solid block
+        ),
+        ([2.0, 3.0, 0], [ROOM, BLOCK], None),  # in the room, beside the block
+    ],
+)
+def test_robot_start_inside_an_obstacle_is_refused(tmp_path, start, obstacles, message):
+    path = tmp_path / "start.json"
+    path.write_text(json.dumps({"name": "s", "robot": {"start": start}, "obstacles": obstacles}))
+    if message is None:
+        assert load_world(path).start_pose[0] == start[0]
+        return
+    with pytest.raises(WorldError) as err:
+        load_world(path)
+    text = str(err.value)
+    assert str(path) in text and "'robot.start'" in text and message in text
+
+
+def test_world_and_route_files_of_binary_bytes(tmp_path):
+    path = tmp_path / "blob.json"
+    path.write_bytes(bytes([0x89, 0xB8, 0x00, 0xFF]) * 64)
+    for load in (load_world, load_route, resolve_world):
+        with pytest.raises(WorldError, match=r"blob\.json: not a text file \(byte 0"):
+            load(path)
+
+
 def test_world_file_that_is_not_json(tmp_path):
     path = tmp_path / "broken.json"
     path.write_text('{"name": "x",\n  oops}')

@@ -17,6 +17,8 @@ from enum import StrEnum
 
 import numpy as np
 
+from sensors.errors import ConfigError, DataError
+
 
 class CornerKind(StrEnum):
     CONVEX = "convex"  # the object's interior angle is under 180°: it points at the sensor
@@ -207,7 +209,7 @@ def internal_relations(
     of the view), ``"chain"`` (pairs within one chain) or ``"none"`` (widths only).
     """
     if pairs not in ("all", "chain", "none"):
-        raise ValueError(f"pairs must be all, chain or none, not {pairs!r}")
+        raise ConfigError(f"internal relations: pairs must be all, chain or none, not {pairs!r}")
     rel: list[InternalRelation] = []
     real = [c for c in corners if c.is_real]
     for c in real:
@@ -267,7 +269,7 @@ def build_local_view(
     corners, chains = tuple(corners), tuple(chains)
     for k, c in enumerate(corners):
         if c.id != k:
-            raise ValueError(f"corner ids must be 0..N-1 in order; corner {k} has id {c.id}")
+            raise DataError(f"local view: corner ids must be 0..N-1 in order; corner {k} has id {c.id}")
     rel = internal_relations(corners, chains, relations)
     return LocalView(
         corners=corners,
