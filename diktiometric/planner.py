@@ -20,7 +20,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from diktiometric.sonmap.occupancy import FREE_THRESH, OCCUPIED_THRESH, GridSpec
+from diktiometric.sonmap.gridspec import GridSpec
+from diktiometric.sonmap.mapio import FREE_THRESH, OCCUPIED_THRESH
 from sensors.errors import ConfigError
 
 log = logging.getLogger(__name__)

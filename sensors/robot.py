@@ -64,7 +64,9 @@ class SimRobot:
     def execute(self, rotate_rad: float, translate_m: float) -> MoveResult:
         """Turn in place, then drive straight ahead; a collision stops the drive at contact."""
         if translate_m < 0:
-            raise DataError(f"robot: translate_m must be >= 0 (turn round to go back), got {translate_m}")
+            raise DataError(
+                f"robot: translate_m must be >= 0 (turn round to go back), got {translate_m}"
+            )
         before = self.true_pose.copy()
         heading = float(wrap_angle(before[2] + rotate_rad))
         free = self.world.first_contact(before[:2], heading, self.radius_m) - CONTACT_MARGIN_M

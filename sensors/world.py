@@ -329,9 +329,7 @@ def _read_text(path: Path) -> str:
     except OSError as exc:
         raise WorldError(f"{path}: cannot read: {exc.strerror}") from None
     except UnicodeDecodeError as exc:
-        raise WorldError(
-            f"{path}: not a text file (byte {exc.start} is not UTF-8)"
-        ) from None
+        raise WorldError(f"{path}: not a text file (byte {exc.start} is not UTF-8)") from None
 
 
 def load_world(path: str | Path) -> World:

@@ -612,7 +612,7 @@ def test_occupancy_command_refuses_a_log_without_sonar(tmp_path, capsys):
 
 def test_strips_cover_exactly_the_cells_in_each_sector(spec):
     """The row strips hold every cell whose centre lies in a beam's sector, and no other."""
-    from diktiometric.sonmap.occupancy import _sector_strips
+    from diktiometric.sonmap.sectors import sector_strips
 
     rng = np.random.default_rng(9)
     n = 40
@@ -621,7 +621,7 @@ def test_strips_cover_exactly_the_cells_in_each_sector(spec):
     axis[:4] = [0.0, math.pi / 2, math.pi, -math.pi / 2]  # edge rays near the axes
     reach = rng.uniform(0.05, 3.0, n)
     inner = np.where(np.arange(n) % 2 == 0, 0.0, reach * rng.uniform(0.2, 0.95, n))
-    sector, row, c_lo, n_cols = _sector_strips(spec, apex, axis, BETA, reach, inner)
+    sector, row, c_lo, n_cols = sector_strips(spec, apex, axis, BETA, reach, inner)
     xs, ys = spec.centres_xy()
     gx, gy = np.meshgrid(xs, ys)
     for k in range(n):

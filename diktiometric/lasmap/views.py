@@ -269,7 +269,9 @@ def build_local_view(
     corners, chains = tuple(corners), tuple(chains)
     for k, c in enumerate(corners):
         if c.id != k:
-            raise DataError(f"local view: corner ids must be 0..N-1 in order; corner {k} has id {c.id}")
+            raise DataError(
+                f"local view: corner ids must be 0..N-1 in order; corner {k} has id {c.id}"
+            )
     rel = internal_relations(corners, chains, relations)
     return LocalView(
         corners=corners,

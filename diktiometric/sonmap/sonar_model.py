@@ -1,0 +1,506 @@
+"""SONMAP's inverse sonar model (after Elfes): the log-odds evidence one ring reading gives
+the cells inside its beams. The module docstring of :mod:`diktiometric.sonmap.occupancy`
+states the model; this module computes it."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from diktiometric.sonmap.gridspec import GridSpec
+from diktiometric.sonmap.sectors import sector_strips
+from sensors.errors import ConfigError
+from sensors.types import SonarRing
+
+
+@dataclass(frozen=True)
+class SonarModel:
+    """Parameters of the inverse sonar model (see the module docstring), log-odds units.
+
+    ``l_occupied`` 2.0 ≈ p 0.88 at the arc peak of a near echo; ``l_free`` -0.2 ≈ p 0.45 in
+    the free cone; ``l_free_no_echo`` -0.1 ≈ p 0.48. ``arc_reference_m`` is the arc width
+    (metres) under which an echo's evidence is not diluted. ``no_echo_clear_m`` is how far a
+    reading with no echo clears, from the transducer (metres). ``min_range_m`` ignores cells
+    nearer than that to the transducer. ``clamp_logodds`` bounds every cell (±4 ≈ p 0.018 to
+    0.982). ``free_profile`` is ``"flat"`` or ``"elfes"``; ``condition_arc`` turns the arc's
+    conditioning on, ``arc_share`` (``"elfes"`` or ``"odds"``) says how, ``arc_refill`` hands
+    on what the per-cell cap cuts off; ``arc_angular_power`` raises the arc's angular weight
+    (2: the two-way beam pattern); ``arc_width`` is ``"cell"`` or ``"first_round"``.
+    ``occlusion_logodds`` (None: off) is the log-odds above which a known cell stops the free
+    cone behind it, per slice of ``occlusion_bins`` per beam. ``specular_memory`` with
+    ``incidence_limit_rad`` (radians from the normal beyond which a surface does not echo)
+    spares cells whose echo directions say this reading would have slid off them.
+    """
+
+    l_occupied: float = 2.0
+    l_free: float = -0.2
+    l_free_no_echo: float = -0.1
+    no_echo_clear_m: float = 0.8
+    arc_reference_m: float = 0.5
+    min_range_m: float = 0.0
+    clamp_logodds: float = 4.0
+    condition_arc: bool = True
+    free_profile: str = "flat"
+    arc_angular_power: float = 2.0
+    specular_memory: bool = False
+    incidence_limit_rad: float = math.radians(30.0)
+    occlusion_logodds: float | None = 3.0
+    occlusion_bins: int = 32
+    arc_share: str = "elfes"
+    arc_width: str = "cell"
+    arc_refill: bool = False
+
+    @classmethod
+    def elfes(cls) -> SonarModel:
+        """Elfes' model: his fading free profile, occupied evidence 1.5, free -0.4, and no
+        memory of echo directions (a free cone clears whatever it covers)."""
+        return cls(
+            l_occupied=1.5,
+            l_free=-0.4,
+            l_free_no_echo=-0.2,
+            free_profile="elfes",
+            specular_memory=False,
+            occlusion_logodds=None,
+            arc_width="first_round",
+            arc_angular_power=1.0,
+        )
+
+    @classmethod
+    def bayes_arc(cls) -> SonarModel:
+        """The default with the arc shared by Bayes' rule (odds, cut-off refilled): fewer
+        false walls (strict agreement over 0.90 on fig3) but fewer glass cells at p >= 0.8."""
+        return cls(arc_share="odds", arc_refill=True)
+
+    @classmethod
+    def preset(cls, name: str) -> SonarModel:
+        """A model by name: ``default``, ``elfes``, ``bayes-arc``, ``first-round``."""
+        presets = {
+            "default": cls,
+            "elfes": cls.elfes,
+            "bayes-arc": cls.bayes_arc,
+            "first-round": cls.first_round,
+        }
+        if name not in presets:
+            raise ConfigError(f"sonar model: unknown preset {name!r}, choose from {list(presets)}")
+        return presets[name]()
+
+    @classmethod
+    def first_round(cls) -> SonarModel:
+        """This project's first-round model: no occlusion, the narrower arc, one-way angular
+        weight on the arc."""
+        return cls(occlusion_logodds=None, arc_width="first_round", arc_angular_power=1.0)
+
+    def __post_init__(self) -> None:
+        if not self.l_occupied > 0:
+            raise ConfigError(f"sonar model: l_occupied must be > 0, got {self.l_occupied}")
+        if not (self.l_free <= 0 and self.l_free_no_echo <= 0):
+            raise ConfigError("sonar model: l_free and l_free_no_echo must be <= 0")
+        if not (self.no_echo_clear_m >= 0 and self.arc_reference_m > 0):
+            raise ConfigError("sonar model: no_echo_clear_m >= 0 and arc_reference_m > 0")
+        if not self.clamp_logodds > 0:
+            raise ConfigError(f"sonar model: clamp_logodds must be > 0, got {self.clamp_logodds}")
+        if not 0.0 < self.incidence_limit_rad < math.pi / 2:
+            raise ConfigError(
+                "sonar model: incidence_limit_rad must lie in (0, pi/2), got "
+                f"{self.incidence_limit_rad}"
+            )
+        if self.arc_share not in ("odds", "elfes"):
+            raise ConfigError(
+                f"sonar model: arc_share must be 'odds' or 'elfes', got {self.arc_share!r}"
+            )
+        if self.arc_width not in ("cell", "first_round"):
+            raise ConfigError(
+                f"sonar model: arc_width must be 'cell' or 'first_round', got {self.arc_width!r}"
+            )
+        if self.occlusion_bins < 1:
+            raise ConfigError(
+                f"sonar model: occlusion_bins must be >= 1, got {self.occlusion_bins}"
+            )
+        if self.free_profile not in ("flat", "elfes"):
+            raise ConfigError(
+                f"sonar model: free_profile must be 'flat' or 'elfes', got {self.free_profile!r}"
+            )
+
+
+def sonar_logodds_update(
+    spec: GridSpec,
+    T_grid_robot: np.ndarray,
+    ring: SonarRing,
+    model: SonarModel = SonarModel(),
+    prior_logodds: np.ndarray | None = None,
+    echo_memory: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The inverse-model evidence of one ring reading: ``(flat_cell_index, delta_logodds)``.
+
+    With ``prior_logodds`` (the grid before this reading) and ``model.condition_arc``, the
+    occupied arc is conditioned on the cells' present state (Elfes); without, every arc cell
+    gets the unconditioned share. With ``echo_memory`` (the grid's record of the directions
+    its cells echoed from, see :class:`OccupancyGrid`) and ``model.specular_memory``, the free
+    cone spares a cell in proportion to the chance that a surface there, facing the way it
+    echoed, would have reflected this reading away.
+
+    Only the cells of row strips covering each beam's sector are touched: one set of strips
+    for the free cones, one for the occupied arcs (annular sectors), each evaluated for all
+    beams in one vectorised pass (no loop over cells or beams). A cell may appear several
+    times (overlapping beams); the caller sums; zero deltas may be among them.
+    ``T_grid_robot`` is the robot pose [x, y, theta] in the grid's frame. Flat index =
+    ``row * cols + col``.
+    """
+    flat, delta, _ = ring_evidence(spec, T_grid_robot, ring, model, prior_logodds, echo_memory)
+    return flat, delta
+
+
+def _arc_halfwidth(model: SonarModel, range_sigma_m: float, resolution_m: float) -> float:
+    """Half-width (metres) of the occupied arc around a reading's range.
+
+    ``"cell"`` (default): two range sigmas plus half a cell's diagonal, so that a cell holding
+    any point within two sigmas of the range is in the arc (its centre may lie up to half a
+    diagonal from the echoing point). ``"first_round"``: ``max(2 sigma, resolution)``, which
+    at 5 cm cells and a 2 cm sigma leaves out a cell whose centre is 5 cm off a reading 2.5
+    sigma short of the surface.
+    """
+    if model.arc_width == "first_round":
+        return max(2.0 * range_sigma_m, resolution_m)
+    return 2.0 * range_sigma_m + 0.5 * math.sqrt(2.0) * resolution_m
+
+
+def _doubled_direction(
+    axis: np.ndarray, along: np.ndarray, across: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """cos and sin of twice the direction (grid frame) of the ray from a transducer to each
+    cell, from the beam's axis angle and the cell's along/across offsets (beam frame)."""
+    rho2 = np.maximum(along * along + across * across, 1e-12)
+    c2p = (along * along - across * across) / rho2
+    s2p = 2.0 * along * across / rho2
+    c2a, s2a = np.cos(2.0 * axis), np.sin(2.0 * axis)
+    return c2a * c2p - s2a * s2p, s2a * c2p + c2a * s2p
+
+
+def specular_miss_probability(
+    memory: np.ndarray, cos2_ray: np.ndarray, sin2_ray: np.ndarray, limit_rad: float
+) -> np.ndarray:
+    """The chance that a surface in a cell would reflect a ray away (no echo), from the cell's
+    echo memory ``(3, n)``: the summed weight of its echoes and the weighted sums of the cos
+    and sin of twice their directions.
+
+    A surface echoes a ray only within ``limit_rad`` of its normal, so a cell that echoed along
+    direction ``e`` has its normal within ``e +- limit``; taking it uniform there, a ray at
+    ``delta`` (0 to 90°, lines being unoriented) from ``e`` misses it with probability
+    ``clip(delta / (2 limit), 0, 1)``. Echoes from many directions (a corner, a pillar, noise)
+    leave a short mean doubled-angle vector ``R`` in [0, 1] (no idea of the normal): the
+    chance is scaled by ``R``. Zero for cells that never echoed.
+    """
+    w = memory[0]
+    out = np.zeros(w.shape, dtype=np.float32)
+    seen = w > 0
+    if not np.any(seen):
+        return out
+    c = memory[1][seen] / w[seen]
+    s = memory[2][seen] / w[seen]
+    r = np.minimum(np.sqrt(c * c + s * s), 1.0)
+    cos2d = (c * cos2_ray[seen] + s * sin2_ray[seen]) / np.maximum(r, 1e-9)
+    delta = 0.5 * np.arccos(np.clip(cos2d, -1.0, 1.0))
+    out[seen] = np.clip(delta / (2.0 * limit_rad), 0.0, 1.0) * r
+    return out
+
+
+def ring_evidence(
+    spec: GridSpec,
+    T_grid_robot: np.ndarray,
+    ring: SonarRing,
+    model: SonarModel,
+    prior_logodds: np.ndarray | None,
+    echo_memory: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray, tuple | None]:
+    """:func:`sonar_logodds_update` plus the arcs' echoes for the echo memory:
+    ``(flat, delta, (arc_flat, arc_delta, cos2_dir, sin2_dir) or None)``.
+
+    Three steps: the ring's beams in the grid frame, the free cones in front of each echo (or
+    up to the clearing limit of a reading with none), the occupied arcs at each echo's range.
+    """
+    empty = np.zeros(0, dtype=np.int64), np.zeros(0), None
+    beams = _beams_of(spec, T_grid_robot, ring, model)
+    if beams is None:
+        return empty
+    out_flat, out_delta = [], []
+    free = _free_cones(spec, beams, model, prior_logodds, echo_memory)
+    if free is not None:
+        out_flat.append(free[0])
+        out_delta.append(free[1])
+    arc = _occupied_arcs(spec, beams, model, prior_logodds)
+    arcs = None
+    if arc is not None:
+        out_flat.append(arc[0])
+        out_delta.append(arc[1])
+        arcs = arc[2]
+    if not out_flat:
+        return empty
+    return np.concatenate(out_flat), np.concatenate(out_delta).astype(float), arcs
+
+
+_F32 = np.float32
+
+
+@dataclass(frozen=True, eq=False)
+class _Beams:
+    """The readings of one ring whose evidence reaches past ``min_range_m``, in the grid frame:
+    each transducer's position ``apex_xy`` (B, 2), its beam's axis ``axis_rad`` and the axis'
+    unit vector (``ux``, ``uy``), its range ``ranges_m`` (``inf``: no echo), ``echo``, how far
+    its evidence reaches ``reach_m``; the cone's half-angle ``beta_rad`` and the occupied arc's
+    half-width ``eps_m`` round the range (metres)."""
+
+    apex_xy: np.ndarray
+    axis_rad: np.ndarray
+    ux: np.ndarray
+    uy: np.ndarray
+    ranges_m: np.ndarray
+    echo: np.ndarray
+    reach_m: np.ndarray
+    beta_rad: float
+    eps_m: float
+
+    @property
+    def n(self) -> int:
+        return int(self.apex_xy.shape[0])
+
+
+def _beams_of(
+    spec: GridSpec, T_grid_robot: np.ndarray, ring: SonarRing, model: SonarModel
+) -> _Beams | None:
+    """The ring's beams in the grid frame (None if none reaches past ``min_range_m``)."""
+    pose = np.asarray(T_grid_robot, dtype=float).reshape(-1)
+    if pose.shape != (3,) or not np.all(np.isfinite(pose)):
+        raise ConfigError(f"occupancy: the pose must be 3 finite numbers, got {pose.tolist()}")
+    if np.any(np.isnan(ring.ranges_m)):
+        raise ConfigError("occupancy: a sonar range is NaN (no echo is inf, not NaN)")
+    x, y, th = (float(v) for v in pose)
+    c, s = math.cos(th), math.sin(th)
+    off = np.asarray(ring.offsets_robot_xy, dtype=float)
+    apex = np.column_stack([x + c * off[:, 0] - s * off[:, 1], y + s * off[:, 0] + c * off[:, 1]])
+    axis = th + np.asarray(ring.angles_rad, dtype=float)
+    ranges = np.asarray(ring.ranges_m, dtype=float)
+    eps = _arc_halfwidth(model, float(ring.range_sigma_m), spec.resolution_m)
+    echo = np.isfinite(ranges)
+    reach = np.where(echo, ranges + eps, min(model.no_echo_clear_m, float(ring.max_range_m)))
+    use = reach > model.min_range_m
+    if not np.any(use):
+        return None
+    axis = axis[use]
+    return _Beams(
+        apex[use],
+        axis,
+        np.cos(axis),
+        np.sin(axis),
+        ranges[use],
+        echo[use],
+        reach[use],
+        float(ring.half_angle_rad),
+        eps,
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class _StripCells:
+    """The cells of some row strips (:func:`~diktiometric.sonmap.sectors.sector_strips`): per
+    strip its beam ``sector`` and length ``n_cols``; per cell its ``flat`` index and its
+    ``along`` / ``across`` offsets from the transducer in the beam's frame (metres, float32)."""
+
+    sector: np.ndarray
+    n_cols: np.ndarray
+    flat: np.ndarray
+    along: np.ndarray
+    across: np.ndarray
+
+    def per_cell(self, per_strip: np.ndarray) -> np.ndarray:
+        """Per-strip values repeated over their cells (float32)."""
+        return np.repeat(np.asarray(per_strip).astype(_F32), self.n_cols)
+
+
+def _strip_cells(spec: GridSpec, beams: _Beams, strips: tuple) -> _StripCells:
+    """Flat index and beam-frame offsets of every cell of the strips; the offsets change
+    linearly along a strip, so they come from each strip's first cell."""
+    sector, row, c_lo, n_cols = strips
+    res = spec.resolution_m
+    total = int(n_cols.sum())
+    start = np.cumsum(n_cols) - n_cols
+
+    def per_cell(v: np.ndarray) -> np.ndarray:
+        return np.repeat(np.asarray(v).astype(_F32), n_cols)
+
+    dx0 = spec.origin_xy[0] + (c_lo + 0.5) * res - beams.apex_xy[sector, 0]
+    dy = spec.origin_xy[1] + (row + 0.5) * res - beams.apex_xy[sector, 1]
+    usx, usy = beams.ux[sector], beams.uy[sector]
+    k = np.arange(total, dtype=_F32) - per_cell(start)
+    along = per_cell(dx0 * usx + dy * usy) + k * per_cell(res * usx)
+    across = per_cell(dy * usx - dx0 * usy) - k * per_cell(res * usy)
+    flat = np.arange(total) + np.repeat(row * spec.shape[1] + c_lo - start, n_cols)
+    return _StripCells(sector, n_cols, flat, along, across)
+
+
+def _angular(cells: _StripCells, beta_rad: float) -> tuple[np.ndarray, np.ndarray]:
+    """Angular weight 1 - t^2 (t = tan(phi) / tan(beta)), zero outside the cone, and rho^2.
+    Every strip cell lies in its sector, so along >= 0 without a test."""
+    inv_tan2 = _F32(1.0 / math.tan(beta_rad) ** 2)
+    a2 = cells.along * cells.along
+    c2 = cells.across * cells.across
+    return np.maximum(1.0 - (c2 / np.maximum(a2, _F32(1e-12))) * inv_tan2, 0.0), a2 + c2
+
+
+def _free_cones(
+    spec: GridSpec,
+    beams: _Beams,
+    model: SonarModel,
+    prior_logodds: np.ndarray | None,
+    echo_memory: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(flat, delta)`` of the free cones: up to the arc for an echo (R - eps), up to the
+    clearing limit for none; stopped behind known walls and sparing specular cells when the
+    model says so."""
+    free_end = np.where(beams.echo, beams.ranges_m - beams.eps_m, beams.reach_m)
+    has_free = free_end > 0
+    if not np.any(has_free):
+        return None
+    reach = np.where(has_free, free_end, 0.0)
+    strips = sector_strips(spec, beams.apex_xy, beams.axis_rad, beams.beta_rad, reach)
+    if not strips[3].size:
+        return None
+    cells = _strip_cells(spec, beams, strips)
+    ang, rho2 = _angular(cells, beams.beta_rad)
+    l_free = np.where(beams.echo, model.l_free, model.l_free_no_echo)
+    delta = ang * cells.per_cell(l_free[cells.sector])
+    if model.free_profile == "elfes":
+        delta *= np.maximum(1.0 - rho2 / cells.per_cell(free_end[cells.sector] ** 2), 0.0)
+    if model.min_range_m > 0:
+        delta[rho2 < _F32(model.min_range_m**2)] = 0.0
+    if prior_logodds is not None and model.occlusion_logodds is not None:
+        _stop_behind_walls(delta, cells, rho2, beams, model, prior_logodds, spec.resolution_m)
+    if echo_memory is not None and model.specular_memory:
+        _spare_specular(delta, cells, beams, model, echo_memory)
+    return cells.flat, delta
+
+
+def _stop_behind_walls(
+    delta: np.ndarray,
+    cells: _StripCells,
+    rho2: np.ndarray,
+    beams: _Beams,
+    model: SonarModel,
+    prior_logodds: np.ndarray,
+    resolution_m: float,
+) -> None:
+    """Sound does not pass through a wall: a cell behind one the grid already holds occupied,
+    in the same thin angular slice of the beam, is not cleared (``delta`` set to 0 in place)."""
+    nb = model.occlusion_bins
+    t = cells.across / np.maximum(cells.along, _F32(1e-6)) * _F32(1.0 / math.tan(beams.beta_rad))
+    key = np.repeat(cells.sector, cells.n_cols) * nb + np.clip(
+        ((t + 1.0) * (0.5 * nb)).astype(np.int64), 0, nb - 1
+    )
+    wall = prior_logodds.reshape(-1)[cells.flat] > model.occlusion_logodds
+    if np.any(wall):
+        rho = np.sqrt(rho2)
+        first = np.full(beams.n * nb, np.inf, dtype=np.float32)
+        np.minimum.at(first, key[wall], rho[wall])
+        delta[rho > first[key] + _F32(0.5 * resolution_m)] = 0.0
+
+
+def _spare_specular(
+    delta: np.ndarray,
+    cells: _StripCells,
+    beams: _Beams,
+    model: SonarModel,
+    echo_memory: np.ndarray,
+) -> None:
+    """A cell that echoed from another direction may hold a surface this reading slid off
+    (specular reflection): clear it only by the chance it would echo (``delta`` in place)."""
+    flat = cells.flat
+    hit = np.flatnonzero(echo_memory[0, flat] > 0)
+    if hit.size:
+        c2, s2 = _doubled_direction(
+            cells.per_cell(beams.axis_rad[cells.sector])[hit], cells.along[hit], cells.across[hit]
+        )
+        miss = specular_miss_probability(
+            echo_memory[:, flat[hit]], c2, s2, model.incidence_limit_rad
+        )
+        delta[hit] *= 1.0 - miss
+
+
+def _occupied_arcs(
+    spec: GridSpec, beams: _Beams, model: SonarModel, prior_logodds: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray, tuple | None] | None:
+    """``(flat, delta, arcs for the echo memory or None)`` of the occupied arcs,
+    ``|rho - R| <= eps``: spread over the beam's width and the range uncertainty, diluted with
+    the arc's width, shared by the cells' present state when the model conditions the arc."""
+    echo, ranges, eps, beta = beams.echo, beams.ranges_m, beams.eps_m, beams.beta_rad
+    if not np.any(echo):
+        return None
+    e = np.flatnonzero(echo)
+    inner = np.zeros(beams.n)
+    inner[e] = ranges[e] - eps
+    outer = np.where(echo, ranges + eps, 0.0)
+    strips = sector_strips(spec, beams.apex_xy, beams.axis_rad, beta, outer, inner)
+    if not strips[3].size:
+        return None
+    cells = _strip_cells(spec, beams, strips)
+    ang, rho2 = _angular(cells, beta)
+    rho = np.sqrt(rho2)
+    z = (rho - cells.per_cell(np.where(echo, ranges, 0.0)[cells.sector])) * _F32(1.0 / eps)
+    radial = np.maximum(1.0 - z * z, 0.0)
+    if model.arc_angular_power != 1.0:
+        ang = ang ** _F32(model.arc_angular_power)
+    occ_w = ang * radial
+    if model.min_range_m > 0:
+        occ_w[rho < _F32(model.min_range_m)] = 0.0
+    safe_r = np.where(echo, ranges, 1.0)
+    dilution = np.minimum(1.0, model.arc_reference_m / (2.0 * beta * safe_r))
+    l_occ = np.where(echo, model.l_occupied * dilution, 0.0)
+    on = np.flatnonzero(occ_w)
+    flat, occ_w = cells.flat[on], occ_w[on]
+    beam_of = np.repeat(cells.sector, cells.n_cols)[on]
+    if prior_logodds is not None and model.condition_arc:
+        prior = prior_logodds.reshape(-1)[flat]
+        delta = _shared_arc(occ_w, beam_of, l_occ, prior, model, beams.n)
+    else:
+        delta = occ_w * l_occ[beam_of]
+    arcs = None
+    if model.specular_memory:
+        c2, s2 = _doubled_direction(beams.axis_rad[beam_of], cells.along[on], cells.across[on])
+        arcs = (flat, delta, c2, s2)
+    return flat, delta, arcs
+
+
+def _shared_arc(
+    occ_w: np.ndarray,
+    beam_of: np.ndarray,
+    l_occ: np.ndarray,
+    prior: np.ndarray,
+    model: SonarModel,
+    n_beams: int,
+) -> np.ndarray:
+    """Elfes' conditioning: the echo came from a cell of the arc that is not empty, so the
+    arc's evidence goes to its cells in proportion to their present p(occupied) (twice it, so
+    an unknown cell keeps its share), renormalised per beam to the same total and capped at
+    l_occupied for any one cell."""
+    if model.arc_share == "odds":
+        # Exactly one arc cell echoed: the chance it was cell i is proportional to its odds
+        # p / (1 - p) (Bayes over the arc's cells).
+        w = occ_w * np.exp(np.clip(prior, -8.0, 8.0))
+    else:
+        w = occ_w * (2.0 / (1.0 + np.exp(-prior)))
+    total0 = np.bincount(beam_of, weights=occ_w, minlength=n_beams)
+    total1 = np.bincount(beam_of, weights=w, minlength=n_beams)
+    scale = total0 / np.maximum(total1, 1e-12)
+    delta = np.minimum(w * scale[beam_of] * l_occ[beam_of], model.l_occupied)
+    if model.arc_refill:
+        # What the cap cut off goes to the arc's other cells, in the same proportions (twice:
+        # the cap is rarely hit after that).
+        for _ in range(2):
+            want = np.bincount(beam_of, weights=occ_w, minlength=n_beams) * l_occ
+            left = want - np.bincount(beam_of, weights=delta, minlength=n_beams)
+            room = delta < model.l_occupied - 1e-9
+            w_room = np.where(room, w, 0.0)
+            tot = np.bincount(beam_of, weights=w_room, minlength=n_beams)
+            add = w_room * (np.maximum(left, 0.0) / np.maximum(tot, 1e-12))[beam_of]
+            delta = np.minimum(delta + add, model.l_occupied)
+    return delta
