@@ -165,3 +165,52 @@ def test_build_local_view_checks_ids_and_neighbours():
 def test_an_empty_view_has_empty_arrays():
     v = LocalView(corners=())
     assert len(v) == 0 and v.corners_xy.shape == (0, 2) and v.corner_covs.shape == (0, 2, 2)
+
+
+def test_match_caches_are_explicit_and_survive_pickling(tmp_path):
+    """What matching derives from a view lives in its declared ``derived`` cache under keys of
+    plain parameters (no ``id()``); a place saved and reloaded matches as before."""
+    import pickle
+
+    from diktiometric.lasmap.matching import MatchConfig, match_views
+    from diktiometric.lasmap.views import DerivedCache
+
+    world = world_from_dict(
+        {
+            "name": "room",
+            "robot": {"start": [2.0, 1.5, 0.0], "radius": 0.2},
+            "obstacles": [
+                {"name": "r", "material": "wall", "polygon": ROOM_XY.tolist()},
+                {
+                    "name": "box",
+                    "material": "wall",
+                    "polygon": [[4, 2.5], [5, 2.5], [5, 3], [4, 3]],
+                },
+            ],
+        }
+    )
+    laser = Laser(world, LaserConfig())
+    rng = np.random.default_rng(3)
+    place = extract_local_view(laser.scan(np.array([2.0, 1.5, 0.0]), rng))
+    view = extract_local_view(laser.scan(np.array([2.4, 1.7, 0.2]), rng))
+    first = match_views(view, place)
+    assert first.matched
+    assert len(place.derived) > 0 and "derived" not in repr(place) and "_by_id" not in repr(place)
+    for key in place.derived._values:
+        flat = key if isinstance(key, tuple) else (key,)
+        flat = [x for k in flat for x in (k if isinstance(k, tuple) else (k,))]
+        assert all(isinstance(x, str | float | int) for x in flat), key
+    path = tmp_path / "place.pkl"
+    path.write_bytes(pickle.dumps(place))
+    again = pickle.loads(path.read_bytes())
+    assert isinstance(again.derived, DerivedCache) and len(again.derived) == 0
+    assert again.corner(2).id == 2
+    for _ in range(2):  # reloaded, then matched again from its own cache
+        second = match_views(view, again)
+        np.testing.assert_array_equal(second.T_place_view, first.T_place_view)
+        np.testing.assert_array_equal(second.cov, first.cov)
+        assert second.pairs == first.pairs
+    # Another configuration derives its own entries beside the first one's.
+    n = len(again.derived)
+    match_views(view, again, config=MatchConfig(floor_sigma_m=0.03))
+    assert len(again.derived) > n

@@ -12,8 +12,10 @@ metres and radians. These types are the contract between Model (features), Match
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Hashable
 from dataclasses import dataclass, field
 from enum import StrEnum
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -92,9 +94,49 @@ class InternalRelation:
     var: float
 
 
+_T = TypeVar("_T")
+
+
+class DerivedCache:
+    """Values derived from a frozen view's contents, kept by the name and the parameters of
+    the computation that made them (the matcher's corner table per set of gates, its k-d tree,
+    the echo normals), so a place matched again and again computes each once.
+
+    A key says everything the value depends on besides the view: never an object's ``id()``.
+    The cache is no part of the view: it is not compared, not shown, and not saved — a pickled
+    view comes back with an empty one and recomputes what it needs.
+    """
+
+    __slots__ = ("_values",)
+
+    def __init__(self) -> None:
+        self._values: dict[Hashable, Any] = {}
+
+    def get(self, key: Hashable, compute: Callable[[], _T]) -> _T:
+        """The value under ``key``, computed by ``compute()`` the first time."""
+        try:
+            return self._values[key]
+        except KeyError:
+            value = self._values[key] = compute()
+            return value
+
+    def __contains__(self, key: Hashable) -> bool:
+        return key in self._values
+
+    def __len__(self) -> int:
+        return len(self._values)
+
+    def __reduce__(self) -> tuple:
+        return (DerivedCache, ())  # pickled and copied empty: derived data is recomputed
+
+
 @dataclass(frozen=True, eq=False)
 class LocalView:
-    """The corners, chains and internal relations seen from one robot position."""
+    """The corners, chains and internal relations seen from one robot position.
+
+    ``derived`` is the explicit cache of what matching computes from the view
+    (:class:`DerivedCache`); the corners by id are indexed once, when the view is made.
+    """
 
     corners: tuple[Corner, ...]
     chains: tuple[Chain, ...] = ()
@@ -102,20 +144,19 @@ class LocalView:
     index: int = -1
     stamp_s: float = float("nan")
     points_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    derived: DerivedCache = field(
+        default_factory=DerivedCache, init=False, repr=False, compare=False
+    )
+    _by_id: dict[int, Corner] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_by_id", {c.id: c for c in self.corners})
 
     def __len__(self) -> int:
         return len(self.corners)
 
     def corner(self, corner_id: int) -> Corner:
         return self._by_id[corner_id]
-
-    @property
-    def _by_id(self) -> dict[int, Corner]:
-        cache = self.__dict__.get("_by_id_cache")
-        if cache is None:
-            cache = {c.id: c for c in self.corners}
-            object.__setattr__(self, "_by_id_cache", cache)
-        return cache
 
     @property
     def corners_xy(self) -> np.ndarray:

@@ -87,18 +87,27 @@ def corner_table(
     point feature; the Model's along-edge σ says how far the unseen stretch reaches (a wall
     seen at grazing incidence may end anywhere in a long gap)."""
     key = (
-        "_corner_table",
+        "corner_table",
         floor_sigma_m,
         ending_along_sigma_m,
         width_sigma_rad,
         stable_ending_sigma_m,
     )
-    cache = view.__dict__.get("_match_cache")
-    if cache is None:
-        cache = {}
-        object.__setattr__(view, "_match_cache", cache)
-    if key in cache:
-        return cache[key]
+    return view.derived.get(
+        key,
+        lambda: _corner_table(
+            view, floor_sigma_m, ending_along_sigma_m, width_sigma_rad, stable_ending_sigma_m
+        ),
+    )
+
+
+def _corner_table(
+    view: LocalView,
+    floor_sigma_m: float,
+    ending_along_sigma_m: float,
+    width_sigma_rad: float,
+    stable_ending_sigma_m: float,
+) -> CornerTable:
     n = len(view.corners)
     ids = np.array([c.id for c in view.corners], dtype=int)
     xy = view.corners_xy.reshape(n, 2).astype(float)
@@ -149,11 +158,9 @@ def corner_table(
             u = d / norm
             cov[k] = cov[k] + ending_along_sigma_m**2 * np.outer(u, u)
             usable[k] = True
-    table = CornerTable(
+    return CornerTable(
         ids, xy, cov, kind, width, wvar, edge_len, edge_real, real, point, dir_rad, nb_rows, usable
     )
-    cache[key] = table
-    return table
 
 
 def directions_agree(

@@ -121,8 +121,12 @@ class _Verified:
 
 def table_of(view: LocalView, config: MatchConfig) -> CornerTable:
     """The matcher's arrays of a view's corners under ``config`` (cached on the view)."""
-    return corner_table(
-        view,
+    return corner_table(view, *_table_params(config))
+
+
+def _table_params(config: MatchConfig) -> tuple[float, float, float, float]:
+    """What a corner table depends on besides its view: the key of what is derived from it."""
+    return (
         config.floor_sigma_m,
         config.ending_along_sigma_m,
         config.width_sigma_rad,
@@ -237,11 +241,12 @@ def _verify(
 
 def _echoes(view: LocalView) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A view's echo points, their normals and first echo by bearing (cached on the view)."""
-    cache = view.__dict__.setdefault("_match_cache", {})
-    if "_echo" not in cache:
+
+    def compute() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         pts = np.asarray(view.points_xy, float).reshape(-1, 2)
-        cache["_echo"] = (pts, normals_2d(pts, 6), first_echo_by_bearing(pts))
-    return cache["_echo"]
+        return pts, normals_2d(pts, 6), first_echo_by_bearing(pts)
+
+    return view.derived.get("echoes", compute)
 
 
 def _verify_best(
@@ -337,19 +342,20 @@ def match_views(
     # its twin (covariance counted twice, once per view): a corridor fails here, whatever
     # the number of its corners, because nothing fixes the position along it.
     u = tv.usable
-    cache = view.__dict__.setdefault("_match_cache", {})
-    key = ("_view_checks", config.min_seed_baseline_m, config.max_seed_pairs, id(tv))
-    if key not in cache:
+
+    def view_checks() -> tuple[np.ndarray, np.ndarray]:
         best_info = information(np.zeros(3), tv.xy[u], tv.cov[u], tv.xy[u], tv.cov[u])
         seed_pairs = choose_seed_pairs(tv, config.min_seed_baseline_m, config.max_seed_pairs)
-        cache[key] = (best_info, seed_pairs)
-    best_info, seed_pairs = cache[key]
+        return best_info, seed_pairs
+
+    key = ("view_checks", _table_params(config), config.min_seed_baseline_m, config.max_seed_pairs)
+    best_info, seed_pairs = view.derived.get(key, view_checks)
     why = _lacks_information(best_info, config)
     if why:
         return _refuse(f"the view lacks information to self-locate: {why}")
     C = unary_compatibility(tv, tp, config.width_gate, config.length_tol_m)
     place_real = np.flatnonzero(tp.point)
-    tree = _place_tree(place, tp, place_real)
+    tree = _place_tree(place, tp, place_real, config)
     seeds = seed_hypotheses(
         tv,
         tp,
@@ -465,12 +471,11 @@ def match_views(
     return MatchResult(MATCHED, best.D, best.P, pairs, reason, ambiguous, n_hyp)
 
 
-def _place_tree(place: LocalView, tp: CornerTable, rows: np.ndarray) -> cKDTree | None:
-    """k-d tree of the place's real corners, cached on the place (matched many times)."""
+def _place_tree(
+    place: LocalView, tp: CornerTable, rows: np.ndarray, config: MatchConfig
+) -> cKDTree | None:
+    """k-d tree of the place's point corners (``rows`` of its table ``tp`` under ``config``),
+    cached on the place (matched many times)."""
     if rows.size == 0:
         return None
-    cache = place.__dict__.setdefault("_match_cache", {})
-    key = ("_tree", id(tp))
-    if key not in cache:
-        cache[key] = cKDTree(tp.xy[rows])
-    return cache[key]
+    return place.derived.get(("place_tree", _table_params(config)), lambda: cKDTree(tp.xy[rows]))
