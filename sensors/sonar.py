@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sensors.geometry import rot2
 from sensors.types import SonarRing
 from sensors.world import SONAR_MATERIALS, World
 
@@ -49,8 +50,7 @@ class Sonar:
     def ring(self, T_world_robot: np.ndarray, rng: np.random.Generator) -> SonarRing:
         cfg = self.config
         x, y, th = T_world_robot
-        c, s = np.cos(th), np.sin(th)
-        origins = np.array([x, y]) + self._offsets @ np.array([[c, s], [-s, c]])
+        origins = np.array([x, y]) + self._offsets @ rot2(-th)  # rows R(th) offset
         ray_dirs = (th + self._bearings[:, None] + self._spread[None, :]).reshape(-1)
         ray_origins = np.repeat(origins, cfg.rays_per_cone, axis=0)
         ranges, seg = self.world.cast_rays(ray_origins, ray_dirs, self._materials, cfg.max_range_m)

@@ -51,6 +51,7 @@ from diktiometric.lasmap.views import (
     build_local_view,
 )
 from sensors.errors import ConfigError
+from sensors.geometry import rot2
 from sensors.types import LaserScan
 
 log = logging.getLogger(__name__)
@@ -475,28 +476,13 @@ def extract_local_view(
         for a, r, c, m in zip(alpha.tolist(), rho.tolist(), covs, npts.tolist(), strict=True)
     ]
 
-    builder = _ViewBuilder()
-    # Plain lists: the per-corner code below reads single elements, which numpy makes slow.
-    r_safe, valid, phi_all = r_safe.tolist(), valid.tolist(), phi_all.tolist()
+    # Plain lists: the per-corner code reads single elements, which numpy makes slow.
+    beams = _Beams(n, full, r_safe.tolist(), valid.tolist(), phi_all.tolist(), sigma_r, sigma_a)
+    builder = _ViewBuilder(P, beams, cfg)
     k = 0
     for g in pieces:
-        group_lines = lines[k : k + len(g)]
+        builder.emit_chains(g, lines[k : k + len(g)], closed_piece)
         k += len(g)
-        _emit_chains(
-            builder,
-            P,
-            g,
-            group_lines,
-            cfg,
-            full,
-            closed_piece,
-            n,
-            r_safe,
-            valid,
-            phi_all,
-            sigma_r,
-            sigma_a,
-        )
     corners, chains = builder.corners, builder.chains
     T = np.asarray(scan.T_robot_sensor, dtype=float)
     if T.shape == (3,) and np.any(T != 0.0):
@@ -516,8 +502,7 @@ def _to_robot_frame(T_robot_sensor: np.ndarray, corners, chains, points_xy):
     robot's laser sits ahead of its centre). Widths, kinds and relations are unchanged."""
     import dataclasses
 
-    c, s = math.cos(T_robot_sensor[2]), math.sin(T_robot_sensor[2])
-    R = np.array([[c, -s], [s, c]])
+    R = rot2(T_robot_sensor[2])
     t = T_robot_sensor[:2]
     out_corners = [dataclasses.replace(k, xy=R @ k.xy + t, cov=R @ k.cov @ R.T) for k in corners]
     out_chains = []
@@ -652,71 +637,11 @@ def _merge_shallow(P: _Points, bounds: list[int], cfg: FeatureConfig) -> list[in
     return bounds
 
 
-class _ViewBuilder:
-    def __init__(self) -> None:
-        self.corners: list[Corner] = []
-        self.chains: list[Chain] = []
-
-    def add(self, **kw) -> int:
-        cid = len(self.corners)
-        self.corners.append(Corner(id=cid, **kw))
-        return cid
-
-
 def _turn(line_a: Line, line_b: Line) -> float:
     """Signed turn (radians) from edge a to edge b, walking along the chain: in beam order
     (counter-clockwise round the sensor) with rho >= 0 the walk goes along +t = n rotated +90°,
     so the turn is the signed angle from t_a to t_b, i.e. alpha_b - alpha_a wrapped."""
     return (line_b.alpha_rad - line_a.alpha_rad + math.pi) % _TWO_PI - math.pi
-
-
-def _emit_chains(
-    builder, P, group, lines, cfg, full, closed, n, r_safe, valid, phi_all, sigma_r, sigma_a
-) -> None:
-    """Turn one run of edges into corners and chains; a corner whose intersection lies far
-    from its edges' ends (a depth step the chaining did not break) splits the chain."""
-    m = len(group)
-    # Decide which consecutive pairs make a real corner.
-    joins = []
-    for k in range(m - 1 + (1 if closed and m > 1 else 0)):
-        a, b = k, (k + 1) % m
-        # The join round the end of a closed chain meets its first edge one turn later.
-        piece_b = group[b] if b > 0 else (group[0][0] + n, group[0][1] + n)
-        joins.append(_corner_between(P, group[a], piece_b, lines[a], lines[b], cfg, sigma_r))
-    # Cut the run into chains at failed joins.
-    if closed and m > 1 and all(j is not None for j in joins):
-        ids = [builder.add(**j) for j in joins]
-        ids = ids[-1:] + ids[:-1]  # corner k sits at the start of edge k
-        builder.chains.append(Chain(tuple(ids), tuple(lines), closed=True))
-        return
-    if closed and m > 1:
-        # Rotate so that the run starts just after a failed join.
-        f = max(k for k, j in enumerate(joins) if j is None)
-        rot = (f + 1) % m
-        group = group[rot:] + group[:rot]
-        lines = lines[rot:] + lines[:rot]
-        joins = joins[rot:] + joins[:rot]
-        joins = joins[:-1]
-    # Cut the run into open chains at failed joins: edges first..last of each.
-    cuts = [k for k, j in enumerate(joins[: m - 1]) if j is None]
-    for first, last in zip([0] + [k + 1 for k in cuts], cuts + [m - 1], strict=True):
-        _emit_open(
-            builder,
-            P,
-            group,
-            lines,
-            joins,
-            first,
-            last,
-            n,
-            r_safe,
-            valid,
-            phi_all,
-            full,
-            cfg,
-            sigma_r,
-            sigma_a,
-        )
 
 
 def _corner_between(P, piece_a, piece_b, la: Line, lb: Line, cfg, sigma_r):
@@ -740,103 +665,127 @@ def _corner_between(P, piece_a, piece_b, la: Line, lb: Line, cfg, sigma_r):
     return dict(xy=p, cov=0.5 * (cov + cov.T), kind=kind, width_rad=width, width_var=width_var)
 
 
-def _emit_open(
-    builder,
-    P,
-    group,
-    lines,
-    joins,
-    first,
-    last,
-    n,
-    r_safe,
-    valid,
-    phi_all,
-    full,
-    cfg,
-    sigma_r,
-    sigma_a,
-) -> None:
-    """An open chain of edges ``first..last``: an ending corner, the real corners, another
-    ending corner."""
-    ids = [
-        _add_ending(
-            builder,
-            P,
-            group[first],
-            lines[first],
-            -1,
-            n,
-            r_safe,
-            valid,
-            phi_all,
-            full,
-            cfg,
-            sigma_r,
-            sigma_a,
-        )
-    ]
-    for k in range(first, last):
-        ids.append(builder.add(**joins[k]))
-    ids.append(
-        _add_ending(
-            builder,
-            P,
-            group[last],
-            lines[last],
-            +1,
-            n,
-            r_safe,
-            valid,
-            phi_all,
-            full,
-            cfg,
-            sigma_r,
-            sigma_a,
-        )
-    )
-    builder.chains.append(Chain(tuple(ids), tuple(lines[first : last + 1]), closed=False))
+@dataclass(frozen=True, eq=False)
+class _Beams:
+    """What the corner code reads of the scan's beams, in beam order as scanned (sensor
+    frame): their count, whether they go all round, each beam's range (``inf``: no echo),
+    whether it echoed and its bearing (radians), and the noise of a range (metres) and of a
+    bearing (radians). Plain lists: single elements are read, which numpy makes slow."""
+
+    n: int
+    full: bool
+    r_safe: list[float]
+    valid: list[bool]
+    phi: list[float]
+    sigma_r: float
+    sigma_a: float
 
 
-def _add_ending(
-    builder, P, piece, line: Line, side: int, n, r_safe, valid, phi_all, full, cfg, sigma_r, sigma_a
-) -> int:
-    """The ending corner at the start (side -1) or end (+1) of an edge."""
-    i = piece[0] if side < 0 else piece[1] - 1
-    beam = P.beam[i]
-    qx, qy = P.xy[i].tolist()
-    ca, sa = math.cos(line.alpha_rad), math.sin(line.alpha_rad)
-    off = ca * qx + sa * qy - line.rho_m
-    x, y = qx - off * ca, qy - off * sa
-    nb = beam + side
-    if not full and (nb < 0 or nb >= n):
-        reason = EndingReason.FIELD_OF_VIEW
-        nb_phi = phi_all[beam] + side * (abs(phi_all[1] - phi_all[0]) if n > 1 else 0.0)
-    else:
-        nb %= n
-        nb_phi = phi_all[nb]
-        if not valid[nb]:
-            reason = EndingReason.NO_ECHO
-        elif r_safe[nb] < r_safe[beam]:
-            reason = EndingReason.OCCLUDED
+class _ViewBuilder:
+    """The corners and chains of one view, emitted run by run of edges from the scan's ordered
+    points ``P`` (the pipeline's beam order, starting just after a break) and its beams."""
+
+    def __init__(self, P: _Points, beams: _Beams, cfg: FeatureConfig) -> None:
+        self.P = P
+        self.beams = beams
+        self.cfg = cfg
+        self.corners: list[Corner] = []
+        self.chains: list[Chain] = []
+
+    def add(self, **kw) -> int:
+        cid = len(self.corners)
+        self.corners.append(Corner(id=cid, **kw))
+        return cid
+
+    def emit_chains(self, group: list[tuple[int, int]], lines: list[Line], closed: bool) -> None:
+        """Turn one run of edges into corners and chains; a corner whose intersection lies far
+        from its edges' ends (a depth step the chaining did not break) splits the chain."""
+        P, cfg, n, sigma_r = self.P, self.cfg, self.beams.n, self.beams.sigma_r
+        m = len(group)
+        # Decide which consecutive pairs make a real corner.
+        joins = []
+        for k in range(m - 1 + (1 if closed and m > 1 else 0)):
+            a, b = k, (k + 1) % m
+            # The join round the end of a closed chain meets its first edge one turn later.
+            piece_b = group[b] if b > 0 else (group[0][0] + n, group[0][1] + n)
+            joins.append(_corner_between(P, group[a], piece_b, lines[a], lines[b], cfg, sigma_r))
+        # Cut the run into chains at failed joins.
+        if closed and m > 1 and all(j is not None for j in joins):
+            ids = [self.add(**j) for j in joins]
+            ids = ids[-1:] + ids[:-1]  # corner k sits at the start of edge k
+            self.chains.append(Chain(tuple(ids), tuple(lines), closed=True))
+            return
+        if closed and m > 1:
+            # Rotate so that the run starts just after a failed join.
+            f = max(k for k, j in enumerate(joins) if j is None)
+            rot = (f + 1) % m
+            group = group[rot:] + group[:rot]
+            lines = lines[rot:] + lines[:rot]
+            joins = joins[rot:] + joins[:rot]
+            joins = joins[:-1]
+        # Cut the run into open chains at failed joins: edges first..last of each.
+        cuts = [k for k, j in enumerate(joins[: m - 1]) if j is None]
+        for first, last in zip([0] + [k + 1 for k in cuts], cuts + [m - 1], strict=True):
+            self._emit_open(group, lines, joins, first, last)
+
+    def _emit_open(
+        self,
+        group: list[tuple[int, int]],
+        lines: list[Line],
+        joins: list[dict | None],
+        first: int,
+        last: int,
+    ) -> None:
+        """An open chain of edges ``first..last``: an ending corner, the real corners, another
+        ending corner."""
+        ids = [self._add_ending(group[first], lines[first], -1)]
+        for k in range(first, last):
+            ids.append(self.add(**joins[k]))
+        ids.append(self._add_ending(group[last], lines[last], +1))
+        self.chains.append(Chain(tuple(ids), tuple(lines[first : last + 1]), closed=False))
+
+    def _add_ending(self, piece: tuple[int, int], line: Line, side: int) -> int:
+        """The ending corner at the start (side -1) or end (+1) of an edge."""
+        P, cfg, beams = self.P, self.cfg, self.beams
+        n, phi_all, sigma_r, sigma_a = beams.n, beams.phi, beams.sigma_r, beams.sigma_a
+        i = piece[0] if side < 0 else piece[1] - 1
+        beam = P.beam[i]
+        qx, qy = P.xy[i].tolist()
+        ca, sa = math.cos(line.alpha_rad), math.sin(line.alpha_rad)
+        off = ca * qx + sa * qy - line.rho_m
+        x, y = qx - off * ca, qy - off * sa
+        nb = beam + side
+        if not beams.full and (nb < 0 or nb >= n):
+            reason = EndingReason.FIELD_OF_VIEW
+            nb_phi = phi_all[beam] + side * (abs(phi_all[1] - phi_all[0]) if n > 1 else 0.0)
         else:
-            reason = EndingReason.DEPTH_JUMP
-    # Where the next beam's ray would meet the edge's line: the stretch up to there is unseen.
-    ux, uy = math.cos(nb_phi), math.sin(nb_phi)
-    denom = ux * ca + uy * sa
-    gap = cfg.ending_gap_cap_m
-    if denom > 1e-9:
-        k = line.rho_m / denom
-        gap = min(math.hypot(k * ux - x, k * uy - y), cfg.ending_gap_cap_m)
-    # Across the edge: the line's uncertainty at that point (J = n [-(t.xy), 1]); along it: the
-    # point's own noise plus the unseen stretch.
-    s_along = -sa * x + ca * y
-    C = line.cov
-    var_across = s_along * s_along * C[0, 0] - 2.0 * s_along * C[0, 1] + C[1, 1]
-    cos_in = math.cos(P.phi[i] - line.alpha_rad)
-    var_along = sigma_r**2 * (1 - cos_in**2) + (sigma_a * P.r[i]) ** 2 * cos_in**2 + gap * gap / 3.0
-    nn = np.array([[ca * ca, ca * sa], [ca * sa, sa * sa]])
-    tt = np.array([[sa * sa, -ca * sa], [-ca * sa, ca * ca]])
-    cov = var_across * nn + var_along * tt
-    xy = np.array([x, y])
-    return builder.add(xy=xy, cov=cov, kind=CornerKind.ENDING, ending_reason=reason)
+            nb %= n
+            nb_phi = phi_all[nb]
+            if not beams.valid[nb]:
+                reason = EndingReason.NO_ECHO
+            elif beams.r_safe[nb] < beams.r_safe[beam]:
+                reason = EndingReason.OCCLUDED
+            else:
+                reason = EndingReason.DEPTH_JUMP
+        # Where the next beam's ray would meet the edge's line: the stretch up to there is
+        # unseen.
+        ux, uy = math.cos(nb_phi), math.sin(nb_phi)
+        denom = ux * ca + uy * sa
+        gap = cfg.ending_gap_cap_m
+        if denom > 1e-9:
+            k = line.rho_m / denom
+            gap = min(math.hypot(k * ux - x, k * uy - y), cfg.ending_gap_cap_m)
+        # Across the edge: the line's uncertainty at that point (J = n [-(t.xy), 1]); along
+        # it: the point's own noise plus the unseen stretch.
+        s_along = -sa * x + ca * y
+        C = line.cov
+        var_across = s_along * s_along * C[0, 0] - 2.0 * s_along * C[0, 1] + C[1, 1]
+        cos_in = math.cos(P.phi[i] - line.alpha_rad)
+        var_along = (
+            sigma_r**2 * (1 - cos_in**2) + (sigma_a * P.r[i]) ** 2 * cos_in**2 + gap * gap / 3.0
+        )
+        nn = np.array([[ca * ca, ca * sa], [ca * sa, sa * sa]])
+        tt = np.array([[sa * sa, -ca * sa], [-ca * sa, ca * ca]])
+        cov = var_across * nn + var_along * tt
+        xy = np.array([x, y])
+        return self.add(xy=xy, cov=cov, kind=CornerKind.ENDING, ending_reason=reason)

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sensors.geometry import wrap_angle
+from sensors.geometry import rot2, wrap_angle
 
 DIFFUSE_SIGMA = 1e3  # metres and radians: a prior that carries no information
 
@@ -30,8 +30,8 @@ def residuals(
     D: np.ndarray, place_xy: np.ndarray, view_xy: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """f(D) (N, 2), M = df/dD (N, 2, 3) and R (2, 2) for corresponding points."""
-    c, s = np.cos(D[2]), np.sin(D[2])
-    R = np.array([[c, -s], [s, c]])
+    R = rot2(D[2])
+    c, s = R[0, 0], R[1, 0]
     pred = view_xy @ R.T + D[:2]
     f = place_xy - pred
     M = np.zeros((len(view_xy), 2, 3))
@@ -110,8 +110,8 @@ def estimate_displacement(
     info = prior_info
     vx, vy = v_xy[:, 0], v_xy[:, 1]
     for _ in range(iterations):
-        c, s = np.cos(D[2]), np.sin(D[2])
-        R = np.array([[c, -s], [s, c]])
+        R = rot2(D[2])
+        c, s = R[0, 0], R[1, 0]
         f = p_xy - (v_xy @ R.T + D[:2])
         # M = -[I | m] with m = R'(theta) v; the stacked sums written out (tiny blocks).
         mx, my = -s * vx - c * vy, c * vx - s * vy

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sensors.geometry import inverse, transform_points
+from sensors.geometry import inverse, rot2, transform_points
 
 N_BINS = 360  # 1° bearing bins (a real scanner's beam spacing is 0.25–1°)
 
@@ -56,8 +56,7 @@ def violation_fraction(
     echo = first_echo_by_bearing_lookup(first_echo_a, pa)
     judged = np.isfinite(echo) & (r > min_range_m)
     if normals_b is not None:
-        c, s = np.cos(T_a_b[2]), np.sin(T_a_b[2])
-        n = normals_b @ np.array([[c, s], [-s, c]])
+        n = normals_b @ rot2(-T_a_b[2])  # rows R(theta) n: R(-theta) is R(theta)^T
         cos_inc = np.abs(np.einsum("ij,ij->i", n, pa)) / np.maximum(r, 1e-9)
         judged &= cos_inc >= np.cos(max_incidence_rad)
     n = int(judged.sum())

@@ -16,7 +16,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from sensors.errors import ConfigError
-from sensors.geometry import transform_points, wrap_angle
+from sensors.geometry import rot2, transform_points, wrap_angle
 
 log = logging.getLogger(__name__)
 
@@ -82,9 +82,8 @@ def _to_se2(T4: np.ndarray) -> np.ndarray:
 
 
 def _to_4x4(T: np.ndarray) -> np.ndarray:
-    c, s = np.cos(T[2]), np.sin(T[2])
     M = np.eye(4)
-    M[:2, :2] = [[c, -s], [s, c]]
+    M[:2, :2] = rot2(T[2])
     M[:2, 3] = T[:2]
     return M
 

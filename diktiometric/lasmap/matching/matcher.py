@@ -34,7 +34,7 @@ from diktiometric.lasmap.matching.hypotheses import (
 from diktiometric.lasmap.matching.icp import normals_2d
 from diktiometric.lasmap.views import LocalView
 from sensors.errors import ConfigError
-from sensors.geometry import wrap_angle
+from sensors.geometry import rot2, wrap_angle
 
 log = logging.getLogger(__name__)
 
@@ -211,8 +211,7 @@ def _verify(
     # point within a metre, an ending corner within half a metre of the place corner's edge
     # line (it may lie anywhere along it), its edges leaving alike.
     cv, cp = np.nonzero(C)
-    c, s = np.cos(D[2]), np.sin(D[2])
-    d = view.xy[cv] @ np.array([[c, s], [-s, c]]) + D[:2] - place.xy[cp]
+    d = view.xy[cv] @ rot2(-D[2]) + D[:2] - place.xy[cp]  # rows R(theta) v - p
     slack = 3.0 * np.sqrt(np.trace(P[:2, :2]))
     u = place.dir_rad[cp, 0]
     u = np.nan_to_num(np.where(np.isnan(u), place.dir_rad[cp, 1], u))

@@ -9,7 +9,7 @@ import numpy as np
 from diktiometric.lasmap.merging.topology import MergeTopology
 from diktiometric.lasmap.views import Corner, InternalRelation, LocalView
 from sensors.errors import ConfigError
-from sensors.geometry import transform_points
+from sensors.geometry import rot2, transform_points
 
 
 @dataclass(frozen=True, eq=False)
@@ -41,9 +41,7 @@ def check_displacement(T_place_view: np.ndarray, cov: np.ndarray) -> tuple[np.nd
     return T, C
 
 
-def rotation(theta_rad: float) -> np.ndarray:
-    c, s = np.cos(theta_rad), np.sin(theta_rad)
-    return np.array([[c, -s], [s, c]])
+rotation = rot2  # the name merging has used; one copy lives in sensors.geometry
 
 
 def view_in_place(
@@ -54,7 +52,7 @@ def view_in_place(
     ``∂/∂θ (R L) = S R L`` with ``S`` the 90° rotation.
     """
     c = view.corner(view_id)
-    R = rotation(T[2])
+    R = rot2(T[2])
     xy = R @ c.xy + T[:2]
     J_D = np.column_stack([np.eye(2), np.array([[0.0, -1.0], [1.0, 0.0]]) @ R @ c.xy])
     return xy, R @ c.cov @ R.T + J_D @ cov_T @ J_D.T

@@ -21,14 +21,13 @@ from diktiometric.lasmap.merging.common import (
     MergeResult,
     assemble_view,
     check_displacement,
-    rotation,
 )
 from diktiometric.lasmap.merging.relations import view_distances, view_widths
 from diktiometric.lasmap.merging.topology import build_topology, is_point
 from diktiometric.lasmap.views import LocalView
 from graph.place import PlaceGraph, locate_view
 from sensors.errors import ConfigError
-from sensors.geometry import transform_points
+from sensors.geometry import rot2, transform_points
 
 # The first view fixes the place frame: its pose is the identity to this standard deviation.
 FRAME_SIGMA = 1e-6
@@ -168,7 +167,7 @@ class FactorGraphPlace:
             # D's covariance is over [a, b, θ] in the place frame; a Pose2 prior's is in the
             # pose's own (body) tangent frame: rotate the translation block by Rᵀ
             A = np.eye(3)
-            A[:2, :2] = rotation(T[2]).T
+            A[:2, :2] = rot2(T[2]).T
             g.add_view_prior(view_index, T, A @ np.asarray(cov_T, float) @ A.T)
         if odometry is not None and not first:
             prev, T_prev_this, cov = odometry

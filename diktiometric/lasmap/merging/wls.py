@@ -45,7 +45,6 @@ from diktiometric.lasmap.merging.common import (
     assemble_view,
     check_displacement,
     initial_estimate,
-    rotation,
 )
 from diktiometric.lasmap.merging.relations import (
     DistanceMeasurement,
@@ -57,6 +56,7 @@ from diktiometric.lasmap.merging.relations import (
 from diktiometric.lasmap.merging.topology import MergeTopology, build_topology
 from diktiometric.lasmap.views import LocalView
 from sensors.errors import ConfigError
+from sensors.geometry import rot2
 
 log = logging.getLogger(__name__)
 
@@ -138,7 +138,7 @@ class _Rows:
 
     def G(self, theta: np.ndarray, T: np.ndarray) -> np.ndarray:
         """(m, 2, 3) sensitivity of the local-view rows to D's error, at ``theta``."""
-        R = rotation(T[2])
+        R = rot2(T[2])
         xy = theta.reshape(-1, 2)[self.l_idx] - T[:2]
         col_theta = (_S.T @ R.T @ xy.T).T  # SᵀRᵀ(N_i − t)
         G = np.zeros((len(self.l_idx), 2, 3))
@@ -160,7 +160,7 @@ def _dense_system(rows: _Rows, theta: np.ndarray, T: np.ndarray, cov_T: np.ndarr
         y[r : r + 2] = rows.e_xy[j]
         V[r : r + 2, r : r + 2] = rows.e_cov[j]
         r += 2
-    R = rotation(T[2])
+    R = rot2(T[2])
     l0 = r
     for j, i in enumerate(rows.l_idx):
         Phi[r : r + 2, 2 * i : 2 * i + 2] = R.T
@@ -229,7 +229,7 @@ def _solve_sparse(rows: _Rows, theta: np.ndarray, T: np.ndarray, cov_T: np.ndarr
         rhs.extend(W[j] @ rows.e_xy[j])
         r += 2
     # external rows of L: W_i (Rᵀ N_i + G_i δD) = W_i (L_i + Rᵀ t)
-    R = rotation(T[2])
+    R = rot2(T[2])
     W = _inv_chol_blocks(rows.l_cov)
     G = rows.G(theta, T) if nl else np.zeros((0, 2, 3))
     for j, i in enumerate(rows.l_idx):
