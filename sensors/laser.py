@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sensors.ranging import measured_ranges
 from sensors.types import LaserScan
 from sensors.world import LASER_MATERIALS, World
 
@@ -47,9 +48,7 @@ class Laser:
         ranges, _ = self.world.cast_rays(
             T_world_robot[:2], T_world_robot[2] + true_angles, self._materials, cfg.max_range_m
         )
-        noisy = ranges + rng.normal(0.0, cfg.range_sigma_m, ranges.shape)
-        # A reading beyond the range limit or too close to measure is no return.
-        noisy[~np.isfinite(ranges) | (noisy > cfg.max_range_m) | (noisy < cfg.min_range_m)] = np.inf
+        noisy = measured_ranges(ranges, cfg.range_sigma_m, cfg.min_range_m, cfg.max_range_m, rng)
         return LaserScan(
             angles_rad=self._angles,
             ranges_m=noisy,

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sensors.geometry import rot2
+from sensors.ranging import measured_ranges
 from sensors.types import SonarRing
 from sensors.world import SONAR_MATERIALS, World
 
@@ -63,10 +64,7 @@ class Sonar:
         echo = hit & (cos_incidence >= np.cos(cfg.incidence_limit_rad))
         ranges = np.where(echo, ranges, np.inf).reshape(cfg.n_transducers, cfg.rays_per_cone)
         nearest = ranges.min(axis=1)
-        noisy = nearest + rng.normal(0.0, cfg.range_sigma_m, nearest.shape)
-        noisy[~np.isfinite(nearest) | (noisy > cfg.max_range_m) | (noisy < cfg.min_range_m)] = (
-            np.inf
-        )
+        noisy = measured_ranges(nearest, cfg.range_sigma_m, cfg.min_range_m, cfg.max_range_m, rng)
         return SonarRing(
             angles_rad=self._bearings,
             ranges_m=noisy,

@@ -353,39 +353,11 @@ def evaluate_views(
     max_incidence_rad: float = math.radians(80.0),
 ) -> CornerScore:
     """Precision, recall, RMSE and NEES of the views of scans taken at known true poses."""
-    total, _ = score_views(
-        world,
-        poses_world_robot,
-        scans,
-        views,
-        radius_m,
-        tolerance_m,
-        min_points,
-        max_incidence_rad,
-    )
-    return total
-
-
-def score_views(
-    world: World,
-    poses_world_robot: list[np.ndarray],
-    scans: list[LaserScan],
-    views: list[LocalView],
-    radius_m: float = 6.0,
-    tolerance_m: float = 0.1,
-    min_points: int = 5,
-    max_incidence_rad: float = math.radians(80.0),
-    min_turn_rad: float = math.radians(15.0),
-) -> tuple[CornerScore, list[VisibleCorners]]:
-    """:func:`evaluate_views` with the true corners each scan could show (robot frame), one
-    per view; ``min_turn_rad`` is the extractor's, so that both call the same bends corners."""
-    truth = true_corners(world, min_turn_rad)
+    truth = true_corners(world)
     total = CornerScore()
-    visible = []
     for T, scan, view in zip(poses_world_robot, scans, views, strict=True):
         vis = visible_corners(
             world, truth, T, scan, radius_m, min_points, tolerance_m, max_incidence_rad
         )
         total.add(score_view(view, vis, radius_m, tolerance_m))
-        visible.append(vis)
-    return total, visible
+    return total

@@ -11,7 +11,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from diktiometric.evaluation.corners import VisibleCorners, score_views
+from diktiometric.evaluation.corners import (
+    CornerScore,
+    VisibleCorners,
+    score_view,
+    true_corners,
+    visible_corners,
+)
 from diktiometric.lasmap.features import FeatureConfig, extract_local_view
 from diktiometric.lasmap.views import LocalView
 from sensors.errors import ConfigError
@@ -66,16 +72,14 @@ def features_run(
     }
     visible = None
     if world is not None and poses_world_robot is not None:
-        total, visible = score_views(
-            world,
-            list(poses_world_robot),
-            list(scans),
-            views,
-            radius_m,
-            TOLERANCE_M,
-            config.min_points,
-            min_turn_rad=config.min_turn_rad,
-        )
+        # The extractor's own bend limit says which true junctions count as corners.
+        truth = true_corners(world, config.min_turn_rad)
+        total = CornerScore()
+        visible = []
+        for T, s, v in zip(poses_world_robot, scans, views, strict=True):
+            vis = visible_corners(world, truth, T, s, radius_m, config.min_points, TOLERANCE_M)
+            total.add(score_view(v, vis, radius_m, TOLERANCE_M))
+            visible.append(vis)
         summary["evaluation"] = {
             "radius_m": radius_m,
             "tolerance_m": TOLERANCE_M,

@@ -120,6 +120,14 @@ class DerivedCache:
             value = self._values[key] = compute()
             return value
 
+    def __getitem__(self, key: Hashable) -> Any:
+        return self._values[key]
+
+    def put(self, key: Hashable, value: _T) -> _T:
+        """Keep ``value`` under ``key``; returns it."""
+        self._values[key] = value
+        return value
+
     def __contains__(self, key: Hashable) -> bool:
         return key in self._values
 

@@ -93,21 +93,8 @@ def corner_table(
         width_sigma_rad,
         stable_ending_sigma_m,
     )
-    return view.derived.get(
-        key,
-        lambda: _corner_table(
-            view, floor_sigma_m, ending_along_sigma_m, width_sigma_rad, stable_ending_sigma_m
-        ),
-    )
-
-
-def _corner_table(
-    view: LocalView,
-    floor_sigma_m: float,
-    ending_along_sigma_m: float,
-    width_sigma_rad: float,
-    stable_ending_sigma_m: float,
-) -> CornerTable:
+    if key in view.derived:
+        return view.derived[key]
     n = len(view.corners)
     ids = np.array([c.id for c in view.corners], dtype=int)
     xy = view.corners_xy.reshape(n, 2).astype(float)
@@ -158,9 +145,10 @@ def _corner_table(
             u = d / norm
             cov[k] = cov[k] + ending_along_sigma_m**2 * np.outer(u, u)
             usable[k] = True
-    return CornerTable(
+    table = CornerTable(
         ids, xy, cov, kind, width, wvar, edge_len, edge_real, real, point, dir_rad, nb_rows, usable
     )
+    return view.derived.put(key, table)
 
 
 def directions_agree(

@@ -58,6 +58,10 @@ class IcpResult:
     def matched(self) -> bool:
         return self.status == "matched"
 
+    @classmethod
+    def refused(cls, fitness: float, rmse_m: float, reason: str) -> IcpResult:
+        return cls("refused", None, None, fitness, rmse_m, reason)
+
 
 def normals_2d(points_xy: np.ndarray, k: int) -> np.ndarray:
     """Unit normals (N, 2) of a 2D point set: the least-variance direction of each point's
@@ -129,7 +133,7 @@ def icp_register(
     view_xy = np.asarray(points_view_xy, float).reshape(-1, 2)
     place_xy = np.asarray(points_place_xy, float).reshape(-1, 2)
     if len(view_xy) < 3 or len(place_xy) < 3:
-        return IcpResult("refused", None, None, 0.0, float("inf"), "fewer than 3 points")
+        return IcpResult.refused(0.0, float("inf"), "fewer than 3 points")
     try:
         import open3d as o3d
     except ImportError as exc:  # pragma: no cover - depends on the machine
@@ -150,27 +154,21 @@ def icp_register(
     gate = min(config.max_correspondence_m)
     cov, fitness, rmse = _point_to_plane_cov(T, view_xy, place_xy, place_n, gate)
     if fitness < config.min_fitness:
-        return IcpResult("refused", None, None, fitness, rmse, f"fitness {fitness:.2f} too low")
+        return IcpResult.refused(fitness, rmse, f"fitness {fitness:.2f} too low")
     if rmse > config.max_rmse_m:
-        return IcpResult("refused", None, None, fitness, rmse, f"rmse {rmse:.3f} m too high")
+        return IcpResult.refused(fitness, rmse, f"rmse {rmse:.3f} m too high")
     if cov is None:
-        return IcpResult("refused", None, None, fitness, rmse, "degenerate geometry")
+        return IcpResult.refused(fitness, rmse, "degenerate geometry")
     w, V = np.linalg.eigh(cov[:2, :2])
     if w[0] / max(w[-1], 1e-300) < config.min_information_ratio:
-        return IcpResult(
-            "refused",
-            None,
-            None,
+        return IcpResult.refused(
             fitness,
             rmse,
             f"the scans cannot fix D along ({V[0, -1]:+.2f}, {V[1, -1]:+.2f}): information "
             f"ratio {w[0] / w[-1]:.3f}",
         )
     if np.sqrt(w[-1]) > config.max_sigma_xy_m or np.sqrt(cov[2, 2]) > config.max_sigma_theta_rad:
-        return IcpResult(
-            "refused",
-            None,
-            None,
+        return IcpResult.refused(
             fitness,
             rmse,
             f"the scans cannot fix D: σ {np.sqrt(w[-1]):.2f} m along "
