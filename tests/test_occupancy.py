@@ -384,7 +384,8 @@ def test_agreement_counts_observed_cells_only():
     spec = GridSpec.for_world(world, 0.1)
     truth = rasterise_world(world, spec)
     g = OccupancyGrid(spec)
-    assert agreement(g, truth).n_observed == 0
+    empty = agreement(g, truth)
+    assert empty.n_observed == 0 and empty.strict is None and empty.tolerant is None  # not NaN
     g.logodds[truth] = 2.0
     g.logodds[~truth] = -2.0
     a = agreement(g, truth)
@@ -669,3 +670,17 @@ def test_sonmap_reviews_proposals_on_fig3(fig3_grid):
         assert math.hypot(cx - target[0], cy - target[1]) < 3.5
     out = review_proposal(grid, robot, (-50.0, 0.0))
     assert not out.accept and "outside" in out.reason
+
+
+def test_the_split_modules_and_the_old_import_path_hold_the_same_objects():
+    """occupancy.py re-exports what its parts define, so callers of the old names keep
+    working."""
+    from diktiometric.sonmap import gridspec, mapio, occupancy, report, scoring, sonar_model
+
+    assert occupancy.GridSpec is gridspec.GridSpec
+    assert occupancy.SonarModel is sonar_model.SonarModel
+    assert occupancy.write_map_server is mapio.write_map_server
+    assert occupancy.FREE_THRESH == mapio.FREE_THRESH and occupancy.agreement is scoring.agreement
+    assert report.summarise.__module__ == "diktiometric.sonmap.report"
+    for name in occupancy.__all__:
+        assert hasattr(occupancy, name), name
