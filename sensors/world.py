@@ -12,6 +12,12 @@ World file (``data/worlds/*.json``), metres and radians::
 Materials: ``wall`` echoes laser and sonar; ``glass`` echoes the sonar only (the laser passes
 through it); ``absorber`` echoes the laser only (sound passes into it and never returns, so the
 sonar sees through it). Every material blocks motion.
+
+The robot must start in free space: its disk clear of every obstacle, and not inside a closed
+obstacle unless that obstacle holds all the others (the outer wall round the robot's space); a
+closed obstacle round the start that leaves another outside it is a solid block the robot
+would be buried in. A file that is not UTF-8 text, not JSON, or breaks any of this is a
+``WorldError`` naming the file and the field.
 """
 
 from __future__ import annotations
