@@ -1,6 +1,52 @@
 """SONMAP's inverse sonar model (after Elfes): the log-odds evidence one ring reading gives
-the cells inside its beams. The module docstring of :mod:`diktiometric.sonmap.occupancy`
-states the model; this module computes it."""
+the cells inside its beams (the grid that sums it is :mod:`diktiometric.sonmap.occupancy`).
+
+The inverse sensor model (:class:`SonarModel`) takes the extent of the beam into account, as in
+Elfes (1987). For a transducer at ``s`` pointing along ``u`` with half-angle ``beta``, a cell
+centre at distance ``rho`` and off-axis angle ``phi`` is inside the beam when ``|phi| <= beta``.
+Off-axis angles are measured as ``t = tan(phi) / tan(beta)`` (no arctan per cell; for a 12.5°
+beam it differs from ``phi / beta`` by under 2 %). Angular weight ``A = 1 - t**2``.
+
+* **Echo at range R.** The arc half-width is ``eps = 2 sigma_r + resolution * sqrt(2) / 2``
+  (``arc_width="cell"``): a cell is in the arc when any of it may lie within two sigmas of the
+  range (the first round's ``max(2 sigma_r, resolution)`` is ``arc_width="first_round"``).
+  Free cone, ``rho < R - eps``: ``dl = l_free * A * F(rho)``, where the radial profile ``F`` is
+  ``1`` (``free_profile="flat"``, the default) or Elfes' ``1 - (rho / (R - eps))**2``
+  (``"elfes"``: firm near the transducer, fading towards the arc).
+  Occupied arc, ``|rho - R| <= eps``:
+  ``dl = l_occupied * k * A**arc_angular_power * (1 - ((rho - R) / eps)**2)``, with the
+  dilution ``k = min(1, arc_reference_m / (2 beta R))``: the echo came from one point of the
+  arc, so a wide (far) arc says less about each of its cells than a narrow (near) one. The
+  arc's angular weight is squared by default (``arc_angular_power=2``): an echo is heard
+  through the transducer's pattern twice, on the way out and on the way back, so its
+  two-way sensitivity off the axis is the square of the one-way pattern that weighs the free
+  cone. With ``condition_arc`` (default on) the arc's evidence is shared in proportion to
+  each cell's present p(occupied) (``arc_share="elfes"``: Elfes' normalisation) or to its
+  odds (``"odds"``: Bayes' rule for "one cell of the arc echoed"), renormalised to the same
+  total per beam and capped at ``l_occupied`` per cell (``arc_refill`` gives what the cap cut
+  off to the arc's other cells).
+* **Occlusion** (``occlusion_logodds``, default 3): sound does not pass through a wall. In
+  every thin angular slice of a beam (``occlusion_bins`` per beam), the free cone stops just
+  behind the first cell the grid already holds occupied above that log-odds; that cell is
+  still cleared (it may be a specular surface the reading slid off, or a smear).
+* **No echo** (``inf``: nothing in range, or a surface seen beyond the incidence limit that
+  reflected the sound away — glass at a steep angle does this). It clears only up to
+  ``no_echo_clear_m``, with the weaker ``l_free_no_echo``, because a specular surface further
+  away would otherwise be erased by every reading that slid off it.
+* **Specular memory** (``specular_memory``, off by default): the grid remembers the
+  directions its cells echoed from and a free cone spares a cell in proportion to the chance
+  that a surface there, facing the way it echoed, would have reflected the reading away
+  (:func:`specular_miss_probability`). It keeps glass, but it keeps the smear of wide arcs just
+  as firmly (doors close; docs/occupancy.md has the figures), so it is an option.
+
+The defaults were chosen on ``fig3`` (docs/occupancy.md has the sweep): with the flat profile
+the front of a wall is carved cleanly by the readings that pass in front of it, and occupied
+evidence (+2.0) outweighs one free pass (-0.2) because a glass cell is seen at a good
+incidence by few readings but swept by many oblique ones that slid off it.
+:meth:`SonarModel.elfes` is the model as Elfes wrote it (his radial profile, weaker occupied
+evidence) for comparison; :meth:`SonarModel.first_round` is this project's first model;
+:meth:`SonarModel.bayes_arc` shares the arc by odds (fewer false walls, fewer glass cells).
+"""
 
 from __future__ import annotations
 
