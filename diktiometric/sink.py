@@ -22,7 +22,7 @@ The entity-path tree a sink with paths (``viz.rerun.sink.RerunSink``) writes is 
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -30,7 +30,7 @@ import numpy as np
 
 from diktiometric.lasmap.views import LocalView
 from sensors.geometry import compose
-from sensors.types import LaserScan, Observation, SonarRing
+from sensors.types import Observation, SonarRing
 
 log = logging.getLogger(__name__)
 
@@ -241,7 +241,7 @@ def log_local_view(sink: Sink, view: LocalView) -> None:
 
 
 class GridLike(Protocol):
-    """What ``feed_grid`` needs of an occupancy grid (``sonmap.occupancy.OccupancyGrid``)."""
+    """What the cycle needs of an occupancy grid (``sonmap.occupancy.OccupancyGrid``)."""
 
     spec: object
 
@@ -254,68 +254,12 @@ class GridLike(Protocol):
     def entropy_bits(self) -> np.ndarray: ...
 
 
-def feed_grid(sink: Sink, grid: GridLike, obs: Observation, radius_m: float, send: bool) -> None:
-    """Fuse an observation's sonar ring into ``grid`` at the true pose (simulation, or a
-    log's reference pose), else at the odometric pose; hand the grid to the sink if ``send``.
-    The grid frame is the world frame (odometry frame without a reference)."""
-    if obs.sonar is None:
-        return
-    T_grid_robot = obs.true_pose if obs.true_pose is not None else obs.odom_pose
-    grid.update_sonar(T_grid_robot, obs.sonar)
-    grid.clear_footprint(T_grid_robot, radius_m)
-    if send:
-        send_grid(sink, grid)
-
-
 def send_grid(sink: Sink, grid: GridLike) -> None:
     """Hand the grid's probability and entropy to the sink, as plain arrays."""
     spec = grid.spec
     sink.occupancy(
         grid.probability(), grid.entropy_bits(), np.asarray(spec.origin_xy), spec.resolution_m
     )
-
-
-def replay(
-    observations: Iterable[Observation],
-    sink: Sink,
-    model: Callable[[LaserScan], LocalView] | None = None,
-    every: int = 1,
-    limit: int | None = None,
-    radius_m: float = 0.3,
-    segments_by_material: Mapping[str, np.ndarray] | None = None,
-    grid: GridLike | None = None,
-    grid_every: int = 10,
-) -> int:
-    """Replay recorded observations into a sink, computing each scan's local view with
-    ``model`` on the way (e.g. ``diktiometric.lasmap.features.extract_local_view``) and, when a
-    ``grid`` is given, fusing every sonar ring into it (sent every ``grid_every`` cycles and
-    after the last).
-
-    ``every`` keeps one observation in ``every``; ``limit`` stops after that many kept ones.
-    Returns the number of observations handed over. The sink is flushed, not closed.
-    """
-    if every < 1 or grid_every < 1:
-        raise ValueError(f"every and grid_every must be >= 1, got {every} and {grid_every}")
-    count = 0
-    for k, obs in enumerate(observations):
-        if k % every:
-            continue
-        if limit is not None and count >= limit:
-            break
-        if count == 0:
-            start = obs.true_pose if obs.true_pose is not None else obs.odom_pose
-            sink.world(dict(segments_by_material or {}), start, radius_m)
-        log_observation(sink, obs)
-        if model is not None and obs.scan is not None:
-            log_local_view(sink, model(obs.scan))
-        if grid is not None:
-            feed_grid(sink, grid, obs, radius_m, send=count % grid_every == 0)
-        count += 1
-    if grid is not None and count:
-        send_grid(sink, grid)
-    sink.flush()
-    log.info("replayed %d observations", count)
-    return count
 
 
 __all__ = [
@@ -327,9 +271,7 @@ __all__ = [
     "GridLike",
     "NullSink",
     "Sink",
-    "feed_grid",
     "log_local_view",
     "log_observation",
-    "replay",
     "send_grid",
 ]

@@ -15,7 +15,9 @@ import numpy as np
 import pytest
 
 from diktiometric.lasmap.views import Chain, Corner, CornerKind, EndingReason, LocalView
-from diktiometric.sink import NullSink, Sink, log_observation, replay
+from diktiometric.runners.replay import replay
+from diktiometric.sink import NullSink, Sink, log_observation
+from sensors.errors import ConfigError
 from sensors.geometry import transform_points
 from sensors.types import LaserScan, Observation, SonarRing
 
@@ -106,11 +108,11 @@ def _chunks(path: Path):
 def test_null_sink_is_a_sink_and_replay_counts_every_and_limit():
     assert isinstance(NullSink(), Sink)
     obs = [_obs(k) for k in range(10)]
-    assert replay(obs, NullSink()) == 10
-    assert replay(obs, NullSink(), every=3) == 4  # 0, 3, 6, 9
-    assert replay(obs, NullSink(), every=2, limit=3) == 3
-    assert replay([], NullSink()) == 0
-    with pytest.raises(ValueError):
+    assert replay(obs, NullSink()).count == 10
+    assert replay(obs, NullSink(), every=3).count == 4  # 0, 3, 6, 9
+    assert replay(obs, NullSink(), every=2, limit=3).count == 3
+    assert replay([], NullSink()).count == 0
+    with pytest.raises(ConfigError):
         replay(obs, NullSink(), every=0)
 
 

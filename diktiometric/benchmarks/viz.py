@@ -6,8 +6,9 @@ A step is one observation on fig3's route (seed 1; ``steps`` says how many), at 
   ``robot_marginal``: the same step without the once-per-run costs (from 1 and 3 laps);
 - ``simulate``: the runner (``simulate_run``), which also writes the run log;
 - ``simulate_full``: what ``diktiometric simulate --rrd`` does, also computing every scan's
-  local view and fusing the sonar into the occupancy grid for the sink; ``simulate_full_3laps``
-  the same over three laps of the route (``simulate_full_marginal``: from 1 and 3 laps).
+  local view, its place (match and merge) and fusing the sonar into the occupancy grid;
+  ``simulate_full_3laps`` the same over three laps of the route (``simulate_full_marginal``:
+  from 1 and 3 laps).
 
 Each runs with the do-nothing sink and with the rerun sink saving an ``.rrd`` (``robot`` also
 into memory, and with the sink's worker thread, ``_thread``). The sink is opened before the
@@ -42,17 +43,18 @@ def _finish(sink) -> None:
 
 
 def _robot_run(world, sink, laps: int = 1) -> tuple[float, float, int]:
+    from diktiometric.cycle import Cycle, CycleConfig
     from diktiometric.runners.simulate import segments_by_material
-    from diktiometric.sink import log_observation
     from sensors.robot import SimRobot, drive_route
 
     robot = SimRobot(world, np.random.default_rng(SEED))
     t0, c0 = time.perf_counter(), time.process_time()
     sink.world(segments_by_material(world), world.start_pose, robot.radius_m)
+    cycle = Cycle(CycleConfig(lasmap=False), sink=sink, radius_m=robot.radius_m)
     steps = 0
     for _ in range(laps):  # a later lap drives the route again from where the last ended
         for obs, _ in drive_route(robot, world.route_xy):
-            log_observation(sink, obs)
+            cycle.step(obs)
             steps += 1
     _finish(sink)
     return time.perf_counter() - t0, time.process_time() - c0, steps
@@ -61,16 +63,22 @@ def _robot_run(world, sink, laps: int = 1) -> tuple[float, float, int]:
 def _simulate_run(
     world, out: Path, sink, full: bool = False, laps: int = 1
 ) -> tuple[float, float, int]:
-    from diktiometric.lasmap.features import extract_local_view
+    from diktiometric.cycle import CycleConfig
     from diktiometric.runners.simulate import simulate_run
     from diktiometric.sonmap.occupancy import GridSpec, OccupancyGrid
 
-    model = extract_local_view if full else None
     grid = OccupancyGrid(GridSpec.for_world(world)) if full else None
     route = np.vstack([world.route_xy] * laps)  # a later lap drives the route again
     t0, c0 = time.perf_counter(), time.process_time()
     result = simulate_run(
-        world, out, seed=SEED, route_xy=route, figure=False, sink=sink, model=model, grid=grid
+        world,
+        out,
+        seed=SEED,
+        route_xy=route,
+        figure=False,
+        sink=sink,
+        grid=grid,
+        cycle_config=CycleConfig(lasmap=full),
     )
     if sink is not None:
         _finish(sink)

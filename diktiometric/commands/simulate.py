@@ -39,7 +39,9 @@ def add_live_arguments(parser: argparse.ArgumentParser) -> None:
         help="--serve: keep serving S seconds after the run (default: until Ctrl-C)",
     )
     live.add_argument(
-        "--no-local-views", action="store_true", help="do not compute local views for the stream"
+        "--no-local-views",
+        action="store_true",
+        help="sense only: no local views, no places (Model, Match, Merge off)",
     )
     live.add_argument(
         "--grid-every", type=int, default=10, metavar="N", help="send the grid every N cycles"
@@ -98,16 +100,14 @@ def run(args: argparse.Namespace) -> int:
         from sensors.errors import ConfigError
 
         raise ConfigError(f"simulate: --grid-every must be >= 1, got {args.grid_every}")
+    from diktiometric.cycle import CycleConfig
+
     sink = open_live_sink(args, occupancy=True)
-    model = grid = None
+    grid = None
     if sink is not None:
         from diktiometric.sonmap.occupancy import GridSpec, OccupancyGrid
 
         grid = OccupancyGrid(GridSpec.for_world(world))
-        if not args.no_local_views:
-            from diktiometric.lasmap.features import extract_local_view
-
-            model = extract_local_view
     result = simulate_run(
         world,
         args.out,
@@ -117,9 +117,8 @@ def run(args: argparse.Namespace) -> int:
         figure=not args.no_figure,
         progress=sys.stderr.isatty(),
         sink=sink,
-        model=model,
         grid=grid,
-        grid_every=args.grid_every,
+        cycle_config=CycleConfig(grid_every=args.grid_every, lasmap=not args.no_local_views),
     )
     close_live_sink(args, sink)
     if result.figure_path is not None:

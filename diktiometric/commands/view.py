@@ -36,8 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from diktiometric.commands.simulate import close_live_sink, open_live_sink
+    from diktiometric.cycle import CycleConfig, summary_of
+    from diktiometric.runners.replay import replay
     from diktiometric.runners.simulate import segments_by_material
-    from diktiometric.sink import replay
     from sensors.errors import ConfigError, WorldError
     from sensors.logs import CarmenLog, open_log
     from sensors.world import resolve_world
@@ -69,26 +70,25 @@ def run(args: argparse.Namespace) -> int:
     has_sonar = any(o.sonar is not None for o in observations)
     grid = _grid_for(observations, world) if has_sonar else None
 
-    model = None
-    if not args.no_local_views:
-        from diktiometric.lasmap.features import extract_local_view
-
-        model = extract_local_view
     sink = open_live_sink(args, occupancy=grid is not None)
-    n = replay(
+    result = replay(
         observations,
         sink,
-        model=model,
+        config=CycleConfig(grid_every=args.grid_every, lasmap=not args.no_local_views),
         every=args.every,
         limit=args.limit,
         radius_m=radius_m,
         segments_by_material=segments_by_material(world) if world is not None else None,
         grid=grid,
-        grid_every=args.grid_every,
     )
     close_live_sink(args, sink)
     kind = "CARMEN log" if isinstance(log, CarmenLog) else "run log"
-    print(f"replayed {n} of {len(observations)} observations of the {kind} {args.run_log}")
+    print(
+        f"replayed {result.count} of {len(observations)} observations of the {kind} {args.run_log}"
+    )
+    if not args.no_local_views:
+        c = summary_of(list(result.records))
+        print(f"{c['places']} places, {c['merges']} views merged, {c['refused']} refused")
     if args.rrd:
         print(f"recording in {args.rrd}")
     if args.snapshot:

@@ -7,19 +7,18 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from diktiometric.lasmap.views import LocalView
+from diktiometric.cycle import Cycle, CycleConfig, StepRecord, summary_of
 from diktiometric.results import write_json
-from diktiometric.sink import GridLike, Sink, feed_grid, log_local_view, log_observation, send_grid
+from diktiometric.sink import GridLike, Sink
 from sensors.errors import ConfigError
 from sensors.geometry import transform_points
 from sensors.robot import RobotConfig, SimRobot, drive_route
-from sensors.types import LaserScan, Observation, SonarRing
+from sensors.types import Observation, SonarRing
 from sensors.world import MATERIALS, World
 
 log = logging.getLogger(__name__)
@@ -40,6 +39,7 @@ class SimulationResult:
     collisions: int
     final_odometry_error_m: float
     duration_s: float
+    records: tuple[StepRecord, ...] = field(default=(), repr=False)  # one per cycle
     # world-frame data for the figure (GUIEX draws it; the runner never imports viz)
     true_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)), repr=False)
     odom_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)), repr=False)
@@ -55,6 +55,7 @@ class SimulationResult:
             "collisions": self.collisions,
             "final_odometry_error_m": round(self.final_odometry_error_m, 4),
             "simulated_duration_s": round(self.duration_s, 3),
+            "cycle": summary_of(list(self.records)),
             "run_log": self.log_path.name,
             "figure": self.figure_path.name if self.figure_path else None,
         }
@@ -92,19 +93,18 @@ def simulate_run(
     figure: bool = True,
     progress: bool = False,
     sink: Sink | None = None,
-    model: Callable[[LaserScan], LocalView] | None = None,
     grid: GridLike | None = None,
-    grid_every: int = 10,
+    cycle_config: CycleConfig = CycleConfig(),
 ) -> SimulationResult:
-    """Drive ``world``'s route (or ``route_xy``) and write the run log and summary.
+    """Drive ``world``'s route (or ``route_xy``), every observation through the cycle
+    (``diktiometric.cycle``: local views, places, the grid), and write the run log and summary.
 
     ``figure`` only names ``run.png`` in the summary: the caller draws it from the result
     (``viz.figures.plot_simulated_run``), keeping the runner free of plotting.
 
-    ``sink`` receives what the robot senses, step by step (see ``diktiometric.sink``); with a
-    sink, ``model`` (e.g. ``diktiometric.lasmap.features.extract_local_view``) computes each scan's
-    local view for it and ``grid`` (an ``OccupancyGrid`` in the world frame) fuses each sonar
-    ring at the true pose, handed to the sink every ``grid_every`` steps and at the end.
+    ``sink`` receives what the robot senses and maps, step by step (see ``diktiometric.sink``);
+    ``grid`` (an ``OccupancyGrid`` in the world frame) fuses each sonar ring at the true pose,
+    handed to the sink every ``cycle_config.grid_every`` steps and at the end.
     """
     from sensors.logs.runlog import RunLogHeader, RunLogWriter
 
@@ -113,8 +113,6 @@ def simulate_run(
         raise ConfigError(f"world '{world.name}' has no built-in route: give --route")
     if step_m <= 0:
         raise ConfigError("step_m must be positive")
-    if grid_every < 1:
-        raise ConfigError(f"grid_every must be >= 1, got {grid_every}")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     log_path = out_dir / RUN_LOG_NAME
@@ -143,15 +141,11 @@ def simulate_run(
     true_xy, odom_xy, laser_pts, sonar_pts = [], [], [], []
     steps = scans = rings = 0
     bar = _progress(progress, total=None, desc=f"simulate {world.name}")
+    records = []
     with RunLogWriter(log_path, header) as writer:
+        cycle = Cycle(cycle_config, sink=sink, grid=grid, run_log=writer, radius_m=robot.radius_m)
         for obs, _move in drive_route(robot, route, step_m=step_m):
-            writer.write(obs)
-            if sink is not None:
-                log_observation(sink, obs)
-                if model is not None and obs.scan is not None:
-                    log_local_view(sink, model(obs.scan))
-                if grid is not None:
-                    feed_grid(sink, grid, obs, robot.radius_m, send=steps % grid_every == 0)
+            records.append(cycle.step(obs))
             steps += 1
             true_xy.append(obs.true_pose[:2])
             odom_xy.append(obs.odom_pose[:2])
@@ -163,8 +157,7 @@ def simulate_run(
                 sonar_pts.append(sonar_echoes_world_xy(obs.true_pose, obs.sonar))
             bar.update(1)
     bar.close()
-    if sink is not None and grid is not None and steps:
-        send_grid(sink, grid)
+    cycle.finish()
     final_err = float(np.hypot(*(robot.odometry.pose[:2] - robot.true_pose[:2])))
     laser_all = np.vstack(laser_pts) if laser_pts else np.zeros((0, 2))
     result = SimulationResult(
@@ -178,6 +171,7 @@ def simulate_run(
         robot.collisions,
         final_err,
         robot.stamp_s,
+        records=tuple(records),
         true_xy=np.asarray(true_xy),
         odom_xy=np.asarray(odom_xy),
         laser_world_xy=laser_all[:: max(1, len(laser_all) // 40000)],
