@@ -396,17 +396,17 @@ def test_simulated_corridor_gives_refusals_not_false_matches(evaluation):
     assert "the view lacks information to self-locate" in reasons
 
 
-def test_odometry_covariance_matches_the_motion_model(evaluation):
+def test_odometry_covariance_matches_the_motion_model():
     """One straight 1 m step: var(trans) = a3 · 1², var(theta) = var(rot1) + var(rot2)."""
-    from sensors.odometry import OdometryConfig
+    from sensors.odometry import OdometryConfig, path_covariance, path_covariance_mc
 
     cfg = OdometryConfig()
     poses = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
-    T, P = evaluation.odometry_covariance(poses, cfg)
+    T, P = path_covariance(poses, cfg)
     assert np.allclose(T, [1, 0, 0])
     assert np.isclose(P[0, 0], cfg.alpha3, rtol=1e-9)
     assert np.isclose(P[2, 2], 2 * cfg.alpha2, rtol=1e-9)
-    T2, P2 = evaluation.odometry_covariance_mc(poses, cfg, np.random.default_rng(0), 20000)
+    T2, P2 = path_covariance_mc(poses, cfg, np.random.default_rng(0), 20000)
     assert np.allclose(np.diag(P2), np.diag(P), rtol=0.1, atol=1e-6)
 
 

@@ -8,13 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from diktiometric.evaluation.merging import (
-    Errors,
-    Fig2Config,
-    fig2_merges,
-    fig2_scene,
-    run_fig2,
-)
+from diktiometric.evaluation.merge_metrics import Errors
+from diktiometric.evaluation.merge_scenes import Fig2Config, fig2_scene
+from diktiometric.evaluation.merging import fig2_merges, run_fig2
 from diktiometric.lasmap.merging import (
     build_topology,
     merge_classical,
@@ -250,7 +246,7 @@ def test_errors_measure_a_known_deviation():
         2: np.array([1.0, 1]),
         3: np.array([0.0, 1]),
     }
-    from diktiometric.evaluation.merging import Truth
+    from diktiometric.evaluation.merge_metrics import Truth
 
     truth = Truth(
         sq, ((0, 1), (1, 2), (2, 3), (3, 0)), ((3, 0, 1), (0, 1, 2), (1, 2, 3), (2, 3, 0))
@@ -323,7 +319,7 @@ def test_a_precise_depth_jump_ending_is_a_point_that_measures_its_corner():
 
 
 def test_synthetic_view_of_a_pillar_sees_one_corner_and_two_silhouettes():
-    from diktiometric.evaluation.merging import RouteConfig, synthetic_view, world_corners
+    from diktiometric.evaluation.merge_scenes import RouteConfig, synthetic_view, world_corners
     from sensors.world import Obstacle, World
 
     pillar = Obstacle("p", "wall", np.array([[2.0, 2], [3, 2], [3, 3], [2, 3]]), True)

@@ -8,7 +8,8 @@ import gtsam
 import numpy as np
 import pytest
 
-from diktiometric.evaluation.merging import RouteConfig, run_route
+from diktiometric.evaluation.merge_routes import run_route
+from diktiometric.evaluation.merge_scenes import RouteConfig
 from diktiometric.lasmap.merging import FactorGraphPlace
 from diktiometric.lasmap.views import Chain, Corner, CornerKind, InternalRelation, LocalView
 from graph.angle import angle_factor
@@ -228,8 +229,9 @@ def _office_place_after_a_turn(locate: bool, seed: int = 0) -> float:
     """The place of the office route that failed in issue 5's second round: ten views from
     (19, 3) facing +y, a 90° turn at the 9th, where odometry is 0.3 rad and 15 cm off (as it
     was in that draw, about 1.4 σ of the motion model). Returns the largest corner error (m)."""
-    from diktiometric.evaluation.merging import _odometry_cov, synthetic_view, world_corners
+    from diktiometric.evaluation.merge_scenes import synthetic_view, world_corners
     from sensors.geometry import between, compose
+    from sensors.odometry import motion_covariance
     from sensors.robot import SimRobot, drive_route
 
     world = resolve_world("office")
@@ -259,7 +261,7 @@ def _office_place_after_a_turn(locate: bool, seed: int = 0) -> float:
             pairs,
             guess,
             view_index=40 + k,
-            odometry=(39 + k, odo, _odometry_cov(odo)),
+            odometry=(39 + k, odo, motion_covariance(odo)),
             locate=locate,
         )
         for v, n in r.topology.view_measured().items():
@@ -286,8 +288,7 @@ def test_after_a_turn_with_odometry_off_the_view_is_located_from_its_corners(see
 def test_monte_carlo_odometry_covariance_is_honest_after_turns_where_first_order_is_not():
     import gtsam
 
-    from diktiometric.evaluation.merging import _odometry_cov, _odometry_cov_mc
-    from sensors.odometry import Odometry
+    from sensors.odometry import Odometry, motion_covariance, motion_covariance_mc
 
     odo = Odometry()
     for true, fo_min in (([0.0, 0.5, math.pi / 2], 4.0), ([-0.5, 0.0, math.pi], 10.0)):
@@ -297,7 +298,7 @@ def test_monte_carlo_odometry_covariance_is_honest_after_turns_where_first_order
         for _ in range(400):
             d = odo.measure(true, rng)
             e = gtsam.Pose2.Logmap(gtsam.Pose2(*d).between(gtsam.Pose2(*true)))
-            nees_fo.append(e @ np.linalg.solve(_odometry_cov(d), e))
-            nees_mc.append(e @ np.linalg.solve(_odometry_cov_mc(d, mc_rng), e))
+            nees_fo.append(e @ np.linalg.solve(motion_covariance(d), e))
+            nees_mc.append(e @ np.linalg.solve(motion_covariance_mc(d, mc_rng), e))
         assert np.mean(nees_fo) > fo_min  # 3 DOF: honest is 3
         assert 2.4 < np.mean(nees_mc) < 3.6

@@ -11,8 +11,6 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import numpy as np
-
 from diktiometric.benchmarks import time_ms
 
 GOAL_MS = 1.0
@@ -35,14 +33,12 @@ def _real_scans(name: str, limit: int) -> list:
 
 
 def _sim_scans() -> list:
-    from sensors.robot import SimRobot, drive_route
+    from diktiometric.runners.simulate import observations_of
     from sensors.world import resolve_world
 
     scans = []
     for name in ("fig3", "office"):
-        world = resolve_world(name)
-        robot = SimRobot(world, np.random.default_rng(1))
-        scans += [o.scan for o, _ in drive_route(robot, world.route_xy)]
+        scans += [o.scan for o in observations_of(resolve_world(name), seed=1)]
     return scans
 
 

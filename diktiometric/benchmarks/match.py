@@ -21,13 +21,12 @@ GOAL_MS = 2.0
 def _scene(target_place_corners: int = 100):
     from diktiometric.lasmap.features import extract_local_view
     from diktiometric.lasmap.views import Chain, LocalView
+    from diktiometric.runners.simulate import observations_of
     from sensors.geometry import between, transform_points
-    from sensors.robot import SimRobot, drive_route
     from sensors.world import resolve_world
 
     world = resolve_world("office")
-    robot = SimRobot(world, np.random.default_rng(0))
-    obs = [o for o, _ in drive_route(robot, world.route_xy, step_m=0.5)]
+    obs = observations_of(world, seed=0, step_m=0.5)
     views = [extract_local_view(o.scan) for o in obs]
     # the new view: the richest one; the place: it and its neighbours along the route, merged
     k0 = int(np.argmax([len(v) for v in views]))

@@ -44,18 +44,17 @@ def _maze(n: int = 200) -> np.ndarray:
 
 def run(repeats: int = 200) -> dict:
     from diktiometric.planner import PlannerConfig, build_costmap, plan
+    from diktiometric.runners.simulate import observations_of
     from diktiometric.sonmap.occupancy import (
         GridSpec,
         OccupancyGrid,
         SonarModel,
         sonar_logodds_update,
     )
-    from sensors.robot import SimRobot, drive_route
     from sensors.world import resolve_world
 
     world = resolve_world("fig3")
-    robot = SimRobot(world, np.random.default_rng(1))
-    observations = [obs for obs, _ in drive_route(robot, world.route_xy)]
+    observations = observations_of(world, seed=1)
     spec = GridSpec.for_world(world, 0.05)
     figures: dict = {"world": "fig3", "resolution_m": 0.05, "grid_shape": list(spec.shape)}
 

@@ -51,14 +51,9 @@ def run(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from diktiometric.evaluation.merging import (
-        Fig2Config,
-        RouteConfig,
-        compare_merges,
-        fig2_merges,
-        fig2_scene,
-        table_markdown,
-    )
+    from diktiometric.evaluation.merge_scenes import Fig2Config, RouteConfig, fig2_scene
+    from diktiometric.evaluation.merge_table import table_markdown
+    from diktiometric.evaluation.merging import compare_merges, fig2_merges
     from diktiometric.results import write_json, write_text
     from sensors.errors import ConfigError
     from sensors.world import resolve_world

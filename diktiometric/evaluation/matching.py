@@ -36,8 +36,8 @@ import numpy as np
 from diktiometric.lasmap.matching import IcpConfig, MatchConfig, icp_register, match_views
 from diktiometric.lasmap.views import LocalView
 from sensors.errors import ConfigError
-from sensors.geometry import between, compose, inverse, wrap_angle
-from sensors.odometry import OdometryConfig, decompose, motion_sigmas
+from sensors.geometry import between, inverse, wrap_angle
+from sensors.odometry import OdometryConfig, path_covariance_mc
 
 log = logging.getLogger(__name__)
 
@@ -82,63 +82,6 @@ class PairOutcome:
     reason: str = ""
 
 
-def odometry_covariance(
-    odom_poses: np.ndarray, config: OdometryConfig = OdometryConfig()
-) -> tuple[np.ndarray, np.ndarray]:
-    """T_first_last and its 3×3 covariance from a run of odometric poses (K, 3).
-
-    Each step's measured motion is decomposed into (rot1, trans, rot2) with the variances of
-    ``sensors.odometry`` and propagated to first order: P <- F P F^T + G Q G^T.
-    """
-    poses = np.asarray(odom_poses, float).reshape(-1, 3)
-    T = np.zeros(3)
-    P = np.zeros((3, 3))
-    for k in range(len(poses) - 1):
-        delta = between(poses[k], poses[k + 1])
-        r1, tr, r2 = decompose(delta)
-        s1, st, s2 = motion_sigmas(config, r1, tr, r2)
-        # d(x, y, th)/d(rot1, trans, rot2) of the recomposed motion, in the frame of step k
-        J = np.array(
-            [[-tr * np.sin(r1), np.cos(r1), 0.0], [tr * np.cos(r1), np.sin(r1), 0.0], [1, 0, 1]]
-        )
-        Q = J @ np.diag([s1**2, st**2, s2**2]) @ J.T
-        c, s = np.cos(T[2]), np.sin(T[2])
-        F = np.array(
-            [[1, 0, -s * delta[0] - c * delta[1]], [0, 1, c * delta[0] - s * delta[1]], [0, 0, 1]]
-        )
-        G = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-        P = F @ P @ F.T + G @ Q @ G.T
-        T = compose(T, delta)
-    return T, P
-
-
-def odometry_covariance_mc(
-    odom_poses: np.ndarray,
-    config: OdometryConfig,
-    rng: np.random.Generator,
-    samples: int = 300,
-) -> tuple[np.ndarray, np.ndarray]:
-    """T_first_last and its covariance by Monte Carlo over the same motion model.
-
-    After a U-turn the model's rotation noise reaches ~0.4 rad (alpha1 · pi^2), where the
-    first-order propagation is badly optimistic (a correct match then looks implausible);
-    sampling every step's (rot1, trans, rot2) noise keeps the banana-shaped spread honest.
-    """
-    poses = np.asarray(odom_poses, float).reshape(-1, 3)
-    x = np.zeros((samples, 3))
-    for k in range(len(poses) - 1):
-        r1, tr, r2 = decompose(between(poses[k], poses[k + 1]))
-        s1, st, s2 = motion_sigmas(config, r1, tr, r2)
-        n = rng.normal(size=(samples, 3))
-        a1, t, a2 = r1 + s1 * n[:, 0], tr + st * n[:, 1], r2 + s2 * n[:, 2]
-        c, s = np.cos(x[:, 2] + a1), np.sin(x[:, 2] + a1)
-        x = np.column_stack([x[:, 0] + t * c, x[:, 1] + t * s, x[:, 2] + a1 + a2])
-    T = between(poses[0], poses[-1])
-    d = x - T
-    d[:, 2] = wrap_angle(d[:, 2])
-    return T, d.T @ d / samples
-
-
 def _band_of(sep_m: float, bands: tuple[tuple[float, float], ...]) -> int:
     for k, (lo, hi) in enumerate(bands):
         if lo - 1e-6 <= sep_m < hi - 1e-6 or (k == len(bands) - 1 and abs(sep_m - hi) < 1e-6):
@@ -167,13 +110,13 @@ def simulated_pairs(
 ) -> tuple[list[ViewPair], dict]:
     """Pairs of views of a simulated run along a world's route (seeded), and run facts."""
     from diktiometric.lasmap.features import extract_local_view
-    from sensors.robot import SimRobot, drive_route
+    from diktiometric.runners.simulate import observations_of
+    from sensors.robot import RobotConfig
     from sensors.world import resolve_world
 
     world = resolve_world(world_name)
-    rng = np.random.default_rng(seed)
-    robot = SimRobot(world, rng)
-    obs = [o for o, _ in drive_route(robot, world.route_xy, step_m=step_m)]
+    robot_config = RobotConfig()
+    obs = observations_of(world, seed, step_m, robot_config)
     views = [extract_local_view(o.scan, index=o.index, stamp_s=o.stamp_s) for o in obs]
     true = np.array([o.true_pose for o in obs])
     odom = np.array([o.odom_pose for o in obs])
@@ -185,11 +128,11 @@ def simulated_pairs(
             if b >= 0:
                 cands.append((i, j, b))
     chosen = _choose_pairs(cands, per_band, len(bands), np.random.default_rng(seed + 1))
-    odo_cfg = robot.config.odometry
+    odo_cfg = robot_config.odometry
     mc = np.random.default_rng(seed + 2)
     pairs = []
     for i, j, b in chosen:
-        prior, cov = odometry_covariance_mc(odom[i : j + 1], odo_cfg, mc)
+        prior, cov = path_covariance_mc(odom[i : j + 1], odo_cfg, mc)
         cov = cov + np.diag([1e-6, 1e-6, 1e-8])  # never a singular prior
         pairs.append(ViewPair(views[i], views[j], between(true[i], true[j]), prior, cov, b))
     facts = {"world": world.name, "seed": seed, "n_observations": len(obs), "step_m": step_m}
@@ -242,7 +185,7 @@ def log_pairs(
     for a, b_, band in chosen:
         (ka, oa), (kb, ob) = rows[a], rows[b_]
         lo, hi = min(oa, ob), max(oa, ob)
-        prior, cov = odometry_covariance_mc(odom_all[lo : hi + 1], odometry, mc)
+        prior, cov = path_covariance_mc(odom_all[lo : hi + 1], odometry, mc)
         if oa > ob:  # file order reversed: the prior runs the other way
             prior = inverse(prior)
         cov = cov + np.diag([0.05**2, 0.05**2, np.deg2rad(2.0) ** 2])  # unmodelled slip

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -181,12 +182,26 @@ def simulate_run(
     return result
 
 
+def drive(
+    world: World,
+    rng: np.random.Generator,
+    step_m: float = 0.5,
+    config: RobotConfig = RobotConfig(),
+) -> Iterator[Observation]:
+    """The observations of a run along the world's route, one at a time as the robot drives.
+
+    Every draw is from ``rng`` as the run goes, so code that draws from the same generator
+    between observations (a synthetic sensor) stays reproducible."""
+    robot = SimRobot(world, rng, config)
+    for obs, _ in drive_route(robot, world.route_xy, step_m=step_m):
+        yield obs
+
+
 def observations_of(
     world: World, seed: int, step_m: float = 0.5, config: RobotConfig = RobotConfig()
 ) -> list[Observation]:
     """The observations of a run along the world's route, in memory (for tools and tests)."""
-    robot = SimRobot(world, np.random.default_rng(seed), config)
-    return [obs for obs, _ in drive_route(robot, world.route_xy, step_m=step_m)]
+    return list(drive(world, np.random.default_rng(seed), step_m, config))
 
 
 class _NoBar:
