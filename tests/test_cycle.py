@@ -30,9 +30,12 @@ from sensors.world import resolve_world
 ROOT = Path(__file__).resolve().parents[1]
 
 
+SEED = 2  # office, seed 2: two views refused that open new places
+
+
 @pytest.fixture(scope="module")
 def office_obs():
-    return observations_of(resolve_world("office"), seed=1)
+    return observations_of(resolve_world("office"), seed=SEED)
 
 
 @pytest.fixture(scope="module")
@@ -57,10 +60,10 @@ def _plain(record: StepRecord) -> dict:
 def test_a_seeded_office_run_makes_places_and_merges_views(office_run):
     cycle, records = office_run
     s = summary_of(records)
-    assert s["views"] == len(records) == 198
-    # the default policy: at most 10 views a place, so at least views / 10 places
-    assert s["places"] >= s["views"] / 10 and s["places"] == len(cycle.map.places)
-    assert s["merges"] + s["places"] <= s["views"]
+    assert s["views"] == len(records)
+    placed = s["merges"] + s["places"]  # the others had too few real corners for a place
+    assert s["places"] == len(cycle.map.places) and 0.7 * s["views"] < placed <= s["views"]
+    assert s["places"] >= placed / 10  # the default policy: at most 10 views a place
     assert s["merges"] > 0.6 * s["views"]
     assert all(p.n_views <= 10 for p in cycle.map.places)
     assert sum(p.n_views for p in cycle.map.places) == s["merges"] + s["places"]
@@ -109,11 +112,10 @@ def test_a_full_place_that_located_the_view_is_joined_by_the_matchers_displaceme
 
 
 def test_same_seed_same_records(office_obs):
-    obs = office_obs[:60]
-    a = [_plain(Cycle().step(o)) for o in obs]
-    c = Cycle()
-    b = [_plain(c.step(o)) for o in obs]
-    assert a == b
+    again = observations_of(resolve_world("office"), seed=SEED)[:60]
+    a, b = Cycle(), Cycle()
+    assert [_plain(a.step(o)) for o in office_obs[:60]] == [_plain(b.step(o)) for o in again]
+    assert len(a.map.places) > 1
 
 
 @pytest.mark.parametrize("method", ["wls", "factor_graph", "classical"])
@@ -201,14 +203,11 @@ def test_a_view_opens_a_place_with_enough_corners():
     assert opens_place(PlacePolicy(min_corners=1), view)
 
 
-def test_a_tight_extent_bound_closes_places_sooner(office_obs):
-    loose = Cycle()
-    tight = Cycle(CycleConfig(policy=PlacePolicy(max_extent_m=1.0)))
-    a = summary_of([loose.step(o) for o in office_obs[:40]])
-    b = summary_of([tight.step(o) for o in office_obs[:40]])
-    assert b["places"] > a["places"]
+def test_a_tight_extent_bound_closes_places_sooner(office_run, office_obs):
+    loose = summary_of(office_run[1][:40])
     tight = Cycle(CycleConfig(policy=PlacePolicy(max_extent_m=1.0)))
     records = [tight.step(o) for o in office_obs[:40]]
+    assert summary_of(records)["places"] > loose["places"]
     merged = [r for r in records if r.merged]
     assert merged and all(np.hypot(*r.T_place_view[:2]) <= 1.0 for r in merged)
     assert any(r.reason == FULL_EXTENT for r in records)
@@ -219,11 +218,15 @@ def test_a_tight_extent_bound_closes_places_sooner(office_obs):
 # Calls that belong to one stage of the cycle; a loop calling two of them writes the cycle again.
 STAGE_CALLS = {
     "extract_local_view": "model",
+    "synthetic_view": "model",
     "log_local_view": "model",
     "match_views": "match",
     "locate_and_merge": "match",
     "update_sonar": "grid",
     "update_grid": "grid",
+    "feed_grid": "grid",
+    "merge_wls": "merge",
+    "merge_classical": "merge",
     "log_observation": "sense",
     "send_grid": "grid",
 }
@@ -240,17 +243,34 @@ def _called(node: ast.AST) -> set[str]:
     return names
 
 
+def loops_over_two_stages(source: str, name: str) -> list[str]:
+    """The loops of a module that call the functions of two stages of the cycle."""
+    out = []
+    for node in ast.walk(ast.parse(source, name)):
+        if isinstance(node, (ast.For, ast.While, ast.ListComp, ast.GeneratorExp)):
+            stages = _called(node)
+            if len(stages) >= 2:
+                out.append(f"{name}:{node.lineno} {sorted(stages)}")
+    return out
+
+
+def test_the_loop_check_finds_a_loop_that_writes_the_cycle_again():
+    source = (
+        "def run(obs, sink, grid):\n"
+        "    for o in obs:\n"
+        "        log_observation(sink, o)\n"
+        "        view = extract_local_view(o.scan)\n"
+        "        grid.update_sonar(o.true_pose, o.sonar)\n"
+    )
+    assert loops_over_two_stages(source, "m.py") == ["m.py:2 ['grid', 'model', 'sense']"]
+
+
 def test_no_module_outside_the_cycle_loops_over_two_of_its_stages():
-    """Every loop in the library and the commands that calls the functions of two stages of the
-    cycle (sense, model, match, grid) is a second copy of the step: only cycle.py may."""
+    """A loop in the library or the commands that calls the functions of two stages of the
+    cycle (sense, model, match, merge, grid) is a second copy of the step: only cycle.py may."""
     offenders = []
     for path in sorted((ROOT / "diktiometric").rglob("*.py")):
-        if path.name == "cycle.py" and path.parent.name == "diktiometric":
+        if path == ROOT / "diktiometric" / "cycle.py":
             continue
-        tree = ast.parse(path.read_text(), str(path))
-        for node in ast.walk(tree):
-            if isinstance(node, (ast.For, ast.While, ast.ListComp, ast.GeneratorExp)):
-                stages = _called(node)
-                if len(stages) >= 2:
-                    offenders.append(f"{path.relative_to(ROOT)}:{node.lineno} {sorted(stages)}")
+        offenders += loops_over_two_stages(path.read_text(), str(path.relative_to(ROOT)))
     assert not offenders, offenders
