@@ -31,6 +31,11 @@ class OdometryConfig:
     rot_bias: float = 0.0
 
 
+# The model assumed for a real robot's raw odometry (measured on the Intel log: about 0.3 m and
+# 7° of error between reference scans 2.4 s apart): far noisier than the simulator's.
+REAL_ODOMETRY = OdometryConfig(alpha1=0.05, alpha2=0.02, alpha3=0.05, alpha4=0.02)
+
+
 def decompose(delta_robot: np.ndarray) -> tuple[float, float, float]:
     """(rot1, trans, rot2) of a relative motion T_prev_next."""
     dx, dy, dth = delta_robot

@@ -354,3 +354,23 @@ def test_open_log_sniffs_content_not_names(tmp_path: Path) -> None:
     (tmp_path / "empty").write_text("")
     with pytest.raises(LogFormatError, match="empty file"):
         open_log(tmp_path / "empty")
+
+
+def test_run_logs_and_carmen_logs_share_one_interface(tmp_path: Path) -> None:
+    import json
+
+    from sensors.logs import SensorLog
+
+    carmen = tmp_path / "robot.log"
+    carmen.write_text("PARAM robot_front_laser_max 5.0\n" + _flaser([1.0, 2.0]) + "\n")
+    run = tmp_path / "run.jsonl"
+    RunLogWriter(run, RunLogHeader(world="fig3", seed=3, sensors={"laser": {"n": 2}})).close()
+    clf, rl = open_log(carmen), open_log(run)
+    for log in (clf, rl):
+        assert isinstance(log, SensorLog)
+        json.dumps(log.metadata)  # plain data
+        assert list(log) == log.observations and log.path.exists()
+    assert (clf.source, clf.world) == ("CARMEN log", None)
+    assert clf.metadata["params"] == {"robot_front_laser_max": "5.0"}
+    assert (rl.source, rl.world) == ("run log", "fig3")
+    assert rl.metadata["seed"] == 3 and rl.metadata["sensors"] == {"laser": {"n": 2}}

@@ -40,7 +40,8 @@ def run(args: argparse.Namespace) -> int:
     from diktiometric.runners.replay import replay
     from diktiometric.runners.simulate import segments_by_material
     from sensors.errors import ConfigError, WorldError
-    from sensors.logs import CarmenLog, open_log
+    from sensors.logs import open_log
+    from sensors.odometry import REAL_ODOMETRY, OdometryConfig
     from sensors.world import resolve_world
 
     if not (args.viewer or args.serve or args.rrd):
@@ -60,9 +61,9 @@ def run(args: argparse.Namespace) -> int:
     observations = log.observations
     world = None
     radius_m = args.radius
-    if not isinstance(log, CarmenLog) and log.header.world:
+    if log.world:
         try:
-            world = resolve_world(log.header.world)
+            world = resolve_world(log.world)
         except WorldError as exc:
             print(f"view: world of the run not drawn: {exc}")
     if radius_m is None:
@@ -74,7 +75,12 @@ def run(args: argparse.Namespace) -> int:
     result = replay(
         observations,
         sink,
-        config=CycleConfig(grid_every=args.grid_every, lasmap=not args.no_local_views),
+        config=CycleConfig(
+            grid_every=args.grid_every,
+            lasmap=not args.no_local_views,
+            # a real robot's log: its odometry is far noisier than the simulator's
+            odometry=OdometryConfig() if log.world else REAL_ODOMETRY,
+        ),
         every=args.every,
         limit=args.limit,
         radius_m=radius_m,
@@ -82,9 +88,9 @@ def run(args: argparse.Namespace) -> int:
         grid=grid,
     )
     close_live_sink(args, sink)
-    kind = "CARMEN log" if isinstance(log, CarmenLog) else "run log"
     print(
-        f"replayed {result.count} of {len(observations)} observations of the {kind} {args.run_log}"
+        f"replayed {result.count} of {len(observations)} observations of the {log.source} "
+        f"{args.run_log}"
     )
     if not args.no_local_views:
         c = summary_of(list(result.records))

@@ -37,7 +37,7 @@ from diktiometric.lasmap.matching import IcpConfig, MatchConfig, icp_register, m
 from diktiometric.lasmap.views import LocalView
 from sensors.errors import ConfigError
 from sensors.geometry import between, inverse, wrap_angle
-from sensors.odometry import OdometryConfig, path_covariance_mc
+from sensors.odometry import REAL_ODOMETRY, OdometryConfig, path_covariance_mc
 
 log = logging.getLogger(__name__)
 
@@ -52,9 +52,6 @@ FALSE_M = 0.2
 FALSE_RAD = float(np.deg2rad(3.0))
 METHODS = ("corners", "corners-paper", "icp", "corners+icp")
 
-# The odometry model assumed for the Intel log's raw odometry (about 0.3 m and 7° of error
-# between reference scans 2.4 s apart): far noisier than the simulator's.
-REAL_ODOMETRY = OdometryConfig(alpha1=0.05, alpha2=0.02, alpha3=0.05, alpha4=0.02)
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,6 +1,7 @@
 """Readers and writers of robot logs: the project's run log, CARMEN, TUM trajectories.
 
-:func:`open_log` reads either kind of sensor log, deciding by content (not by file name):
+:func:`open_log` reads either kind of sensor log, deciding by content (not by file name), and
+returns a :class:`SensorLog` (``base.py``), the interface both kinds satisfy:
 a first line that is a JSON object is a run log, a first message line that starts with a CARMEN
 message name (``FLASER``, ``ODOM``, ``PARAM`` ...) is a CARMEN log; gzip is undone first.
 """
@@ -15,6 +16,7 @@ from typing import Any
 
 from sensors.errors import LogFormatError
 from sensors.logs._source import GZIP_MAGIC
+from sensors.logs.base import SensorLog
 from sensors.logs.carmen import CarmenLog, read_carmen
 from sensors.logs.runlog import (
     FORMAT_NAME,
@@ -74,10 +76,8 @@ def sniff_log(path: str | os.PathLike) -> str:
     )
 
 
-def open_log(
-    path: str | os.PathLike, lenient: bool = False, **carmen_options: Any
-) -> RunLog | CarmenLog:
-    """Read a run log or a CARMEN log, whichever ``path`` holds.
+def open_log(path: str | os.PathLike, lenient: bool = False, **carmen_options: Any) -> SensorLog:
+    """Read a run log or a CARMEN log, whichever ``path`` holds (both are ``SensorLog``s).
 
     ``carmen_options`` (``max_range_m``, ``reference``, ``max_backstep_s``) go to
     :func:`read_carmen` and are refused for a run log.
@@ -103,6 +103,7 @@ __all__ = [
     "RunLog",
     "RunLogHeader",
     "RunLogWriter",
+    "SensorLog",
     "follow_run_log",
     "open_log",
     "read_carmen",

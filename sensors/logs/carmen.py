@@ -115,6 +115,21 @@ class CarmenLog:
     max_range_m: float = DEFAULT_MAX_RANGE_M
     max_range_source: str = "default"
 
+    source = "CARMEN log"  # the format (``base.SensorLog``)
+    world = None  # a real robot's log: no simulated world
+
+    @property
+    def metadata(self) -> dict:
+        """The PARAMs and what the reader made of the file."""
+        return {
+            "params": dict(self.params),
+            "reference": self.reference,
+            "max_range_m": self.max_range_m,
+            "max_range_source": self.max_range_source,
+            "out_of_order": self.out_of_order,
+            "ignored": dict(self.ignored),
+        }
+
     def __iter__(self) -> Iterator[Observation]:
         return iter(self.observations)
 

@@ -356,6 +356,18 @@ class RunLog:
     problems: list[str] = field(default_factory=list)
     complete: bool = False
 
+    source = "run log"  # the format (``base.SensorLog``)
+
+    @property
+    def world(self) -> str | None:
+        """The world of the run (a built-in name or a file), from the header."""
+        return self.header.world
+
+    @property
+    def metadata(self) -> dict:
+        """The header, as plain data."""
+        return _jsonable(asdict(self.header))
+
     def __iter__(self) -> Iterator[Observation]:
         return iter(self.observations)
 
