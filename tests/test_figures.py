@@ -1,7 +1,6 @@
 """The static figures: plotting lives in viz/ only, every figure function writes a PNG from
 tiny plain data, and each draws what its command promises, in the shared look."""
 
-import ast
 from pathlib import Path
 
 import numpy as np
@@ -11,39 +10,6 @@ from diktiometric.lasmap.views import Chain, Corner, CornerKind, EndingReason, L
 
 REPO = Path(__file__).resolve().parents[1]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-
-
-def _imported_modules(path: Path) -> list[tuple[str, int]]:
-    """(module, line) of every import in a file, lazy (inside functions) or not."""
-    out = []
-    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
-        if isinstance(node, ast.Import):
-            out.extend((a.name, node.lineno) for a in node.names)
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            out.append((node.module, node.lineno))
-    return out
-
-
-def test_no_module_outside_viz_imports_matplotlib():
-    """'The maths never imports plotting': sensors, graph and diktiometric (commands too) hand
-    plain data to viz, which alone draws."""
-    bad = []
-    for pkg in ("sensors", "graph", "diktiometric"):
-        for path in sorted((REPO / pkg).rglob("*.py")):
-            for module, line in _imported_modules(path):
-                if module.split(".")[0] in ("matplotlib", "pylab"):
-                    bad.append(f"{path.relative_to(REPO)}:{line}: imports {module}")
-    assert not bad, "\n".join(bad)
-
-
-def test_evaluation_modules_do_not_import_viz():
-    bad = [
-        f"{path.relative_to(REPO)}:{line}: imports {module}"
-        for path in sorted((REPO / "diktiometric" / "evaluation").rglob("*.py"))
-        for module, line in _imported_modules(path)
-        if module.split(".")[0] == "viz"
-    ]
-    assert not bad, "\n".join(bad)
 
 
 def test_importing_the_figures_does_not_load_matplotlib():

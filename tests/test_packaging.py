@@ -18,6 +18,16 @@ ALLOWED = {
     "diktiometric": {"sensors", "graph"},
     "viz": {"sensors", "graph", "diktiometric"},
 }
+# third-party libraries kept in one place: the packages that may import them, and whether only
+# lazily (inside a function: heavy modules load when used, so --help stays instant)
+THIRD_PARTY = {
+    "gtsam": ({"graph"}, False),
+    "gtsam_unstable": ({"graph"}, False),
+    "rerun": ({"viz"}, False),
+    "matplotlib": ({"viz"}, False),
+    "pylab": ({"viz"}, False),
+    "open3d": ({"diktiometric", "viz"}, True),
+}
 
 
 def _imports(path: Path):
@@ -46,6 +56,8 @@ def _sources():
 
 @pytest.mark.parametrize("pkg", PACKAGES)
 def test_import_direction(pkg):
+    """One walker over every import (lazy ones too): the four packages import one way, and
+    gtsam, rerun, matplotlib and open3d only where they belong."""
     bad = []
     for owner, path in _sources():
         if owner != pkg:
@@ -59,10 +71,11 @@ def test_import_direction(pkg):
             if top in PACKAGES and top != pkg and top not in ALLOWED[pkg]:
                 if not (top == "viz" and in_cli and lazy):
                     bad.append(f"{rel}: imports {module}")
-            if top == "rerun" and pkg != "viz":
-                bad.append(f"{rel}: imports rerun outside viz/")
-            if top in ("gtsam", "gtsam_unstable") and pkg != "graph":
-                bad.append(f"{rel}: imports gtsam outside graph/")
+            homes, lazy_only = THIRD_PARTY.get(top, (None, False))
+            if homes is not None and pkg not in homes:
+                bad.append(f"{rel}: imports {module} outside {', '.join(sorted(homes))}")
+            elif homes is not None and lazy_only and not lazy:
+                bad.append(f"{rel}: imports {module} at module level (import it when used)")
     assert not bad, "\n".join(bad)
 
 
@@ -169,3 +182,9 @@ def test_wheel_ships_four_packages_and_the_cli(tmp_path):
     )
     assert run.returncode == 0, run.stderr
     assert (tmp_path / "run" / "summary.json").exists()
+
+
+def test_the_import_walker_sees_lazy_and_misplaced_imports(tmp_path):
+    src = tmp_path / "m.py"
+    src.write_text("import numpy\n\ndef f():\n    import open3d\n    from gtsam import Pose2\n")
+    assert _imports(src) == [("numpy", False), ("open3d", True), ("gtsam", True)]
