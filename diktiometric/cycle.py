@@ -93,11 +93,11 @@ class CycleConfig:
 class StageTimes:
     """Wall time of each stage of one step [ms] (0 for a stage that did not run)."""
 
-    model_ms: float = 0.0
-    match_ms: float = 0.0
-    merge_ms: float = 0.0
-    grid_ms: float = 0.0
-    sink_ms: float = 0.0
+    model_ms: float
+    match_ms: float
+    merge_ms: float
+    grid_ms: float
+    sink_ms: float
 
 
 @dataclass(frozen=True, eq=False)

@@ -112,8 +112,7 @@ def _to_tangent(delta: np.ndarray, cov_before: np.ndarray) -> np.ndarray:
     """A covariance in the frame before a motion, moved to gtsam's Pose2 tangent frame at the
     motion (translation in the frame after it), plus the floor."""
     A = np.eye(3)
-    c, s = np.cos(delta[2]), np.sin(delta[2])
-    A[:2, :2] = [[c, s], [-s, c]]
+    A[:2, :2] = rot2(delta[2]).T
     return A @ cov_before @ A.T + np.eye(3) * COVARIANCE_FLOOR
 
 

@@ -22,7 +22,7 @@ def _scene(target_place_corners: int = 100):
     from diktiometric.lasmap.features import extract_local_view
     from diktiometric.lasmap.views import Chain, LocalView
     from diktiometric.runners.simulate import observations_of
-    from sensors.geometry import between, transform_points
+    from sensors.geometry import between, rot2, transform_points
     from sensors.world import resolve_world
 
     world = resolve_world("office")
@@ -36,8 +36,7 @@ def _scene(target_place_corners: int = 100):
         if k == k0:
             continue
         T = between(T_w_place, obs[k].true_pose)
-        c, s = np.cos(T[2]), np.sin(T[2])
-        R = np.array([[c, -s], [s, c]])
+        R = rot2(T[2])
         for cr in views[k].corners:
             corners.append(
                 replace(cr, id=cr.id + off, xy=transform_points(T, cr.xy)[0], cov=R @ cr.cov @ R.T)

@@ -53,7 +53,6 @@ FALSE_RAD = float(np.deg2rad(3.0))
 METHODS = ("corners", "corners-paper", "icp", "corners+icp")
 
 
-
 @dataclass(frozen=True, eq=False)
 class ViewPair:
     """A place view and a new view with the truth and the odometric prior of T_place_view."""

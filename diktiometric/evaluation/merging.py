@@ -37,46 +37,24 @@ VARIANTS = ("wls_paper_literal", "factor_graph_cpp")
 def fig2_merges(
     scene: Fig2Scene, config: Fig2Config = Fig2Config()
 ) -> dict[str, tuple[LocalView, float]]:
-    """The three merges of one scene: method -> (new extended view, time in ms)."""
-    s, pr = scene, config.place_relations
+    """The merges of one scene, the variants too: method -> (new extended view, time in ms)."""
+    pr = {"place_relations": config.place_relations}
+    merges = {
+        "classical": (merge_classical, {}),
+        "wls": (merge_wls, pr),
+        "factor_graph": (merge_factor_graph, pr),
+        "wls_paper_literal": (merge_wls, {**pr, "iterations": 1, "width_as": "distance"}),
+        "factor_graph_cpp": (merge_factor_graph, {**pr, "width_as": "distance"}),
+    }
+    s = scene
     out = {}
-    r, t = timed(lambda: merge_classical(s.place, s.view, s.pairs, s.T_place_view, s.cov_T))
-    out["classical"] = (r.view, t)
-    r, t = timed(
-        lambda: merge_wls(s.place, s.view, s.pairs, s.T_place_view, s.cov_T, place_relations=pr)
-    )
-    out["wls"] = (r.view, t)
-    r, t = timed(
-        lambda: merge_factor_graph(
-            s.place, s.view, s.pairs, s.T_place_view, s.cov_T, place_relations=pr
+    for name, (merge, options) in merges.items():
+        r, t = timed(
+            lambda merge=merge, options=options: merge(
+                s.place, s.view, s.pairs, s.T_place_view, s.cov_T, **options
+            )
         )
-    )
-    out["factor_graph"] = (r.view, t)
-    r, t = timed(
-        lambda: merge_wls(
-            s.place,
-            s.view,
-            s.pairs,
-            s.T_place_view,
-            s.cov_T,
-            place_relations=pr,
-            iterations=1,
-            width_as="distance",
-        )
-    )
-    out["wls_paper_literal"] = (r.view, t)
-    r, t = timed(
-        lambda: merge_factor_graph(
-            s.place,
-            s.view,
-            s.pairs,
-            s.T_place_view,
-            s.cov_T,
-            place_relations=pr,
-            width_as="distance",
-        )
-    )
-    out["factor_graph_cpp"] = (r.view, t)
+        out[name] = (r.view, t)
     return out
 
 
