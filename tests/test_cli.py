@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +14,9 @@ def test_simulate_writes_log_summary_config_and_figure(tmp_path, capsys):
     summary = json.loads((out / "summary.json").read_text())
     assert {"steps", "distance_m", "collisions", "scans", "sonar_rings"} <= set(summary)
     assert summary["collisions"] == 0 and summary["scans"] == summary["steps"] > 10
+    cycle = summary["cycle"]  # every observation went through the cycle
+    assert cycle["views"] == summary["steps"] and cycle["places"] >= 1
+    assert cycle["merges"] + cycle["places"] <= cycle["views"]
     assert (out / "run.png").stat().st_size > 10_000
     assert json.loads((out / "config.json").read_text())["seed"] == 1
     log = open_log(out / "run.jsonl")
@@ -78,6 +82,26 @@ def test_errors_are_one_clear_line(tmp_path, capsys, argv, message):
     assert main(argv) == 1
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["simulate", "--world", "W", "--out", "X"],
+        ["match-eval", "--world", "W", "--out", "X"],
+        ["compare-merge", "--trials", "1", "--route-trials", "1", "--worlds", "W", "--out", "X"],
+    ],
+)
+def test_a_world_without_a_route_is_one_clear_line(tmp_path, capsys, argv):
+    doc = json.loads((Path(__file__).parents[1] / "data" / "worlds" / "fig3.json").read_text())
+    doc.pop("route")
+    doc["name"] = "still"
+    world = tmp_path / "still.json"
+    world.write_text(json.dumps(doc))
+    argv = [str(world) if a == "W" else str(tmp_path / "out") if a == "X" else a for a in argv]
+    assert main(argv) == 1
+    err = capsys.readouterr().err.strip()
+    assert "'still' has no" in err and "route" in err and len(err.splitlines()) == 1
 
 
 def test_worlds_lists_the_builtin_worlds(capsys):

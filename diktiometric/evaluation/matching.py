@@ -111,6 +111,8 @@ def simulated_pairs(
     from sensors.world import resolve_world
 
     world = resolve_world(world_name)
+    if len(world.route_xy) == 0:
+        raise ConfigError(f"world '{world.name}' has no built-in route to take views along")
     robot_config = RobotConfig()
     obs = observations_of(world, seed, step_m, robot_config)
     views = [extract_local_view(o.scan, index=o.index, stamp_s=o.stamp_s) for o in obs]

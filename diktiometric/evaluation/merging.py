@@ -97,6 +97,10 @@ def compare_merges(
     """Both set-ups, seeded, and the verdicts the issue asks for (the ``summary.json`` doc).
 
     ``feature_trials`` > 0 adds (b′): the routes again with extracted views and the matcher."""
+    if route_trials > 0 or feature_trials > 0:
+        for world in worlds:  # before the long part, not after it
+            if len(world.route_xy) == 0:
+                raise ConfigError(f"world {world.name!r} has no route")
     rng = np.random.default_rng(seed)
     seeds = rng.integers(2**63, size=3)
     fig2 = run_fig2(trials, np.random.default_rng(seeds[0]), fig2_config)
