@@ -42,7 +42,7 @@ from diktiometric.lasmap.features import FeatureConfig, extract_local_view
 from diktiometric.lasmap.matching import MatchConfig
 from diktiometric.lasmap.views import LocalView
 from diktiometric.map.mergers import MERGE_METHODS, merger_factory
-from diktiometric.map.places import Located, PlaceMap, corner_locator
+from diktiometric.map.places import Located, MapOfPlaces, PlaceMap, corner_locator
 from diktiometric.map.policy import PlacePolicy
 from diktiometric.sink import (
     ArcDrawing,
@@ -142,7 +142,7 @@ class Cycle:
     ``sensors.logs.runlog.RunLogWriter``) records every observation; ``radius_m`` is the robot's
     (its footprint is cleared in the grid). ``model`` replaces the local-view extraction (a
     synthetic sensor); ``place_map`` replaces the map built from ``config`` (another locator or
-    merger).
+    merger, or any ``map.places.MapOfPlaces``: a network of places).
     """
 
     def __init__(
@@ -153,7 +153,7 @@ class Cycle:
         run_log=None,
         radius_m: float = 0.3,
         model: ViewModel | None = None,
-        place_map: PlaceMap | None = None,
+        place_map: MapOfPlaces | None = None,
     ) -> None:
         self.config = config
         self.sink = NullSink() if sink is None else sink
@@ -169,12 +169,14 @@ class Cycle:
                 return extract_local_view(obs.scan, features, index=obs.index, stamp_s=obs.stamp_s)
 
         self.model = model
-        self.map = place_map or PlaceMap(
-            config.policy,
-            merger_factory(config.merge, config.odometry),
-            corner_locator(config.match),
-            config.odometry,
-        )
+        if place_map is None:
+            place_map = PlaceMap(
+                config.policy,
+                merger_factory(config.merge, config.odometry),
+                corner_locator(config.match),
+                config.odometry,
+            )
+        self.map = place_map
         self.n_cycles = 0
         self._odom_last_view: np.ndarray | None = None  # odometric pose of the last view
         self._T_world_first: np.ndarray | None = None  # the first place's frame, for drawing

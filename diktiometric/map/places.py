@@ -21,8 +21,9 @@ covariance is over [x, y, theta] in the frame of the first index (the matcher's 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -117,6 +118,21 @@ def predict(
 
 def _ms(t0: float) -> float:
     return (time.perf_counter() - t0) * 1e3
+
+
+class MapOfPlaces(Protocol):
+    """What the cycle asks of a map (``PlaceMap`` is one; a network of places can be another):
+    one view located and merged, the places and arcs to draw, where the robot is."""
+
+    places: Sequence[Place]  # by id: places[k].id == k
+    arcs: Sequence[Arc]
+    current_id: int | None  # the place the next view is matched against
+    related_id: int | None  # the place the robot is related to
+    T_place_robot: np.ndarray  # the robot's pose in the related place
+
+    def locate_and_merge(self, view: LocalView, odom_delta: np.ndarray) -> Located: ...
+
+    def world_frames(self, T_world_first: np.ndarray) -> dict[int, np.ndarray]: ...
 
 
 class PlaceMap:
@@ -270,6 +286,7 @@ __all__ = [
     "Arc",
     "Located",
     "Locator",
+    "MapOfPlaces",
     "Place",
     "PlaceMap",
     "corner_locator",
