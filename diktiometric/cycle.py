@@ -1,5 +1,8 @@
 """The robot's cycle, one step at a time: Sense → Model → Match → Merge (paper, section 1).
 
+Move is the runner's (the simulated robot driving its route, or the next record of a log, or
+the explorer's plan); the step takes what the robot sensed after it.
+
 Every runner (simulate, replay, the benchmarks, the merge comparison's routes; next optimize
 and explore) hands each observation to one ``Cycle``; none writes the loop again. The API::
 
@@ -216,8 +219,10 @@ class Cycle:
         if self.grid is not None and obs.sonar is not None:
             if self.n_cycles % self.config.grid_every == 0:
                 send_grid(sink, self.grid)
-        if located is not None and (located.merged or located.new_place):
-            self.send_map()
+        if located is not None and (
+            located.merged or located.new_place or located.closed_place_id is not None
+        ):
+            self.send_map()  # the map changed: a place grew, opened or closed
         t_sink += _ms(t0)
         record = self._record(obs, view, located, t_model, t_grid, t_sink)
         self.n_cycles += 1

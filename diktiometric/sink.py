@@ -21,7 +21,6 @@ The entity-path tree a sink with paths (``viz.rerun.sink.RerunSink``) writes is 
 
 from __future__ import annotations
 
-import logging
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
@@ -31,8 +30,6 @@ import numpy as np
 from diktiometric.lasmap.views import LocalView
 from sensors.geometry import compose
 from sensors.types import Observation, SonarRing
-
-log = logging.getLogger(__name__)
 
 LEVELS = ("TRACE", "DEBUG", "INFO", "WARN", "ERROR", "CRITICAL")
 ARC_KINDS = ("corners", "icp", "odometry", "loop")
