@@ -16,7 +16,6 @@ def wrap_angle(theta_rad: np.ndarray | float) -> np.ndarray | float:
 
 
 def rot2(theta_rad: float) -> np.ndarray:
-    """The 2×2 rotation by ``theta_rad``: R @ p turns a point counter-clockwise."""
     c, s = np.cos(theta_rad), np.sin(theta_rad)
     return np.array([[c, -s], [s, c]])
 
@@ -44,7 +43,9 @@ def between(T_w_a: np.ndarray, T_w_b: np.ndarray) -> np.ndarray:
 def transform_points(T_a_b: np.ndarray, points_b_xy: np.ndarray) -> np.ndarray:
     """Points (N, 2) from frame b to frame a."""
     points_b_xy = np.asarray(points_b_xy, dtype=float).reshape(-1, 2)
-    return points_b_xy @ rot2(T_a_b[2]).T + np.asarray(T_a_b[:2])
+    c, s = np.cos(T_a_b[2]), np.sin(T_a_b[2])
+    R = np.array([[c, -s], [s, c]])
+    return points_b_xy @ R.T + np.asarray(T_a_b[:2])
 
 
 def polar_to_xy(ranges_m: np.ndarray, angles_rad: np.ndarray) -> np.ndarray:
