@@ -274,3 +274,17 @@ def test_no_module_outside_the_cycle_loops_over_two_of_its_stages():
             continue
         offenders += loops_over_two_stages(path.read_text(), str(path.relative_to(ROOT)))
     assert not offenders, offenders
+
+
+def test_replaying_a_simulated_run_log_rebuilds_the_same_places(tmp_path):
+    """simulate and replay step through the same cycle: the run log read back gives the same
+    records, bit for bit (the log keeps every float)."""
+    from diktiometric.runners.replay import replay
+    from diktiometric.runners.simulate import simulate_run
+    from sensors.logs import open_log
+
+    run = simulate_run(resolve_world("fig3"), tmp_path, seed=3, figure=False)
+    replayed = replay(open_log(tmp_path / "run.jsonl"), NullSink())
+    assert replayed.count == run.steps == len(run.records)
+    assert [_plain(r) for r in replayed.records] == [_plain(r) for r in run.records]
+    assert summary_of(list(run.records))["places"] > 1
