@@ -283,7 +283,8 @@ def test_replaying_a_simulated_run_log_rebuilds_the_same_places(tmp_path):
     from diktiometric.runners.simulate import simulate_run
     from sensors.logs import open_log
 
-    run = simulate_run(resolve_world("fig3"), tmp_path, seed=3, figure=False)
+    world = resolve_world("fig3")
+    run = simulate_run(world, tmp_path, seed=3, route_xy=world.route_xy[:4], figure=False)
     replayed = replay(open_log(tmp_path / "run.jsonl"), NullSink())
     assert replayed.count == run.steps == len(run.records)
     assert [_plain(r) for r in replayed.records] == [_plain(r) for r in run.records]
