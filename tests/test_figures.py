@@ -103,6 +103,8 @@ def _summary(methods=("corners", "icp")) -> dict:
 @pytest.fixture
 def captured(monkeypatch):
     """The figures saved while a test runs (saved for real too): module name -> [figure]."""
+    import viz.figures.coverage
+    import viz.figures.diktiometric_map
     import viz.figures.local_view
     import viz.figures.matching
     import viz.figures.merging
@@ -114,11 +116,11 @@ def captured(monkeypatch):
     real_save = viz.style.save_figure
 
     def keep(module_name):
-        def save(fig, path):
+        def save(fig, path, **kw):
             figs.setdefault(module_name, []).append(fig)
             # draw before closing: the artists stay readable afterwards
             fig.canvas.draw()
-            return real_save(fig, path)
+            return real_save(fig, path, **kw)
 
         return save
 
@@ -128,6 +130,8 @@ def captured(monkeypatch):
         viz.figures.merging,
         viz.figures.matching,
         viz.figures.occupancy,
+        viz.figures.diktiometric_map,
+        viz.figures.coverage,
     )
     for mod in modules:
         monkeypatch.setattr(mod, "save_figure", keep(mod.__name__.rsplit(".", 1)[-1]))
@@ -402,3 +406,118 @@ def test_occupancy_figure_without_world_path_or_targets(tmp_path):
 
     p, entropy, extent, _, _ = _grid_args()
     _assert_png(plot_occupancy(tmp_path / "grid.png", p, entropy, extent), min_bytes=1_000)
+
+
+# --- the diktiometric map, the paper's Fig. 3, coverage ----------------------------------------
+
+
+def _png_size(path: Path) -> tuple[int, int]:
+    """(width, height) from the PNG's IHDR chunk."""
+    data = Path(path).read_bytes()
+    assert data[:8] == PNG_MAGIC
+    return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+
+
+def _colour_pixels(path: Path, hex_colour: str, tol: float = 20.0) -> int:
+    """How many pixels of the PNG are within ``tol`` (RGB distance, 0..255) of a colour."""
+    import matplotlib.image
+
+    from viz.style import rgb
+
+    img = matplotlib.image.imread(str(path))[..., :3] * 255.0
+    return int(np.sum(np.linalg.norm(img - np.array(rgb(hex_colour)), axis=-1) < tol))
+
+
+def _places(n: int = 3):
+    from diktiometric.sink import PlaceDrawing
+
+    return [PlaceDrawing(k, np.array([3.0 * k, 0.0, 0.0]), _view(), 2) for k in range(n)]
+
+
+def test_map_figure_draws_places_arcs_and_loop_closures_distinctly(tmp_path, captured):
+    import matplotlib.colors as mcolors
+
+    import viz.figures.diktiometric_map as dm
+    from diktiometric.sink import ArcDrawing
+    from viz.style import ARC_COLOURS, DPI, PLACE_EXTENT_COLOUR, REJECTED_COLOUR
+
+    chain = [ArcDrawing(0, 1, "corners"), ArcDrawing(1, 2, "icp")]
+    accepted = tmp_path / "accepted.png"
+    rejected = tmp_path / "rejected.png"
+    dm.plot_diktiometric_map(accepted, _places(), [*chain, ArcDrawing(2, 0, "loop")])
+    dm.plot_diktiometric_map(rejected, _places(), [*chain, ArcDrawing(2, 0, "loop", False)])
+    w, h = dm.MAP_FIGSIZE_IN
+    assert _png_size(accepted) == (round(w * DPI), round(h * DPI))
+    # the accepted closure in the loop colour, the rejected one in grey and not in that colour
+    assert _colour_pixels(accepted, ARC_COLOURS["loop"]) > 200
+    assert _colour_pixels(rejected, ARC_COLOURS["loop"]) < 20
+    assert _colour_pixels(rejected, REJECTED_COLOUR, tol=12) > 100
+    ax = captured["diktiometric_map"][0].axes[0]
+    lines = {ln.get_label(): ln for ln in ax.lines}
+    # place 0's extent: the view's box (corners and points) padded by 0.2 m, dashed
+    extent = lines["place extent"]
+    assert extent.get_linestyle() == "--"
+    assert mcolors.same_color(extent.get_color(), PLACE_EXTENT_COLOUR)
+    np.testing.assert_allclose(extent.get_xydata().min(axis=0), [-0.2, -1.2])
+    np.testing.assert_allclose(extent.get_xydata().max(axis=0), [1.2, 1.2])
+    np.testing.assert_allclose(lines["arc: corners"].get_xydata(), [[0, 0], [3, 0]])
+    loop = lines["loop closure"].get_xydata()
+    np.testing.assert_allclose(loop[[0, -1]], [[6, 0], [0, 0]])  # bowed, from 2 back to 0
+    assert np.abs(loop[:, 1]).max() > 0.5
+    # every place's chain, placed by its frame: place 2's corners 6 m to the right
+    edges = [ln.get_xydata() for ln in ax.lines if ln.get_label() in ("extended views", "_child")]
+    scatters = {c.get_label(): c.get_offsets() for c in ax.collections if c.get_label()}
+    assert [1.0, 0.0] in scatters["convex"].tolist() and len(edges) >= 1
+    assert "3 places, 3 arcs, 1 loop closures (0 rejected)" in ax.get_title()
+
+
+def test_fig3_has_the_world_with_dashed_glass_the_map_and_the_grid(tmp_path, captured):
+    import viz.figures.diktiometric_map as dm
+    from diktiometric.sink import ArcDrawing
+    from viz.style import DPI
+
+    walls, true_xy, _, _, _ = _run_args()
+    p = np.full((6, 8), 0.5)
+    p[2:4, 2:6] = 0.05
+    out = dm.plot_fig3(
+        tmp_path / "fig3.png",
+        walls,
+        _places(2),
+        [ArcDrawing(0, 1, "odometry")],
+        p,
+        np.array([0.0, 0.0]),
+        0.5,
+        true_xy,
+        "fig3",
+    )
+    w, h = dm.FIG3_FIGSIZE_IN
+    assert _png_size(out) == (round(w * DPI), round(h * DPI))
+    world, diktio, grid = captured["diktiometric_map"][0].axes[:3]
+    lines = {ln.get_label(): ln for ln in world.lines}
+    assert lines["glass"].get_linestyle() == "--" and lines["wall"].get_linestyle() == "-"
+    np.testing.assert_allclose(lines["robot path"].get_xydata(), true_xy)
+    assert "arc: odometry" in {ln.get_label() for ln in diktio.lines}
+    np.testing.assert_allclose(grid.images[0].get_array(), p)
+    assert grid.images[0].get_extent() == [0.0, 4.0, 0.0, 3.0]
+
+
+def test_coverage_figure_has_one_curve_per_label_and_the_target(tmp_path, captured):
+    import viz.figures.coverage as cov
+    from sensors.errors import DiktiometricError
+    from viz.style import COVERAGE_COLOURS, DPI, GOAL_LINE_COLOUR
+
+    d = np.linspace(0.0, 40.0, 41)
+    curves = {"negotiated": (d, np.minimum(d / 20.0, 1.0)), "frontier": (d, d / 100.0)}
+    out = cov.plot_coverage(tmp_path / "coverage.png", curves, "fig3", target=0.9)
+    w, h = cov.COVERAGE_FIGSIZE_IN
+    assert _png_size(out) == (round(w * DPI), round(h * DPI))
+    assert _colour_pixels(out, COVERAGE_COLOURS["negotiated"]) > 300
+    assert _colour_pixels(out, COVERAGE_COLOURS["frontier"]) > 300
+    ax = captured["coverage"][0].axes[0]
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert labels == ["negotiated (90% at 18.0 m)", "frontier (never 90%)", "target 90%"]
+    (target,) = [ln for ln in ax.lines if ln.get_label() == "target 90%"]
+    np.testing.assert_allclose(target.get_ydata(), [0.9, 0.9])
+    assert target.get_color() == GOAL_LINE_COLOUR
+    with pytest.raises(DiktiometricError, match="'bad'"):
+        cov.plot_coverage(tmp_path / "bad.png", {"bad": (d, d[:-1])})

@@ -78,3 +78,39 @@ def local_view_arrays(view: LocalView) -> dict[str, np.ndarray | list]:
             dtype=np.uint16,
         ),
     }
+
+
+def place_extent_place_xy(view: LocalView, pad_m: float = 0.2) -> np.ndarray:
+    """(5, 2) closed outline of a place's extent in the place frame: the rectangle along the
+    place frame's axes round its corners and scan points, ``pad_m`` wider on every side
+    ((0, 2) for an empty view)."""
+    parts = [np.asarray(c.xy, dtype=float).reshape(1, 2) for c in view.corners]
+    parts.append(np.asarray(view.points_xy, dtype=float).reshape(-1, 2))
+    xy = np.vstack(parts)
+    if not len(xy):
+        return np.zeros((0, 2))
+    (x0, y0), (x1, y1) = xy.min(axis=0) - pad_m, xy.max(axis=0) + pad_m
+    return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1], [x0, y0]])
+
+
+def frame_axes_xy(T_world_frame: np.ndarray, length_m: float) -> np.ndarray:
+    """(2, 2, 2) the x and y axes of a frame as segments from its origin, world frame."""
+    x, y, theta = (float(v) for v in np.asarray(T_world_frame, dtype=float)[:3])
+    c, s = np.cos(theta), np.sin(theta)
+    origin = np.array([x, y])
+    return np.array(
+        [
+            [origin, origin + length_m * np.array([c, s])],
+            [origin, origin + length_m * np.array([-s, c])],
+        ]
+    )
+
+
+def bowed_arc_xy(a_xy: np.ndarray, b_xy: np.ndarray, bow: float = 0.15, n: int = 24) -> np.ndarray:
+    """(n, 2) a quadratic curve from a to b whose middle lies ``bow`` x |ab| left of the chord:
+    how loop closures are drawn, so that one along the chain of places hides no arc under it."""
+    a, b = np.asarray(a_xy, dtype=float)[:2], np.asarray(b_xy, dtype=float)[:2]
+    chord = b - a
+    control = 0.5 * (a + b) + 2.0 * bow * np.array([-chord[1], chord[0]])
+    t = np.linspace(0.0, 1.0, n)[:, None]
+    return (1 - t) ** 2 * a + 2 * (1 - t) * t * control + t**2 * b

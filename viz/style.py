@@ -54,9 +54,44 @@ OCCUPANCY_CMAP = "gray_r"
 ENTROPY_CMAP = "magma"
 TARGET_COLOUR = "#00e000"  # SONMAP exploration targets (on the dark entropy map)
 REACHABLE_COLOURS = {True: "#2ca02c", False: "#d62728"}  # planner goals reachable or not
+# the diktiometric map (paper Fig. 1 / Fig. 3.b): arcs by where their displacement came from;
+# a loop closure the robust solve rejected is grey and dotted
+ARC_COLOURS = {
+    "corners": "#1f77b4",
+    "icp": "#2ca02c",
+    "odometry": "#d73027",
+    "loop": "#9467bd",
+}
+ARC_STYLES = {"corners": "-", "icp": "-", "odometry": "--", "loop": "-"}
+REJECTED_COLOUR = "#b0b0b0"
+REJECTED_STYLE = ":"
+PLACE_AXIS_COLOURS = ("#d62728", "#2ca02c")  # a place frame's x and y axes
+PLACE_EXTENT_COLOUR = "#7f7f7f"  # dashed outline of a place's extent
+CURRENT_PLACE_COLOUR = "#ffbf00"  # the place the robot is located in
+# the negotiation (Proposal Mechanism): proposals by proposer, the chosen one, vetoes
+PROPOSER_COLOURS = {"LASMAP": "#e7298a", "SONMAP": "#1b9e77", "EXPLORER": "#7570b3"}
+CHOSEN_COLOUR = "#00c000"
+VETO_COLOUR = "#d62728"
+PLANNED_PATH_COLOUR = "#00a0ff"
+COVERAGE_COLOURS = {
+    "negotiated": "#1f77b4",
+    "lasmap": "#e7298a",
+    "sonmap": "#1b9e77",
+    "frontier": "#ff7f0e",
+}
 FIGSIZE_IN = (9.0, 6.5)
 DPI = 130
 LEGEND = {"loc": "upper left", "bbox_to_anchor": (1.01, 1.0), "fontsize": 8}
+
+
+def proposer_colour(name: str, k: int = 0) -> str:
+    """The colour of a proposing agent; an unknown one takes the k-th fallback colour."""
+    return PROPOSER_COLOURS.get(name, FALLBACK_COLOURS[k % len(FALLBACK_COLOURS)])
+
+
+def coverage_colour(name: str, k: int = 0) -> str:
+    """The colour of an exploration strategy's curve; an unknown one takes a fallback."""
+    return COVERAGE_COLOURS.get(name, FALLBACK_COLOURS[k % len(FALLBACK_COLOURS)])
 
 
 def method_colour(name: str, k: int = 0) -> str:
@@ -116,15 +151,16 @@ def legend_outside(ax: Any) -> None:
         ax.legend(**LEGEND)
 
 
-def save_figure(fig: Any, path: str | Path) -> Path:
+def save_figure(fig: Any, path: str | Path, tight: bool = True) -> Path:
     """Save atomically (a reader never sees half a file; the suffix picks the format) and close
-    the figure."""
+    the figure. ``tight`` crops to the drawn content; without it the image is exactly the
+    figure's size times its dpi."""
     plt = _pyplot()
     from diktiometric.results import atomic_path
 
     try:
         with atomic_path(path) as tmp:
-            fig.savefig(tmp, bbox_inches="tight")
+            fig.savefig(tmp, bbox_inches="tight" if tight else None)
     finally:
         plt.close(fig)
     return Path(path)
