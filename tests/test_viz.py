@@ -73,6 +73,7 @@ def _record(
     flush_every: int = 32,
     view: bool = True,
     background: bool = True,
+    map_and_negotiation: bool = False,
 ) -> Path:
     from viz.rerun.sink import RerunSink, new_recording
 
@@ -84,6 +85,10 @@ def _record(
         log_observation(sink, _obs(k))
         if view:
             sink.local_view(_view())
+        if map_and_negotiation:
+            sink.map(*_map(k))
+            sink.negotiation(*_negotiation(k))
+            sink.agent_message("EXPLORER", "*", "call", f"proposals for round {k}")
         if k == cycles - 1:
             prob = np.array([[1.0, 0.0, 0.5], [0.25, 0.75, 0.5]])
             sink.occupancy(prob, np.ones_like(prob), np.array([-1.0, -2.0]), 0.1)
@@ -94,10 +99,106 @@ def _record(
     return path
 
 
+def _map(k: int):
+    """Places 0..k along x (place k current), odometry / corners arcs, a loop closure from the
+    last place back to 0 (rejected at odd k)."""
+    from diktiometric.sink import ArcDrawing, PlaceDrawing
+
+    places = [
+        PlaceDrawing(i, np.array([2.0 * i, 0.0, 0.1 * i]), _view(), 1 + i) for i in range(k + 1)
+    ]
+    arcs = [ArcDrawing(i, i + 1, ("corners", "icp", "odometry")[i % 3]) for i in range(k)]
+    if k >= 2:
+        arcs.append(ArcDrawing(k, 0, "loop", accepted=k % 2 == 0))
+    return places, arcs, k
+
+
+def _negotiation(k: int):
+    """Round k: LASMAP's proposal vetoed by SONMAP, LASMAP's counter, SONMAP's own; the counter
+    is chosen; a three-point path to it."""
+    from diktiometric.sink import ProposalDrawing
+
+    proposals = [
+        ProposalDrawing(
+            0, "LASMAP", np.array([5.0, 1.0]), float("nan"), (("SONMAP", "occupied cell"),)
+        ),
+        ProposalDrawing(1, "LASMAP", np.array([4.0, 1.0]), 0.7, counter_to=0),
+        ProposalDrawing(2, "SONMAP", np.array([1.0, 3.0]), 0.4 + 0.1 * k),
+    ]
+    path = np.array([[1.0, 2.0 + k], [2.5, 1.5], [4.0, 1.0]])
+    return k, proposals, 1, path
+
+
 def _chunks(path: Path):
     from rerun.chunk import RrdReader
 
     return list(RrdReader(str(path)).stream())
+
+
+def _reference_datatypes() -> dict[str, object]:
+    """Component (``Archetype:field``) -> the Arrow datatype rerun's own archetypes give it:
+    the reference the sink's columns are held to (not our own decoding)."""
+    import rerun as rr
+
+    xy, strip = [[0.0, 0.0]], [[[0.0, 0.0], [1.0, 1.0]]]
+    looks = {"colors": [(1, 2, 3)], "radii": [0.1], "labels": ["a"], "show_labels": True}
+    samples = [
+        rr.Points2D(positions=xy, class_ids=[1], draw_order=1.0, **looks),
+        rr.LineStrips2D(strip, class_ids=[1], draw_order=1.0, **looks),
+        rr.Arrows2D(origins=xy, vectors=[[1.0, 0.0]], class_ids=[1], draw_order=1.0, **looks),
+        rr.Transform3D(
+            translation=[0, 0, 0], quaternion=[0, 0, 0, 1], scale=[1, 1, 1], mat3x3=np.eye(3)
+        ),
+        rr.Scalars(1.0),
+        rr.Image(np.zeros((2, 2), np.uint8), color_model="L"),
+        rr.DepthImage(
+            np.zeros((2, 2), np.uint8), meter=1.0, colormap="viridis", depth_range=(0, 1)
+        ),
+        rr.TextLog("x", level="INFO"),
+        rr.AnnotationContext([(1, "a", (1, 2, 3))]),
+        rr.GraphNodes(["a"], positions=xy, labels=["a"], colors=[(1, 2, 3)], radii=[1.0]),
+        rr.GraphEdges([("a", "b")], graph_type="directed"),
+        rr.SeriesLines(colors=[(1, 2, 3)], names=["a"], widths=[1.0]),
+    ]
+    return {
+        str(b.component_descriptor().component): b.as_arrow_array().type
+        for sample in samples
+        for b in sample.as_component_batches()
+    }
+
+
+def _component_datatypes(path: Path) -> dict[tuple[str, str], object]:
+    """(entity, component) -> the Arrow datatype of one row's values, as the recording holds it
+    (every chunk, static or not; a component column is a list of such values a row)."""
+    out: dict[tuple[str, str], object] = {}
+    for chunk in _chunks(path):
+        if chunk.entity_path.startswith("/__"):
+            continue  # rerun's own recording properties
+        for f in chunk.to_record_batch().schema:
+            if ":" in f.name:
+                out.setdefault((chunk.entity_path, f.name), set()).add(f.type.value_type)
+    return out
+
+
+def test_every_column_has_the_datatype_reruns_own_api_gives_it(tmp_path):
+    """Issue 11: columns built by hand as FixedSizeList(2 x nullable Float32) were recorded,
+    decoded by our own reader and never drawn by rerun's viewer, which wants rerun's types
+    (non-null items). Every component the sink sends, static or per cycle, must carry exactly
+    the Arrow datatype rerun's archetype gives that component."""
+    reference = _reference_datatypes()
+    seen = _component_datatypes(_record(tmp_path, cycles=4, map_and_negotiation=True))
+    wrong = []
+    for (entity, component), types in sorted(seen.items()):
+        if component not in reference:
+            wrong.append(f"{entity} {component}: no reference (add one to _reference_datatypes)")
+            continue
+        for t in types:
+            if t != reference[component]:
+                wrong.append(f"{entity} {component}: {t}, rerun gives {reference[component]}")
+    assert not wrong, "\n".join(wrong)
+    # the test sees the per-cycle columns, not only the static ones logged through rr.log
+    assert ("/world/laser", "Points2D:positions") in seen
+    assert ("/local_view/edges", "LineStrips2D:strips") in seen
 
 
 # --- the protocol ----------------------------------------------------------------------------
@@ -333,13 +434,13 @@ def test_laser_map_keeps_one_point_per_cell():
 
 
 def test_batched_local_view_arrays_match_one_view_at_a_time():
-    """The sink builds a batch's local-view arrays in one pass: the same as the drawables'
-    per-view arrays, for real views (fig3), an empty one and a closed chain."""
+    """The sink turns a batch's local views into arrays in one pass: the same as one view at a
+    time (as a figure asks), for real views (fig3), an empty one, a closed chain and corner
+    ids that are not their positions."""
     from diktiometric.lasmap.features import extract_local_view
     from diktiometric.runners.simulate import observations_of
     from sensors.world import resolve_world
     from viz.drawables import local_view_arrays
-    from viz.rerun.sink import batch_local_view_arrays
 
     observations = observations_of(resolve_world("fig3"), seed=1)[:12]
     views = [extract_local_view(o.scan) for o in observations if o.scan is not None]
@@ -350,29 +451,31 @@ def test_batched_local_view_arrays_match_one_view_at_a_time():
         chains=(Chain((5, 6, 7)), Chain((7, 3))),
     )
     views = [views[0], LocalView(corners=()), closed, renumbered, *views[1:], LocalView(())]
-    batch = batch_local_view_arrays(views)
-    ones = [local_view_arrays(v) for v in views]
-    assert batch["corner_counts"] == [len(v.corners) for v in views]
-    np.testing.assert_array_equal(batch["corners_xy"], np.vstack([o["corners_xy"] for o in ones]))
-    np.testing.assert_array_equal(batch["covs"], np.concatenate([o["covs"] for o in ones]))
+    batch = local_view_arrays(views)
+    ones = [local_view_arrays([v]) for v in views]
+    assert batch.corner_counts == [len(v.corners) for v in views]
+    np.testing.assert_array_equal(batch.corners_xy, np.vstack([o.corners_xy for o in ones]))
+    np.testing.assert_array_equal(batch.covs, np.concatenate([o.covs for o in ones]))
+    np.testing.assert_array_equal(batch.class_ids, np.concatenate([o.class_ids for o in ones]))
+    assert batch.edge_counts == [len(o.edges()) for o in ones]
+    assert sum(batch.edge_counts) > len(views)  # real views have chains
+    want = [e for o in ones for e in o.edges()]
+    assert batch.edge_lengths.tolist() == [len(e) for e in want]
+    np.testing.assert_array_equal(batch.edge_vertices_xy, np.vstack(want))
+    # the closed chain comes back to its start
+    closed_edge = batch.edges()[batch.edge_counts[0] + batch.edge_counts[1]]
+    np.testing.assert_array_equal(closed_edge, [[1, 0], [1, 1], [0, 1], [1, 0]])
+    # the renumbered view's chain 5, 6, 7 is corners 2, 1, 0 by position; (7, 3) has one corner
+    (renumbered_edge,) = ones[3].edges()
+    np.testing.assert_array_equal(renumbered_edge, [[0, 1], [1, 1], [1, 0]])
+    assert batch.ending_counts == [len(o.ending_xy) for o in ones]
+    np.testing.assert_array_equal(batch.ending_xy, np.vstack([o.ending_xy for o in ones]))
     np.testing.assert_array_equal(
-        batch["class_ids"], np.concatenate([o["class_ids"] for o in ones])
+        batch.ending_class_ids, np.concatenate([o.ending_class_ids for o in ones])
     )
-    vertices, strip_lengths, n_edges = batch["edges"]
-    assert n_edges == [len(o["edges"]) for o in ones]
-    assert sum(n_edges) > len(views)  # real views have chains
-    want = [e for o in ones for e in o["edges"]]
-    assert strip_lengths.tolist() == [len(e) for e in want]
-    np.testing.assert_array_equal(vertices, np.vstack(want))
-    assert strip_lengths[n_edges[0] + n_edges[1]] == 4  # the closed chain comes back to its start
-    ending_xy, ending_ids, n_ending = batch["ending"]
-    assert n_ending == [len(o["ending_xy"]) for o in ones]
-    np.testing.assert_array_equal(ending_xy, np.vstack([o["ending_xy"] for o in ones]))
-    np.testing.assert_array_equal(ending_ids, np.concatenate([o["ending_class_ids"] for o in ones]))
-    points, n_points = batch["points"]
-    assert n_points == [len(v.points_xy) for v in views]
+    assert batch.point_counts == [len(v.points_xy) for v in views]
     np.testing.assert_array_equal(
-        points, np.vstack([v.points_xy for v in views if len(v.points_xy)])
+        batch.points_xy, np.vstack([v.points_xy for v in views if len(v.points_xy)])
     )
 
 
@@ -402,7 +505,7 @@ def test_empty_scan_and_ring_give_empty_rows(tmp_path):
 
 
 def test_vectorised_sonar_rows_match_one_ring_at_a_time():
-    from viz.rerun.sink import _sonar_rows, sonar_cones_world_xy
+    from viz.drawables import sonar_cones_world_xy, sonar_rows
 
     rng = np.random.default_rng(3)
     rows = []
@@ -413,7 +516,7 @@ def test_vectorised_sonar_rows_match_one_ring_at_a_time():
         offsets = 0.25 * np.column_stack([np.cos(bearings), np.sin(bearings)])
         rows.append((rng.uniform(-3, 3, 3), ranges, bearings, offsets, 0.2))
     for world in (True, False):
-        cones, echoes, lengths = _sonar_rows(rows, world=world)
+        cones, echoes, lengths = sonar_rows(rows, world=world)
         one = [sonar_cones_world_xy(r[0] if world else np.zeros(3), *r[1:]) for r in rows]
         np.testing.assert_allclose(cones, np.concatenate([c for c, _ in one]), atol=1e-12)
         np.testing.assert_allclose(echoes, np.concatenate([e for _, e in one]), atol=1e-12)

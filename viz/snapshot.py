@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from viz.drawables import CORNER_CLASS_IDS
 from viz.style import (
     CORNER_COLOURS,
     EDGE_COLOUR,
@@ -26,11 +27,7 @@ from viz.style import (
     save_figure,
 )
 
-CLASS_COLOURS = {
-    1: CORNER_COLOURS["convex"],
-    2: CORNER_COLOURS["concave"],
-    3: CORNER_COLOURS["ending"],
-}
+CLASS_COLOURS = {cid: CORNER_COLOURS[str(kind)] for kind, cid in CORNER_CLASS_IDS.items()}
 
 
 @dataclass

@@ -116,8 +116,8 @@ def draw_diktiometric_map(
                 label=_once(seen, "current place" if current else "place extent"),
                 zorder=1.5,
             )
-        parts = local_view_arrays(p.view)
-        for edge in parts["edges"]:
+        parts = local_view_arrays([p.view])
+        for edge in parts.edges():
             ax.plot(
                 *transform_points(T, edge).T,
                 "-",
@@ -127,17 +127,17 @@ def draw_diktiometric_map(
                 zorder=2,
             )
         xy = (
-            transform_points(T, parts["corners_xy"])
-            if len(parts["corners_xy"])
+            transform_points(T, parts.corners_xy)
+            if len(parts.corners_xy)
             else np.zeros((0, 2))
         )
         for kind in ("convex", "concave"):
-            mask = parts["class_ids"] == CORNER_CLASS_IDS[kind]
+            mask = parts.class_ids == CORNER_CLASS_IDS[kind]
             if np.any(mask):
                 ax.scatter(
                     *xy[mask].T, s=18, color=CORNER_COLOURS[kind], zorder=4, label=_once(seen, kind)
                 )
-        mask = parts["class_ids"] == CORNER_CLASS_IDS["ending"]
+        mask = parts.class_ids == CORNER_CLASS_IDS["ending"]
         if np.any(mask):
             ax.scatter(
                 *xy[mask].T,

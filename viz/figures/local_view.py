@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from diktiometric.lasmap.views import LocalView
-from viz.drawables import covariance_ellipses, local_view_arrays
+from viz.drawables import CORNER_CLASS_IDS, covariance_ellipses, local_view_arrays
 from viz.style import (
     CORNER_COLOURS,
     EDGE_COLOUR,
@@ -24,8 +24,8 @@ from viz.style import (
     style_map_axes,
 )
 
-# corner kinds and the class ids the views give them (viz.drawables.CORNER_CLASS_IDS)
-CORNER_KIND_IDS = {"convex": 1, "concave": 2, "ending": 3}
+# corner kinds and the class ids the views give them (one table: viz.drawables)
+CORNER_KIND_IDS = CORNER_CLASS_IDS
 FIGURE_ELLIPSE_POINTS = 48
 
 
@@ -72,22 +72,22 @@ def draw_local_view(
         xy = np.asarray(xy, dtype=float).reshape(-1, 2)
         return xy if T_world_view is None else transform_points(T_world_view, xy)
 
-    parts = local_view_arrays(view)
+    parts = local_view_arrays([view])
     points = place(view.points_xy)
     if len(points):
         ax.scatter(*points.T, s=4.0, color=LASER_COLOUR, lw=0, label="scan")
-    for k, edge in enumerate(parts["edges"]):
+    for k, edge in enumerate(parts.edges()):
         ax.plot(*place(edge).T, color=EDGE_COLOUR, lw=1.2, label="chain edges" if k == 0 else None)
-    xy = place(parts["corners_xy"])
-    kinds = ("convex", "concave") if ending_reasons else tuple(CORNER_KIND_IDS)
+    xy = place(parts.corners_xy)
+    kinds = ("convex", "concave") if ending_reasons else ("convex", "concave", "ending")
     for kind in kinds:
-        mask = parts["class_ids"] == CORNER_KIND_IDS[kind]
+        mask = parts.class_ids == CORNER_KIND_IDS[kind]
         if np.any(mask):
             ax.scatter(*xy[mask].T, s=24, color=CORNER_COLOURS[kind], zorder=5, label=kind)
     if ellipse_magnify is not None:
         for kind in ("convex", "concave"):  # real corners only, as the features figure always did
-            mask = parts["class_ids"] == CORNER_KIND_IDS[kind]
-            covs = parts["covs"][mask]
+            mask = parts.class_ids == CORNER_KIND_IDS[kind]
+            covs = parts.covs[mask]
             if T_world_view is not None:
                 c, s = np.cos(T_world_view[2]), np.sin(T_world_view[2])
                 R = np.array([[c, -s], [s, c]])
@@ -109,7 +109,7 @@ def draw_local_view(
                 label="ending" if reason is None else f"ending: {reason}",
             )
     else:
-        ending_xy = place(parts["ending_xy"])
+        ending_xy = place(parts.ending_xy)
         if len(ending_xy):
             ax.scatter(
                 *ending_xy.T, s=80, facecolors="none", edgecolors=CORNER_COLOURS["ending"], lw=1.1
