@@ -454,7 +454,7 @@ def test_map_figure_draws_places_arcs_and_loop_closures_distinctly(tmp_path, cap
     assert _colour_pixels(rejected, REJECTED_COLOUR, tol=12) > 100
     ax = captured["diktiometric_map"][0].axes[0]
     lines = {ln.get_label(): ln for ln in ax.lines}
-    # place 0's extent: the view's box (corners and points) padded by 0.2 m, dashed
+    # place 0's extent: the box round the view's corners padded by 0.2 m, dashed
     extent = lines["place extent"]
     assert extent.get_linestyle() == "--"
     assert mcolors.same_color(extent.get_color(), PLACE_EXTENT_COLOUR)

@@ -524,26 +524,37 @@ def test_vectorised_sonar_rows_match_one_ring_at_a_time():
 
 
 def test_blueprint_names_its_views():
-    """Issue 7's names: the views world, local view and occupancy (grid and entropy); the
-    timelines cycle (the time panel's) and sim_time."""
-    from viz.blueprint import TIMELINES, build_blueprint
+    """Issue 7's names: world, local view, grid and entropy; issues 12 and 13's: map, map graph,
+    negotiation and messages; the timelines cycle (the time panel's) and sim_time. One view
+    alone on request (the screenshots)."""
+    from sensors.errors import ConfigError
+    from viz.blueprint import TIMELINES, VIEW_NAMES, build_blueprint
 
     for occupancy in (True, False):
         bp = build_blueprint(occupancy=occupancy)
         views, containers = _named(bp.root_container)
-        expected = {"world", "local view", "stats", "log"}
+        expected = {"world", "local view", "map", "map graph", "negotiation"}
+        expected |= {"stats", "log", "messages"}
         if occupancy:
             expected |= {"grid", "entropy"}
         assert set(views) == expected
-        assert ("occupancy" in containers) == occupancy
+        tabs = ["map", "map graph", "negotiation"]
+        assert containers["maps"] == (["grid", "entropy"] if occupancy else []) + tabs
         assert "+ /world/**" in views["world"] and "+ /robot/**" in views["world"]
         assert views["local view"] == ["+ /local_view/**"]
+        assert "+ /negotiation/**" in views["negotiation"]
+        assert "+ /world/obstacles/**" in views["negotiation"]
         if occupancy:
-            assert containers["occupancy"] == ["grid", "entropy"]
             assert "+ /grid/occupancy/**" in views["grid"]
             assert "+ /grid/entropy/**" in views["entropy"]
         assert bp.time_panel.timeline == TIMELINES[0] == "cycle"
     assert TIMELINES == ("cycle", "sim_time")
+    assert set(VIEW_NAMES) == expected | {"grid", "entropy"}
+    for name in VIEW_NAMES:
+        views, _ = _named(build_blueprint(only=name).root_container)
+        assert list(views) == [name]
+    with pytest.raises(ConfigError, match="no view 'wrld'"):
+        build_blueprint(only="wrld")
 
 
 def _named(node) -> tuple[dict, dict]:

@@ -148,11 +148,12 @@ def local_view_arrays(views: Sequence[LocalView]) -> ViewArrays:
 
 def place_extent_place_xy(view: LocalView, pad_m: float = 0.2) -> np.ndarray:
     """(5, 2) closed outline of a place's extent in the place frame: the rectangle along the
-    place frame's axes round its corners and scan points, ``pad_m`` wider on every side
+    place frame's axes round its corners (its scan points if it has none; the far single
+    echoes of a scan would make every place look huge), ``pad_m`` wider on every side
     ((0, 2) for an empty view)."""
-    parts = [np.asarray(c.xy, dtype=float).reshape(1, 2) for c in view.corners]
-    parts.append(np.asarray(view.points_xy, dtype=float).reshape(-1, 2))
-    xy = np.vstack(parts)
+    xy = np.array([c.xy for c in view.corners], dtype=float).reshape(-1, 2)
+    if not len(xy):
+        xy = np.asarray(view.points_xy, dtype=float).reshape(-1, 2)
     if not len(xy):
         return np.zeros((0, 2))
     (x0, y0), (x1, y1) = xy.min(axis=0) - pad_m, xy.max(axis=0) + pad_m

@@ -126,11 +126,7 @@ def draw_diktiometric_map(
                 label=_once(seen, "extended views"),
                 zorder=2,
             )
-        xy = (
-            transform_points(T, parts.corners_xy)
-            if len(parts.corners_xy)
-            else np.zeros((0, 2))
-        )
+        xy = transform_points(T, parts.corners_xy) if len(parts.corners_xy) else np.zeros((0, 2))
         for kind in ("convex", "concave"):
             mask = parts.class_ids == CORNER_CLASS_IDS[kind]
             if np.any(mask):

@@ -273,7 +273,7 @@ def looks() -> dict[str, object]:
         "map/places/labels": rr.Points2D.from_fields(
             colors=[(0, 0, 0)], radii=[0.06], show_labels=True
         ),
-        "map/places/corners": rr.Points2D.from_fields(radii=[0.07]),
+        "map/places/corners": rr.Points2D.from_fields(radii=[0.07], show_labels=False),
         "map/places/views": rr.LineStrips2D.from_fields(colors=[(68, 68, 68)], radii=[0.025]),
         "map/places/extents": rr.LineStrips2D.from_fields(colors=[(127, 127, 127)], radii=[0.008]),
         "map/places/frames": rr.Arrows2D.from_fields(radii=[0.02]),

@@ -133,6 +133,7 @@ from viz.style import (
     CORNER_COLOURS,
     EDGE_COLOUR,
     LASER_COLOUR,
+    LASER_MAP_COLOUR,
     MATERIAL_COLOURS,
     ROBOT_COLOURS,
     SONAR_COLOUR,
@@ -457,12 +458,16 @@ class RerunSink:
         # positions logged every cycle, and a single colour or radius applies to them all
         looks = {
             "world/laser": rr.Points2D.from_fields(colors=[rgb(LASER_COLOUR)], radii=[0.025]),
-            "world/laser_map": rr.Points2D.from_fields(colors=[(150, 150, 150)], radii=[0.02]),
+            # a pale band under the walls (lines draw at 30): what the laser has seen so far
+            "world/laser_map": rr.Points2D.from_fields(
+                colors=[rgb(LASER_MAP_COLOUR)], radii=[0.045], draw_order=20.0
+            ),
             "world/sonar/echoes": rr.Points2D.from_fields(colors=[rgb(SONAR_COLOUR)], radii=[0.05]),
             "world/sonar/cones": rr.LineStrips2D.from_fields(
                 colors=[rgb(SONAR_COLOUR)], radii=[0.008]
             ),
-            "world/local_view/corners": rr.Points2D.from_fields(radii=[0.09]),
+            # corners by colour only: a class label on every corner would bury the view
+            "world/local_view/corners": rr.Points2D.from_fields(radii=[0.09], show_labels=False),
             "robot/paths/true": rr.LineStrips2D.from_fields(
                 colors=[rgb(ROBOT_COLOURS["true"])], radii=[0.02]
             ),
@@ -479,7 +484,7 @@ class RerunSink:
             "local_view/edges": rr.LineStrips2D.from_fields(
                 colors=[rgb(EDGE_COLOUR)], radii=[0.02]
             ),
-            "local_view/corners": rr.Points2D.from_fields(radii=[0.06]),
+            "local_view/corners": rr.Points2D.from_fields(radii=[0.06], show_labels=False),
             "local_view/ending": rr.Points2D.from_fields(radii=[0.12], show_labels=True),
             "local_view/covariances": rr.LineStrips2D.from_fields(
                 colors=[(90, 90, 90)], radii=[0.006]

@@ -1,0 +1,350 @@
+#!/usr/bin/env python3
+"""Screenshots of the rerun web viewer, in headless Chromium: what a user sees, not our decoding.
+
+Serves a recording with the rerun CLI that ships with the rerun-sdk wheel
+(``rerun --serve-web FILE [VIEW.rbl]``), opens the web viewer in Debian's ``chromium``
+(headless, software rasteriser; driven over the DevTools protocol on a pipe, no extra
+package), waits until the picture stops changing and saves a PNG per view and cycle.
+
+    python scripts/viewer-screenshots.py --out runs/viewer             # the fig3 scene
+    python scripts/viewer-screenshots.py --rrd /tmp/intel.rrd --out runs/viewer-intel \\
+        --views layout world "local view" --cycles 300
+
+The default scene is fig3's route (seed 1) streamed through the sink with every scan's local
+view and the sonar grid, plus a synthetic map of places and negotiation rounds driven
+straight into the sink (``scene``), so that every view has something to show.
+``--views`` names views of ``viz.blueprint.VIEW_NAMES`` (each served alone with its own
+blueprint) or ``layout`` (the default layout). ``--cycles`` puts the time cursor there
+(the viewer URL's ``#when=cycle@K``); without it, the last cycle.
+
+Needs ``chromium`` (``scripts/ensure-system-deps.sh --viewer`` installs it on Debian).
+"""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.parse
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+APP_ID = "diktiometric"
+WINDOW = (1600, 1000)
+RERUN = Path(sys.executable).with_name("rerun")
+
+
+# --- the scene -------------------------------------------------------------------------------
+
+
+def scene(rrd: Path, world_name: str = "fig3", seed: int = 1, place_every: int = 12) -> Path:
+    """fig3's route through the rerun sink (observations, local views, sonar grid), a map of
+    places grown from the local views (one place every ``place_every`` cycles at the true
+    pose, arcs by kind, one accepted and one rejected loop closure) and a negotiation round
+    every ``place_every`` cycles (LASMAP's target behind the glass vetoed by SONMAP, its
+    counter-proposal chosen, the straight path to it); returns ``rrd``."""
+    import numpy as np
+
+    from diktiometric.lasmap.features import extract_local_view
+    from diktiometric.runners.simulate import observations_of, segments_by_material
+    from diktiometric.sink import (
+        ArcDrawing,
+        PlaceDrawing,
+        ProposalDrawing,
+        feed_grid,
+        log_local_view,
+        log_observation,
+        send_grid,
+    )
+    from diktiometric.sonmap.occupancy import GridSpec, OccupancyGrid
+    from sensors.world import resolve_world
+    from viz.rerun.sink import open_rerun_sink
+
+    world = resolve_world(world_name)
+    observations = observations_of(world, seed=seed)
+    sink, _ = open_rerun_sink(rrd=rrd)
+    grid = OccupancyGrid(GridSpec.for_world(world))
+    radius_m = world.robot_radius_m
+    sink.world(segments_by_material(world), observations[0].true_pose, radius_m)
+    places: list = []
+    arcs: list = []
+    kinds = ("corners", "icp", "odometry")
+    glass = np.asarray(segments_by_material(world).get("glass", np.zeros((0, 2, 2))))
+    for k, obs in enumerate(observations):
+        log_observation(sink, obs)
+        view = extract_local_view(obs.scan)
+        log_local_view(sink, view)
+        feed_grid(sink, grid, obs, radius_m, send=k % 10 == 0)
+        if k % place_every:
+            continue
+        places.append(PlaceDrawing(len(places), obs.true_pose.copy(), view, 1 + k % 3))
+        if len(places) > 1:
+            arcs.append(ArcDrawing(len(places) - 2, len(places) - 1, kinds[len(places) % 3]))
+        if len(places) == 6:
+            arcs.append(ArcDrawing(5, 0, "loop"))
+        if len(places) == 8:
+            arcs.append(ArcDrawing(7, 2, "loop", accepted=False))
+        sink.map(places, arcs, len(places) - 1)
+        here = obs.true_pose[:2]
+        behind_glass = glass[0].mean(axis=0) + [1.0, 0.0] if len(glass) else here + [3.0, 0.0]
+        counter = here + 0.5 * (behind_glass - here)
+        proposals = [
+            ProposalDrawing(
+                0, "LASMAP", behind_glass, float("nan"), (("SONMAP", "occupied cell (glass)"),)
+            ),
+            ProposalDrawing(1, "LASMAP", counter, 0.72, counter_to=0),
+            ProposalDrawing(2, "SONMAP", here + [0.0, 1.5], 0.55),
+        ]
+        sink.negotiation(k, proposals, 1, np.array([here, 0.5 * (here + counter), counter]))
+        sink.agent_message("EXPLORER", "*", "call", f"round {k}: proposals, please")
+        sink.agent_message("SONMAP", "LASMAP", "veto", "#0: occupied cell (glass)")
+        sink.agent_message("EXPLORER", "PP", "plan", f"to #1 at {np.round(counter, 2).tolist()}")
+    send_grid(sink, grid)
+    sink.close()
+    sink.rec.disconnect()
+    return rrd
+
+
+# --- the browser -----------------------------------------------------------------------------
+
+
+class Chromium:
+    """Headless Chromium driven over the DevTools protocol on a pipe (``--remote-debugging-pipe``:
+    JSON messages ending in NUL on the child's fds 3 and 4)."""
+
+    def __init__(self, size: tuple[int, int] = WINDOW) -> None:
+        exe = shutil.which("chromium") or shutil.which("chromium-browser")
+        if exe is None:
+            raise SystemExit(
+                "error: chromium not found; install it with "
+                "'bash scripts/ensure-system-deps.sh --viewer' (Debian: apt-get install chromium)"
+            )
+        to_child, from_parent = os.pipe()
+        from_child, to_parent = os.pipe()
+
+        def on_fds_3_and_4() -> None:
+            os.dup2(to_child, 3)
+            os.dup2(to_parent, 4)
+
+        self.profile = tempfile.mkdtemp(prefix="viewer-chromium-")
+        args = [
+            exe,
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--enable-unsafe-swiftshader",  # WebGL on the software rasteriser, said so
+            "--disable-quic",
+            "--no-first-run",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            f"--user-data-dir={self.profile}",
+            "--remote-debugging-pipe",
+            f"--window-size={size[0]},{size[1]}",
+            "about:blank",
+        ]
+        self.proc = subprocess.Popen(
+            args,
+            preexec_fn=on_fds_3_and_4,
+            pass_fds=(3, 4),
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        os.close(to_child)
+        os.close(to_parent)
+        self._out = os.fdopen(from_parent, "wb", buffering=0)
+        self._in = os.fdopen(from_child, "rb", buffering=0)
+        self._buffer = b""
+        self._id = 0
+        self.size = size
+
+    def call(self, method: str, params: dict | None = None, session: str | None = None) -> dict:
+        self._id += 1
+        message = {"id": self._id, "method": method, "params": params or {}}
+        if session is not None:
+            message["sessionId"] = session
+        self._out.write(json.dumps(message).encode() + b"\0")
+        while True:
+            reply = self._read()
+            if reply.get("id") == self._id:
+                if "error" in reply:
+                    raise RuntimeError(f"{method}: {reply['error']}")
+                return reply.get("result", {})
+
+    def _read(self) -> dict:
+        while b"\0" not in self._buffer:
+            chunk = self._in.read(1 << 20)
+            if not chunk:
+                raise RuntimeError("chromium closed the DevTools pipe")
+            self._buffer += chunk
+        line, self._buffer = self._buffer.split(b"\0", 1)
+        return json.loads(line)
+
+    def open(self, url: str) -> str:
+        """A new tab on ``url``; returns its session id."""
+        target = self.call("Target.createTarget", {"url": url})["targetId"]
+        session = self.call("Target.attachToTarget", {"targetId": target, "flatten": True})
+        return session["sessionId"]
+
+    def screenshot(self, session: str) -> bytes:
+        data = self.call("Page.captureScreenshot", {"format": "png"}, session)["data"]
+        return base64.b64decode(data)
+
+    def close(self) -> None:
+        self.proc.kill()
+        self.proc.wait()
+        shutil.rmtree(self.profile, ignore_errors=True)
+
+
+def settled_screenshot(
+    browser: Chromium, url: str, timeout_s: float = 60.0, settle: int = 3, every_s: float = 2.0
+) -> bytes:
+    """A screenshot of ``url`` once the picture has stopped changing (``settle`` identical
+    screenshots ``every_s`` apart, after the viewer has drawn more than its loading screen),
+    or the last one at ``timeout_s``."""
+    session = browser.open(url)
+    start = time.monotonic()
+    last, same = b"", 0
+    while True:
+        time.sleep(every_s)
+        png = browser.screenshot(session)
+        same = same + 1 if png == last else 0
+        last = png
+        loaded = len(png) > 40_000  # the dark loading screen compresses to a few kB
+        if (loaded and same >= settle - 1) or time.monotonic() - start > timeout_s:
+            browser.call("Target.closeTarget", {"targetId": _target_of(browser, session)})
+            return png
+
+
+def _target_of(browser: Chromium, session: str) -> str:
+    for info in browser.call("Target.getTargets")["targetInfos"]:
+        if info["type"] == "page" and info.get("attached"):
+            return info["targetId"]
+    raise RuntimeError("no page to close")
+
+
+# --- the server ------------------------------------------------------------------------------
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait_port(port: int, timeout_s: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=1.0):
+                return
+        except OSError:
+            time.sleep(0.2)
+    raise RuntimeError(f"the rerun server did not listen on port {port}")
+
+
+class Served:
+    """``rerun --serve-web FILES`` on free ports; ``url(cycle)`` is the web viewer's address
+    with the time cursor at that cycle (None: where the viewer puts it, the end)."""
+
+    def __init__(self, *files: Path) -> None:
+        self.grpc_port, self.web_port = _free_port(), _free_port()
+        self.proc = subprocess.Popen(
+            [
+                str(RERUN),
+                "--serve-web",
+                *map(str, files),
+                "--port",
+                str(self.grpc_port),
+                "--web-viewer-port",
+                str(self.web_port),
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        _wait_port(self.grpc_port)
+        _wait_port(self.web_port)
+
+    def url(self, cycle: int | None = None) -> str:
+        data = f"rerun+http://127.0.0.1:{self.grpc_port}/proxy"
+        if cycle is not None:
+            data += f"#when=cycle@{cycle}"
+        return f"http://127.0.0.1:{self.web_port}/?url={urllib.parse.quote(data, safe='')}"
+
+    def close(self) -> None:
+        self.proc.terminate()
+        try:
+            self.proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
+
+def shoot(
+    rrd: Path,
+    out: Path,
+    views: list[str],
+    cycles: list[int | None],
+    occupancy: bool = True,
+    timeout_s: float = 60.0,
+) -> list[Path]:
+    """Screenshots of ``views`` (``layout`` = the default layout) of ``rrd`` at ``cycles``,
+    as ``out/{view}-{cycle|last}.png``; returns their paths."""
+    from viz.blueprint import build_blueprint
+
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    browser = Chromium()
+    try:
+        for view in views:
+            files = [rrd]
+            if view != "layout":
+                rbl = out / f".{view.replace(' ', '-')}.rbl"
+                build_blueprint(occupancy=occupancy, only=view).save(APP_ID, rbl)
+                files.append(rbl)
+            served = Served(*files)
+            try:
+                for cycle in cycles:
+                    png = settled_screenshot(browser, served.url(cycle), timeout_s)
+                    name = f"{view.replace(' ', '-')}-{'last' if cycle is None else cycle}.png"
+                    (out / name).write_bytes(png)
+                    written.append(out / name)
+                    print(out / name, flush=True)
+            finally:
+                served.close()
+    finally:
+        browser.close()
+    return written
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", type=Path, default=REPO / "runs" / "viewer")
+    parser.add_argument("--rrd", type=Path, help="a recording to look at (default: the scene)")
+    parser.add_argument(
+        "--views",
+        nargs="+",
+        default=["layout", "world", "local view", "map", "negotiation"],
+        help="layout and/or view names of viz.blueprint.VIEW_NAMES",
+    )
+    parser.add_argument("--cycles", nargs="*", type=int, default=[], help="default: the last")
+    parser.add_argument("--no-occupancy", action="store_true", help="a recording without grid")
+    parser.add_argument("--timeout", type=float, default=60.0, help="seconds per screenshot")
+    args = parser.parse_args(argv)
+    rrd = args.rrd or scene(args.out / "scene.rrd")
+    cycles: list[int | None] = list(args.cycles) or [None]
+    shoot(rrd, args.out, args.views, cycles, not args.no_occupancy, args.timeout)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
