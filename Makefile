@@ -1,13 +1,14 @@
 # Two commands set everything up on a fresh machine and are fast when it is already there:
 #   make demo   runs the main job (writes runs/demo)
 #   make test   runs the test suite
+#   make viewer-screenshots   screenshots of rerun's web viewer (runs/viewer)
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 DEMO_OUT ?= runs/demo
 
-.PHONY: demo test lint bench clean setup
+.PHONY: demo test lint bench clean setup viewer-screenshots
 
 setup: $(STAMP)
 
@@ -24,6 +25,10 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
+
+# screenshots of rerun's web viewer in headless Chromium (every view of the fig3 scene)
+viewer-screenshots: $(STAMP)
+	$(BIN)/python scripts/viewer-screenshots.py --out runs/viewer
 
 bench: $(STAMP)
 	$(BIN)/diktiometric bench all --out runs/bench

@@ -124,9 +124,9 @@ class Chromium:
     def __init__(self, size: tuple[int, int] = WINDOW) -> None:
         exe = shutil.which("chromium") or shutil.which("chromium-browser")
         if exe is None:
-            raise SystemExit(
-                "error: chromium not found; install it with "
-                "'bash scripts/ensure-system-deps.sh --viewer' (Debian: apt-get install chromium)"
+            raise RuntimeError(
+                "chromium not found; install it with 'bash scripts/ensure-system-deps.sh' "
+                "(Debian: apt-get install chromium)"
             )
         to_child, from_parent = os.pipe()
         from_child, to_parent = os.pipe()
@@ -189,11 +189,11 @@ class Chromium:
         line, self._buffer = self._buffer.split(b"\0", 1)
         return json.loads(line)
 
-    def open(self, url: str) -> str:
-        """A new tab on ``url``; returns its session id."""
+    def open(self, url: str) -> tuple[str, str]:
+        """A new tab on ``url``; returns its target and session ids."""
         target = self.call("Target.createTarget", {"url": url})["targetId"]
         session = self.call("Target.attachToTarget", {"targetId": target, "flatten": True})
-        return session["sessionId"]
+        return target, session["sessionId"]
 
     def screenshot(self, session: str) -> bytes:
         data = self.call("Page.captureScreenshot", {"format": "png"}, session)["data"]
@@ -206,30 +206,26 @@ class Chromium:
 
 
 def settled_screenshot(
-    browser: Chromium, url: str, timeout_s: float = 60.0, settle: int = 3, every_s: float = 2.0
+    browser: Chromium, url: str, timeout_s: float = 60.0, settle: int = 3, every_s: float = 1.0
 ) -> bytes:
     """A screenshot of ``url`` once the picture has stopped changing (``settle`` identical
-    screenshots ``every_s`` apart, after the viewer has drawn more than its loading screen),
-    or the last one at ``timeout_s``."""
-    session = browser.open(url)
+    screenshots ``every_s`` apart, after the viewer has drawn more than its dark loading
+    screen, which compresses to a few kB), or the last one at ``timeout_s``."""
+    target, session = browser.open(url)
+    loaded_bytes = 0.02 * browser.size[0] * browser.size[1]
     start = time.monotonic()
     last, same = b"", 0
-    while True:
-        time.sleep(every_s)
-        png = browser.screenshot(session)
-        same = same + 1 if png == last else 0
-        last = png
-        loaded = len(png) > 40_000  # the dark loading screen compresses to a few kB
-        if (loaded and same >= settle - 1) or time.monotonic() - start > timeout_s:
-            browser.call("Target.closeTarget", {"targetId": _target_of(browser, session)})
-            return png
-
-
-def _target_of(browser: Chromium, session: str) -> str:
-    for info in browser.call("Target.getTargets")["targetInfos"]:
-        if info["type"] == "page" and info.get("attached"):
-            return info["targetId"]
-    raise RuntimeError("no page to close")
+    try:
+        while True:
+            time.sleep(every_s)
+            png = browser.screenshot(session)
+            same = same + 1 if png == last else 0
+            last = png
+            settled = len(png) > loaded_bytes and same >= settle - 1
+            if settled or time.monotonic() - start > timeout_s:
+                return png
+    finally:
+        browser.call("Target.closeTarget", {"targetId": target})
 
 
 # --- the server ------------------------------------------------------------------------------
@@ -296,6 +292,7 @@ def shoot(
     cycles: list[int | None],
     occupancy: bool = True,
     timeout_s: float = 60.0,
+    size: tuple[int, int] = WINDOW,
 ) -> list[Path]:
     """Screenshots of ``views`` (``layout`` = the default layout) of ``rrd`` at ``cycles``,
     as ``out/{view}-{cycle|last}.png``; returns their paths."""
@@ -303,7 +300,7 @@ def shoot(
 
     out.mkdir(parents=True, exist_ok=True)
     written = []
-    browser = Chromium()
+    browser = Chromium(size)
     try:
         for view in views:
             files = [rrd]
@@ -338,11 +335,16 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--cycles", nargs="*", type=int, default=[], help="default: the last")
     parser.add_argument("--no-occupancy", action="store_true", help="a recording without grid")
-    parser.add_argument("--timeout", type=float, default=60.0, help="seconds per screenshot")
+    parser.add_argument("--timeout", type=float, default=180.0, help="seconds per screenshot")
+    parser.add_argument("--size", type=int, nargs=2, default=WINDOW, help="window, pixels")
     args = parser.parse_args(argv)
     rrd = args.rrd or scene(args.out / "scene.rrd")
     cycles: list[int | None] = list(args.cycles) or [None]
-    shoot(rrd, args.out, args.views, cycles, not args.no_occupancy, args.timeout)
+    try:
+        shoot(rrd, args.out, args.views, cycles, not args.no_occupancy, args.timeout, args.size)
+    except RuntimeError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     return 0
 
 

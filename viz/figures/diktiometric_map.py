@@ -24,6 +24,7 @@ from viz.drawables import (
     local_view_arrays,
     place_extent_place_xy,
 )
+from viz.figures.occupancy import draw_grid
 from viz.figures.run import draw_world
 from viz.style import (
     ARC_COLOURS,
@@ -32,7 +33,6 @@ from viz.style import (
     CURRENT_PLACE_COLOUR,
     EDGE_COLOUR,
     MATERIAL_COLOURS,
-    OCCUPANCY_CMAP,
     PATH_COLOURS,
     PLACE_AXIS_COLOURS,
     PLACE_EXTENT_COLOUR,
@@ -252,15 +252,7 @@ def plot_fig3(
     prob = np.asarray(prob_grid, dtype=float)
     x0, y0 = (float(v) for v in np.asarray(origin_xy, dtype=float)[:2])
     extent = (x0, x0 + prob.shape[1] * resolution_m, y0, y0 + prob.shape[0] * resolution_m)
-    grid_ax.imshow(
-        prob,
-        origin="lower",
-        extent=extent,
-        cmap=OCCUPANCY_CMAP,
-        vmin=0.0,
-        vmax=1.0,
-        interpolation="nearest",
-    )
+    draw_grid(grid_ax, prob, extent)
     # the glass outlined on the grid too: the sonar sees it, the laser does not
     glass = segments_by_material.get("glass") if segments_by_material else None
     if glass is not None and len(glass):

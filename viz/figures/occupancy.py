@@ -30,6 +30,20 @@ def _outlined(lines: list[Any]) -> None:
         ln.set_path_effects([halo, pe.Normal()])
 
 
+def draw_grid(ax: Any, grid: np.ndarray, extent_xy: tuple, cmap: str = OCCUPANCY_CMAP) -> Any:
+    """A grid of values in [0, 1] (row 0 at the bottom) over ``extent_xy`` (x_min, x_max,
+    y_min, y_max) [m], cell by cell; returns the image (for a colour bar)."""
+    return ax.imshow(
+        np.asarray(grid, dtype=float),
+        origin="lower",
+        extent=extent_xy,
+        cmap=cmap,
+        vmin=0.0,
+        vmax=1.0,
+        interpolation="nearest",
+    )
+
+
 def plot_occupancy(
     path: str | Path,
     probability: np.ndarray,
@@ -57,15 +71,7 @@ def plot_occupancy(
         (axes[1], entropy_bits, ENTROPY_CMAP, "smoothed cell entropy and SONMAP targets", "bits"),
     )
     for ax, grid, cmap, title, unit in images:
-        im = ax.imshow(
-            np.asarray(grid, dtype=float),
-            origin="lower",
-            extent=extent_xy,
-            cmap=cmap,
-            vmin=0.0,
-            vmax=1.0,
-            interpolation="nearest",
-        )
+        im = draw_grid(ax, grid, extent_xy, cmap)
         ax.set_title(title)
         fig.colorbar(im, ax=ax, shrink=0.8, label=unit)
     for ax in axes:
