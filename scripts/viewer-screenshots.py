@@ -7,15 +7,22 @@ Serves a recording with the rerun CLI that ships with the rerun-sdk wheel
 package), waits until the picture stops changing and saves a PNG per view and cycle.
 
     python scripts/viewer-screenshots.py --out runs/viewer             # the fig3 scene
+    diktiometric view ../shared/data/intel-corrected.log.gz --limit 300 --rrd /tmp/intel.rrd
     python scripts/viewer-screenshots.py --rrd /tmp/intel.rrd --out runs/viewer-intel \\
-        --views layout world "local view" --cycles 300
+        --views layout world "local view"
 
 The default scene is fig3's route (seed 1) streamed through the sink with every scan's local
 view and the sonar grid, plus a synthetic map of places and negotiation rounds driven
 straight into the sink (``scene``), so that every view has something to show.
 ``--views`` names views of ``viz.blueprint.VIEW_NAMES`` (each served alone with its own
-blueprint) or ``layout`` (the default layout). ``--cycles`` puts the time cursor there
-(the viewer URL's ``#when=cycle@K``); without it, the last cycle.
+blueprint) or ``layout`` (the default layout). The time cursor follows the data to the last
+cycle (the blueprint's ``play_state="following"``; the ``#when=`` fragment of viewer URLs is
+not honoured for a proxy stream in rerun 0.41): to look at cycle K, record up to K
+(``--limit K`` here for the scene, ``diktiometric view --limit K`` for a log).
+
+The recording is compacted first (``rerun rrd optimize``): the viewer ingests a bounded
+amount a frame, and a frame in software takes a second on a busy machine, so 430 small
+chunks took three minutes to arrive where 90 compacted ones take one.
 
 Needs ``chromium`` (``scripts/ensure-system-deps.sh --viewer`` installs it on Debian).
 """
@@ -46,12 +53,19 @@ RERUN = Path(sys.executable).with_name("rerun")
 # --- the scene -------------------------------------------------------------------------------
 
 
-def scene(rrd: Path, world_name: str = "fig3", seed: int = 1, place_every: int = 12) -> Path:
+def scene(
+    rrd: Path,
+    world_name: str = "fig3",
+    seed: int = 1,
+    place_every: int = 12,
+    limit: int | None = None,
+) -> Path:
     """fig3's route through the rerun sink (observations, local views, sonar grid), a map of
     places grown from the local views (one place every ``place_every`` cycles at the true
     pose, arcs by kind, one accepted and one rejected loop closure) and a negotiation round
     every ``place_every`` cycles (LASMAP's target behind the glass vetoed by SONMAP, its
-    counter-proposal chosen, the straight path to it); returns ``rrd``."""
+    counter-proposal chosen, the straight path to it); ``limit`` cycles at the most; returns
+    ``rrd``."""
     import numpy as np
 
     from diktiometric.lasmap.features import extract_local_view
@@ -70,7 +84,7 @@ def scene(rrd: Path, world_name: str = "fig3", seed: int = 1, place_every: int =
     from viz.rerun.sink import open_rerun_sink
 
     world = resolve_world(world_name)
-    observations = observations_of(world, seed=seed)
+    observations = observations_of(world, seed=seed)[:limit]
     sink, _ = open_rerun_sink(rrd=rrd)
     grid = OccupancyGrid(GridSpec.for_world(world))
     radius_m = world.robot_radius_m
@@ -249,8 +263,7 @@ def _wait_port(port: int, timeout_s: float = 30.0) -> None:
 
 
 class Served:
-    """``rerun --serve-web FILES`` on free ports; ``url(cycle)`` is the web viewer's address
-    with the time cursor at that cycle (None: where the viewer puts it, the end)."""
+    """``rerun --serve-web FILES`` on free ports; ``url()`` is the web viewer's address."""
 
     def __init__(self, *files: Path) -> None:
         self.grpc_port, self.web_port = _free_port(), _free_port()
@@ -270,10 +283,8 @@ class Served:
         _wait_port(self.grpc_port)
         _wait_port(self.web_port)
 
-    def url(self, cycle: int | None = None) -> str:
+    def url(self) -> str:
         data = f"rerun+http://127.0.0.1:{self.grpc_port}/proxy"
-        if cycle is not None:
-            data += f"#when=cycle@{cycle}"
         return f"http://127.0.0.1:{self.web_port}/?url={urllib.parse.quote(data, safe='')}"
 
     def close(self) -> None:
@@ -285,37 +296,49 @@ class Served:
             self.proc.wait()
 
 
+def compacted(rrd: Path, out: Path) -> Path:
+    """The recording with its chunks merged (``rerun rrd optimize``), in ``out``."""
+    dst = out / f".{rrd.stem}-compacted.rrd"
+    subprocess.run(
+        [str(RERUN), "rrd", "optimize", str(rrd), "-o", str(dst)],
+        check=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    return dst
+
+
 def shoot(
     rrd: Path,
     out: Path,
     views: list[str],
-    cycles: list[int | None],
     occupancy: bool = True,
     timeout_s: float = 60.0,
     size: tuple[int, int] = WINDOW,
 ) -> list[Path]:
-    """Screenshots of ``views`` (``layout`` = the default layout) of ``rrd`` at ``cycles``,
-    as ``out/{view}-{cycle|last}.png``; returns their paths."""
+    """Screenshots of ``views`` (``layout`` = the default layout) of ``rrd`` at its last
+    cycle, as ``out/{view}.png``; returns their paths."""
     from viz.blueprint import build_blueprint
 
     out.mkdir(parents=True, exist_ok=True)
+    rrd = compacted(rrd, out)
     written = []
     browser = Chromium(size)
     try:
         for view in views:
-            files = [rrd]
-            if view != "layout":
-                rbl = out / f".{view.replace(' ', '-')}.rbl"
-                build_blueprint(occupancy=occupancy, only=view).save(APP_ID, rbl)
-                files.append(rbl)
-            served = Served(*files)
+            # following: the cursor goes to the latest data as it arrives (a viewer left
+            # playing steps through the recording a frame at a time: minutes in software)
+            rbl = out / f".{view.replace(' ', '-')}.rbl"
+            only = None if view == "layout" else view
+            blueprint = build_blueprint(occupancy=occupancy, only=only, play_state="following")
+            blueprint.save(APP_ID, rbl)
+            served = Served(rrd, rbl)
             try:
-                for cycle in cycles:
-                    png = settled_screenshot(browser, served.url(cycle), timeout_s)
-                    name = f"{view.replace(' ', '-')}-{'last' if cycle is None else cycle}.png"
-                    (out / name).write_bytes(png)
-                    written.append(out / name)
-                    print(out / name, flush=True)
+                png = settled_screenshot(browser, served.url(), timeout_s)
+                name = f"{view.replace(' ', '-')}.png"
+                (out / name).write_bytes(png)
+                written.append(out / name)
+                print(out / name, flush=True)
             finally:
                 served.close()
     finally:
@@ -333,15 +356,14 @@ def main(argv: list[str] | None = None) -> int:
         default=["layout", "world", "local view", "map", "negotiation"],
         help="layout and/or view names of viz.blueprint.VIEW_NAMES",
     )
-    parser.add_argument("--cycles", nargs="*", type=int, default=[], help="default: the last")
+    parser.add_argument("--limit", type=int, help="the scene's cycles (default: the whole route)")
     parser.add_argument("--no-occupancy", action="store_true", help="a recording without grid")
     parser.add_argument("--timeout", type=float, default=180.0, help="seconds per screenshot")
     parser.add_argument("--size", type=int, nargs=2, default=WINDOW, help="window, pixels")
     args = parser.parse_args(argv)
-    rrd = args.rrd or scene(args.out / "scene.rrd")
-    cycles: list[int | None] = list(args.cycles) or [None]
+    rrd = args.rrd or scene(args.out / "scene.rrd", limit=args.limit)
     try:
-        shoot(rrd, args.out, args.views, cycles, not args.no_occupancy, args.timeout, args.size)
+        shoot(rrd, args.out, args.views, not args.no_occupancy, args.timeout, args.size)
     except RuntimeError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

@@ -68,7 +68,7 @@ def test_the_web_viewer_draws_the_laser_hits_and_the_path(tmp_path):
 
     shots = _screenshots_module()
     rrd = _tiny_recording(tmp_path / "tiny.rrd")
-    (png,) = shots.shoot(rrd, tmp_path, ["world"], [None], occupancy=False, size=(800, 600))
+    (png,) = shots.shoot(rrd, tmp_path, ["world"], occupancy=False, size=(800, 600))
     laser = _colour_pixels(png, LASER_COLOUR)
     path = _colour_pixels(png, PATH_COLOURS["true"])
     odometry = _colour_pixels(png, PATH_COLOURS["odometry"])

@@ -79,17 +79,21 @@ def _views(occupancy: bool) -> dict[str, object]:
     return views
 
 
-def build_blueprint(occupancy: bool = True, only: str | None = None) -> rrb.Blueprint:
+def build_blueprint(
+    occupancy: bool = True, only: str | None = None, play_state: str | None = None
+) -> rrb.Blueprint:
     """The default layout of every recording (``occupancy=False`` leaves out the grid views):
     the world on the left; on the right the local view, a row of tabs (grid, entropy, map,
     map graph, negotiation) and a row of tabs (stats, log, messages).
 
-    ``only``: a layout of that one view (by name, ``VIEW_NAMES``), for a screenshot of it."""
+    ``only``: a layout of that one view (by name, ``VIEW_NAMES``), for a screenshot of it;
+    ``play_state``: the time panel's (``"paused"``: the viewer does not play the recording
+    from its start, it stays where the URL's ``#when=cycle@K`` puts the cursor)."""
     views = _views(occupancy)
     panels = (
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(timeline=TIMELINES[0]),
+        rrb.TimePanel(timeline=TIMELINES[0], play_state=play_state),
     )
     if only is not None:
         if only not in views:
