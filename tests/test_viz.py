@@ -420,17 +420,48 @@ def test_laser_map_keeps_one_point_per_cell():
     rec.memory_recording()
     sink = RerunSink(rec)
     pts = np.array([[0.01, 0.01], [0.02, 0.03], [1.0 + 1e-3, 0.01]])  # two cells
-    sink._grow_laser_map(pts, 0, 0.0)
-    sink._grow_laser_map(pts + 0.005, 1, 1.0)  # the same cells again
+    sink._grow_laser_map([pts], [0], [0.0])
+    sink._grow_laser_map([pts + 0.005], [1], [1.0])  # the same cells again
     assert sum(len(m) for m in sink._laser_map) == 2
-    sink._grow_laser_map(np.array([[0.07, 0.01]]), 2, 2.0)  # the next cell along x
+    sink._grow_laser_map([np.array([[0.07, 0.01]])], [2], [2.0])  # the next cell along x
     assert sum(len(m) for m in sink._laser_map) == 3
     # each cell is drawn at its centre, negative cells too
-    sink._grow_laser_map(np.array([[-0.01, -1.02], [-0.04, -1.04], [0.07, 0.02]]), 3, 3.0)
+    sink._grow_laser_map([np.array([[-0.01, -1.02], [-0.04, -1.04], [0.07, 0.02]])], [3], [3.0])
     centres = np.vstack(sink._laser_map)
     np.testing.assert_allclose(
         centres, [[0.025, 0.025], [1.025, 0.025], [0.075, 0.025], [-0.025, -1.025]], atol=1e-6
     )
+
+
+def test_laser_map_grows_as_the_cursor_moves(tmp_path):
+    """A row of the laser map whenever it has grown by a tenth: at each cycle the map holds
+    the cells of the hits so far, not those of later cycles; after the last cycle, every cell."""
+    from viz.rerun.sink import LASER_MAP_CELL_M, LASER_MAP_EVERY, RerunSink, new_recording
+    from viz.snapshot import read_rrd_state
+
+    rec = new_recording()
+    mem = rec.memory_recording()
+    sink = RerunSink(rec, flush_every=1000)  # one batch: rows inside it, not per batch
+    n_cycles = 40
+    for k in range(n_cycles):
+        sink.set_time(k, float(k))
+        # a new 5 cm cell per cycle along x, one more every 8th cycle
+        points = np.array([[0.01 + LASER_MAP_CELL_M * k, 0.01]])
+        if k % 8 == 0:
+            points = np.vstack([points, [0.01, 1.0 + k]])
+        sink.laser(np.zeros(3), points)
+    sink.close()
+    path = tmp_path / "map.rrd"
+    path.write_bytes(mem.drain_as_bytes())
+    fed = [k for k in range(n_cycles) if k % LASER_MAP_EVERY == 0]
+    sizes = []
+    for k in range(n_cycles):
+        m = read_rrd_state(path, k).get("world/laser_map", "Points2D:positions") or []
+        cells_fed = sum(1 + (c % 8 == 0) for c in fed if c <= k)
+        assert len(m) <= cells_fed, k  # nothing from the future
+        sizes.append(len(m))
+    assert sizes[0] == 2 and sizes == sorted(sizes) and len(set(sizes)) > 4  # it grows
+    assert sizes[-1] == sum(1 + (c % 8 == 0) for c in fed)  # complete at the end
 
 
 def test_batched_local_view_arrays_match_one_view_at_a_time():

@@ -1,8 +1,11 @@
 """GUIEX: visualisation — live rerun views and static figures.
 
-- ``viz.rerun.sink``: the rerun sink (viewer, web viewer, .rrd, memory) and its entity tree;
-- ``viz.blueprint``: the one blueprint (world, local view, occupancy/entropy, cycle, log);
-- ``viz.drawables``: what a local view is drawn as (plain numpy, shared);
+- ``viz.rerun``: the rerun sink (viewer, web viewer, .rrd, memory) and its entity tree
+  (``sink``, ``columns``, ``places``, ``open``);
+- ``viz.blueprint``: the one blueprint (world, local view, grid/entropy, map, map graph,
+  negotiation, stats, log, messages);
+- ``viz.drawables``: what is drawn of a local view, a place, a sonar ring (plain numpy,
+  shared by the rerun views and the figures);
 - ``viz.figures``: static PNG figures (matplotlib); ``viz.style``: their shared look;
 - ``viz.snapshot``: read a saved .rrd back and draw it at one cycle.
 

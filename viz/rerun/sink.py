@@ -145,6 +145,7 @@ log = logging.getLogger(__name__)
 PATH_WINDOW = 32  # cycles: a path row holds at most this many new points
 LASER_MAP_CELL_M = 0.05
 LASER_MAP_EVERY = 4  # cycles: the laser map is an overview, one scan in four feeds it
+LASER_MAP_GROWTH = 0.1  # a new row of the laser map when it has grown by a tenth
 ROOTS_2D = ("world", "robot", "local_view", "grid", "map", "negotiation")
 _Y_UP = rr.Transform3D(mat3x3=np.diag([1.0, -1.0, 1.0]))
 
@@ -188,6 +189,9 @@ class RerunSink:
         self._grid_placement: tuple | None = None
         self._laser_map: list[np.ndarray] = []
         self._laser_map_keys = np.zeros(0, dtype=np.int64)
+        self._laser_map_n = 0  # cells in the laser map
+        self._laser_map_sent = 0  # cells in its last row sent
+        self._laser_map_last = (0, 0.0)  # the last cycle (and stamp) that fed it
         self._messages: list[tuple[int, float, str]] = []
         self._view_cache = ViewArrayCache()
         self._last_map_key: tuple | None = None
@@ -397,6 +401,9 @@ class RerunSink:
         if self._closed:
             return
         self.flush()
+        if self._laser_map_n > self._laser_map_sent:  # what grew after its last row
+            self._send_laser_map_rows([(*self._laser_map_last, self._laser_map_n)])
+            self._laser_map_sent = self._laser_map_n
         if self._worker is not None:
             self._queue.put(None)
             self._worker.join()
@@ -502,11 +509,10 @@ class RerunSink:
     def _body_strips(radius_m: float) -> list[np.ndarray]:
         return [disk_outline(radius_m), np.array([[0.0, 0.0], [radius_m, 0.0]])]
 
-    def _grow_laser_map(self, points_world_xy: np.ndarray, cycle: int, stamp_s: float) -> None:
-        """The LASER_MAP_CELL_M cells hit so far, one point (the cell's centre) a cell, sent once
-        per flush: on a real log (no true world) it draws the building; in simulation, what
-        the laser saw. Cells are int64 keys kept sorted: a plain sort and a binary search
-        cost a tenth of ``np.unique(..., return_index=True)``."""
+    def _add_laser_cells(self, points_world_xy: np.ndarray) -> None:
+        """Add the LASER_MAP_CELL_M cells these points hit to the laser map, one point (the
+        cell's centre) a new cell. Cells are int64 keys kept sorted: a plain sort and a
+        binary search cost a tenth of ``np.unique(..., return_index=True)``."""
         if not len(points_world_xy):
             return
         cells = np.floor(np.asarray(points_world_xy) / LASER_MAP_CELL_M).astype(np.int64)
@@ -523,12 +529,37 @@ class RerunSink:
         cy = (keys & 0xFFFFFFFF).astype(np.uint32).view(np.int32)
         centres = (np.column_stack([cx, cy]) + 0.5) * LASER_MAP_CELL_M
         self._laser_map.append(centres.astype(np.float32))
+        self._laser_map_n += len(centres)
+
+    def _grow_laser_map(
+        self, points_by_cycle: list[np.ndarray], cycles: list[int], stamps_s: list[float]
+    ) -> None:
+        """Grow the laser map by each cycle's hits (world frame) and send a row, the whole map
+        so far, at every cycle where it has grown by LASER_MAP_GROWTH since the last row: the
+        map grows as the time cursor moves, and a long log sends O(log n) rows of it, not
+        one per cycle. On a real log (no true world) it draws the building; in simulation,
+        what the laser saw. What grew after the last row is sent by ``close``."""
+        rows: list[tuple[int, float, int]] = []
+        for points, cycle, stamp_s in zip(points_by_cycle, cycles, stamps_s, strict=True):
+            self._add_laser_cells(points)
+            grown = self._laser_map_n - self._laser_map_sent
+            if grown and grown >= LASER_MAP_GROWTH * self._laser_map_sent:
+                rows.append((cycle, stamp_s, self._laser_map_n))
+                self._laser_map_sent = self._laser_map_n
+            self._laser_map_last = (cycle, stamp_s)
+        self._send_laser_map_rows(rows)
+
+    def _send_laser_map_rows(self, rows: list[tuple[int, float, int]]) -> None:
+        """Rows (cycle, stamp, n): the first n cells of the laser map at that cycle."""
+        if not rows:
+            return
+        full = np.vstack(self._laser_map)
+        self._laser_map = [full]  # one array from now on
+        counts = [n for _, _, n in rows]
         self.rec.send_columns(
             "world/laser_map",
-            indexes=time_columns([cycle], [stamp_s]),
-            columns=points_columns(
-                np.vstack(self._laser_map), [sum(len(m) for m in self._laser_map)]
-            ),
+            indexes=time_columns([c for c, _, _ in rows], [t for _, t, _ in rows]),
+            columns=points_columns(np.vstack([full[:n] for n in counts]), counts),
         )
 
     def _send_path(self, which: str, rows: Rows, poses: np.ndarray) -> None:
@@ -664,8 +695,10 @@ class RerunSink:
                 # the overview needs no every scan: one in LASER_MAP_EVERY feeds it
                 keep = [k for k, c in enumerate(rows.cycles) if c % LASER_MAP_EVERY == 0]
                 if keep:
-                    kept = posed_points(poses[keep], [local[k] for k in keep])
-                    self._grow_laser_map(kept, rows.cycles[-1], rows.stamps_s[-1])
+                    world_xy = [posed_points(poses[k : k + 1], [local[k]]) for k in keep]
+                    self._grow_laser_map(
+                        world_xy, [rows.cycles[k] for k in keep], [rows.stamps_s[k] for k in keep]
+                    )
         elif kind == "sonar":
             # cones and echoes in the robot frame, under the ring's pose
             cones, echoes, lengths = sonar_rows(data, world=False)
