@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -101,7 +102,11 @@ def open_rerun_sink(
     from viz.rerun.sink import RerunSink
 
     sink = RerunSink(
-        rec, flush_every=flush_every, max_latency_s=max_latency_s, background=background
+        rec,
+        flush_every=flush_every,
+        max_latency_s=max_latency_s,
+        background=background,
+        blueprint=partial(build_blueprint, occupancy=occupancy),
     )
     return sink, info
 
