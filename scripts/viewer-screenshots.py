@@ -34,6 +34,7 @@ import base64
 import json
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -172,6 +173,7 @@ class Chromium:
             pass_fds=(3, 4),
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
+            start_new_session=True,  # its renderer and GPU processes end with it
         )
         os.close(to_child)
         os.close(to_parent)
@@ -214,7 +216,10 @@ class Chromium:
         return base64.b64decode(data)
 
     def close(self) -> None:
-        self.proc.kill()
+        try:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
         self.proc.wait()
         shutil.rmtree(self.profile, ignore_errors=True)
 
@@ -279,6 +284,9 @@ class Served:
             ],
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
+            # its own process group: the ``rerun`` beside Python is a wrapper that starts the
+            # real server as a child, and ending the wrapper alone would leave that running
+            start_new_session=True,
         )
         _wait_port(self.grpc_port)
         _wait_port(self.web_port)
@@ -288,12 +296,15 @@ class Served:
         return f"http://127.0.0.1:{self.web_port}/?url={urllib.parse.quote(data, safe='')}"
 
     def close(self) -> None:
-        self.proc.terminate()
+        """End the server: its whole process group (the wrapper and the real server)."""
         try:
+            os.killpg(self.proc.pid, signal.SIGTERM)
             self.proc.wait(timeout=10)
         except subprocess.TimeoutExpired:
-            self.proc.kill()
+            os.killpg(self.proc.pid, signal.SIGKILL)
             self.proc.wait()
+        except ProcessLookupError:
+            pass
 
 
 def compacted(rrd: Path, out: Path) -> Path:
