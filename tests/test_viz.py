@@ -643,17 +643,7 @@ def test_saved_rrd_passes_rerun_verify_and_carries_the_blueprint(tmp_path):
     sink.close()
     sink.rec.disconnect()
     _verify(rrd)
-    # the layout, then the layout again once the first scans were in: the local view opens on
-    # the scan, points (1, 0) and (-2, 0) of the view frame (y negated above the y-up mirror)
-    reader = RrdReader(str(rrd))
-    blueprints = reader.blueprints()
-    assert len(blueprints) == 2
-    ranges = [
-        chunk.to_record_batch().column("VisualBounds2D:range").to_pylist()[0][0]
-        for chunk in reader.store(store=blueprints[1]).stream()
-        if "VisualBounds2D:range" in chunk.to_record_batch().schema.names
-    ]
-    assert ranges == [{"x_range": [-3.0, 2.0], "y_range": [-0.5, 0.5]}]
+    assert len(RrdReader(str(rrd)).blueprints()) == 1
 
 
 @pytest.fixture(scope="module")

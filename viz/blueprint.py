@@ -40,15 +40,8 @@ VIEW_NAMES = (
 )
 
 
-def _views(
-    occupancy: bool, local_bounds_xy: tuple[float, float, float, float] | None = None
-) -> dict[str, object]:
+def _views(occupancy: bool) -> dict[str, object]:
     """Every view of the layout by name (``occupancy=False`` leaves out the grid views)."""
-    bounds = None
-    if local_bounds_xy is not None:
-        x0, x1, y0, y1 = local_bounds_xy
-        # the view's origin is "/", above the local view's y-up mirror: y comes negated
-        bounds = rrb.VisualBounds2D(x_range=(x0, x1), y_range=(-y1, -y0))
     views: dict[str, object] = {
         "world": rrb.Spatial2DView(
             name="world",
@@ -56,7 +49,7 @@ def _views(
             contents=["+ /world/**", "+ /robot/**"],
         ),
         "local view": rrb.Spatial2DView(
-            name="local view", origin="/", contents=["+ /local_view/**"], visual_bounds=bounds
+            name="local view", origin="/", contents=["+ /local_view/**"]
         ),
     }
     if occupancy:
@@ -87,10 +80,7 @@ def _views(
 
 
 def build_blueprint(
-    occupancy: bool = True,
-    only: str | None = None,
-    play_state: str | None = None,
-    local_bounds_xy: tuple[float, float, float, float] | None = None,
+    occupancy: bool = True, only: str | None = None, play_state: str | None = None
 ) -> rrb.Blueprint:
     """The default layout of every recording (``occupancy=False`` leaves out the grid views):
     the world on the left; on the right the local view, a row of tabs (grid, entropy, map,
@@ -98,10 +88,8 @@ def build_blueprint(
 
     ``only``: a layout of that one view (by name, ``VIEW_NAMES``), for a screenshot of it;
     ``play_state``: the time panel's (``"paused"``: the viewer does not play the recording
-    from its start; ``"following"``: it follows the data to its end); ``local_bounds_xy``:
-    what the local view opens on, (x_min, x_max, y_min, y_max) [m] in the view frame (the
-    rerun sink fits it to the first scans; without it rerun fits whatever it first drew)."""
-    views = _views(occupancy, local_bounds_xy)
+    from its start, it stays where the URL's ``#when=cycle@K`` puts the cursor)."""
+    views = _views(occupancy)
     panels = (
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -102,11 +101,7 @@ def open_rerun_sink(
     from viz.rerun.sink import RerunSink
 
     sink = RerunSink(
-        rec,
-        flush_every=flush_every,
-        max_latency_s=max_latency_s,
-        background=background,
-        blueprint=partial(build_blueprint, occupancy=occupancy),
+        rec, flush_every=flush_every, max_latency_s=max_latency_s, background=background
     )
     return sink, info
 

@@ -92,11 +92,10 @@ import logging
 import queue
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 import rerun as rr
-import rerun.blueprint as rrb
 
 from diktiometric.lasmap.views import CornerKind, LocalView
 from diktiometric.sink import ArcDrawing, PlaceDrawing, ProposalDrawing
@@ -151,16 +150,6 @@ ROOTS_2D = ("world", "robot", "local_view", "grid", "map", "negotiation")
 _Y_UP = rr.Transform3D(mat3x3=np.diag([1.0, -1.0, 1.0]))
 
 
-def local_view_bounds(points_xy: np.ndarray) -> tuple[float, float, float, float]:
-    """What the local view opens on: the box round the middle 95 % of the scan points
-    (view frame) and the robot, 10 % wider, to the next half metre."""
-    lo = np.minimum(np.percentile(points_xy, 2.5, axis=0), 0.0)
-    hi = np.maximum(np.percentile(points_xy, 97.5, axis=0), 0.0)
-    pad = 0.1 * (hi - lo) + 0.3
-    lo, hi = np.floor((lo - pad) * 2) / 2, np.ceil((hi + pad) * 2) / 2
-    return float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1])
-
-
 class RerunSink:
     """Logs everything handed to it to one ``rr.RecordingStream`` (see the module docstring)."""
 
@@ -171,11 +160,7 @@ class RerunSink:
         flush_every: int = 256,
         max_latency_s: float = 0.5,
         background: bool = False,
-        blueprint: Callable[..., rrb.Blueprint] | None = None,
     ) -> None:
-        """``blueprint``: the layout's builder (``viz.blueprint.build_blueprint`` with its
-        options); given, the sink sends the layout again once the first scans are in, with
-        the local view fitted to them (rerun would fit whatever it drew first)."""
         if flush_every < 1:
             raise ConfigError(f"rerun sink: flush_every must be >= 1, got {flush_every}")
         self.rec = recording
@@ -210,7 +195,6 @@ class RerunSink:
         self._messages: list[tuple[int, float, str]] = []
         self._view_cache = ViewArrayCache()
         self._last_map_key: tuple | None = None
-        self._blueprint = blueprint
         self._log_static_frame()
 
     # --- the Sink protocol -------------------------------------------------------------
@@ -483,7 +467,7 @@ class RerunSink:
             "world/laser": rr.Points2D.from_fields(colors=[rgb(LASER_COLOUR)], radii=[0.025]),
             # a pale band under the walls (lines draw at 30): what the laser has seen so far
             "world/laser_map": rr.Points2D.from_fields(
-                colors=[rgb(LASER_MAP_COLOUR)], radii=[0.04], draw_order=20.0
+                colors=[rgb(LASER_MAP_COLOUR)], radii=[0.06], draw_order=20.0
             ),
             "world/sonar/echoes": rr.Points2D.from_fields(colors=[rgb(SONAR_COLOUR)], radii=[0.05]),
             "world/sonar/cones": rr.LineStrips2D.from_fields(
@@ -625,10 +609,6 @@ class RerunSink:
         """The batch's local views: their scan points, corners, chain edges, ending corners and
         ellipses (view frame), and the corners placed at the robot's pose in the world view."""
         parts = local_view_arrays([view for view, _ in rows.data])
-        if self._blueprint is not None and len(parts.points_xy):
-            bounds = local_view_bounds(parts.points_xy)
-            self.rec.send_blueprint(self._blueprint(local_bounds_xy=bounds))
-            self._blueprint = None  # once: later the user's own zoom wins
         indexes = rows_time_columns(rows)
         n_corners = parts.corner_counts
         send = self.rec.send_columns
