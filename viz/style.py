@@ -17,7 +17,7 @@ CORNER_COLOURS = {"convex": "#e41a1c", "concave": "#377eb8", "ending": "#ff7f00"
 # ending corners: one marker per EndingReason value (diktiometric.lasmap.views.EndingReason)
 ENDING_MARKERS = {"occluded": "x", "no_echo": "s", "field_of_view": "D", "depth_jump": "^"}
 LASER_COLOUR = "#7b3294"
-LASER_MAP_COLOUR = "#b77fe0"  # the cells hit so far: a pale laser colour, under the walls
+LASER_MAP_COLOUR = "#cfb0e8"  # the cells hit so far: a pale laser colour, under the walls
 SONAR_COLOUR = "#41ab5d"
 TRUTH_COLOUR = "#000000"  # true corners, markers of the known answer
 TRUE_WALL_COLOUR = "#999999"  # the true room drawn under an estimate

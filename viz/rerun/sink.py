@@ -467,7 +467,7 @@ class RerunSink:
             "world/laser": rr.Points2D.from_fields(colors=[rgb(LASER_COLOUR)], radii=[0.025]),
             # a pale band under the walls (lines draw at 30): what the laser has seen so far
             "world/laser_map": rr.Points2D.from_fields(
-                colors=[rgb(LASER_MAP_COLOUR)], radii=[0.06], draw_order=20.0
+                colors=[rgb(LASER_MAP_COLOUR)], radii=[0.04], draw_order=20.0
             ),
             "world/sonar/echoes": rr.Points2D.from_fields(colors=[rgb(SONAR_COLOUR)], radii=[0.05]),
             "world/sonar/cones": rr.LineStrips2D.from_fields(
