@@ -162,6 +162,7 @@ class Chromium:
             "--disable-background-networking",
             "--disable-component-update",
             "--disable-sync",
+            "--disable-breakpad",  # no crash handler outliving the browser
             f"--user-data-dir={self.profile}",
             "--remote-debugging-pipe",
             f"--window-size={size[0]},{size[1]}",
