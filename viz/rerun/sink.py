@@ -642,8 +642,8 @@ class RerunSink:
         if not placed:
             return
         # views before the robot's first pose are not placed in the world view
-        first = np.concatenate([[0], np.cumsum(n_corners)]).astype(int)
-        keep = np.concatenate([np.arange(first[k], first[k + 1]) for k in placed]).astype(int)
+        view_of_corner = np.repeat(np.arange(len(n_corners)), n_corners)
+        keep = np.isin(view_of_corner, placed)
         sub = rows.subset(placed)
         indexes = rows_time_columns(sub)
         send(
