@@ -60,7 +60,9 @@ def _views(occupancy: bool) -> dict[str, object]:
             name="entropy", origin="/", contents=["+ /grid/entropy/**", "+ /robot/**"]
         )
     views["map"] = rrb.Spatial2DView(
-        name="map", origin="/", contents=["+ /map/**", "- /map/graph/**", "+ /robot/**"]
+        name="map",
+        origin="/",
+        contents=["+ /map/**", "- /map/graph/**", "+ /robot/**", "- /robot/paths/**"],
     )
     views["map graph"] = rrb.GraphView(name="map graph", origin="/map/graph")
     views["negotiation"] = rrb.Spatial2DView(
