@@ -72,6 +72,7 @@ def _views(occupancy: bool) -> dict[str, object]:
             "+ /negotiation/**",
             "+ /world/obstacles/**",
             "+ /robot/**",
+            "- /robot/paths/**",
             "+ /grid/occupancy/**",
         ],
     )

@@ -73,6 +73,7 @@ CURRENT_PLACE_COLOUR = "#ffbf00"  # the place the robot is located in
 PROPOSER_COLOURS = {"LASMAP": "#e7298a", "SONMAP": "#1b9e77", "EXPLORER": "#7570b3"}
 CHOSEN_COLOUR = "#00c000"
 VETO_COLOUR = "#d62728"
+COUNTER_COLOUR = "#ff7f00"  # the arrow from a vetoed proposal to its counter-proposal
 PLANNED_PATH_COLOUR = "#00a0ff"
 COVERAGE_COLOURS = {
     "negotiated": "#1f77b4",

@@ -39,6 +39,7 @@ from viz.rerun.columns import (
 from viz.style import (
     ARC_COLOURS,
     CHOSEN_COLOUR,
+    COUNTER_COLOUR,
     CURRENT_PLACE_COLOUR,
     PLACE_AXIS_COLOURS,
     PLANNED_PATH_COLOUR,
@@ -286,7 +287,7 @@ def looks() -> dict[str, object]:
         "negotiation/vetoes": rr.Points2D.from_fields(
             colors=[rgb(VETO_COLOUR)], radii=[0.25], show_labels=True, draw_order=25.0
         ),
-        "negotiation/counters": rr.Arrows2D.from_fields(colors=[rgb(VETO_COLOUR)], radii=[0.03]),
+        "negotiation/counters": rr.Arrows2D.from_fields(colors=[rgb(COUNTER_COLOUR)], radii=[0.03]),
         "negotiation/chosen": rr.Points2D.from_fields(
             colors=[rgb(CHOSEN_COLOUR)], radii=[0.3], show_labels=True, draw_order=24.0
         ),
