@@ -62,7 +62,8 @@ def _views(occupancy: bool) -> dict[str, object]:
     views["map"] = rrb.Spatial2DView(
         name="map",
         origin="/",
-        contents=["+ /map/**", "- /map/graph/**", "+ /robot/**", "- /robot/paths/**"],
+        # the map alone (its current place is highlighted): without a map, an empty view
+        contents=["+ /map/**", "- /map/graph/**"],
     )
     views["map graph"] = rrb.GraphView(name="map graph", origin="/map/graph")
     views["negotiation"] = rrb.Spatial2DView(
