@@ -50,6 +50,7 @@ from viz.style import (
 )
 
 PLACE_AXIS_M = 0.5  # length of a place frame's axes in the map view
+GRAPH_UNITS_PER_M = 60.0  # place origins in the map graph view
 
 
 class ViewArrayCache:
@@ -132,7 +133,8 @@ def send_map(rec: rr.RecordingStream, rows: Rows, cache: ViewArrayCache) -> None
             )
         arcs_counts.append(len(drawn))
         node_ids += [f"P{p.place_id}" for p in places]
-        node_xy.append(poses[:, :2] * [1.0, -1.0])  # the graph view draws y down
+        # the graph view draws y down, in its own units (a node's box is ~40 of them wide)
+        node_xy.append(poses[:, :2] * [GRAPH_UNITS_PER_M, -GRAPH_UNITS_PER_M])
         node_counts.append(len(places))
         edge_pairs += [(f"P{a.source_id}", f"P{a.target_id}") for a in drawn]
         pair_counts.append(len(drawn))
