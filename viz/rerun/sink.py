@@ -40,7 +40,8 @@ local_view/edges                  LineStrips2D: one strip per chain through its 
 local_view/corners                Points2D by kind (class ids), every corner
 local_view/ending                 Points2D: ending corners, larger; class id = the reason,
                                   shown as its label
-local_view/covariances            LineStrips2D: 2-sigma ellipses of the corners
+local_view/covariances            LineStrips2D: 2-sigma ellipses of the corners, their axes
+                                  ELLIPSE_MAGNIFY (10) times longer
 grid                              y-up mirror — static
 grid/occupancy                    Transform3D: origin of cell (0, 0), scale = cell size
 grid/occupancy/image              Image (L8): occupied black, free white, unknown grey;
@@ -145,6 +146,7 @@ log = logging.getLogger(__name__)
 PATH_WINDOW = 32  # cycles: a path row holds at most this many new points
 LASER_MAP_CELL_M = 0.05
 LASER_MAP_EVERY = 4  # cycles: the laser map is an overview, one scan in four feeds it
+ELLIPSE_MAGNIFY = 10.0  # the local view's ellipses: 2 sigma, axes ten times longer
 LASER_MAP_GROWTH = 0.1  # a new row of the laser map when it has grown by a tenth
 ROOTS_2D = ("world", "robot", "local_view", "grid", "map", "negotiation")
 _Y_UP = rr.Transform3D(mat3x3=np.diag([1.0, -1.0, 1.0]))
@@ -632,7 +634,8 @@ class RerunSink:
             indexes=indexes,
             columns=points_columns(parts.ending_xy, parts.ending_counts, parts.ending_class_ids),
         )
-        ellipses = covariance_ellipses(parts.corners_xy, parts.covs)
+        # magnified: a 2-sigma ellipse of a centimetre does not show at room scale
+        ellipses = covariance_ellipses(parts.corners_xy, parts.covs * ELLIPSE_MAGNIFY**2)
         send(
             "local_view/covariances",
             indexes=indexes,
