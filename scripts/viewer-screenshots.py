@@ -20,9 +20,10 @@ cycle (the blueprint's ``play_state="following"``; the ``#when=`` fragment of vi
 not honoured for a proxy stream in rerun 0.41): to look at cycle K, record up to K
 (``--limit K`` here for the scene, ``diktiometric view --limit K`` for a log).
 
-The recording is compacted first (``rerun rrd optimize``): the viewer ingests a bounded
-amount a frame, and a frame in software takes a second on a busy machine, so 430 small
-chunks took three minutes to arrive where 90 compacted ones take one.
+The recording's data is served without its own blueprints, beside the one of the view, and
+compacted first (``rerun rrd optimize``): the viewer ingests a bounded amount a frame, and a
+frame in software takes a second on a busy machine, so 430 small chunks took three minutes
+to arrive where 90 compacted ones take one.
 
 Needs ``chromium`` (``scripts/ensure-system-deps.sh --viewer`` installs it on Debian).
 """
@@ -308,11 +309,23 @@ class Served:
             pass
 
 
-def compacted(rrd: Path, out: Path) -> Path:
-    """The recording with its chunks merged (``rerun rrd optimize``), in ``out``."""
+def data_only(rrd: Path, out: Path) -> Path:
+    """The recording's data, compacted, without its blueprints, in ``out``: the one blueprint
+    served beside it (``VIEW.rbl``) is then the one the viewer shows (with the recording's
+    own beside it, the order in which the two arrived decided, and a long recording's won).
+    Compacting (``rerun rrd optimize``) merges its many small chunks: the viewer ingests a
+    bounded amount a frame, and a frame in software takes a second on a busy machine."""
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(str(rrd))
+    (entry,) = reader.recordings()
+    data = out / f".{rrd.stem}-data.rrd"
+    reader.store(store=entry).write_rrd(
+        data, application_id=entry.application_id, recording_id=entry.recording_id
+    )
     dst = out / f".{rrd.stem}-compacted.rrd"
     subprocess.run(
-        [str(RERUN), "rrd", "optimize", str(rrd), "-o", str(dst)],
+        [str(RERUN), "rrd", "optimize", str(data), "-o", str(dst)],
         check=True,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
@@ -333,7 +346,7 @@ def shoot(
     from viz.blueprint import build_blueprint
 
     out.mkdir(parents=True, exist_ok=True)
-    rrd = compacted(rrd, out)
+    rrd = data_only(rrd, out)
     written = []
     browser = Chromium(size)
     try:
