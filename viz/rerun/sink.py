@@ -40,8 +40,8 @@ local_view/edges                  LineStrips2D: one strip per chain through its 
 local_view/corners                Points2D by kind (class ids), every corner
 local_view/ending                 Points2D: ending corners, larger; class id = the reason,
                                   shown as its label
-local_view/covariances            LineStrips2D: 2-sigma ellipses of the corners, their axes
-                                  ELLIPSE_MAGNIFY (10) times longer
+local_view/covariances            LineStrips2D: 2-sigma ellipses of the real corners, their
+                                  axes ELLIPSE_MAGNIFY (10) times longer
 grid                              y-up mirror — static
 grid/occupancy                    Transform3D: origin of cell (0, 0), scale = cell size
 grid/occupancy/image              Image (L8): occupied black, free white, unknown grey;
@@ -634,18 +634,23 @@ class RerunSink:
             indexes=indexes,
             columns=points_columns(parts.ending_xy, parts.ending_counts, parts.ending_class_ids),
         )
-        # magnified: a 2-sigma ellipse of a centimetre does not show at room scale
-        ellipses = covariance_ellipses(parts.corners_xy, parts.covs * ELLIPSE_MAGNIFY**2)
+        # the real corners' ellipses (as in the figures: an ending corner's is long along its
+        # ray and says little), magnified: a centimetre does not show at room scale
+        real = parts.class_ids != CORNER_CLASS_IDS[CornerKind.ENDING]
+        view_of_corner = np.repeat(np.arange(len(n_corners)), n_corners)
+        ellipses = covariance_ellipses(
+            parts.corners_xy[real], parts.covs[real] * ELLIPSE_MAGNIFY**2
+        )
+        n_real = np.bincount(view_of_corner[real], minlength=len(n_corners))
         send(
             "local_view/covariances",
             indexes=indexes,
-            columns=fixed_strips_columns(ellipses, n_corners),
+            columns=fixed_strips_columns(ellipses, n_real),
         )
         placed = [k for k, (_, T) in enumerate(rows.data) if T is not None]
         if not placed:
             return
         # views before the robot's first pose are not placed in the world view
-        view_of_corner = np.repeat(np.arange(len(n_corners)), n_corners)
         keep = np.isin(view_of_corner, placed)
         sub = rows.subset(placed)
         indexes = rows_time_columns(sub)
