@@ -312,13 +312,13 @@ def test_recording_holds_the_known_answers(tmp_path):
     (edge,) = state.get("local_view/edges", "LineStrips2D:strips")
     np.testing.assert_allclose(edge, [[1, 0], [1, 1], [0, 1]])
     np.testing.assert_allclose(state.get("local_view/ending", "Points2D:positions"), [[0, 1]])
-    # the real corners' 2-sigma ellipses, ten times larger: the convex corner (1, 0) with
-    # sigma 1 cm in x, 2 cm in y spans +-0.2 m and +-0.4 m; the ending corner has none
+    # the real corners' 2-sigma ellipses, twenty times larger: the convex corner (1, 0) with
+    # sigma 1 cm in x, 2 cm in y spans +-0.4 m and +-0.8 m; the ending corner has none
     convex, concave = (
         np.asarray(e) for e in state.get("local_view/covariances", "LineStrips2D:strips")
     )
-    np.testing.assert_allclose(convex.min(axis=0), [0.8, -0.4], atol=1e-3)
-    np.testing.assert_allclose(convex.max(axis=0), [1.2, 0.4], atol=1e-3)
+    np.testing.assert_allclose(convex.min(axis=0), [0.6, -0.8], atol=1e-3)
+    np.testing.assert_allclose(convex.max(axis=0), [1.4, 0.8], atol=1e-3)
     np.testing.assert_allclose(
         (concave.min(axis=0) + concave.max(axis=0)) / 2, [1.0, 1.0], atol=1e-3
     )

@@ -4,7 +4,7 @@
   odometric), their paths, the laser hits and the laser map, the sonar cones and echoes, the
   local view's corners;
 - **local view**: the current scan's points, chain edges, corners by kind, ending corners
-  labelled with why they end, 2-sigma ellipses ten times larger (robot frame);
+  labelled with why they end, 2-sigma ellipses twenty times larger (robot frame);
 - **occupancy**: the sonar grid, as two tabs — **grid** (occupied black, free white) and
   **entropy** (0..1 bit) — with the robot on top;
 - **map**: the diktiometric map alone — place frames, extended views, corners, arcs by kind,

@@ -41,7 +41,7 @@ local_view/corners                Points2D by kind (class ids), every corner
 local_view/ending                 Points2D: ending corners, larger; class id = the reason,
                                   shown as its label
 local_view/covariances            LineStrips2D: 2-sigma ellipses of the real corners, their
-                                  axes ELLIPSE_MAGNIFY (10) times longer
+                                  axes ELLIPSE_MAGNIFY (20) times longer
 grid                              y-up mirror — static
 grid/occupancy                    Transform3D: origin of cell (0, 0), scale = cell size
 grid/occupancy/image              Image (L8): occupied black, free white, unknown grey;
@@ -146,7 +146,7 @@ log = logging.getLogger(__name__)
 PATH_WINDOW = 32  # cycles: a path row holds at most this many new points
 LASER_MAP_CELL_M = 0.05
 LASER_MAP_EVERY = 4  # cycles: the laser map is an overview, one scan in four feeds it
-ELLIPSE_MAGNIFY = 10.0  # the local view's ellipses: 2 sigma, axes ten times longer
+ELLIPSE_MAGNIFY = 20.0  # the local view's ellipses: 2 sigma, axes twenty times longer
 LASER_MAP_GROWTH = 0.1  # a new row of the laser map when it has grown by a tenth
 ROOTS_2D = ("world", "robot", "local_view", "grid", "map", "negotiation")
 _Y_UP = rr.Transform3D(mat3x3=np.diag([1.0, -1.0, 1.0]))
