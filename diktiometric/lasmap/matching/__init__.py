@@ -14,6 +14,7 @@ from diktiometric.lasmap.matching.matcher import (
     MatchResult,
     match_views,
 )
+from diktiometric.lasmap.matching.scan_to_map import PlaceMap, ScanToMapConfig, register_scan
 
 __all__ = [
     "MATCHED",
@@ -22,8 +23,11 @@ __all__ = [
     "IcpResult",
     "MatchConfig",
     "MatchResult",
+    "PlaceMap",
+    "ScanToMapConfig",
     "estimate_displacement",
     "estimate_displacement_sequential",
     "icp_register",
     "match_views",
+    "register_scan",
 ]

@@ -1,0 +1,403 @@
+"""Scan-to-place registration: a scan against a place's accumulated points (a local map).
+
+A place keeps the points of its views in its own frame (:class:`PlaceMap`: a voxel grid with at
+most one point a cell, so adding a scan costs the new cells only, and each point's 2D normal
+from a PCA of its neighbours in the map). :func:`register_scan` finds ``T_place_scan`` for
+scan points given in the scan's (robot's) frame, from a prior (the odometry):
+
+1. optionally a small correlative search (a grid of poses around the prior scored on a
+   distance field of the place), when the prior may be far off;
+2. Gauss–Newton on point-to-line residuals ``n·(T p - q)`` (q the nearest place point, n its
+   normal), coarse to fine over the correspondence gates, Huber-weighted; the prior can enter
+   as a Gaussian term (``prior_information``) so a direction the geometry leaves free (a
+   corridor's axis) is held by the odometry instead of drifting (the scan's information along
+   such a direction is removed first: what is left there is the normals' noise);
+3. a verdict: refused when too few scan points find a partner, the inlier residual is too
+   high, or the geometry alone cannot fix the pose (smallest over largest eigenvalue of the
+   translational information, as in :mod:`~diktiometric.lasmap.matching.icp`).
+
+The covariance is ``s² H⁻¹`` from the final Gauss–Newton Hessian of the scan's residuals alone
+(not the prior), ``s²`` the inlier residual variance, times ``cov_inflation`` — the factor by
+which neighbouring residuals are not independent, measured in docs/registration.md. It is the
+covariance of ξ in ``T_place_scan · Exp(ξ)`` (gtsam's ``Pose2`` convention: translation in the
+scan's frame, then angle), ready for a ``BetweenFactorPose2``.
+
+Units: metres and radians; poses ``[x, y, theta]``. scipy's cKDTree is used (faster than
+open3d's for 2D queries, TECH-NOTES).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from sensors.errors import ConfigError
+from sensors.geometry import wrap_angle
+
+ACCEPTED = "accepted"
+REFUSED = "refused"
+
+
+@dataclass(frozen=True)
+class ScanToMapConfig:
+    """Registration settings (metres, radians)."""
+
+    gates_m: tuple[float, ...] = (0.5, 0.2, 0.1)  # correspondence gates, coarse to fine
+    max_iterations: int = 12  # Gauss–Newton steps per gate at most
+    converged_m: float = 5e-4  # a stage ends when the step is below this ...
+    converged_rad: float = 5e-4  # ... and this
+    huber_m: float = 0.03  # residuals beyond this get weight huber / |r|
+    min_inlier_fraction: float = 0.4  # scan points with a partner within the finest gate
+    max_rmse_m: float = 0.06  # inlier point-to-line RMSE
+    min_information_ratio: float = 0.02  # a room ~0.3, two parallel walls ~1e-3
+    max_sigma_xy_m: float = 0.10
+    max_sigma_theta_rad: float = float(np.deg2rad(2.0))
+    min_points: int = 20
+    cov_inflation: float = 1.0  # see the module docstring
+    point_sigma_m: float = 0.02  # a residual's σ, to weigh the scan against a given prior
+    # Correlative search around the prior: half-widths and steps. Off when search_xy_m == 0.
+    search_xy_m: float = 0.0
+    search_theta_rad: float = float(np.deg2rad(10.0))
+    search_step_m: float = 0.05
+    search_step_rad: float = float(np.deg2rad(1.0))
+
+    def __post_init__(self) -> None:
+        if not self.gates_m or min(self.gates_m) <= 0:
+            raise ConfigError("ScanToMapConfig.gates_m must be positive distances")
+        if self.huber_m <= 0 or self.cov_inflation <= 0:
+            raise ConfigError("ScanToMapConfig.huber_m and cov_inflation must be positive")
+        if self.search_xy_m < 0 or self.search_step_m <= 0 or self.search_step_rad <= 0:
+            raise ConfigError("ScanToMapConfig: search widths must be >= 0 and steps > 0")
+
+
+@dataclass(frozen=True)
+class ScanToMapResult:
+    """``T_place_scan`` registering the scan's points onto the place's, and how well.
+
+    ``T_place_scan`` and ``cov`` are filled even when refused (for diagnostics); use them only
+    when ``accepted``. ``information_ratio`` is the smallest over largest eigenvalue of the
+    translational information of the scan's residuals.
+    """
+
+    status: str  # ACCEPTED | REFUSED
+    T_place_scan: np.ndarray
+    cov: np.ndarray | None
+    inlier_fraction: float
+    rmse_m: float
+    information_ratio: float
+    iterations: int
+    searched: bool = False
+    reason: str = ""
+
+    @property
+    def accepted(self) -> bool:
+        return self.status == ACCEPTED
+
+
+def normals_of(points_xy: np.ndarray, tree: cKDTree, k: int) -> np.ndarray:
+    """Unit normals (N, 2) of ``points_xy`` from the PCA of their ``k`` nearest neighbours in
+    ``tree`` (the smallest-variance direction)."""
+    k = min(k, tree.n)
+    if len(points_xy) == 0 or k < 3:
+        return np.tile([1.0, 0.0], (len(points_xy), 1))
+    _, idx = tree.query(points_xy, k=k)
+    nb = tree.data[idx]  # (N, k, 2)
+    d = nb - nb.mean(axis=1, keepdims=True)
+    cxx = (d[..., 0] ** 2).mean(1)
+    cyy = (d[..., 1] ** 2).mean(1)
+    cxy = (d[..., 0] * d[..., 1]).mean(1)
+    phi = 0.5 * np.arctan2(2 * cxy, cxx - cyy) + 0.5 * np.pi
+    return np.column_stack([np.cos(phi), np.sin(phi)])
+
+
+class PlaceMap:
+    """A place's points in its own frame, voxel-downsampled, with 2D normals and a k-d tree.
+
+    ``add`` keeps the first point that falls in each ``voxel_m`` cell; the tree and the new
+    points' normals are rebuilt lazily, on the next query. Normals of a point are computed once,
+    from the map as it is when the point arrives plus the points after it in the same batch.
+    """
+
+    def __init__(self, voxel_m: float = 0.05, normal_neighbours: int = 8) -> None:
+        if voxel_m <= 0 or normal_neighbours < 3:
+            raise ConfigError("PlaceMap: voxel_m must be > 0 and normal_neighbours >= 3")
+        self.voxel_m = voxel_m
+        self.normal_neighbours = normal_neighbours
+        self._cells: set[int] = set()
+        self._xy = np.zeros((0, 2))
+        self._n = np.zeros((0, 2))
+        self._pending: list[np.ndarray] = []
+        self._tree: cKDTree | None = None
+        self._field: tuple | None = None
+
+    def __len__(self) -> int:
+        return len(self._xy) + sum(len(p) for p in self._pending)
+
+    def add(self, points_place_xy: np.ndarray) -> int:
+        """Add points (N, 2, place frame); returns how many new cells they filled."""
+        p = np.asarray(points_place_xy, float).reshape(-1, 2)
+        p = p[np.all(np.isfinite(p), axis=1)]
+        if not len(p):
+            return 0
+        ij = np.floor(p / self.voxel_m).astype(np.int64)
+        keys = (ij[:, 0] << 32) + ij[:, 1]
+        uk, first = np.unique(keys, return_index=True)
+        cells = self._cells
+        fresh = [i for k, i in zip(uk.tolist(), first.tolist(), strict=True) if k not in cells]
+        if not fresh:
+            return 0
+        cells.update(keys[fresh].tolist())
+        self._pending.append(p[np.sort(fresh)])
+        self._tree = None
+        self._field = None
+        return len(fresh)
+
+    def _flush(self) -> None:
+        if self._pending:
+            new = np.vstack(self._pending)
+            self._pending = []
+            self._xy = np.vstack([self._xy, new])
+            self._tree = cKDTree(self._xy, balanced_tree=False)
+            self._n = np.vstack([self._n, normals_of(new, self._tree, self.normal_neighbours)])
+        elif self._tree is None:
+            self._tree = cKDTree(self._xy, balanced_tree=False)
+
+    @property
+    def points_xy(self) -> np.ndarray:
+        """Points (N, 2) in the place frame."""
+        self._flush()
+        return self._xy
+
+    @property
+    def normals_xy(self) -> np.ndarray:
+        """Unit normals (N, 2), one per point."""
+        self._flush()
+        return self._n
+
+    @property
+    def tree(self) -> cKDTree:
+        self._flush()
+        return self._tree
+
+    def within(self, center_xy: np.ndarray, radius_m: float) -> np.ndarray:
+        """The points (K, 2) within ``radius_m`` of ``center_xy``."""
+        self._flush()
+        if not len(self._xy):
+            return self._xy
+        return self._xy[self.tree.query_ball_point(np.asarray(center_xy, float), radius_m)]
+
+    def distance_field(self, resolution_m: float) -> tuple[np.ndarray, np.ndarray, float]:
+        """``(field, origin_xy, resolution)``: distance (m) from each cell to the nearest point,
+        for the correlative search; cached until the next ``add``."""
+        if self._field is not None and self._field[2] == resolution_m:
+            return self._field
+        from scipy.ndimage import distance_transform_edt
+
+        xy = self.points_xy
+        origin = xy.min(0) - 1.0
+        shape = np.ceil((xy.max(0) + 1.0 - origin) / resolution_m).astype(int) + 1
+        occ = np.ones(shape, bool)
+        ij = np.floor((xy - origin) / resolution_m).astype(int)
+        occ[ij[:, 0], ij[:, 1]] = False
+        self._field = (distance_transform_edt(occ) * resolution_m, origin, resolution_m)
+        return self._field
+
+
+def _correlative(
+    scan_xy: np.ndarray, place: PlaceMap, T0: np.ndarray, c: ScanToMapConfig
+) -> np.ndarray:
+    """The grid pose around ``T0`` whose points lie nearest the place's (truncated distance)."""
+    res = c.search_step_m / 2
+    field, origin, res = place.distance_field(res)
+    trunc = 2 * c.search_step_m
+    score_field = np.minimum(field, trunc)
+    n_xy = int(round(c.search_xy_m / c.search_step_m))
+    n_th = int(round(c.search_theta_rad / c.search_step_rad))
+    offs = np.arange(-n_xy, n_xy + 1) * c.search_step_m
+    dx, dy = np.meshgrid(offs, offs, indexing="ij")
+    dx, dy = dx.ravel(), dy.ravel()
+    best = (math.inf, T0)
+    if len(scan_xy) > 90:  # a subsample scores as well and costs less
+        scan_xy = scan_xy[:: len(scan_xy) // 90 + 1]
+    for th in T0[2] + np.arange(-n_th, n_th + 1) * c.search_step_rad:
+        cth, sth = math.cos(th), math.sin(th)
+        px = cth * scan_xy[:, 0] - sth * scan_xy[:, 1] + T0[0] - origin[0]
+        py = sth * scan_xy[:, 0] + cth * scan_xy[:, 1] + T0[1] - origin[1]
+        i = np.floor((px[None, :] + dx[:, None]) / res).astype(int)
+        j = np.floor((py[None, :] + dy[:, None]) / res).astype(int)
+        inside = (i >= 0) & (j >= 0) & (i < field.shape[0]) & (j < field.shape[1])
+        d = np.where(
+            inside,
+            score_field[np.clip(i, 0, field.shape[0] - 1), np.clip(j, 0, field.shape[1] - 1)],
+            trunc,
+        )
+        cost = d.sum(1)
+        k = int(np.argmin(cost))
+        if cost[k] < best[0]:
+            best = (float(cost[k]), np.array([T0[0] + dx[k], T0[1] + dy[k], th]))
+    return best[1]
+
+
+def register_scan(
+    scan_xy: np.ndarray,
+    place: PlaceMap,
+    T_place_prior: np.ndarray,
+    config: ScanToMapConfig = ScanToMapConfig(),
+    prior_information: np.ndarray | None = None,
+) -> ScanToMapResult:
+    """Register scan points (M, 2, scan frame) onto ``place``, from the prior ``T_place_prior``.
+
+    ``prior_information`` (3×3, on [x, y, theta] of the place frame) adds the prior as a
+    Gaussian term, e.g. the inverse of the odometry's covariance; None registers on the scan
+    alone. See the module docstring for the steps and the verdict.
+    """
+    c = config
+    src = np.asarray(scan_xy, float).reshape(-1, 2)
+    T = np.asarray(T_place_prior, float).copy()
+    if len(src) < c.min_points or len(place) < c.min_points:
+        return ScanToMapResult(
+            REFUSED, T, None, 0.0, math.inf, 0.0, 0, reason="too few points to register"
+        )
+    tree, q_all, n_all = place.tree, place.points_xy, place.normals_xy
+    searched = False
+    if c.search_xy_m > 0:
+        T = _correlative(src, place, T, c)
+        searched = True
+    T_prior = np.asarray(T_place_prior, float)
+    Lp = None if prior_information is None else np.asarray(prior_information, float)
+    iterations = 0
+    stage = 0
+    last = None  # the finest stage's correspondences, for the verdict
+    while iterations < c.max_iterations * len(c.gates_m):
+        gate = c.gates_m[stage]
+        iterations += 1
+        cth, sth = math.cos(T[2]), math.sin(T[2])
+        rx = cth * src[:, 0] - sth * src[:, 1]
+        ry = sth * src[:, 0] + cth * src[:, 1]
+        px, py = rx + T[0], ry + T[1]
+        d, idx = tree.query(np.column_stack([px, py]), k=1, distance_upper_bound=gate)
+        ok = d < gate
+        if ok.sum() < c.min_points:
+            last = None
+            break
+        ii = idx[ok]
+        n = n_all[ii]
+        q = q_all[ii]
+        nx, ny = n[:, 0], n[:, 1]
+        r = nx * (px[ok] - q[:, 0]) + ny * (py[ok] - q[:, 1])
+        J = np.column_stack([nx, ny, ny * rx[ok] - nx * ry[ok]])
+        a = np.abs(r)
+        w = np.where(a <= c.huber_m, 1.0, c.huber_m / np.maximum(a, 1e-12))
+        Jw = J * w[:, None]
+        H = Jw.T @ J
+        g = Jw.T @ r
+        if Lp is not None:
+            # The scan's terms weighed as residuals of σ = point_sigma_m, against the prior's.
+            e = T - T_prior
+            e[2] = wrap_angle(e[2])
+            k = 1.0 / (c.point_sigma_m**2 * c.cov_inflation)
+            H, g = _without_degenerate(H, g, c.min_information_ratio)
+            H, g = k * H + Lp, k * g + Lp @ e
+        try:
+            step = -np.linalg.solve(H, g)
+        except np.linalg.LinAlgError:
+            step = -np.linalg.lstsq(H, g, rcond=None)[0]
+        T = T + step
+        T[2] = float(wrap_angle(T[2]))
+        converged = abs(step[0]) + abs(step[1]) < c.converged_m and abs(step[2]) < c.converged_rad
+        if stage == len(c.gates_m) - 1:
+            last = (ok, J, r)
+            if converged:
+                break
+        elif converged or iterations >= c.max_iterations * (stage + 1):
+            stage += 1
+    return _verdict(src, last, T, c, iterations, searched)
+
+
+def _without_degenerate(
+    H: np.ndarray, g: np.ndarray, min_ratio: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """H and g with the scan's information along a translation it does not fix removed (a
+    corridor's axis), so the prior alone decides there: the normals' noise would otherwise
+    lend that direction a spurious, confident pull."""
+    w, V = np.linalg.eigh(H[:2, :2])
+    if w[0] >= min_ratio * max(w[1], 1e-300):
+        return H, g
+    u = np.array([V[0, 0], V[1, 0], 0.0])
+    P = np.eye(3) - np.outer(u, u)
+    return P @ H @ P, P @ g
+
+
+def _direction(v: np.ndarray) -> np.ndarray:
+    """A unit direction with one sign (first non-zero component positive), rounded to print."""
+    v = np.round(v, 2) + 0.0
+    return -v + 0.0 if v[0] < 0 or (v[0] == 0 and v[1] < 0) else v
+
+
+def _verdict(src, last, T, c: ScanToMapConfig, iterations, searched) -> ScanToMapResult:
+    """Accept or refuse from the finest stage's last correspondences (``ok`` mask, Jacobian
+    and residuals of the scan alone, one step before the final pose: the step is converged)."""
+    gate = min(c.gates_m)
+    frac = 0.0 if last is None else float(last[0].mean())
+
+    def refuse(reason, cov=None, rmse=math.inf, ratio=0.0):
+        return ScanToMapResult(REFUSED, T, cov, frac, rmse, ratio, iterations, searched, reason)
+
+    if last is None:
+        return refuse(f"fewer than {c.min_points} scan points have a partner within the gates")
+    ok, J, r = last
+    rmse = float(np.sqrt(np.mean(r**2)))
+    H = J.T @ J
+    wt = np.linalg.eigvalsh(H[:2, :2])
+    ratio = float(wt[0] / max(wt[1], 1e-300))
+    dof = max(len(r) - 3, 1)
+    s2 = max(float(np.sum(r**2)) / dof, 1e-8)
+    try:
+        cov_world = s2 * np.linalg.inv(H) * c.cov_inflation
+    except np.linalg.LinAlgError:
+        return refuse("singular information: the scan does not fix the pose", None, rmse, ratio)
+    # From [x, y, theta] of the place frame to gtsam's local (scan-frame) tangent.
+    cth, sth = math.cos(T[2]), math.sin(T[2])
+    A = np.array([[cth, sth, 0.0], [-sth, cth, 0.0], [0.0, 0.0, 1.0]])
+    cov = A @ cov_world @ A.T
+    if frac < c.min_inlier_fraction:
+        return refuse(
+            f"inlier fraction {frac:.2f} < {c.min_inlier_fraction} within {gate} m",
+            cov,
+            rmse,
+            ratio,
+        )
+    if rmse > c.max_rmse_m:
+        return refuse(f"inlier rmse {rmse:.3f} m > {c.max_rmse_m} m", cov, rmse, ratio)
+    wc, V = np.linalg.eigh(cov_world[:2, :2])
+    if ratio < c.min_information_ratio:
+        axis = _direction(V[:, -1])
+        return refuse(
+            f"degenerate: the place does not fix the pose along ({axis[0]:+.2f}, "
+            f"{axis[1]:+.2f}) (information ratio {ratio:.4f})",
+            cov,
+            rmse,
+            ratio,
+        )
+    if math.sqrt(wc[-1]) > c.max_sigma_xy_m or math.sqrt(cov[2, 2]) > c.max_sigma_theta_rad:
+        return refuse(
+            f"uncertain: σ {math.sqrt(wc[-1]):.3f} m, {math.degrees(math.sqrt(cov[2, 2])):.2f}°",
+            cov,
+            rmse,
+            ratio,
+        )
+    return ScanToMapResult(ACCEPTED, T, cov, frac, rmse, ratio, iterations, searched)
+
+
+__all__ = [
+    "ACCEPTED",
+    "REFUSED",
+    "PlaceMap",
+    "ScanToMapConfig",
+    "ScanToMapResult",
+    "normals_of",
+    "register_scan",
+]
