@@ -1,0 +1,506 @@
+"""The registration experiment: a logged run's keyframes chained by one registration method,
+optionally closed into loops and optimised over place frames, measured against a reference.
+
+Methods (``ChainConfig.method``), each kept runnable for a reproducible comparison:
+
+* ``odometry`` — the keyframes' odometric increments alone;
+* ``corners-icp`` — the paper's corner self-location between consecutive keyframes (with the
+  odometric prior to break ties), scan-to-scan ICP (``icp_register``) where corners refuse,
+  odometry where both refuse;
+* ``scan-to-place`` — every keyframe registered against the current place's accumulated points
+  (:func:`~diktiometric.lasmap.matching.scan_to_map.register_scan`), from the odometric prior;
+  a place is bounded in extent (``place_extent_m`` from its origin, or ``place_max_keyframes``);
+  a new place starts at the keyframe that leaves it, seeded with the old place's points within
+  ``seed_radius_m`` (so tracking never starts from an empty map), joined by an arc holding the
+  registered pose and its covariance.
+
+With ``loop_closure`` a place that is left is registered against the older places whose
+centres lie within ``loop_gate_m`` of its own (current estimate; places fewer than
+``loop_min_gap`` apart in the chain share seeded points and are skipped), and each accepted
+registration becomes a loop arc. The place frames are then optimised by a small SE(2) pose
+graph (Gauss–Newton with a Cauchy kernel on loop arcs, re-run after each accepted closure so
+the next gate sees a corrected map). That optimiser is this experiment's own, for measuring;
+the project's network of places lives in ``graph/network.py``.
+
+Poses ``[x, y, theta]`` in metres and radians; the world frame is the first place's.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field, replace
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from diktiometric.evaluation.trajectory import TrajectoryErrors, trajectory_errors
+from diktiometric.lasmap.matching.scan_to_map import PlaceMap, ScanToMapConfig, register_scan
+from diktiometric.map.keyframes import (
+    Keyframe,
+    KeyframeConfig,
+    poses_of_all_scans,
+    select_keyframes,
+)
+from sensors.errors import ConfigError
+from sensors.geometry import between, compose, inverse, transform_points, wrap_angle
+from sensors.types import Observation
+
+log = logging.getLogger(__name__)
+
+METHODS = ("odometry", "corners-icp", "scan-to-place")
+
+
+@dataclass(frozen=True)
+class OdometryModel:
+    """Odometry's σ per step: a floor plus a share of the motion (m, rad)."""
+
+    sigma_xy_m: float = 0.05
+    sigma_xy_per_m: float = 0.2
+    sigma_theta_rad: float = float(np.deg2rad(2.0))
+    sigma_theta_per_rad: float = 0.2
+
+    def cov(self, T_increment: np.ndarray) -> np.ndarray:
+        d = float(np.hypot(T_increment[0], T_increment[1]))
+        sxy = self.sigma_xy_m + self.sigma_xy_per_m * d
+        sth = self.sigma_theta_rad + self.sigma_theta_per_rad * abs(float(T_increment[2]))
+        return np.diag([sxy**2, sxy**2, sth**2])
+
+
+@dataclass(frozen=True)
+class ChainConfig:
+    """What the experiment runs; see the module docstring."""
+
+    method: str = "scan-to-place"
+    keyframes: KeyframeConfig = KeyframeConfig()
+    registration: ScanToMapConfig = ScanToMapConfig()
+    odometry: OdometryModel = OdometryModel()
+    use_odometry_prior: bool = False  # add the odometry as a Gaussian term to the registration
+    voxel_m: float = 0.05
+    normal_neighbours: int = 8
+    place_extent_m: float = 8.0
+    place_max_keyframes: int = 0  # 0: unbounded
+    seed_radius_m: float = 8.0
+    loop_closure: bool = False
+    loop_gate_m: float = 4.0
+    loop_min_gap: int = 3
+    loop_voxel_m: float = 0.1
+    loop_registration: ScanToMapConfig = ScanToMapConfig(
+        gates_m=(1.0, 0.5, 0.25, 0.1), min_inlier_fraction=0.5, max_rmse_m=0.05
+    )
+    loop_kernel_c: float = 1.0  # Cauchy scale on a loop arc's whitened residual
+    optimise_every_closure: bool = True
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ConfigError(f"ChainConfig.method must be one of {', '.join(METHODS)}")
+        if self.place_extent_m <= 0 or self.voxel_m <= 0 or self.loop_voxel_m <= 0:
+            raise ConfigError("ChainConfig: place_extent_m and voxel sizes must be positive")
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class Arc:
+    """``T_source_target`` between place frames with its covariance (gtsam Pose2 tangent)."""
+
+    source: int
+    target: int
+    T_source_target: np.ndarray
+    cov: np.ndarray
+    kind: str  # "registration" | "odometry" | "corners" | "icp" | "loop"
+
+
+@dataclass
+class ChainResult:
+    """The experiment's outcome: poses of every scan, places, arcs, counts, timing, errors."""
+
+    config: ChainConfig
+    stamps_s: np.ndarray
+    poses: np.ndarray  # T_world_robot (N, 3) of every observation
+    odometry_poses: np.ndarray  # T_odom_robot (N, 3)
+    keyframe_indices: np.ndarray
+    place_of_keyframe: np.ndarray
+    T_world_place: np.ndarray  # (P, 3)
+    arcs: list[Arc]
+    counts: dict[str, int]
+    wall_time_s: float
+    loop_candidates: int = 0
+    errors: TrajectoryErrors | None = None
+    odometry_errors: TrajectoryErrors | None = None
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def scans_per_s(self) -> float:
+        return len(self.stamps_s) / max(self.wall_time_s, 1e-9)
+
+    def summary(self) -> dict:
+        """The stable keys of ``summary.json``."""
+        out = {
+            "method": self.config.method,
+            "loop_closure": self.config.loop_closure,
+            "scans": len(self.stamps_s),
+            "keyframes": len(self.keyframe_indices),
+            "places": len(self.T_world_place),
+            "arcs": dict(self.counts),
+            "loop_candidates": self.loop_candidates,
+            "wall_time_s": self.wall_time_s,
+            "scans_per_s": self.scans_per_s,
+            "notes": list(self.notes),
+        }
+        if self.errors is not None:
+            out["errors"] = self.errors.as_dict()
+        if self.odometry_errors is not None:
+            out["odometry_errors"] = self.odometry_errors.as_dict()
+        return out
+
+
+def _robot_points(obs: Observation) -> np.ndarray:
+    scan = obs.scan
+    return transform_points(scan.T_robot_sensor, scan.points_sensor_xy())
+
+
+# --- the pose graph of place frames (this experiment's own minimal solver) ------------------
+
+
+def optimise_places(
+    T_world_place: np.ndarray, arcs: Sequence[Arc], kernel_c: float = 1.0, iterations: int = 20
+) -> tuple[np.ndarray, np.ndarray]:
+    """Place frames minimising Σ ρ(|r|²) over the arcs (Gauss–Newton, sparse), the first place
+    held fixed; ``r = Log(T_st⁻¹ · T_s⁻¹ T_t)`` whitened by the arc's covariance, ρ Cauchy on
+    loop arcs (scale ``kernel_c``), quadratic on the others. Returns the poses and each arc's
+    final weight (1 for a non-loop arc)."""
+    X = np.array(T_world_place, float).reshape(-1, 3)
+    n = len(X)
+    if n < 2 or not arcs:
+        return X, np.ones(len(arcs))
+    src = np.array([a.source for a in arcs])
+    dst = np.array([a.target for a in arcs])
+    Z = np.array([a.T_source_target for a in arcs])
+    L = np.array([np.linalg.cholesky(np.linalg.inv(a.cov)).T for a in arcs])  # whitening
+    loop = np.array([a.kind == "loop" for a in arcs])
+    weights = np.ones(len(arcs))
+    for _ in range(iterations):
+        xi, xj = X[src], X[dst]
+        ci, si = np.cos(xi[:, 2]), np.sin(xi[:, 2])
+        dx, dy = xj[:, 0] - xi[:, 0], xj[:, 1] - xi[:, 1]
+        # predicted T_i_j in frame i, then its error against the measurement, in frame of z
+        px, py = ci * dx + si * dy, -si * dx + ci * dy
+        cz, sz = np.cos(Z[:, 2]), np.sin(Z[:, 2])
+        ex, ey = px - Z[:, 0], py - Z[:, 1]
+        e = np.column_stack(
+            [cz * ex + sz * ey, -sz * ex + cz * ey, wrap_angle(xj[:, 2] - xi[:, 2] - Z[:, 2])]
+        )
+        # Jacobians of e wrt xi and xj (3x3 each), with Rz^T applied to the translation rows
+        m = len(arcs)
+        Ji = np.zeros((m, 3, 3))
+        Jj = np.zeros((m, 3, 3))
+        Rt = np.zeros((m, 2, 2))
+        Rt[:, 0, 0], Rt[:, 0, 1], Rt[:, 1, 0], Rt[:, 1, 1] = cz, sz, -sz, cz
+        Ri = np.zeros((m, 2, 2))  # R_i^T
+        Ri[:, 0, 0], Ri[:, 0, 1], Ri[:, 1, 0], Ri[:, 1, 1] = ci, si, -si, ci
+        A = np.einsum("mab,mbc->mac", Rt, Ri)
+        Ji[:, :2, :2] = -A
+        dR = np.column_stack([-si * dx + ci * dy, -ci * dx - si * dy])  # d(px,py)/dθi
+        Ji[:, :2, 2] = np.einsum("mab,mb->ma", Rt, dR)
+        Ji[:, 2, 2] = -1.0
+        Jj[:, :2, :2] = A
+        Jj[:, 2, 2] = 1.0
+        r = np.einsum("mab,mb->ma", L, e)
+        s2 = np.sum(r**2, axis=1)
+        weights = np.where(loop, 1.0 / (1.0 + s2 / kernel_c**2), 1.0)
+        sw = np.sqrt(weights)[:, None, None]
+        Wi = sw * np.einsum("mab,mbc->mac", L, Ji)
+        Wj = sw * np.einsum("mab,mbc->mac", L, Jj)
+        rw = np.sqrt(weights)[:, None] * r
+        rows = np.repeat(np.arange(3 * m).reshape(m, 3), 3, axis=1).reshape(m, 3, 3)
+        ci_ = (3 * src)[:, None, None] + np.arange(3)[None, None, :]
+        cj_ = (3 * dst)[:, None, None] + np.arange(3)[None, None, :]
+        ci_ = np.broadcast_to(ci_, (m, 3, 3))
+        cj_ = np.broadcast_to(cj_, (m, 3, 3))
+        J = sp.csr_matrix(
+            (
+                np.concatenate([Wi.ravel(), Wj.ravel()]),
+                (
+                    np.concatenate([rows.ravel(), rows.ravel()]),
+                    np.concatenate([ci_.ravel(), cj_.ravel()]),
+                ),
+            ),
+            shape=(3 * m, 3 * n),
+        )[:, 3:]  # the first place is the gauge
+        H = (J.T @ J).tocsc()
+        g = J.T @ rw.ravel()
+        try:
+            step = -spla.spsolve(H, g)
+        except RuntimeError as exc:  # pragma: no cover - singular only if a place is unlinked
+            raise ConfigError(f"pose graph is indeterminate: {exc}") from exc
+        X[1:] += step.reshape(-1, 3)
+        X[:, 2] = wrap_angle(X[:, 2])
+        if np.max(np.abs(step)) < 1e-6:
+            break
+    return X, weights
+
+
+# --- the chains ----------------------------------------------------------------------------
+
+
+class _Places:
+    """The scan-to-place front end: the current place, the list of places and their arcs."""
+
+    def __init__(self, c: ChainConfig) -> None:
+        self.c = c
+        self.T_world_place: list[np.ndarray] = [np.zeros(3)]
+        self.members: list[list[tuple[int, np.ndarray]]] = [[]]  # (keyframe #, T_place_key)
+        self.maps: list[PlaceMap] = [PlaceMap(c.voxel_m, c.normal_neighbours)]
+        self.arcs: list[Arc] = []
+        self.counts = {"registration": 0, "odometry": 0, "loop": 0, "refused": 0}
+        self.loop_candidates = 0
+        self.T_place_robot = np.zeros(3)
+        self.last_cov = np.diag([1e-4, 1e-4, 1e-5])
+        self.last_kind = "registration"
+
+    def step(self, k: int, key: Keyframe, points_robot: np.ndarray) -> None:
+        c = self.c
+        place = self.maps[-1]
+        prior = compose(self.T_place_robot, key.T_prev_key)
+        odo_cov = c.odometry.cov(key.T_prev_key)
+        if len(place):
+            info = None
+            if c.use_odometry_prior:
+                # the increment's covariance moved into the place's [x, y, θ] coordinates
+                ct, st = math.cos(prior[2]), math.sin(prior[2])
+                A = np.array([[ct, -st, 0.0], [st, ct, 0.0], [0.0, 0.0, 1.0]])
+                info = np.linalg.inv(A @ odo_cov @ A.T)
+            res = register_scan(points_robot, place, prior, c.registration, info)
+            if res.accepted:
+                self.T_place_robot = res.T_place_scan
+                self.last_cov, self.last_kind = res.cov, "registration"
+                self.counts["registration"] += 1
+            else:
+                self.T_place_robot = prior
+                self.last_cov, self.last_kind = odo_cov, "odometry"
+                self.counts["refused"] += 1
+        place.add(transform_points(self.T_place_robot, points_robot))
+        self.members[-1].append((k, self.T_place_robot.copy()))
+        far = math.hypot(self.T_place_robot[0], self.T_place_robot[1]) > c.place_extent_m
+        full = 0 < c.place_max_keyframes <= len(self.members[-1])
+        if far or full:
+            self._new_place()
+
+    def _new_place(self) -> None:
+        c = self.c
+        T_old_new = self.T_place_robot.copy()
+        seed = self.maps[-1].within(T_old_new[:2], c.seed_radius_m)
+        new = PlaceMap(c.voxel_m, c.normal_neighbours)
+        new.add(transform_points(inverse(T_old_new), seed))
+        old = len(self.maps) - 1
+        self.maps.append(new)
+        self.T_world_place.append(compose(self.T_world_place[-1], T_old_new))
+        self.members.append([])
+        self.arcs.append(Arc(old, old + 1, T_old_new, self.last_cov, self.last_kind))
+        self.T_place_robot = np.zeros(3)
+        if c.loop_closure:
+            self._close_loops(old)
+
+    def own_points(self, p: int, points_of) -> np.ndarray:
+        m = PlaceMap(self.c.loop_voxel_m)
+        for k, T in self.members[p]:
+            m.add(transform_points(T, points_of(k)))
+        return m.points_xy
+
+    def _close_loops(self, p: int) -> None:
+        c = self.c
+        if not self.members[p]:
+            return
+        src = self.own_points(p, self.points_of)
+        if len(src) < c.loop_registration.min_points:
+            return
+        center_p = transform_points(self.T_world_place[p], src.mean(0, keepdims=True))[0]
+        accepted = False
+        for j in range(p - c.loop_min_gap + 1):
+            if not len(self.maps[j]):
+                continue
+            center_j = transform_points(
+                self.T_world_place[j], self.maps[j].points_xy.mean(0, keepdims=True)
+            )[0]
+            if np.hypot(*(center_j - center_p)) > c.loop_gate_m:
+                continue
+            self.loop_candidates += 1
+            prior = between(self.T_world_place[j], self.T_world_place[p])
+            res = register_scan(src, self.maps[j], prior, c.loop_registration)
+            if not res.accepted:
+                continue
+            self.arcs.append(Arc(j, p, res.T_place_scan, res.cov, "loop"))
+            self.counts["loop"] += 1
+            accepted = True
+        if accepted and c.optimise_every_closure:
+            self._optimise()
+
+    def _optimise(self) -> None:
+        X, _ = optimise_places(np.array(self.T_world_place), self.arcs, self.c.loop_kernel_c)
+        self.T_world_place = [x for x in X]
+
+
+def _chain_scan_to_place(obs, keys, c: ChainConfig) -> tuple[np.ndarray, dict]:
+    places = _Places(c)
+    points = {}
+
+    def points_of(k: int) -> np.ndarray:
+        if k not in points:
+            points[k] = _robot_points(obs[keys[k].index])
+        return points[k]
+
+    places.points_of = points_of
+    for k, key in enumerate(keys):
+        places.step(k, key, points_of(k))
+    if c.loop_closure:
+        places._optimise()
+    place_of = np.empty(len(keys), int)
+    T_place_key = np.empty((len(keys), 3))
+    for p, members in enumerate(places.members):
+        for k, T in members:
+            place_of[k] = p
+            T_place_key[k] = T
+    T_wp = np.array(places.T_world_place)
+    T_world_key = np.array([compose(T_wp[place_of[k]], T_place_key[k]) for k in range(len(keys))])
+    counts = dict(places.counts)
+    return T_world_key, {
+        "place_of": place_of,
+        "T_world_place": T_wp,
+        "arcs": places.arcs,
+        "counts": counts,
+        "loop_candidates": places.loop_candidates,
+    }
+
+
+def _chain_corners_icp(obs, keys, c: ChainConfig) -> tuple[np.ndarray, dict]:
+    from diktiometric.lasmap.features import extract_local_view
+    from diktiometric.lasmap.matching import icp_register, match_views
+
+    counts = {"corners": 0, "icp": 0, "odometry": 0}
+    T = np.zeros(3)
+    out = [T]
+    arcs = []
+    prev_view = extract_local_view(obs[keys[0].index].scan, index=keys[0].index)
+    prev_pts = _robot_points(obs[keys[0].index])
+    for k in range(1, len(keys)):
+        o = obs[keys[k].index]
+        view = extract_local_view(o.scan, index=o.index)
+        pts = _robot_points(o)
+        odo = keys[k].T_prev_key
+        odo_cov = c.odometry.cov(odo)
+        m = match_views(view, prev_view, odo, odo_cov)
+        if m.matched:
+            D, cov, kind = m.T_place_view, m.cov, "corners"
+        else:
+            r = icp_register(pts, prev_pts, odo)
+            if r.matched:
+                D, cov, kind = r.T_place_view, r.cov, "icp"
+            else:
+                D, cov, kind = odo, odo_cov, "odometry"
+        counts[kind] += 1
+        arcs.append(Arc(k - 1, k, D, cov, kind))
+        T = compose(T, D)
+        out.append(T)
+        prev_view, prev_pts = view, pts
+    T_world_key = np.array(out)
+    return T_world_key, {
+        "place_of": np.arange(len(keys)),
+        "T_world_place": T_world_key,
+        "arcs": arcs,
+        "counts": counts,
+        "loop_candidates": 0,
+    }
+
+
+def _chain_odometry(obs, keys, c: ChainConfig) -> tuple[np.ndarray, dict]:
+    T_world_key = np.array([k.T_odom_robot for k in keys])
+    T_world_key = np.array([between(T_world_key[0], T) for T in T_world_key])
+    arcs = [
+        Arc(k - 1, k, keys[k].T_prev_key, c.odometry.cov(keys[k].T_prev_key), "odometry")
+        for k in range(1, len(keys))
+    ]
+    return T_world_key, {
+        "place_of": np.arange(len(keys)),
+        "T_world_place": T_world_key,
+        "arcs": arcs,
+        "counts": {"odometry": len(arcs)},
+        "loop_candidates": 0,
+    }
+
+
+_CHAINS = {
+    "odometry": _chain_odometry,
+    "corners-icp": _chain_corners_icp,
+    "scan-to-place": _chain_scan_to_place,
+}
+
+
+def run_chain(
+    observations: Sequence[Observation],
+    config: ChainConfig = ChainConfig(),
+    reference: tuple[np.ndarray, np.ndarray] | None = None,
+) -> ChainResult:
+    """Run the experiment on a log's observations (file order); ``reference`` is
+    ``(stamps_s, poses)`` to measure against (e.g. from ``read_tum``)."""
+    obs = list(observations)
+    if not obs:
+        raise ConfigError("the log has no observations")
+    start = time.perf_counter()
+    keys = select_keyframes(obs, config.keyframes)
+    if not keys:
+        raise ConfigError("the log has no laser scans: no keyframes")
+    T_world_key, info = _CHAINS[config.method](obs, keys, config)
+    poses = poses_of_all_scans(obs, keys, T_world_key)
+    wall = time.perf_counter() - start
+    stamps = np.array([o.stamp_s for o in obs])
+    odom = np.array([o.odom_pose for o in obs])
+    result = ChainResult(
+        config=config,
+        stamps_s=stamps,
+        poses=poses,
+        odometry_poses=odom,
+        keyframe_indices=np.array([k.index for k in keys]),
+        place_of_keyframe=info["place_of"],
+        T_world_place=info["T_world_place"],
+        arcs=info["arcs"],
+        counts=info["counts"],
+        wall_time_s=wall,
+        loop_candidates=info["loop_candidates"],
+    )
+    if reference is not None:
+        ref_stamps, ref_poses = reference
+        result.errors = trajectory_errors(stamps, poses, ref_stamps, ref_poses)
+        result.odometry_errors = trajectory_errors(stamps, odom, ref_stamps, ref_poses)
+    return result
+
+
+def with_overrides(config: ChainConfig, **overrides) -> ChainConfig:
+    """A copy of ``config`` with dotted overrides (``registration.huber_m=0.05``)."""
+    nested: dict[str, dict] = {}
+    flat = {}
+    for key, value in overrides.items():
+        head, _, tail = key.partition(".")
+        if tail:
+            nested.setdefault(head, {})[tail] = value
+        else:
+            flat[key] = value
+    for head, sub in nested.items():
+        flat[head] = replace(getattr(config, head), **sub)
+    return replace(config, **flat)
+
+
+__all__ = [
+    "METHODS",
+    "Arc",
+    "ChainConfig",
+    "ChainResult",
+    "OdometryModel",
+    "optimise_places",
+    "run_chain",
+    "with_overrides",
+]
