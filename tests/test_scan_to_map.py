@@ -87,7 +87,9 @@ def test_far_prior_fails_without_the_search_and_succeeds_with_it():
         scan,
         place,
         prior,
-        ScanToMapConfig(gates_m=(0.2, 0.1), search_xy_m=0.6, search_theta_rad=np.deg2rad(15)),
+        ScanToMapConfig(
+            gates_m=(0.2, 0.1), search="always", search_xy_m=0.6, search_theta_rad=np.deg2rad(15)
+        ),
     )
     assert searched.searched and searched.accepted, searched.reason
     err = between(T_true, searched.T_place_scan)

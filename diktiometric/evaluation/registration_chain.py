@@ -92,6 +92,13 @@ class ChainConfig:
         gates_m=(1.0, 0.5, 0.25, 0.1), min_inlier_fraction=0.5, max_rmse_m=0.05
     )
     loop_kernel_c: float = 1.0  # Cauchy scale on a loop arc's whitened residual
+    loop_cov_inflation: float = 10.0  # a map-to-map fit's residuals are far from independent
+    # A chain arc (place to next place) is as uncertain as the drift over the path driven in
+    # the place: σ = floor + share of the path (m, rad per m).
+    chain_sigma_xy_m: float = 0.01
+    chain_sigma_xy_per_m: float = 0.01
+    chain_sigma_theta_rad: float = float(np.deg2rad(0.2))
+    chain_sigma_theta_per_m: float = float(np.deg2rad(0.1))
     optimise_every_closure: bool = True
 
     def __post_init__(self) -> None:
@@ -129,7 +136,9 @@ class ChainResult:
     arcs: list[Arc]
     counts: dict[str, int]
     wall_time_s: float
+    cpu_time_s: float = 0.0  # this process's CPU time: steadier than wall time on a shared box
     loop_candidates: int = 0
+    iterations: int = 0  # Gauss–Newton steps of the keyframes' registrations
     errors: TrajectoryErrors | None = None
     odometry_errors: TrajectoryErrors | None = None
     notes: list[str] = field(default_factory=list)
@@ -148,8 +157,11 @@ class ChainResult:
             "places": len(self.T_world_place),
             "arcs": dict(self.counts),
             "loop_candidates": self.loop_candidates,
+            "registration_iterations": self.iterations,
             "wall_time_s": self.wall_time_s,
             "scans_per_s": self.scans_per_s,
+            "cpu_time_s": self.cpu_time_s,
+            "scans_per_cpu_s": len(self.stamps_s) / max(self.cpu_time_s, 1e-9),
             "notes": list(self.notes),
         }
         if self.errors is not None:
@@ -258,16 +270,19 @@ class _Places:
         self.maps: list[PlaceMap] = [PlaceMap(c.voxel_m, c.normal_neighbours)]
         self.arcs: list[Arc] = []
         self.counts = {"registration": 0, "odometry": 0, "loop": 0, "refused": 0}
+        self.iterations = 0
         self.loop_candidates = 0
         self.T_place_robot = np.zeros(3)
         self.last_cov = np.diag([1e-4, 1e-4, 1e-5])
         self.last_kind = "registration"
+        self.path_m = 0.0  # driven in the current place
 
     def step(self, k: int, key: Keyframe, points_robot: np.ndarray) -> None:
         c = self.c
         place = self.maps[-1]
         prior = compose(self.T_place_robot, key.T_prev_key)
         odo_cov = c.odometry.cov(key.T_prev_key)
+        before = self.T_place_robot
         if len(place):
             info = None
             if c.use_odometry_prior:
@@ -276,6 +291,7 @@ class _Places:
                 A = np.array([[ct, -st, 0.0], [st, ct, 0.0], [0.0, 0.0, 1.0]])
                 info = np.linalg.inv(A @ odo_cov @ A.T)
             res = register_scan(points_robot, place, prior, c.registration, info)
+            self.iterations += res.iterations
             if res.accepted:
                 self.T_place_robot = res.T_place_scan
                 self.last_cov, self.last_kind = res.cov, "registration"
@@ -285,6 +301,7 @@ class _Places:
                 self.last_cov, self.last_kind = odo_cov, "odometry"
                 self.counts["refused"] += 1
         place.add(transform_points(self.T_place_robot, points_robot))
+        self.path_m += math.hypot(*(self.T_place_robot[:2] - before[:2]))
         self.members[-1].append((k, self.T_place_robot.copy()))
         far = math.hypot(self.T_place_robot[0], self.T_place_robot[1]) > c.place_extent_m
         full = 0 < c.place_max_keyframes <= len(self.members[-1])
@@ -301,8 +318,12 @@ class _Places:
         self.maps.append(new)
         self.T_world_place.append(compose(self.T_world_place[-1], T_old_new))
         self.members.append([])
-        self.arcs.append(Arc(old, old + 1, T_old_new, self.last_cov, self.last_kind))
+        sxy = c.chain_sigma_xy_m + c.chain_sigma_xy_per_m * self.path_m
+        sth = c.chain_sigma_theta_rad + c.chain_sigma_theta_per_m * self.path_m
+        drift = np.diag([sxy**2, sxy**2, sth**2])
+        self.arcs.append(Arc(old, old + 1, T_old_new, self.last_cov + drift, self.last_kind))
         self.T_place_robot = np.zeros(3)
+        self.path_m = 0.0
         if c.loop_closure:
             self._close_loops(old)
 
@@ -334,7 +355,8 @@ class _Places:
             res = register_scan(src, self.maps[j], prior, c.loop_registration)
             if not res.accepted:
                 continue
-            self.arcs.append(Arc(j, p, res.T_place_scan, res.cov, "loop"))
+            cov = res.cov * c.loop_cov_inflation
+            self.arcs.append(Arc(j, p, res.T_place_scan, cov, "loop"))
             self.counts["loop"] += 1
             accepted = True
         if accepted and c.optimise_every_closure:
@@ -374,6 +396,7 @@ def _chain_scan_to_place(obs, keys, c: ChainConfig) -> tuple[np.ndarray, dict]:
         "arcs": places.arcs,
         "counts": counts,
         "loop_candidates": places.loop_candidates,
+        "iterations": places.iterations,
     }
 
 
@@ -451,12 +474,14 @@ def run_chain(
     if not obs:
         raise ConfigError("the log has no observations")
     start = time.perf_counter()
+    cpu_start = time.process_time()
     keys = select_keyframes(obs, config.keyframes)
     if not keys:
         raise ConfigError("the log has no laser scans: no keyframes")
     T_world_key, info = _CHAINS[config.method](obs, keys, config)
     poses = poses_of_all_scans(obs, keys, T_world_key)
     wall = time.perf_counter() - start
+    cpu = time.process_time() - cpu_start
     stamps = np.array([o.stamp_s for o in obs])
     odom = np.array([o.odom_pose for o in obs])
     result = ChainResult(
@@ -470,7 +495,9 @@ def run_chain(
         arcs=info["arcs"],
         counts=info["counts"],
         wall_time_s=wall,
+        cpu_time_s=cpu,
         loop_candidates=info["loop_candidates"],
+        iterations=info.get("iterations", 0),
     )
     if reference is not None:
         ref_stamps, ref_poses = reference

@@ -46,7 +46,8 @@ class ScanToMapConfig:
     """Registration settings (metres, radians)."""
 
     gates_m: tuple[float, ...] = (0.5, 0.2, 0.1)  # correspondence gates, coarse to fine
-    max_iterations: int = 12  # Gauss–Newton steps per gate at most
+    max_iterations: int = 12  # Gauss–Newton steps at the finest gate at most
+    coarse_iterations: int = 12  # ... and at each coarser gate
     converged_m: float = 5e-4  # a stage ends when the step is below this ...
     converged_rad: float = 5e-4  # ... and this
     huber_m: float = 0.03  # residuals beyond this get weight huber / |r|
@@ -58,8 +59,12 @@ class ScanToMapConfig:
     min_points: int = 20
     cov_inflation: float = 1.0  # see the module docstring
     point_sigma_m: float = 0.02  # a residual's σ, to weigh the scan against a given prior
-    # Correlative search around the prior: half-widths and steps. Off when search_xy_m == 0.
-    search_xy_m: float = 0.0
+    # Correlative search around the prior: "never", "always" (before Gauss–Newton), or
+    # "on-doubt" (again from the search's best pose when the plain fit is refused or has an
+    # inlier fraction under doubt_inlier_fraction; the better of the two is kept).
+    search: str = "never"
+    doubt_inlier_fraction: float = 0.8
+    search_xy_m: float = 0.3
     search_theta_rad: float = float(np.deg2rad(10.0))
     search_step_m: float = 0.05
     search_step_rad: float = float(np.deg2rad(1.0))
@@ -69,6 +74,8 @@ class ScanToMapConfig:
             raise ConfigError("ScanToMapConfig.gates_m must be positive distances")
         if self.huber_m <= 0 or self.cov_inflation <= 0:
             raise ConfigError("ScanToMapConfig.huber_m and cov_inflation must be positive")
+        if self.search not in ("never", "always", "on-doubt"):
+            raise ConfigError("ScanToMapConfig.search must be never, always or on-doubt")
         if self.search_xy_m < 0 or self.search_step_m <= 0 or self.search_step_rad <= 0:
             raise ConfigError("ScanToMapConfig: search widths must be >= 0 and steps > 0")
 
@@ -131,6 +138,7 @@ class PlaceMap:
         self._n = np.zeros((0, 2))
         self._pending: list[np.ndarray] = []
         self._tree: cKDTree | None = None
+        self._table: np.ndarray | None = None
         self._field: tuple | None = None
 
     def __len__(self) -> int:
@@ -152,6 +160,7 @@ class PlaceMap:
         cells.update(keys[fresh].tolist())
         self._pending.append(p[np.sort(fresh)])
         self._tree = None
+        self._table = None
         self._field = None
         return len(fresh)
 
@@ -176,6 +185,17 @@ class PlaceMap:
         """Unit normals (N, 2), one per point."""
         self._flush()
         return self._n
+
+    @property
+    def table(self) -> np.ndarray:
+        """``[x, y, nx, ny]`` (N + 1, 4) of every point, then a row of zeros (the "no partner"
+        row a k-d tree query's missing index points at)."""
+        self._flush()
+        if self._table is None:
+            self._table = np.zeros((len(self._xy) + 1, 4))
+            self._table[:-1, :2] = self._xy
+            self._table[:-1, 2:] = self._n
+        return self._table
 
     @property
     def tree(self) -> cKDTree:
@@ -261,39 +281,64 @@ def register_scan(
         return ScanToMapResult(
             REFUSED, T, None, 0.0, math.inf, 0.0, 0, reason="too few points to register"
         )
-    tree, q_all, n_all = place.tree, place.points_xy, place.normals_xy
-    searched = False
-    if c.search_xy_m > 0:
-        T = _correlative(src, place, T, c)
-        searched = True
     T_prior = np.asarray(T_place_prior, float)
     Lp = None if prior_information is None else np.asarray(prior_information, float)
+    if c.search == "always":
+        return _gauss_newton(src, place, _correlative(src, place, T, c), T_prior, Lp, c, True)
+    res = _gauss_newton(src, place, T, T_prior, Lp, c, False)
+    if c.search == "on-doubt" and (
+        not res.accepted or res.inlier_fraction < c.doubt_inlier_fraction
+    ):
+        other = _gauss_newton(src, place, _correlative(src, place, T, c), T_prior, Lp, c, True)
+        if other.accepted and (not res.accepted or other.inlier_fraction > res.inlier_fraction):
+            return other
+    return res
+
+
+def _gauss_newton(
+    src: np.ndarray,
+    place: PlaceMap,
+    T: np.ndarray,
+    T_prior: np.ndarray,
+    Lp: np.ndarray | None,
+    c: ScanToMapConfig,
+    searched: bool,
+) -> ScanToMapResult:
+    """Point-to-line Gauss–Newton from ``T``, coarse to fine, then the verdict."""
+    tree, table = place.tree, place.table
+    T = np.array(T, float)
+    sx, sy = src[:, 0].copy(), src[:, 1].copy()
+    moved = np.empty_like(src)
+    J = np.empty((3, len(src)))
+    n_map = tree.n
     iterations = 0
     stage = 0
     last = None  # the finest stage's correspondences, for the verdict
-    while iterations < c.max_iterations * len(c.gates_m):
+    budget = np.cumsum([c.coarse_iterations] * (len(c.gates_m) - 1) + [c.max_iterations])
+    while iterations < budget[-1]:
         gate = c.gates_m[stage]
         iterations += 1
         cth, sth = math.cos(T[2]), math.sin(T[2])
-        rx = cth * src[:, 0] - sth * src[:, 1]
-        ry = sth * src[:, 0] + cth * src[:, 1]
-        px, py = rx + T[0], ry + T[1]
-        d, idx = tree.query(np.column_stack([px, py]), k=1, distance_upper_bound=gate)
-        ok = d < gate
-        if ok.sum() < c.min_points:
+        rx = cth * sx - sth * sy
+        ry = sth * sx + cth * sy
+        moved[:, 0] = rx + T[0]
+        moved[:, 1] = ry + T[1]
+        _, idx = tree.query(moved, k=1, distance_upper_bound=gate)
+        # Unmatched points index the table's last row: a zero normal, so no residual and
+        # no Jacobian, without boolean indexing.
+        G = table[idx]
+        matched = int(np.count_nonzero(idx < n_map))
+        if matched < c.min_points:
             last = None
             break
-        ii = idx[ok]
-        n = n_all[ii]
-        q = q_all[ii]
-        nx, ny = n[:, 0], n[:, 1]
-        r = nx * (px[ok] - q[:, 0]) + ny * (py[ok] - q[:, 1])
-        J = np.column_stack([nx, ny, ny * rx[ok] - nx * ry[ok]])
-        a = np.abs(r)
-        w = np.where(a <= c.huber_m, 1.0, c.huber_m / np.maximum(a, 1e-12))
-        Jw = J * w[:, None]
-        H = Jw.T @ J
-        g = Jw.T @ r
+        nx, ny = G[:, 2], G[:, 3]
+        r = nx * (moved[:, 0] - G[:, 0]) + ny * (moved[:, 1] - G[:, 1])
+        J[0], J[1] = nx, ny
+        J[2] = ny * rx - nx * ry
+        w = np.minimum(1.0, c.huber_m / np.maximum(np.abs(r), 1e-12))
+        Jw = J * w
+        H = Jw @ J.T
+        g = Jw @ r
         if Lp is not None:
             # The scan's terms weighed as residuals of σ = point_sigma_m, against the prior's.
             e = T - T_prior
@@ -309,10 +354,10 @@ def register_scan(
         T[2] = float(wrap_angle(T[2]))
         converged = abs(step[0]) + abs(step[1]) < c.converged_m and abs(step[2]) < c.converged_rad
         if stage == len(c.gates_m) - 1:
-            last = (ok, J, r)
+            last = (idx < n_map, J.T.copy(), r)
             if converged:
                 break
-        elif converged or iterations >= c.max_iterations * (stage + 1):
+        elif converged or iterations >= budget[stage]:
             stage += 1
     return _verdict(src, last, T, c, iterations, searched)
 
@@ -349,6 +394,7 @@ def _verdict(src, last, T, c: ScanToMapConfig, iterations, searched) -> ScanToMa
     if last is None:
         return refuse(f"fewer than {c.min_points} scan points have a partner within the gates")
     ok, J, r = last
+    J, r = J[ok], r[ok]
     rmse = float(np.sqrt(np.mean(r**2)))
     H = J.T @ J
     wt = np.linalg.eigvalsh(H[:2, :2])
