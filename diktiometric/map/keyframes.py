@@ -11,9 +11,10 @@ composition of the increments of the scans skipped in between (for absolute odom
 estimated keyframe trajectory by the same odometry, so every scan of the log gets a pose.
 
 The defaults (0.05 m, 2°, 5 s) were chosen on ``intel-raw.clf`` (docs/registration.md): that
-log is already thinned to one scan every ~0.28 m, its raw odometry is too poor (~0.1 m and ~1°
-of error per scan step) to bridge skipped scans at centimetre accuracy, so every scan that
-moves is registered; scans of a standing robot are skipped. A denser log (a scan every few
+log is already thinned to one scan every ~0.28 m, and its raw odometry is too poor (~2 cm and
+~1° of error per scan step, against the registered trajectory) to bridge skipped scans at the
+accuracy sought, so every scan that moves is registered (2614 of 2726); scans of a standing
+robot are skipped. A denser log (a scan every few
 centimetres) keeps about one scan in ``min_distance_m / step``.
 """
 
