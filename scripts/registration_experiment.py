@@ -36,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--synthetic-odometry",
         metavar="SIGMAS",
-        help="sx,sy,stheta per metre/radian of motion (see sensors/logs/synthetic.py)",
+        help="xy_per_m,xy_per_rad,theta_per_m,theta_per_rad (sensors/logs/synthetic.py)",
     )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", required=True)

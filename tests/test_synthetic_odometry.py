@@ -32,9 +32,9 @@ def test_noise_free_sigmas_give_the_reference_increments():
 
 def test_noise_is_seeded_grows_with_motion_and_keeps_the_reference():
     obs = _log()
-    a = synthetic_odometry(obs, parse_sigmas("0.05,0.01,0.05,0.01"), seed=3)
-    b = synthetic_odometry(obs, parse_sigmas("0.05,0.01,0.05,0.01"), seed=3)
-    c = synthetic_odometry(obs, parse_sigmas("0.05,0.01,0.05,0.01"), seed=4)
+    a = synthetic_odometry(obs, parse_sigmas("0.05,0.01,0.01,0.05"), seed=3)
+    b = synthetic_odometry(obs, parse_sigmas("0.05,0.01,0.01,0.05"), seed=3)
+    c = synthetic_odometry(obs, parse_sigmas("0.05,0.01,0.01,0.05"), seed=4)
     pa = np.array([o.odom_pose for o in a.observations])
     assert np.array_equal(pa, np.array([o.odom_pose for o in b.observations]))
     assert not np.array_equal(pa, np.array([o.odom_pose for o in c.observations]))
@@ -45,11 +45,22 @@ def test_noise_is_seeded_grows_with_motion_and_keeps_the_reference():
     np.testing.assert_array_equal(pa[0], truth[0])
 
 
+def test_turning_on_the_spot_with_a_backward_jitter_gets_small_noise():
+    """A 30° turn with 1 cm of backward jitter: the rot1-trans-rot2 model would read ~180°."""
+    obs = [Observation(0, 0.0, np.zeros(3), None, None, np.zeros(3))]
+    obs.append(Observation(1, 0.2, np.zeros(3), None, None, np.array([-0.01, 0.0, 0.5236])))
+    errors = []
+    for seed in range(200):
+        synth = synthetic_odometry(obs, (0.05, 0.01, 0.01, 0.05), seed)
+        errors.append(synth.observations[1].odom_pose[2] - 0.5236)
+    assert np.std(errors) == pytest.approx(0.05 * 0.5236 + 0.01 * 0.01, rel=0.15)
+
+
 def test_every_output_can_say_so():
-    synth = synthetic_odometry(_log(5), (0.05, 0.01, 0.05, 0.01), seed=7)
+    synth = synthetic_odometry(_log(5), (0.05, 0.01, 0.01, 0.05), seed=7)
     assert "synthetic odometry" in synth.note and "seed 7" in synth.note
     assert synth.provenance["synthetic_odometry"] is True
-    assert synth.provenance["sigmas"] == [0.05, 0.01, 0.05, 0.01]
+    assert synth.provenance["sigmas"] == [0.05, 0.01, 0.01, 0.05]
 
 
 @pytest.mark.parametrize("text", ["0.1,0.1", "a,b,c,d", "0.1,0.1,-1,0", "nan,0,0,0"])
@@ -70,7 +81,7 @@ def test_a_corrected_log_gets_odometry_that_is_not_its_answer(shared_data):
     from sensors.logs import read_carmen
 
     log = read_carmen(shared_data / "seattle-corrected.log.gz")
-    synth = synthetic_odometry(log.observations, parse_sigmas("0.05,0.01,0.05,0.01"), seed=0)
+    synth = synthetic_odometry(log.observations, parse_sigmas("0.05,0.01,0.01,0.05"), seed=0)
     odom = np.array([o.odom_pose for o in synth.observations])
     truth = np.array([o.true_pose for o in log.observations])
     assert len(odom) == 241

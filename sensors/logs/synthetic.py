@@ -4,17 +4,20 @@ seeded noise.
 The SLAM-corrected Radish logs (``*-corrected.log.gz``) hold corrected poses in their odometry
 fields, so mapping on them would start from the answer. :func:`synthetic_odometry` replaces each
 observation's ``odom_pose`` by the integration, in file order, of the true increments between
-consecutive ``true_pose``\\ s, each measured through the four-parameter motion model of
-:mod:`sensors.odometry` (rot1, trans, rot2 with Gaussian noise) from a seeded generator. The
-same sigmas and seed give the same odometry, bit for bit.
+consecutive ``true_pose``\\ s, each with zero-mean Gaussian noise drawn from a seeded generator:
+on the increment's ``x`` and ``y`` (robot frame) σ_t = ``xy_per_m`` · |t| + ``xy_per_rad`` · |θ|,
+on its ``θ`` σ_θ = ``theta_per_m`` · |t| + ``theta_per_rad`` · |θ|, for an increment of
+translation |t| (m) and turn |θ| (rad). The same sigmas and seed give the same odometry, bit
+for bit. (The rot1–trans–rot2 model of :mod:`sensors.odometry` is not used here: the corrected
+logs hold small backward jitters while turning on the spot, which that model reads as turns of
+~180° and gives noise of tens of degrees.)
 
-``SIGMAS`` (the command-line form, :func:`parse_sigmas`) is four comma-separated numbers, the
-square roots of the model's alphas::
+``SIGMAS`` (the command-line form, :func:`parse_sigmas`) is four comma-separated numbers::
 
-    σ_rot_per_rad, σ_rot_per_m, σ_trans_per_m, σ_trans_per_rad
+    xy_per_m, xy_per_rad, theta_per_m, theta_per_rad
 
-e.g. ``0.05,0.01,0.05,0.01``: 5 % of each turn and 0.01 rad per metre driven on the turns, 5 %
-of each translation and 0.01 m per radian turned on the translation.
+e.g. ``0.05,0.01,0.01,0.05``: 5 cm per metre driven and 1 cm per radian turned on x and y,
+0.01 rad per metre driven and 5 % of each turn on θ.
 
 Every output made from such a log must say so: the returned :class:`SyntheticOdometry` carries
 a one-line ``note`` and a ``provenance`` dict for ``summary.json``.
@@ -28,8 +31,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from sensors.errors import ConfigError
-from sensors.geometry import between
-from sensors.odometry import Odometry, OdometryConfig
+from sensors.geometry import between, compose, wrap_angle
 from sensors.types import Observation
 
 
@@ -67,12 +69,12 @@ def parse_sigmas(text: str) -> tuple[float, float, float, float]:
     except ValueError:
         raise ConfigError(
             f"--synthetic-odometry {text!r}: need four numbers "
-            "σ_rot_per_rad,σ_rot_per_m,σ_trans_per_m,σ_trans_per_rad"
+            "xy_per_m,xy_per_rad,theta_per_m,theta_per_rad"
         ) from None
     if len(values) != 4:
         raise ConfigError(
             f"--synthetic-odometry {text!r}: need four numbers, got {len(values)} "
-            "(σ_rot_per_rad,σ_rot_per_m,σ_trans_per_m,σ_trans_per_rad)"
+            "(xy_per_m,xy_per_rad,theta_per_m,theta_per_rad)"
         )
     if not all(np.isfinite(v) and v >= 0 for v in values):
         raise ConfigError(f"--synthetic-odometry {text!r}: sigmas must be finite and >= 0")
@@ -93,19 +95,20 @@ def synthetic_odometry(
             f"synthetic odometry needs a reference pose on every observation; observation "
             f"{missing[0]} has none ({len(missing)} in all)"
         )
-    model = OdometryConfig(alpha1=s[0] ** 2, alpha2=s[1] ** 2, alpha3=s[2] ** 2, alpha4=s[3] ** 2)
     rng = np.random.default_rng(seed)
     out: list[Observation] = []
-    odometry: Odometry | None = None
-    previous = None
-    for obs in observations:
-        if odometry is None:
-            odometry = Odometry(model, np.array(obs.true_pose))
-            pose = odometry.pose.copy()
-        else:
-            pose = odometry.update(between(previous, obs.true_pose), rng).copy()
-        previous = obs.true_pose
-        out.append(replace(obs, odom_pose=pose))
+    pose = np.array(observations[0].true_pose, float) if observations else np.zeros(3)
+    for i, obs in enumerate(observations):
+        if i:
+            d = between(observations[i - 1].true_pose, obs.true_pose)
+            t, th = float(np.hypot(d[0], d[1])), abs(float(d[2]))
+            sigma_t = s[0] * t + s[1] * th
+            sigma_th = s[2] * t + s[3] * th
+            noise = rng.normal(0.0, 1.0, 3) * [sigma_t, sigma_t, sigma_th]
+            step = d + noise
+            step[2] = wrap_angle(step[2])
+            pose = compose(pose, step)
+        out.append(replace(obs, odom_pose=pose.copy()))
     return SyntheticOdometry(out, s, int(seed))
 
 
