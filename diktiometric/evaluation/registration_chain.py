@@ -81,6 +81,7 @@ class ChainConfig:
     use_odometry_prior: bool = False  # add the odometry as a Gaussian term to the registration
     voxel_m: float = 0.05
     normal_neighbours: int = 8
+    map_rebuild_fraction: float = 0.0  # PlaceMap.rebuild_fraction
     place_extent_m: float = 8.0
     place_max_keyframes: int = 0  # 0: unbounded
     seed_radius_m: float = 8.0
@@ -267,7 +268,7 @@ class _Places:
         self.c = c
         self.T_world_place: list[np.ndarray] = [np.zeros(3)]
         self.members: list[list[tuple[int, np.ndarray]]] = [[]]  # (keyframe #, T_place_key)
-        self.maps: list[PlaceMap] = [PlaceMap(c.voxel_m, c.normal_neighbours)]
+        self.maps: list[PlaceMap] = [PlaceMap(c.voxel_m, c.normal_neighbours, c.map_rebuild_fraction)]
         self.arcs: list[Arc] = []
         self.counts = {"registration": 0, "odometry": 0, "loop": 0, "refused": 0}
         self.iterations = 0
@@ -312,7 +313,7 @@ class _Places:
         c = self.c
         T_old_new = self.T_place_robot.copy()
         seed = self.maps[-1].within(T_old_new[:2], c.seed_radius_m)
-        new = PlaceMap(c.voxel_m, c.normal_neighbours)
+        new = PlaceMap(c.voxel_m, c.normal_neighbours, c.map_rebuild_fraction)
         new.add(transform_points(inverse(T_old_new), seed))
         old = len(self.maps) - 1
         self.maps.append(new)

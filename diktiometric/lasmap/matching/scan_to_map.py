@@ -126,13 +126,23 @@ class PlaceMap:
     ``add`` keeps the first point that falls in each ``voxel_m`` cell; the tree and the new
     points' normals are rebuilt lazily, on the next query. Normals of a point are computed once,
     from the map as it is when the point arrives plus the points after it in the same batch.
+    With ``rebuild_fraction`` > 0 the registration's view (:meth:`matching_view`) waits until
+    the points not yet in the tree reach that fraction of those in it: a tree rebuild costs
+    more than a registration, and a scan's new cells are mostly at the edge of what the next
+    scan sees.
     """
 
-    def __init__(self, voxel_m: float = 0.05, normal_neighbours: int = 8) -> None:
-        if voxel_m <= 0 or normal_neighbours < 3:
-            raise ConfigError("PlaceMap: voxel_m must be > 0 and normal_neighbours >= 3")
+    def __init__(
+        self, voxel_m: float = 0.05, normal_neighbours: int = 8, rebuild_fraction: float = 0.0
+    ) -> None:
+        if voxel_m <= 0 or normal_neighbours < 3 or rebuild_fraction < 0:
+            raise ConfigError(
+                "PlaceMap: voxel_m must be > 0, normal_neighbours >= 3, rebuild_fraction >= 0"
+            )
         self.voxel_m = voxel_m
         self.normal_neighbours = normal_neighbours
+        self.rebuild_fraction = rebuild_fraction
+        self._n_pending = 0
         self._cells: set[int] = set()
         self._xy = np.zeros((0, 2))
         self._n = np.zeros((0, 2))
@@ -159,15 +169,23 @@ class PlaceMap:
             return 0
         cells.update(keys[fresh].tolist())
         self._pending.append(p[np.sort(fresh)])
-        self._tree = None
-        self._table = None
+        self._n_pending += len(fresh)
         self._field = None
         return len(fresh)
+
+    def matching_view(self) -> tuple[cKDTree, np.ndarray]:
+        """``(tree, table)`` for registration, possibly without the latest points (see the
+        class docstring)."""
+        if self._tree is None or self._n_pending > self.rebuild_fraction * len(self._xy):
+            self._flush()
+        return self._tree, self._table_now()
 
     def _flush(self) -> None:
         if self._pending:
             new = np.vstack(self._pending)
             self._pending = []
+            self._n_pending = 0
+            self._table = None
             self._xy = np.vstack([self._xy, new])
             self._tree = cKDTree(self._xy, balanced_tree=False)
             self._n = np.vstack([self._n, normals_of(new, self._tree, self.normal_neighbours)])
@@ -191,6 +209,9 @@ class PlaceMap:
         """``[x, y, nx, ny]`` (N + 1, 4) of every point, then a row of zeros (the "no partner"
         row a k-d tree query's missing index points at)."""
         self._flush()
+        return self._table_now()
+
+    def _table_now(self) -> np.ndarray:
         if self._table is None:
             self._table = np.zeros((len(self._xy) + 1, 4))
             self._table[:-1, :2] = self._xy
@@ -305,7 +326,7 @@ def _gauss_newton(
     searched: bool,
 ) -> ScanToMapResult:
     """Point-to-line Gauss–Newton from ``T``, coarse to fine, then the verdict."""
-    tree, table = place.tree, place.table
+    tree, table = place.matching_view()
     T = np.array(T, float)
     sx, sy = src[:, 0].copy(), src[:, 1].copy()
     moved = np.empty_like(src)
