@@ -111,6 +111,9 @@ class ChainConfig:
     def as_dict(self) -> dict:
         return asdict(self)
 
+    def new_place_map(self) -> PlaceMap:
+        return PlaceMap(self.voxel_m, self.normal_neighbours, self.map_rebuild_fraction)
+
 
 @dataclass(frozen=True)
 class Arc:
@@ -268,7 +271,7 @@ class _Places:
         self.c = c
         self.T_world_place: list[np.ndarray] = [np.zeros(3)]
         self.members: list[list[tuple[int, np.ndarray]]] = [[]]  # (keyframe #, T_place_key)
-        self.maps: list[PlaceMap] = [PlaceMap(c.voxel_m, c.normal_neighbours, c.map_rebuild_fraction)]
+        self.maps: list[PlaceMap] = [c.new_place_map()]
         self.arcs: list[Arc] = []
         self.counts = {"registration": 0, "odometry": 0, "loop": 0, "refused": 0}
         self.iterations = 0
@@ -313,7 +316,7 @@ class _Places:
         c = self.c
         T_old_new = self.T_place_robot.copy()
         seed = self.maps[-1].within(T_old_new[:2], c.seed_radius_m)
-        new = PlaceMap(c.voxel_m, c.normal_neighbours, c.map_rebuild_fraction)
+        new = c.new_place_map()
         new.add(transform_points(inverse(T_old_new), seed))
         old = len(self.maps) - 1
         self.maps.append(new)
