@@ -29,7 +29,7 @@ open3d's for 2D queries, TECH-NOTES).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -48,6 +48,7 @@ class ScanToMapConfig:
     gates_m: tuple[float, ...] = (0.5, 0.2, 0.1)  # correspondence gates, coarse to fine
     max_iterations: int = 12  # Gauss–Newton steps at the finest gate at most
     coarse_iterations: int = 12  # ... and at each coarser gate
+    coarse_stride: int = 1  # coarser gates use every n-th scan point
     converged_m: float = 5e-4  # a stage ends when the step is below this ...
     converged_rad: float = 5e-4  # ... and this
     huber_m: float = 0.03  # residuals beyond this get weight huber / |r|
@@ -98,6 +99,7 @@ class ScanToMapResult:
     iterations: int
     searched: bool = False
     reason: str = ""
+    converged: bool = True  # the last step at the finest gate was under the thresholds
 
     @property
     def accepted(self) -> bool:
@@ -308,10 +310,14 @@ def register_scan(
         return _gauss_newton(src, place, _correlative(src, place, T, c), T_prior, Lp, c, True)
     res = _gauss_newton(src, place, T, T_prior, Lp, c, False)
     if c.search == "on-doubt" and (
-        not res.accepted or res.inlier_fraction < c.doubt_inlier_fraction
+        not res.accepted or not res.converged or res.inlier_fraction < c.doubt_inlier_fraction
     ):
         other = _gauss_newton(src, place, _correlative(src, place, T, c), T_prior, Lp, c, True)
-        if other.accepted and (not res.accepted or other.inlier_fraction > res.inlier_fraction):
+
+        def rank(x: ScanToMapResult) -> tuple:
+            return (x.accepted, x.converged, x.inlier_fraction)
+
+        if rank(other) > rank(res):
             return other
     return res
 
@@ -327,23 +333,28 @@ def _gauss_newton(
 ) -> ScanToMapResult:
     """Point-to-line Gauss–Newton from ``T``, coarse to fine, then the verdict."""
     tree, table = place.matching_view()
-    T = np.array(T, float)
-    sx, sy = src[:, 0].copy(), src[:, 1].copy()
-    moved = np.empty_like(src)
-    J = np.empty((3, len(src)))
+    tx, ty, th = (float(v) for v in T)
+    # Coarse gates on every coarse_stride-th point (the pose is only roughed in there).
+    sub = src[:: c.coarse_stride] if len(src) >= c.coarse_stride * c.min_points else src
+    stage_points = [sub] * (len(c.gates_m) - 1) + [src]
     n_map = tree.n
     iterations = 0
     stage = 0
     last = None  # the finest stage's correspondences, for the verdict
+    converged = False
     budget = np.cumsum([c.coarse_iterations] * (len(c.gates_m) - 1) + [c.max_iterations])
     while iterations < budget[-1]:
         gate = c.gates_m[stage]
         iterations += 1
-        cth, sth = math.cos(T[2]), math.sin(T[2])
+        pts = stage_points[stage]
+        sx, sy = pts[:, 0], pts[:, 1]
+        moved = np.empty_like(pts)
+        J = np.empty((3, len(pts)))
+        cth, sth = math.cos(th), math.sin(th)
         rx = cth * sx - sth * sy
         ry = sth * sx + cth * sy
-        moved[:, 0] = rx + T[0]
-        moved[:, 1] = ry + T[1]
+        moved[:, 0] = rx + tx
+        moved[:, 1] = ry + ty
         _, idx = tree.query(moved, k=1, distance_upper_bound=gate)
         # Unmatched points index the table's last row: a zero normal, so no residual and
         # no Jacobian, without boolean indexing.
@@ -362,25 +373,40 @@ def _gauss_newton(
         g = Jw @ r
         if Lp is not None:
             # The scan's terms weighed as residuals of σ = point_sigma_m, against the prior's.
-            e = T - T_prior
+            e = np.array([tx, ty, th]) - T_prior
             e[2] = wrap_angle(e[2])
             k = 1.0 / (c.point_sigma_m**2 * c.cov_inflation)
             H, g = _without_degenerate(H, g, c.min_information_ratio)
             H, g = k * H + Lp, k * g + Lp @ e
-        try:
-            step = -np.linalg.solve(H, g)
-        except np.linalg.LinAlgError:
-            step = -np.linalg.lstsq(H, g, rcond=None)[0]
-        T = T + step
-        T[2] = float(wrap_angle(T[2]))
-        converged = abs(step[0]) + abs(step[1]) < c.converged_m and abs(step[2]) < c.converged_rad
+        dx, dy, dth = _solve3(H, g)
+        tx, ty = tx - dx, ty - dy
+        th = (th - dth + math.pi) % (2.0 * math.pi) - math.pi
+        converged = abs(dx) + abs(dy) < c.converged_m and abs(dth) < c.converged_rad
         if stage == len(c.gates_m) - 1:
-            last = (idx < n_map, J.T.copy(), r)
+            last = (idx < n_map, G, rx, ry, r)
             if converged:
                 break
         elif converged or iterations >= budget[stage]:
             stage += 1
-    return _verdict(src, last, T, c, iterations, searched)
+    T = np.array([tx, ty, th])
+    return replace(_verdict(src, last, T, c, iterations, searched), converged=converged)
+
+
+def _solve3(H: np.ndarray, g: np.ndarray) -> tuple[float, float, float]:
+    """``H⁻¹ g`` for a symmetric 3×3 H, in closed form (numpy's solve costs ~20× more at this
+    size); least squares when H is singular."""
+    (a, b, c), (_, d, e), (_, _, f) = H.tolist()
+    g0, g1, g2 = g.tolist()
+    A, B, C = d * f - e * e, c * e - b * f, b * e - c * d
+    det = a * A + b * B + c * C
+    if abs(det) <= 1e-12 * max(abs(a * d * f), 1e-300):
+        return tuple(float(v) for v in np.linalg.lstsq(H, g, rcond=None)[0])
+    D, E, F = a * f - c * c, b * c - a * e, a * d - b * b
+    return (
+        (A * g0 + B * g1 + C * g2) / det,
+        (B * g0 + D * g1 + E * g2) / det,
+        (C * g0 + E * g1 + F * g2) / det,
+    )
 
 
 def _without_degenerate(
@@ -414,8 +440,9 @@ def _verdict(src, last, T, c: ScanToMapConfig, iterations, searched) -> ScanToMa
 
     if last is None:
         return refuse(f"fewer than {c.min_points} scan points have a partner within the gates")
-    ok, J, r = last
-    J, r = J[ok], r[ok]
+    ok, G, rx, ry, r = last
+    G, r = G[ok], r[ok]
+    J = np.column_stack([G[:, 2], G[:, 3], G[:, 3] * rx[ok] - G[:, 2] * ry[ok]])
     rmse = float(np.sqrt(np.mean(r**2)))
     H = J.T @ J
     wt = np.linalg.eigvalsh(H[:2, :2])
