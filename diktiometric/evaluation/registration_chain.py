@@ -12,7 +12,10 @@ Methods (``ChainConfig.method``), each kept runnable for a reproducible comparis
   a place is bounded in extent (``place_extent_m`` from its origin, or ``place_max_keyframes``);
   a new place starts at the keyframe that leaves it, seeded with the old place's points within
   ``seed_radius_m`` (so tracking never starts from an empty map), joined by an arc holding the
-  registered pose and its covariance.
+  registered pose and its covariance. A fit that is refused or does not converge ends the
+  place too (``new_place_on_doubt``, the paper's rule that a view which cannot self-locate
+  starts a new place): the keyframe is placed by odometry and starts an unseeded place, so a
+  slip becomes an arc the loops can correct instead of a distortion inside a rigid place.
 
 With ``loop_closure`` a place that is left is registered against the older places whose
 centres lie within ``loop_gate_m`` of its own (current estimate; places fewer than
@@ -84,6 +87,7 @@ class ChainConfig:
     map_rebuild_fraction: float = 0.0  # PlaceMap.rebuild_fraction
     place_extent_m: float = 8.0
     place_max_keyframes: int = 0  # 0: unbounded
+    new_place_on_doubt: bool = True  # a refused or unconverged fit starts an unseeded place
     seed_radius_m: float = 8.0
     loop_closure: bool = False
     loop_gate_m: float = 4.0
@@ -296,6 +300,20 @@ class _Places:
                 info = np.linalg.inv(A @ odo_cov @ A.T)
             res = register_scan(points_robot, place, prior, c.registration, info)
             self.iterations += res.iterations
+            doubt = not res.accepted or not res.converged
+            if doubt and c.new_place_on_doubt and self.members[-1]:
+                # A fit that slipped would corrupt the place for every later scan: end the
+                # place here, on odometry, and start afresh, so the slip is an arc the loops
+                # can correct rather than a distortion inside a rigid place.
+                self.T_place_robot = prior
+                self.last_cov, self.last_kind = self.last_cov + odo_cov, "odometry"
+                self.counts["doubt_places"] = self.counts.get("doubt_places", 0) + 1
+                self._new_place(seed=False)
+                place, before = self.maps[-1], self.T_place_robot
+                res = None
+        else:
+            res = None
+        if res is not None:
             if res.accepted:
                 self.T_place_robot = res.T_place_scan
                 self.last_cov, self.last_kind = res.cov, "registration"
@@ -304,6 +322,8 @@ class _Places:
                 self.T_place_robot = prior
                 self.last_cov, self.last_kind = odo_cov, "odometry"
                 self.counts["refused"] += 1
+        elif len(self.members[-1]):
+            self.T_place_robot = prior
         place.add(transform_points(self.T_place_robot, points_robot))
         self.path_m += math.hypot(*(self.T_place_robot[:2] - before[:2]))
         self.members[-1].append((k, self.T_place_robot.copy()))
@@ -312,12 +332,13 @@ class _Places:
         if far or full:
             self._new_place()
 
-    def _new_place(self) -> None:
+    def _new_place(self, seed: bool = True) -> None:
         c = self.c
         T_old_new = self.T_place_robot.copy()
-        seed = self.maps[-1].within(T_old_new[:2], c.seed_radius_m)
         new = c.new_place_map()
-        new.add(transform_points(inverse(T_old_new), seed))
+        if seed:
+            points = self.maps[-1].within(T_old_new[:2], c.seed_radius_m)
+            new.add(transform_points(inverse(T_old_new), points))
         old = len(self.maps) - 1
         self.maps.append(new)
         self.T_world_place.append(compose(self.T_world_place[-1], T_old_new))
