@@ -68,7 +68,7 @@ def test_scan_to_place_with_loop_closure_follows_the_true_path():
     )
     assert odo.errors.ate_rmse_m > 0.3  # the biased odometry drifts
     assert closed.errors.rpe_trans_mean_m < 0.01 and closed.errors.rpe_rot_mean_deg < 0.2
-    assert closed.counts["loop"] >= 1
+    assert closed.arcs_by_kind()["loop"] >= 1
     assert closed.errors.ate_rmse_m < 0.03
     assert len(closed.T_world_place) > 4
     assert closed.summary()["places"] == len(closed.T_world_place)

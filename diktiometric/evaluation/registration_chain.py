@@ -155,6 +155,13 @@ class ChainResult:
     def scans_per_s(self) -> float:
         return len(self.stamps_s) / max(self.wall_time_s, 1e-9)
 
+    def arcs_by_kind(self) -> dict[str, int]:
+        """How many arcs came from where: registration, odometry, corners, icp, loop."""
+        out: dict[str, int] = {}
+        for arc in self.arcs:
+            out[arc.kind] = out.get(arc.kind, 0) + 1
+        return out
+
     def summary(self) -> dict:
         """The stable keys of ``summary.json``."""
         out = {
@@ -163,7 +170,8 @@ class ChainResult:
             "scans": len(self.stamps_s),
             "keyframes": len(self.keyframe_indices),
             "places": len(self.T_world_place),
-            "arcs": dict(self.counts),
+            "arcs": self.arcs_by_kind(),
+            "keyframe_registrations": dict(self.counts),
             "loop_candidates": self.loop_candidates,
             "registration_iterations": self.iterations,
             "wall_time_s": self.wall_time_s,
@@ -277,7 +285,8 @@ class _Places:
         self.members: list[list[tuple[int, np.ndarray]]] = [[]]  # (keyframe #, T_place_key)
         self.maps: list[PlaceMap] = [c.new_place_map()]
         self.arcs: list[Arc] = []
-        self.counts = {"registration": 0, "odometry": 0, "loop": 0, "refused": 0}
+        # keyframe registrations: accepted, refused, and places ended on a doubtful fit
+        self.counts = {"accepted": 0, "refused": 0, "doubt_places": 0}
         self.iterations = 0
         self.loop_candidates = 0
         self.T_place_robot = np.zeros(3)
@@ -307,7 +316,7 @@ class _Places:
                 # can correct rather than a distortion inside a rigid place.
                 self.T_place_robot = prior
                 self.last_cov, self.last_kind = self.last_cov + odo_cov, "odometry"
-                self.counts["doubt_places"] = self.counts.get("doubt_places", 0) + 1
+                self.counts["doubt_places"] += 1
                 self._new_place(seed=False)
                 place, before = self.maps[-1], self.T_place_robot
                 res = None
@@ -317,7 +326,7 @@ class _Places:
             if res.accepted:
                 self.T_place_robot = res.T_place_scan
                 self.last_cov, self.last_kind = res.cov, "registration"
-                self.counts["registration"] += 1
+                self.counts["accepted"] += 1
             else:
                 self.T_place_robot = prior
                 self.last_cov, self.last_kind = odo_cov, "odometry"
@@ -382,7 +391,6 @@ class _Places:
                 continue
             cov = res.cov * c.loop_cov_inflation
             self.arcs.append(Arc(j, p, res.T_place_scan, cov, "loop"))
-            self.counts["loop"] += 1
             accepted = True
         if accepted and c.optimise_every_closure:
             self._optimise()
