@@ -67,7 +67,7 @@ def test_recovers_a_known_pose_from_a_prior_0p3_m_and_10_deg_off(seed):
         0.3 * np.sin(direction),
         np.deg2rad(10.0) * rng.choice([-1, 1]),
     ]
-    res = register_scan(scan, place, prior, ScanToMapConfig(gates_m=(1.0, 0.5, 0.2, 0.1)))
+    res = register_scan(scan, place, prior)  # the default gates, 0.5 → 0.2 → 0.1 m
     assert res.accepted, res.reason
     err = between(T_true, res.T_place_scan)
     assert np.hypot(err[0], err[1]) < 0.01
