@@ -100,6 +100,10 @@ def test_overrides_and_bad_methods():
     assert c.registration.huber_m == 0.05 and c.place_extent_m == 3.0
     with pytest.raises(ConfigError, match="method"):
         ChainConfig(method="magic")
+    with pytest.raises(ConfigError, match="registration.hubr_m: no such setting"):
+        with_overrides(ChainConfig(), **{"registration.hubr_m": 0.05})
+    with pytest.raises(ConfigError, match="voxel_m: not a group"):
+        with_overrides(ChainConfig(), **{"voxel_m.x": 1})
 
 
 @pytest.mark.parametrize("robust", [False, True])

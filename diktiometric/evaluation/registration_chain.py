@@ -34,7 +34,7 @@ import logging
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 
 import numpy as np
 import scipy.sparse as sp
@@ -549,9 +549,23 @@ def with_overrides(config: ChainConfig, **overrides) -> ChainConfig:
             nested.setdefault(head, {})[tail] = value
         else:
             flat[key] = value
+
+    def checked(obj, changes: dict, where: str):
+        names = {f.name for f in fields(obj)}
+        unknown = sorted(set(changes) - names)
+        if unknown:
+            raise ConfigError(
+                f"{where}{unknown[0]}: no such setting (have {', '.join(sorted(names))})"
+            )
+        return replace(obj, **changes)
+
     for head, sub in nested.items():
-        flat[head] = replace(getattr(config, head), **sub)
-    return replace(config, **flat)
+        if head not in {f.name for f in fields(config)} or not hasattr(
+            getattr(config, head), "__dataclass_fields__"
+        ):
+            raise ConfigError(f"{head}: not a group of settings of ChainConfig")
+        flat[head] = checked(getattr(config, head), sub, f"{head}.")
+    return checked(config, flat, "")
 
 
 __all__ = [
