@@ -76,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
                 np.array([o.true_pose for o in with_truth]),
             )
             notes.append("reference: the log's own corrected poses")
-        result = run_chain(obs, config, reference)
+        result = run_chain(obs, config, reference, progress=True)
         result.notes.extend(notes)
     except DiktiometricError as exc:
         print(f"error: {exc}", file=sys.stderr)

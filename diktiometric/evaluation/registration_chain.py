@@ -400,7 +400,7 @@ class _Places:
         self.T_world_place = [x for x in X]
 
 
-def _chain_scan_to_place(obs, keys, c: ChainConfig) -> tuple[np.ndarray, dict]:
+def _chain_scan_to_place(obs, keys, c: ChainConfig, bar) -> tuple[np.ndarray, dict]:
     places = _Places(c)
     points = {}
 
@@ -412,6 +412,7 @@ def _chain_scan_to_place(obs, keys, c: ChainConfig) -> tuple[np.ndarray, dict]:
     places.points_of = points_of
     for k, key in enumerate(keys):
         places.step(k, key, points_of(k))
+        bar.update(1)
     if c.loop_closure:
         places._optimise()
     place_of = np.empty(len(keys), int)
@@ -433,7 +434,7 @@ def _chain_scan_to_place(obs, keys, c: ChainConfig) -> tuple[np.ndarray, dict]:
     }
 
 
-def _chain_corners_icp(obs, keys, c: ChainConfig) -> tuple[np.ndarray, dict]:
+def _chain_corners_icp(obs, keys, c: ChainConfig, bar) -> tuple[np.ndarray, dict]:
     from diktiometric.lasmap.features import extract_local_view
     from diktiometric.lasmap.matching import icp_register, match_views
 
@@ -463,6 +464,7 @@ def _chain_corners_icp(obs, keys, c: ChainConfig) -> tuple[np.ndarray, dict]:
         T = compose(T, D)
         out.append(T)
         prev_view, prev_pts = view, pts
+        bar.update(1)
     T_world_key = np.array(out)
     return T_world_key, {
         "place_of": np.arange(len(keys)),
@@ -473,7 +475,7 @@ def _chain_corners_icp(obs, keys, c: ChainConfig) -> tuple[np.ndarray, dict]:
     }
 
 
-def _chain_odometry(obs, keys, c: ChainConfig) -> tuple[np.ndarray, dict]:
+def _chain_odometry(obs, keys, c: ChainConfig, bar) -> tuple[np.ndarray, dict]:
     T_world_key = np.array([k.T_odom_robot for k in keys])
     T_world_key = np.array([between(T_world_key[0], T) for T in T_world_key])
     arcs = [
@@ -500,9 +502,11 @@ def run_chain(
     observations: Sequence[Observation],
     config: ChainConfig = ChainConfig(),
     reference: tuple[np.ndarray, np.ndarray] | None = None,
+    progress: bool = False,
 ) -> ChainResult:
     """Run the experiment on a log's observations (file order); ``reference`` is
-    ``(stamps_s, poses)`` to measure against (e.g. from ``read_tum``)."""
+    ``(stamps_s, poses)`` to measure against (e.g. from ``read_tum``); ``progress`` shows a
+    bar over the keyframes on stderr."""
     obs = list(observations)
     if not obs:
         raise ConfigError("the log has no observations")
@@ -511,7 +515,10 @@ def run_chain(
     keys = select_keyframes(obs, config.keyframes)
     if not keys:
         raise ConfigError("the log has no laser scans: no keyframes")
-    T_world_key, info = _CHAINS[config.method](obs, keys, config)
+    from tqdm import tqdm
+
+    with tqdm(total=len(keys), unit="keyframe", disable=not progress, leave=False) as bar:
+        T_world_key, info = _CHAINS[config.method](obs, keys, config, bar)
     poses = poses_of_all_scans(obs, keys, T_world_key)
     wall = time.perf_counter() - start
     cpu = time.process_time() - cpu_start
