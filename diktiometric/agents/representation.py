@@ -1,0 +1,370 @@
+"""The representation agents: LASMAP, SONMAP (paper, sections 2–4) and the FRONTIER baseline.
+
+Each answers EXPLORER's calls of the Proposal Mechanism (``diktiometric.agents.negotiation``):
+
+* ``call_for_proposals`` → ``proposals`` (targets from its own strategy) or a refusal;
+* ``call_for_reviews`` → ``reviews`` (a consensus or a veto with a reason for every proposal);
+* ``counter_request`` (its proposals vetoed) → ``proposals`` (relaxed counters) or a refusal.
+
+and learns from the ``outcome`` EXPLORER writes on the blackboard after each round (a target
+reached, a target PP could not plan to): a target tried is not proposed again, an ending
+corner looked at ``max_attempts`` times is given up. Proposals travel as
+:meth:`Proposal.to_body` dicts without an id (EXPLORER numbers them).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from diktiometric.agents.blackboard import Entry
+from diktiometric.agents.frontier import FrontierConfig, frontier_targets
+from diktiometric.agents.knowledge import Knowledge
+from diktiometric.agents.negotiation import NegotiationConfig, Proposal, Review
+from diktiometric.agents.queues import Message
+from diktiometric.agents.scheduler import Agent
+from diktiometric.lasmap.strategy import viewpoints
+from diktiometric.sonmap.strategy import (
+    SonmapConfig,
+    entropy_targets,
+    information_gain,
+    review_proposal,
+)
+
+log = logging.getLogger(__name__)
+
+TABOO_M = 0.4  # a target within this of one tried before is not proposed again
+
+
+def _near_any(xy: np.ndarray, points: list[np.ndarray], radius_m: float) -> bool:
+    return any(float(np.hypot(*(xy - p))) <= radius_m for p in points)
+
+
+def _proposal_body(proposer: str, xy, preference: float, key: str, note: str, counter_to=None):
+    return {
+        "id": -1,
+        "proposer": proposer,
+        "target_xy": [float(xy[0]), float(xy[1])],
+        "preference": float(np.clip(preference, 0.0, 1.0)),
+        "key": key,
+        "note": note,
+        "counter_to": counter_to,
+        "stage": 0,
+    }
+
+
+class RepresentationAgent(Agent):
+    """What the three share: the message protocol and the memory of tried targets."""
+
+    def __init__(self, knowledge: Knowledge, negotiation: NegotiationConfig) -> None:
+        super().__init__()
+        self.k = knowledge
+        self.negotiation = negotiation
+        self.tried: list[np.ndarray] = []
+        self.proposed = 0
+
+    def attach(self, arch) -> None:
+        super().attach(arch)
+        self.board.subscribe(self.name, "outcome")
+
+    def on_message(self, message: Message) -> None:
+        body = message.body
+        if message.kind == "call_for_proposals":
+            props = self.propose()[: self.negotiation.max_proposals]
+            self.proposed += len(props)
+            if props:
+                self.reply(message, "proposals", {"round": body["round"], "proposals": props})
+            else:
+                self.refuse(message, self.nothing_to_propose())
+        elif message.kind == "call_for_reviews":
+            reviews = [self.review(Proposal.from_body(p)).to_body() for p in body["proposals"]]
+            self.reply(message, "reviews", {"round": body["round"], "reviews": reviews})
+        elif message.kind == "counter_request":
+            counters = []
+            for item in body["vetoed"]:
+                c = self.counter(Proposal.from_body(item["proposal"]), item["suggestions"])
+                if c is not None:
+                    counters.append(c)
+            if counters:
+                self.reply(message, "proposals", {"round": body["round"], "proposals": counters})
+            else:
+                self.refuse(message, "nothing left to relax")
+        else:
+            super().on_message(message)
+
+    def on_change(self, entry: Entry) -> None:
+        if entry.key == "outcome":
+            self.learn(entry.value)
+
+    # --- the strategy (subclasses) ---------------------------------------------------------
+    def propose(self) -> list[dict]:
+        return []
+
+    def nothing_to_propose(self) -> str:
+        return "no target"
+
+    def review(self, proposal: Proposal) -> Review:
+        return Review(proposal.proposal_id, self.name, float(proposal.preference))
+
+    def counter(self, vetoed: Proposal, suggestions: list) -> dict | None:
+        return None
+
+    def learn(self, outcome: dict) -> None:
+        for item in outcome.get("tried", ()):
+            if item["proposer"] == self.name:
+                self.tried.append(np.asarray(item["target_xy"], dtype=float))
+
+
+@dataclass(frozen=True)
+class LasmapAgentConfig:
+    """``sight_m``: how far LASMAP counts an ending as in sight of a target (under the laser's
+    range); ``relax_factor``: how much a counter-proposal gives up of the preference."""
+
+    sight_m: float = 5.0
+    relax_factor: float = 0.8
+
+
+class LasmapAgent(RepresentationAgent):
+    """LASMAP: proposes positions from which open chains can be closed (2.C); reviews
+    targets by how many open endings they bring in sight; vetoes a target within the robot's
+    radius of a boundary the laser has seen."""
+
+    name = "LASMAP"
+
+    def __init__(self, knowledge, negotiation, config: LasmapAgentConfig = LasmapAgentConfig()):
+        super().__init__(knowledge, negotiation)
+        self.config = config
+        self.failed: dict[str, int] = {}
+
+    def attach(self, arch) -> None:
+        super().attach(arch)
+        self.board.subscribe(self.name, "laser")
+
+    def on_change(self, entry: Entry) -> None:
+        if entry.key == "laser":
+            # The cycle step has located the view; LASMAP adds it to its chains and free space.
+            sensed = self.board.value("sensed")
+            view, T_world_view = sensed["view"], sensed["T_world_view"]
+            self.k.laser.update(T_world_view, sensed["obs"].scan)
+            if view is not None:
+                self.k.chains.add_view(view, T_world_view)
+            self.write(
+                "place",
+                {
+                    "index": sensed["index"],
+                    "place_id": sensed["place_id"],
+                    "T_place_robot": sensed["T_place_robot"],
+                    "open_endings": len(self.k.chains.pending()),
+                },
+            )
+        else:
+            super().on_change(entry)
+
+    def _candidates(self, ending):
+        robot = self.k.robot_xy
+        return [
+            (xy, s)
+            for xy, s in viewpoints(ending, self.k.laser, robot, self.k.chains.config)
+            if not _near_any(xy, self.tried, TABOO_M)
+        ]
+
+    def propose(self) -> list[dict]:
+        robot = self.k.robot_xy
+        pending = sorted(
+            self.k.chains.pending(),
+            key=lambda e: (float(np.hypot(*(e.xy - robot))), e.view, e.corner_id),
+        )
+        out = []
+        for e in pending:
+            cands = self._candidates(e)
+            if not cands:
+                continue
+            xy, score = cands[0]
+            out.append(_proposal_body(self.name, xy, score, e.key, f"{e.reason} ending"))
+            if len(out) >= self.negotiation.max_proposals:
+                break
+        return out
+
+    def nothing_to_propose(self) -> str:
+        if self.k.chains.n_corners_seen == 0:
+            return "no corners seen"
+        return "every reachable chain closed"
+
+    def review(self, proposal: Proposal) -> Review:
+        xy = np.asarray(proposal.target_xy)
+        radius = self.k.planner.robot_radius_m
+        if self.k.laser.obstacle_clearance_m(xy[None, :])[0] < radius:
+            return Review(
+                proposal.proposal_id,
+                self.name,
+                0.0,
+                "within the robot's radius of a boundary the laser has seen",
+                self._clear_near(xy),
+            )
+        if proposal.proposer == self.name:
+            return Review(proposal.proposal_id, self.name, float(proposal.preference))
+        pending = self.k.chains.pending()
+        near = [e for e in pending if float(np.hypot(*(e.xy - xy))) <= self.config.sight_m]
+        seen = sum(bool(self.k.laser.in_sight(xy[None, :], e.xy, 0.15)[0]) for e in near)
+        return Review(proposal.proposal_id, self.name, 0.2 + 0.8 * min(1.0, seen / 3.0))
+
+    def _clear_near(self, xy: np.ndarray) -> tuple[float, float] | None:
+        for r in (0.3, 0.5, 0.8):
+            phi = np.linspace(0.0, 2 * np.pi, 16, endpoint=False)
+            ring = xy + r * np.column_stack([np.cos(phi), np.sin(phi)])
+            ok = self.k.laser.clearance_m(ring) >= self.k.chains.config.clearance_m
+            if ok.any():
+                p = ring[int(np.flatnonzero(ok)[0])]
+                return (float(p[0]), float(p[1]))
+        return None
+
+    def counter(self, vetoed: Proposal, suggestions: list) -> dict | None:
+        """Relax: go where a reviewer suggests if the ending is in sight from there, else to
+        the next viewpoint of the same ending; at ``relax_factor`` of the preference."""
+        e = self.k.chains.find(vetoed.key)
+        if e is None:
+            return None
+        self.tried.append(np.asarray(vetoed.target_xy))
+        pref = vetoed.preference * self.config.relax_factor
+        for s in suggestions:
+            s = np.asarray(s, dtype=float)
+            close = float(np.hypot(*(s - e.xy))) <= self.config.sight_m
+            if close and not _near_any(s, self.tried, TABOO_M) and self.k.laser.in_sight(
+                s[None, :], e.xy, 0.15
+            )[0]:
+                return _proposal_body(self.name, s, pref, e.key, "counter: reviewer's suggestion",
+                                      vetoed.proposal_id)
+        for xy, _ in self._candidates(e):
+            return _proposal_body(self.name, xy, pref, e.key, "counter: next viewpoint",
+                                  vetoed.proposal_id)
+        return None
+
+    def learn(self, outcome: dict) -> None:
+        super().learn(outcome)
+        for item in outcome.get("tried", ()):
+            if item["proposer"] != self.name:
+                continue
+            e = self.k.chains.find(item["key"])
+            if e is None:
+                continue
+            if item.get("reached"):
+                self.k.chains.record_attempt(e)
+            else:
+                self.failed[item["key"]] = self.failed.get(item["key"], 0) + 1
+                if self.failed[item["key"]] >= 3:
+                    self.k.chains.record_attempt(e)
+                    self.failed[item["key"]] = 0
+
+
+class SonmapAgent(RepresentationAgent):
+    """SONMAP: proposes the maxima of the cell entropy (section 3, wrapping
+    ``diktiometric.sonmap.strategy.entropy_targets``); reviews with
+    ``review_proposal`` (veto: occupied, too near an obstacle, cut off), its consensus
+    weighted by the information gain at the target."""
+
+    name = "SONMAP"
+
+    def __init__(self, knowledge, negotiation, config: SonmapConfig = SonmapConfig()):
+        super().__init__(knowledge, negotiation)
+        self.config = config
+        self._gain: tuple[int, np.ndarray, float] | None = None
+
+    def attach(self, arch) -> None:
+        super().attach(arch)
+        self.board.subscribe(self.name, "sonar")
+
+    def on_change(self, entry: Entry) -> None:
+        if entry.key == "sonar":
+            grid = self.k.grid
+            self.write(
+                "grid",
+                {"index": entry.value["index"], "updates": grid.n_updates,
+                 "observed": int(grid.observed().sum())},
+            )
+        else:
+            super().on_change(entry)
+
+    def _gain_map(self) -> tuple[np.ndarray, float]:
+        if self._gain is None or self._gain[0] != self.k.version:
+            g = information_gain(
+                self.k.grid.entropy_bits(), self.k.spec.resolution_m, self.config.gain_radius_m
+            )
+            self._gain = (self.k.version, g, float(max(g.max(), 1e-9)))
+        return self._gain[1], self._gain[2]
+
+    def propose(self) -> list[dict]:
+        targets = entropy_targets(self.k.grid, self.k.T_world_robot, self.config, self.k.planner)
+        targets = [t for t in targets if not _near_any(np.asarray(t.xy), self.tried, 1.0)]
+        if not targets:
+            return []
+        best = max(t.gain_bits for t in targets)
+        return [
+            _proposal_body(
+                self.name, t.xy, t.gain_bits / best, f"entropy {t.xy[0]:.2f},{t.xy[1]:.2f}",
+                f"entropy {t.entropy_bits:.2f} bit, gain {t.gain_bits:.0f} bit",
+            )
+            for t in targets
+        ]
+
+    def nothing_to_propose(self) -> str:
+        return "reachable entropy low"
+
+    def review(self, proposal: Proposal) -> Review:
+        rev = review_proposal(
+            self.k.grid, self.k.T_world_robot, np.asarray(proposal.target_xy), self.k.planner
+        )
+        if not rev.accept:
+            return Review(proposal.proposal_id, self.name, 0.0, rev.reason, rev.counter_xy)
+        gain, best = self._gain_map()
+        (r,), (c,) = self.k.spec.cell_of(np.asarray(proposal.target_xy))
+        g = float(gain[r, c]) / best
+        return Review(
+            proposal.proposal_id, self.name, float(np.clip(rev.consensus * (0.5 + 0.5 * g), 0, 1))
+        )
+
+    def counter(self, vetoed: Proposal, suggestions: list) -> dict | None:
+        self.tried.append(np.asarray(vetoed.target_xy))
+        for s in suggestions:
+            s = np.asarray(s, dtype=float)
+            rev = review_proposal(self.k.grid, self.k.T_world_robot, s, self.k.planner)
+            if rev.accept and not _near_any(s, self.tried, TABOO_M):
+                return _proposal_body(
+                    self.name, s, vetoed.preference * 0.8, vetoed.key,
+                    "counter: reviewer's suggestion", vetoed.proposal_id,
+                )
+        return None
+
+
+class FrontierAgent(RepresentationAgent):
+    """The nearest-frontier baseline (Yamauchi 1997) as a proposer: frontier targets on PP's
+    costmap, nearest first; it reviews only by its own preference (nearness)."""
+
+    name = "FRONTIER"
+
+    def __init__(self, knowledge, negotiation, config: FrontierConfig = FrontierConfig()):
+        super().__init__(knowledge, negotiation)
+        self.config = config
+
+    def propose(self) -> list[dict]:
+        targets = frontier_targets(
+            self.k.grid.logodds, self.k.costmap(), self.k.robot_xy, self.config
+        )
+        out = []
+        for t in targets:
+            if _near_any(np.asarray(t.xy), self.tried, TABOO_M):
+                continue
+            out.append(
+                _proposal_body(
+                    self.name, t.xy, 1.0 / (1.0 + t.path_m / 5.0),
+                    f"frontier {t.xy[0]:.2f},{t.xy[1]:.2f}", f"{t.cells} frontier cells",
+                )
+            )
+        return out
+
+    def nothing_to_propose(self) -> str:
+        return "no frontier left"
+
+
+__all__ = ["FrontierAgent", "LasmapAgent", "LasmapAgentConfig", "SonmapAgent"]

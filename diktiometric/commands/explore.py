@@ -1,0 +1,59 @@
+"""Explore a world autonomously: the agents negotiate where the robot goes next (the
+Proposal Mechanism) until nothing acceptable is left or a budget runs out. Writes run.jsonl
+(the observations), agents.jsonl (every message and blackboard write), map.yaml + map.pgm
+(the grid), fig3.png, coverage.png, config.json and summary.json into --out."""
+
+from __future__ import annotations
+
+import argparse
+
+from diktiometric.commands.simulate import add_live_arguments
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--world", default="fig3", help="built-in world name or world file")
+    parser.add_argument(
+        "--strategy",
+        default="negotiated",
+        choices=("negotiated", "lasmap", "sonmap", "frontier"),
+        help="who proposes targets (default: negotiated, LASMAP and SONMAP)",
+    )
+    parser.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
+    parser.add_argument("--max-cycles", type=int, default=2000, help="budget: sensing cycles")
+    parser.add_argument("--max-distance", type=float, default=500.0, help="budget: metres")
+    parser.add_argument("--max-time", type=float, default=None, help="budget: wall seconds")
+    parser.add_argument("--out", required=True, help="results folder")
+    parser.add_argument("--no-figures", action="store_true", help="skip fig3.png, coverage.png")
+    add_live_arguments(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+    import sys
+
+    from diktiometric.commands.simulate import close_live_sink, open_live_sink
+    from diktiometric.runners.explore import ExploreConfig, explore_run
+    from sensors.world import resolve_world
+
+    world = resolve_world(args.world)
+    config = ExploreConfig(
+        strategy=args.strategy,
+        seed=args.seed,
+        max_cycles=args.max_cycles,
+        max_distance_m=args.max_distance,
+        max_time_s=args.max_time,
+    )
+    sink = open_live_sink(args, occupancy=True)
+    try:
+        result = explore_run(world, args.out, config, sink=sink, progress=sys.stderr.isatty())
+    finally:
+        close_live_sink(args, sink)
+    if not args.no_figures:
+        from diktiometric.runners.explore import draw_figures
+
+        draw_figures(result, world, config)
+    summary = result.summary()
+    print(json.dumps(summary, indent=2))
+    print(f"exit: {result.exit_reason}" + (f" ({result.exit_detail})" if result.exit_detail else ""))
+    print(f"results in {result.out_dir}")
+    return 0

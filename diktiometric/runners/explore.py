@@ -1,0 +1,510 @@
+"""The exploration runner: the robot explores a world it does not know, by itself (paper,
+sections 2.C, 3 and 4).
+
+Library first: :func:`explore_run` builds the DAAR architecture (``diktiometric.agents``),
+runs it until EXPLORER stops (no acceptable proposal left, or a budget) and returns an
+:class:`ExploreResult`; the command only parses, opens a sink, draws the figures and prints.
+
+The agents by strategy (``--strategy``; PP plans on the representations that take part):
+
+=============  ==========================  =================================================
+strategy       representation agents       PP's costmap
+=============  ==========================  =================================================
+negotiated     LASMAP + SONMAP             the sonar grid, with the laser's obstacles added
+lasmap         LASMAP                      the laser's free space only (blind to glass)
+sonmap         SONMAP                      the sonar grid only (blind to absorbers)
+frontier       FRONTIER (Yamauchi 1997)    the sonar grid only
+=============  ==========================  =================================================
+
+Every agent is always there (LASER, SONAR, PP, MOVE, GUIEX and EXPLORER); the sonar grid and
+the map of places are built in every run (the cycle step, ``diktiometric.cycle``, runs after
+every motion of at most ``step_m``), so the coverage figures compare like with like.
+
+Frames: the grid frame is the world frame (the cycle fuses the sonar at the true pose in
+simulation, and LASMAP's laser free space follows the same rule); the map of places is
+located by the cycle itself, and its views enter LASMAP's chains at the place frames derived
+from the arcs (drift included).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from diktiometric.agents.control import (
+    ExplorerAgent,
+    MoveAgent,
+    MoveConfig,
+    PlannerAgent,
+    RoundStats,
+)
+from diktiometric.agents.frontier import FrontierConfig
+from diktiometric.agents.knowledge import Knowledge
+from diktiometric.agents.negotiation import Negotiation, NegotiationConfig
+from diktiometric.agents.representation import FrontierAgent, LasmapAgent, SonmapAgent
+from diktiometric.agents.runlog import AgentLogWriter
+from diktiometric.agents.scheduler import Architecture
+from diktiometric.agents.sensing import GuiexAgent, LaserAgent, SonarAgent
+from diktiometric.cycle import Cycle, CycleConfig, StepRecord
+from diktiometric.evaluation.coverage import (
+    coverage_reachable,
+    coverage_truth,
+    distance_to,
+    wall_coverage,
+)
+from diktiometric.lasmap.features import extract_local_view
+from diktiometric.lasmap.views import LocalView
+from diktiometric.lasmap.strategy import LasmapStrategyConfig, closed_polygons
+from diktiometric.planner import PlannerConfig
+from diktiometric.results import write_json
+from diktiometric.runners.simulate import robot_config_dict, segments_by_material
+from diktiometric.sink import NullSink, Sink
+from diktiometric.sonmap.occupancy import GridSpec, OccupancyGrid, write_map_server
+from diktiometric.sonmap.strategy import SonmapConfig
+from sensors.errors import ConfigError
+from sensors.geometry import compose
+from sensors.robot import RobotConfig, SimRobot
+from sensors.world import World
+
+log = logging.getLogger(__name__)
+
+STRATEGIES = ("negotiated", "lasmap", "sonmap", "frontier")
+RUN_LOG_NAME = "run.jsonl"
+AGENT_LOG_NAME = "agents.jsonl"
+FIGURE_NAME = "fig3.png"
+COVERAGE_FIGURE_NAME = "coverage.png"
+MAP_NAME = "map.json"
+# exit reasons: the work is done, a budget ran out, or the run could not start
+DONE = "done"
+EXIT_REASONS = (
+    DONE,
+    "max_cycles",
+    "max_distance",
+    "max_time",
+    "interrupted",
+    "start_blocked",
+    "no_free_space",
+    "no_corners",
+)
+
+
+@dataclass(frozen=True)
+class ExploreConfig:
+    """One exploration. Budgets: ``max_cycles`` sensings, ``max_distance_m`` travelled,
+    ``max_time_s`` of wall time (None: no limit). ``planner_margin_m`` is added to the robot's
+    radius for PP's inflation. ``coverage_every``: cycles between two points of the coverage
+    curve."""
+
+    strategy: str = "negotiated"
+    seed: int = 1
+    max_cycles: int = 2000
+    max_distance_m: float = 500.0
+    max_time_s: float | None = None
+    resolution_m: float = 0.05
+    planner_margin_m: float = 0.05
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    cycle: CycleConfig = field(default_factory=CycleConfig)
+    move: MoveConfig = field(default_factory=MoveConfig)
+    negotiation: NegotiationConfig = field(default_factory=NegotiationConfig)
+    lasmap: LasmapStrategyConfig = field(default_factory=LasmapStrategyConfig)
+    sonmap: SonmapConfig = field(default_factory=SonmapConfig)
+    frontier: FrontierConfig = field(default_factory=FrontierConfig)
+    coverage_every: int = 1
+
+    def __post_init__(self) -> None:
+        if self.strategy not in STRATEGIES:
+            raise ConfigError(
+                f"explore: strategy must be one of {', '.join(STRATEGIES)}, got {self.strategy!r}"
+            )
+        if self.max_cycles < 1 or not self.max_distance_m > 0:
+            raise ConfigError("explore: max_cycles >= 1 and max_distance_m > 0")
+        if self.max_time_s is not None and not self.max_time_s > 0:
+            raise ConfigError("explore: max_time_s must be positive")
+        if self.coverage_every < 1:
+            raise ConfigError("explore: coverage_every must be >= 1")
+
+
+@dataclass(frozen=True, eq=False)
+class ExploreResult:
+    """Figures (see :meth:`summary`) and plain data for the figures (world frame)."""
+
+    out_dir: Path
+    exit_reason: str
+    exit_detail: str
+    cycles: int
+    distance_m: float
+    collisions: int
+    stats: RoundStats
+    coverage_reachable: float
+    wall_coverage: float
+    closed_polygons: int
+    places: int
+    loop_closures: int
+    wall_time_s: float
+    distance_curve_m: np.ndarray
+    coverage_curve: np.ndarray
+    true_xy: np.ndarray
+    map_segments_xy: np.ndarray
+    places_xy: np.ndarray
+    arcs_xy: np.ndarray
+    prob_grid: np.ndarray
+    spec: GridSpec | None
+    right_side: dict
+    cycle_ms: float
+    round_ms: float
+    agent_messages: int
+    blackboard_writes: int
+
+    def summary(self) -> dict:
+        s = self.stats
+        d90 = distance_to(self.distance_curve_m, self.coverage_curve, 0.9)
+        d95 = distance_to(self.distance_curve_m, self.coverage_curve, 0.95)
+        return {
+            "exit_reason": self.exit_reason,
+            "exit_detail": self.exit_detail,
+            "work_done": self.exit_reason == DONE,
+            "coverage_reachable": round(self.coverage_reachable, 4),
+            "wall_coverage": round(self.wall_coverage, 4),
+            "closed_polygons": self.closed_polygons,
+            "distance_m": round(self.distance_m, 3),
+            "distance_to_90": None if d90 is None else round(d90, 3),
+            "distance_to_95": None if d95 is None else round(d95, 3),
+            "cycles": self.cycles,
+            "collisions": self.collisions,
+            "rounds": s.rounds,
+            "proposals": s.proposals,
+            "vetoes": s.vetoes,
+            "counter_proposals": s.counter_proposals,
+            "chosen": s.chosen,
+            "chosen_by": dict(sorted((s.chosen_by or {}).items())),
+            "chosen_unreachable": s.chosen_unreachable,
+            "pp_rejected": s.pp_rejected,
+            "places": self.places,
+            "loop_closures": self.loop_closures,
+            "right_side": self.right_side,
+            "agent_messages": self.agent_messages,
+            "blackboard_writes": self.blackboard_writes,
+            "median_cycle_ms": round(self.cycle_ms, 3),
+            "median_round_ms": round(self.round_ms, 3),
+            "wall_time_s": round(self.wall_time_s, 3),
+        }
+
+
+def map_segments(cycle: Cycle, T_world_first: np.ndarray) -> np.ndarray:
+    """Edges of every place's view (its chains) in the world frame, (M, 2, 2)."""
+    from sensors.geometry import transform_points
+
+    frames = cycle.map.world_frames(T_world_first)
+    out = []
+    for place in cycle.map.places:
+        if place.id not in frames:
+            continue
+        view = place.view
+        xy = {c.id: c.xy for c in view.corners}
+        for chain in view.chains:
+            ids = chain.corner_ids
+            pairs = list(zip(ids[:-1], ids[1:], strict=True))
+            if chain.closed and len(ids) > 2:
+                pairs.append((ids[-1], ids[0]))
+            for a, b in pairs:
+                out.append(transform_points(frames[place.id], np.stack([xy[a], xy[b]])))
+    return np.array(out).reshape(-1, 2, 2)
+
+
+def _right_side_of(world: World) -> float | None:
+    """fig3's glass partition: the x of a vertical glass polyline spanning the world's
+    height, if the world has one (the right-hand side beyond it is unreachable)."""
+    for ob in world.obstacles:
+        v = ob.vertices_xy
+        if ob.material == "glass" and not ob.closed and len(v) == 2 and v[0, 0] == v[1, 0]:
+            _, ymin, _, ymax = world.bounds()
+            if min(v[:, 1]) <= ymin + 1e-9 and max(v[:, 1]) >= ymax - 1e-9:
+                return float(v[0, 0])
+    return None
+
+
+def explore_run(
+    world: World,
+    out_dir: str | Path,
+    config: ExploreConfig = ExploreConfig(),
+    sink: Sink | None = None,
+    progress: bool = False,
+) -> ExploreResult:
+    """Explore ``world`` and write ``run.jsonl``, ``agents.jsonl``, the grid (``map.yaml`` +
+    ``map.pgm``), ``config.json`` and ``summary.json`` into ``out_dir``. A run stopped
+    part-way (a budget, Ctrl-C) still writes all of them; bad input (a start inside an
+    obstacle, no free space) writes its summary with the exit reason and raises nothing."""
+    from sensors.logs.runlog import RunLogHeader, RunLogWriter
+
+    t_start = time.perf_counter()
+    sink = sink if sink is not None else NullSink()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(config.seed)
+    robot = SimRobot(world, rng, config.robot)
+    radius = robot.radius_m
+    planner = PlannerConfig(robot_radius_m=radius + config.planner_margin_m)
+    spec = GridSpec.for_world(world, config.resolution_m)
+    grid = OccupancyGrid(spec)
+    write_json(
+        out_dir / "config.json",
+        {
+            "world": world.source,
+            "explore": _config_dict(config),
+            "planner": dataclasses.asdict(planner),
+        },
+    )
+    truth = coverage_truth(world, spec, radius, config.robot.laser.max_range_m)
+    right_x = _right_side_of(world)
+    members = {
+        "negotiated": frozenset({"LASMAP", "SONMAP"}),
+        "lasmap": frozenset({"LASMAP"}),
+        "sonmap": frozenset({"SONMAP"}),
+        "frontier": frozenset({"SONMAP"}),
+    }[config.strategy]
+    knowledge = Knowledge.create(spec, grid, planner, members, config.lasmap)
+    knowledge.robot_xy = robot.true_pose[:2].copy()
+    knowledge.T_world_robot = robot.true_pose.copy()
+
+    for name in (RUN_LOG_NAME, AGENT_LOG_NAME):
+        if (out_dir / name).exists():
+            (out_dir / name).unlink()  # a results folder holds one run
+    header = RunLogHeader(
+        world=world.name if world.source.endswith(f"{world.name}.json") else world.source,
+        seed=config.seed,
+        sensors=robot_config_dict(config.robot),
+        extra={"explore": config.strategy},
+    )
+    sink.world(segments_by_material(world), world.start_pose, radius)
+    state = _RunState()
+    start_problem = _start_problem(world, radius, truth)
+    with (
+        RunLogWriter(out_dir / RUN_LOG_NAME, header) as run_log,
+        AgentLogWriter(
+            out_dir / AGENT_LOG_NAME,
+            {"world": header.world, "seed": config.seed, "strategy": config.strategy},
+        ) as agent_log,
+    ):
+        features = config.cycle.features
+
+        def model(obs) -> LocalView | None:
+            # The cycle's Model, keeping the view for LASMAP (the record does not hold it).
+            state.view = None
+            if obs.scan is not None:
+                state.view = extract_local_view(obs.scan, features, obs.index, obs.stamp_s)
+            return state.view
+
+        cycle = Cycle(
+            config.cycle, sink=sink, grid=grid, run_log=run_log, radius_m=radius, model=model
+        )
+        guiex = GuiexAgent(sink, grid, config.cycle.grid_every)
+
+        def record(rec: dict) -> None:
+            agent_log(rec)
+            guiex.message(rec)
+
+        arch = Architecture(record)
+        T_world_first = robot.true_pose.copy()
+        bar = _progress(progress, config.max_cycles, f"explore {world.name} ({config.strategy})")
+
+        def budget() -> str | None:
+            if state.cycles >= config.max_cycles:
+                return "max_cycles"
+            if robot.distance_m >= config.max_distance_m:
+                return "max_distance"
+            if config.max_time_s is not None and time.perf_counter() - t_start > config.max_time_s:
+                return "max_time"
+            return None
+
+        def sense(move=None) -> None:
+            prev = robot.true_pose.copy() if move is None else state.last_pose
+            obs = robot.sense()
+            t0 = time.perf_counter()
+            rec = cycle.step(obs)
+            state.cycle_ms.append((time.perf_counter() - t0) * 1e3)
+            if move is not None:
+                grid.clear_swept(prev, obs.true_pose, radius)  # it drove through them
+            state.last_pose = obs.true_pose.copy()
+            knowledge.robot_xy = obs.true_pose[:2].copy()
+            knowledge.T_world_robot = obs.true_pose.copy()
+            knowledge.version += 1
+            T_world_view = _view_pose(cycle, rec, T_world_first, obs)
+            view, state.view = state.view, None
+            if view is not None and "LASMAP" not in members:
+                # No LASMAP agent: the chains still grow, for the summary's closed polygons.
+                knowledge.chains.add_view(view, T_world_view)
+            state.cycles += 1
+            if state.cycles % config.coverage_every == 0 or state.cycles == 1:
+                state.curve_d.append(robot.distance_m)
+                state.curve_c.append(coverage_reachable(grid.logodds, truth))
+            state.true_xy.append(obs.true_pose[:2].copy())
+            if rec.new_place and rec.arc_kind == "loop":
+                state.loops += 1
+            arch.blackboard.write(
+                "sensed",
+                {
+                    "cycle": state.cycles - 1,
+                    "index": obs.index,
+                    "obs": obs,
+                    "view": view,
+                    "T_world_view": T_world_view,
+                    "place_id": rec.place_id,
+                    "T_place_robot": rec.T_place_robot,
+                    "matched": rec.matched,
+                },
+                "MOVE",
+            )
+            bar.update(1)
+
+        def on_round(neg: Negotiation, chosen: int | None, path: np.ndarray) -> None:
+            drawings = neg.drawings()
+            sink.negotiation(neg.round_id, drawings, chosen, path)
+            if right_x is not None:
+                for p in neg.proposals.values():
+                    if p.proposer == "LASMAP" and p.target_xy[0] > right_x:
+                        state.right["proposed"] += 1
+                        if neg.vetoes(p.proposal_id):
+                            state.right["vetoed"] += 1
+                        if chosen == p.proposal_id:
+                            state.right["chosen"] += 1
+
+        explorer = ExplorerAgent(config.negotiation, budget, on_round)
+        move = MoveAgent(robot, sense, budget, config.move)
+        agents = [LaserAgent(), SonarAgent()]
+        if "LASMAP" in members:
+            agents.append(LasmapAgent(knowledge, config.negotiation))
+        if config.strategy in ("negotiated", "sonmap"):
+            agents.append(SonmapAgent(knowledge, config.negotiation, config.sonmap))
+        if config.strategy == "frontier":
+            agents.append(FrontierAgent(knowledge, config.negotiation, config.frontier))
+        for a in (*agents, explorer, PlannerAgent(knowledge), move, guiex):
+            arch.add(a)
+        exit_reason, exit_detail = None, ""
+        try:
+            if start_problem is not None:
+                exit_reason, exit_detail = start_problem
+            else:
+                sense(None)
+                while explorer.exit_reason is None and arch.step():
+                    pass
+                exit_reason = explorer.exit_reason or "done"
+                exit_detail = explorer.exit_detail
+                if exit_reason == DONE and knowledge.chains.n_corners_seen == 0:
+                    exit_reason, exit_detail = "no_corners", "the laser saw no corner at all"
+        except KeyboardInterrupt:
+            exit_reason, exit_detail = "interrupted", "Ctrl-C"
+        finally:
+            bar.close()
+            cycle.finish()
+        segs = map_segments(cycle, T_world_first)
+        frames = cycle.map.world_frames(T_world_first)
+        places_xy = np.array([frames[p.id][:2] for p in cycle.map.places if p.id in frames])
+        arcs_xy = np.array(
+            [
+                [frames[a.source_id][:2], frames[a.target_id][:2]]
+                for a in cycle.map.arcs
+                if a.source_id in frames and a.target_id in frames
+            ]
+        ).reshape(-1, 2, 2)
+        result = ExploreResult(
+            out_dir=out_dir,
+            exit_reason=exit_reason,
+            exit_detail=exit_detail,
+            cycles=state.cycles,
+            distance_m=robot.distance_m,
+            collisions=robot.collisions,
+            stats=explorer.stats,
+            coverage_reachable=coverage_reachable(grid.logodds, truth),
+            wall_coverage=wall_coverage(segs, truth),
+            closed_polygons=closed_polygons(knowledge.chains),
+            places=len(cycle.map.places),
+            loop_closures=state.loops,
+            wall_time_s=time.perf_counter() - t_start,
+            distance_curve_m=np.asarray(state.curve_d),
+            coverage_curve=np.asarray(state.curve_c),
+            true_xy=np.asarray(state.true_xy).reshape(-1, 2),
+            map_segments_xy=segs,
+            places_xy=places_xy.reshape(-1, 2),
+            arcs_xy=arcs_xy,
+            prob_grid=grid.probability(),
+            spec=spec,
+            right_side=dict(state.right) if right_x is not None else {},
+            cycle_ms=float(np.median(state.cycle_ms)) if state.cycle_ms else 0.0,
+            round_ms=float(np.median(explorer.round_ms)) if explorer.round_ms else 0.0,
+            agent_messages=arch.bus.sent,
+            blackboard_writes=arch.blackboard.writes,
+        )
+    write_map_server(grid, out_dir)
+    write_json(out_dir / "summary.json", result.summary())
+    return result
+
+
+@dataclass
+class _RunState:
+    cycles: int = 0
+    loops: int = 0
+    last_pose: np.ndarray | None = None
+    curve_d: list = field(default_factory=list)
+    curve_c: list = field(default_factory=list)
+    true_xy: list = field(default_factory=list)
+    cycle_ms: list = field(default_factory=list)
+    right: dict = field(default_factory=lambda: {"proposed": 0, "vetoed": 0, "chosen": 0})
+    view: object = None
+
+
+def _view_pose(cycle: Cycle, rec: StepRecord, T_world_first: np.ndarray, obs) -> np.ndarray:
+    """Where the map of places puts this observation's view in the world frame: its place's
+    frame (composed along the arcs) and D; the true pose while no place holds it."""
+    if rec.place_id is not None:
+        frames = cycle.map.world_frames(T_world_first)
+        T = rec.T_place_view if rec.T_place_view is not None else rec.T_place_robot
+        if rec.place_id in frames and T is not None:
+            return compose(frames[rec.place_id], T)
+    return np.asarray(obs.true_pose, dtype=float)
+
+
+def _start_problem(world: World, radius_m: float, truth) -> tuple[str, str] | None:
+    start = np.asarray(world.start_pose[:2], dtype=float)
+    if world.clearance(start) < radius_m:
+        return (
+            "start_blocked",
+            f"the robot (radius {radius_m} m) at its start ({start[0]:.2f}, {start[1]:.2f}) "
+            f"overlaps an obstacle",
+        )
+    cell_area = truth.spec.resolution_m**2
+    if truth.reachable.sum() * cell_area < math.pi * radius_m**2:
+        return (
+            "no_free_space",
+            f"less free space than the robot's own disk round its start "
+            f"({truth.reachable.sum() * cell_area:.3f} m^2)",
+        )
+    return None
+
+
+def _config_dict(config: ExploreConfig) -> dict:
+    return dataclasses.asdict(config)
+
+
+class _NoBar:
+    def update(self, n: int = 1) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def _progress(enabled: bool, total: int, desc: str):
+    if not enabled:
+        return _NoBar()
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="cycle", leave=False)
+
+
+__all__ = ["EXIT_REASONS", "STRATEGIES", "ExploreConfig", "ExploreResult", "explore_run"]
