@@ -1,0 +1,109 @@
+"""Loop closure: the places a new place's view may self-locate in, and the attempt.
+
+Candidates come from the network's estimate and marginal covariances, not from a search of
+every place: for a new place Q and an older place C the predicted ``T_C_Q`` and its covariance
+are composed from the two frames' marginals (first order, taken as independent — which
+over-states the uncertainty of two places that share a chain of arcs, so the gate errs on the
+side of trying). C is a candidate when the predicted distance between the two frames, less
+``overlap_m`` (how far apart two views can be and still share corners), is within the gate in
+Mahalanobis terms along the line joining them (1 degree of freedom). The nearest few in that
+sense are matched: corners first, with the prediction as the matcher's odometric prior; ICP of
+the scans from the prediction where corners refuse and the prediction is tight enough for ICP's
+small basin.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from diktiometric.lasmap.matching import IcpConfig, MatchConfig, icp_register, match_views
+from diktiometric.map import se2
+from diktiometric.map.network import Arc, DiktiometricMap, Place
+from sensors.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """How loop closures are sought (metres, χ² with 1 degree of freedom)."""
+
+    enabled: bool = True
+    overlap_m: float = 3.0  # frames this close may share a view's corners
+    gate_chi2: float = 9.0  # 3σ along the line between the frames
+    skip_recent: int = 3  # the last places before the new one are its neighbours, not loops
+    max_candidates: int = 3  # matched per new place, nearest (Mahalanobis) first
+    max_closures: int = 1  # accepted per new place
+    icp: bool = True  # try ICP where corners refuse
+    icp_max_sigma_m: float = 0.3  # ... only if the prediction is this certain (ICP's basin)
+
+    def __post_init__(self) -> None:
+        if not (self.overlap_m >= 0 and self.gate_chi2 > 0):
+            raise ConfigError("LoopConfig: overlap_m must be >= 0 and gate_chi2 > 0")
+        if self.max_candidates < 0 or self.max_closures < 0 or self.skip_recent < 0:
+            raise ConfigError("LoopConfig: counts must be >= 0")
+
+
+@dataclass(frozen=True)
+class Candidate:
+    place_id: int
+    d2: float  # Mahalanobis distance² of the predicted frames' separation beyond overlap_m
+    T_C_Q: np.ndarray  # predicted displacement from the candidate's frame to the new place's
+    cov: np.ndarray  # its 3×3 covariance (additive form, candidate frame)
+
+
+def candidates(dmap: DiktiometricMap, new_id: int, config: LoopConfig) -> list[Candidate]:
+    """Older places the new place ``new_id`` may close a loop with, best first."""
+    T_wQ = dmap.T_world_place(new_id)
+    cov_wQ = dmap.cov_world_place(new_id)
+    out = []
+    for cid in dmap.places:
+        if cid >= new_id - config.skip_recent:
+            continue
+        T_wC = dmap.T_world_place(cid)
+        T_Cw, cov_Cw = se2.inverse_cov(T_wC, dmap.cov_world_place(cid))
+        T_CQ, cov = se2.compose_cov(T_Cw, cov_Cw, T_wQ, cov_wQ)
+        dist = float(np.hypot(T_CQ[0], T_CQ[1]))
+        excess = max(0.0, dist - config.overlap_m)
+        if excess > 0.0:
+            u = T_CQ[:2] / dist
+            d2 = excess**2 / max(float(u @ cov[:2, :2] @ u), 1e-12)
+        else:
+            d2 = 0.0
+        if d2 <= config.gate_chi2:
+            out.append(Candidate(cid, d2, T_CQ, se2.symmetrise(cov)))
+    out.sort(key=lambda c: (c.d2, float(np.hypot(c.T_C_Q[0], c.T_C_Q[1]))))
+    return out[: config.max_candidates]
+
+
+def close_loops(
+    dmap: DiktiometricMap,
+    new: Place,
+    config: LoopConfig,
+    match: MatchConfig,
+    icp: IcpConfig,
+    cov_floor: np.ndarray,
+) -> list[Arc]:
+    """Try the candidates of the new place; the loop arcs found (``new`` → candidate), not yet
+    added to the map."""
+    if not config.enabled or config.max_closures == 0:
+        return []
+    found: list[Arc] = []
+    for cand in candidates(dmap, new.id, config):
+        place = dmap.places[cand.place_id]
+        m = match_views(new.view, place.view, cand.T_C_Q, cand.cov, match)
+        if m.matched:
+            D, C, kind = m.T_place_view, m.cov, "corners"
+        else:
+            sigma = float(np.sqrt(np.max(np.linalg.eigvalsh(cand.cov[:2, :2]))))
+            if not config.icp or sigma > config.icp_max_sigma_m:
+                continue
+            r = icp_register(new.points_place_xy, place.points_place_xy, cand.T_C_Q, icp)
+            if not r.matched:
+                continue
+            D, C, kind = r.T_place_view, r.cov, "icp"
+        T_QC, cov_QC = se2.inverse_cov(D, se2.symmetrise(C, cov_floor))
+        found.append(Arc(new.id, cand.place_id, T_QC, se2.symmetrise(cov_QC), kind, loop=True))
+        if len(found) >= config.max_closures:
+            break
+    return found

@@ -1,0 +1,330 @@
+"""Building the diktiometric map from a stream of observations (Model→Match→Merge per keyframe).
+
+One keyframe (``diktiometric.map.keyframes``) at a time:
+
+1. **Model** — the scan's local view (corners) and its echo points, robot frame.
+2. **Match** — self-location in the *current* place, with the odometric prediction of
+   ``T_place_view`` as the matcher's prior.
+3. **Merge** — matched, and the place policy lets the place grow: the view is merged into the
+   place's extended view (the paper's weighted least squares) and the robot is located in it.
+   Otherwise a **new place** opens at the view's frame, with an arc from the place it leaves:
+   its displacement from registering the view against that place — the corners if they
+   matched (the place was closed by a bound), else ICP of the scans started from odometry,
+   else odometry alone. The paper computes this arc from odometry alone; ``arc_source=
+   "odometry"`` keeps that.
+4. **Loop** — a new place's view is matched against older places the network's estimate and
+   marginals say may overlap (``diktiometric.map.loop_closure``); each match adds a robust loop
+   arc. The network is updated (iSAM2) after every new place.
+
+The place policy (paper: a new place only when the view cannot self-locate) gains two bounds
+in :class:`PolicyConfig`: a place's **extent** (a view predicted farther than
+``max_place_extent_m`` from the place frame starts a new place: the corners' error grows with
+their lever arm from the frame, and a new frame keeps it local, as the paper wants uncertainty
+"locally bounded") and its **number of views** (the dense weighted least squares costs O(k³)
+in the place's corners). ``PolicyConfig.paper()`` has neither.
+
+The robot is located relative to its current place: every observation (keyframe or not) is
+recorded as ``(place id, T_place_robot)``; skipped scans by odometry from their keyframe.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from diktiometric.evaluation.matching import odometry_covariance
+from diktiometric.lasmap.features import FeatureConfig, extract_local_view
+from diktiometric.lasmap.matching import IcpConfig, MatchConfig, icp_register, match_views
+from diktiometric.lasmap.merging import merge_wls
+from diktiometric.map import se2
+from diktiometric.map.keyframes import KeyframeConfig, KeyframeSelector
+from diktiometric.map.loop_closure import LoopConfig, close_loops
+from diktiometric.map.network import ARC_SOURCES, Arc, DiktiometricMap, Place, thin_points
+from diktiometric.sink import NullSink, Sink
+from graph.network import BatchSolution, IndeterminateSystemError
+from sensors.errors import ConfigError
+from sensors.geometry import between, compose, transform_points
+from sensors.odometry import OdometryConfig
+from sensors.types import Observation
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    """When a place stops growing, and where a new place's arc comes from."""
+
+    max_place_extent_m: float | None = 2.0
+    max_place_views: int | None = 20
+    arc_source: str = "registered"  # "registered" (corners, then ICP, then odometry) | "odometry"
+
+    def __post_init__(self) -> None:
+        if self.arc_source not in ("registered", "odometry"):
+            raise ConfigError(
+                f"arc_source must be 'registered' or 'odometry', got {self.arc_source!r}"
+            )
+        if self.max_place_views is not None and self.max_place_views < 1:
+            raise ConfigError("max_place_views must be >= 1")
+
+    @classmethod
+    def paper(cls) -> PolicyConfig:
+        """The paper's policy: a new place only on refusal, its arc from odometry."""
+        return cls(max_place_extent_m=None, max_place_views=None, arc_source="odometry")
+
+
+@dataclass(frozen=True)
+class MappingConfig:
+    """Everything the map builder uses (metres, radians)."""
+
+    features: FeatureConfig = FeatureConfig()
+    match: MatchConfig = MatchConfig()
+    icp: IcpConfig = IcpConfig()
+    keyframes: KeyframeConfig = KeyframeConfig()
+    policy: PolicyConfig = PolicyConfig()
+    loop: LoopConfig = LoopConfig()
+    odometry: OdometryConfig = OdometryConfig(alpha1=0.05, alpha2=0.002, alpha3=0.02, alpha4=0.002)
+    odometry_floor_sigmas: tuple[float, float, float] = (0.02, 0.02, float(np.deg2rad(1.0)))
+    # Registered covariances (ICP's from its residuals, the matcher's EKF) assume independent
+    # errors and are optimistic on real scans; this floor keeps one arc from dominating.
+    arc_floor_sigmas: tuple[float, float, float] = (0.01, 0.01, float(np.deg2rad(0.25)))
+    point_cell_m: float = 0.05  # a place's echo points thinned to one per cell
+    loop_kernel: str = "cauchy"  # robust kernel of loop arcs in iSAM2
+    loop_kernel_k: float = 3.0
+    batch_method: str = "gnc"  # the offline solve at the end
+
+    def odometry_cov(self, delta: np.ndarray) -> np.ndarray:
+        """Covariance of one odometric increment ``T_prev_next`` (additive, prev frame)."""
+        _, P = odometry_covariance(np.vstack([np.zeros(3), delta]), self.odometry)
+        return P + np.diag(np.square(self.odometry_floor_sigmas))
+
+    @property
+    def arc_floor(self) -> np.ndarray:
+        return np.square(np.asarray(self.arc_floor_sigmas, float))
+
+
+@dataclass(frozen=True)
+class StepRecord:
+    """What one keyframe did: ``action`` is ``first``, ``merged`` or ``new_place`` (with the
+    arc's source in ``arc_kind`` and why the place was left in ``reason``)."""
+
+    index: int
+    stamp_s: float
+    place_id: int
+    action: str
+    arc_kind: str = ""
+    reason: str = ""
+    loop_closures: int = 0
+
+
+@dataclass
+class RobotState:
+    """Where the robot is: its place, ``T_place_robot`` at the last keyframe with covariance,
+    and that keyframe's odometry (to predict the next)."""
+
+    place_id: int
+    T_place_key: np.ndarray
+    cov_place_key: np.ndarray
+    odom_key: np.ndarray
+
+
+@dataclass
+class Trajectory:
+    """Every observation's ``(place id, T_place_robot)``, in log order."""
+
+    indices: list[int] = field(default_factory=list)
+    stamps_s: list[float] = field(default_factory=list)
+    place_ids: list[int] = field(default_factory=list)
+    T_place_robot: list[np.ndarray] = field(default_factory=list)
+    keyframe: list[bool] = field(default_factory=list)
+
+    def append(self, obs: Observation, place_id: int, T: np.ndarray, key: bool) -> None:
+        self.indices.append(int(obs.index))
+        self.stamps_s.append(float(obs.stamp_s))
+        self.place_ids.append(int(place_id))
+        self.T_place_robot.append(np.asarray(T, float).copy())
+        self.keyframe.append(bool(key))
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+
+class Mapper:
+    """Builds the diktiometric map one observation at a time (see the module docstring)."""
+
+    def __init__(self, config: MappingConfig = MappingConfig(), sink: Sink | None = None) -> None:
+        self.config = config
+        self.sink = sink if sink is not None else NullSink()
+        self.map = DiktiometricMap(config.loop_kernel, config.loop_kernel_k)
+        self.selector = KeyframeSelector(config.keyframes)
+        self.robot: RobotState | None = None
+        self.trajectory = Trajectory()
+        self.steps: list[StepRecord] = []
+        self.refusals: dict[str, int] = {}
+        self.indeterminate: str | None = None
+        self.last_stamp_s = -np.inf
+        self.n_scans = 0
+
+    # -- one observation -----------------------------------------------------------------
+    def process(self, obs: Observation) -> StepRecord | None:
+        """Take one observation; the record of its keyframe step, or None if it was skipped."""
+        self.last_stamp_s = max(self.last_stamp_s, float(obs.stamp_s))
+        if obs.scan is not None:
+            self.n_scans += 1
+        key = self.selector.offer(obs)
+        if key is None:
+            if self.robot is not None:
+                r = self.robot
+                T = compose(r.T_place_key, between(r.odom_key, obs.odom_pose))
+                self.trajectory.append(obs, r.place_id, T, key=False)
+            return None
+        view = extract_local_view(obs.scan, self.config.features, obs.index, obs.stamp_s)
+        pts = transform_points(obs.scan.T_robot_sensor, obs.scan.points_sensor_xy())
+        pts = thin_points(pts, self.config.point_cell_m)
+        if self.robot is None:
+            record = self._first(obs, view, pts)
+        else:
+            record = self._keyframe(obs, view, pts)
+        self.steps.append(record)
+        return record
+
+    def _first(self, obs: Observation, view, pts) -> StepRecord:
+        place = Place(0, view, pts, [obs.index], [np.zeros(3)])
+        self.map.add_place(place, np.asarray(obs.odom_pose, float))
+        self._update()
+        self.robot = RobotState(0, np.zeros(3), np.zeros((3, 3)), np.array(obs.odom_pose))
+        self.trajectory.append(obs, 0, np.zeros(3), key=True)
+        self._draw()
+        return StepRecord(obs.index, obs.stamp_s, 0, "first")
+
+    def _keyframe(self, obs: Observation, view, pts) -> StepRecord:
+        cfg, r = self.config, self.robot
+        delta = between(r.odom_key, obs.odom_pose)
+        T0, P0 = se2.compose_cov(r.T_place_key, r.cov_place_key, delta, cfg.odometry_cov(delta))
+        P0 = se2.symmetrise(P0)
+        place = self.map.places[r.place_id]
+        m = match_views(view, place.view, T0, P0, cfg.match)
+        full = self._full(place, T0)
+        if m.matched and not full:
+            merged = merge_wls(place.view, view, m.pairs, m.T_place_view, m.cov, solver="sparse")
+            place.view = merged.view
+            moved = transform_points(m.T_place_view, pts)
+            place.points_place_xy = thin_points(
+                np.vstack([place.points_place_xy, moved]), cfg.point_cell_m
+            )
+            place.keyframes.append(obs.index)
+            place.view_poses.append(m.T_place_view.copy())
+            self.robot = RobotState(place.id, m.T_place_view, m.cov, np.array(obs.odom_pose))
+            self.trajectory.append(obs, place.id, m.T_place_view, key=True)
+            return StepRecord(obs.index, obs.stamp_s, place.id, "merged")
+        reason = full if (m.matched and full) else m.reason
+        self.refusals[_reason_class(reason)] = self.refusals.get(_reason_class(reason), 0) + 1
+        D, C, kind = self._arc_displacement(m, place, pts, T0, P0)
+        new = Place(len(self.map.places), view, pts, [obs.index], [np.zeros(3)])
+        self.map.add_place(new, compose(self.map.T_world_place(place.id), D))
+        self.map.add_arc(Arc(place.id, new.id, D, C, kind))
+        self._update()
+        loops = []
+        if self.indeterminate is None and cfg.loop.enabled:
+            loops = close_loops(self.map, new, cfg.loop, cfg.match, cfg.icp, cfg.arc_floor)
+            for arc in loops:
+                self.map.add_arc(arc)
+            if loops:
+                self._update()
+        self.robot = RobotState(new.id, np.zeros(3), np.zeros((3, 3)), np.array(obs.odom_pose))
+        self.trajectory.append(obs, new.id, np.zeros(3), key=True)
+        self._draw()
+        return StepRecord(obs.index, obs.stamp_s, new.id, "new_place", kind, reason, len(loops))
+
+    def _full(self, place: Place, T_place_view: np.ndarray) -> str:
+        """Why the policy closes ``place`` to a view predicted at ``T_place_view`` ('' if not)."""
+        pol = self.config.policy
+        if pol.max_place_views is not None and place.n_views >= pol.max_place_views:
+            return f"place full: {place.n_views} views"
+        if pol.max_place_extent_m is not None:
+            d = float(np.hypot(T_place_view[0], T_place_view[1]))
+            if d > pol.max_place_extent_m:
+                return f"place extent: view {d:.2f} m from the place frame"
+        return ""
+
+    def _arc_displacement(self, m, place: Place, pts, T0, P0):
+        """``T_place_new``, its covariance and its source (see the module docstring)."""
+        cfg = self.config
+        if cfg.policy.arc_source == "odometry":
+            return T0, P0, "odometry"
+        if m.matched:
+            return m.T_place_view, se2.symmetrise(m.cov, cfg.arc_floor), "corners"
+        icp = icp_register(pts, place.points_place_xy, T0, cfg.icp)
+        if icp.matched:
+            return icp.T_place_view, se2.symmetrise(icp.cov, cfg.arc_floor), "icp"
+        return T0, P0, "odometry"
+
+    def _update(self) -> None:
+        if self.indeterminate is not None:
+            return
+        try:
+            self.map.update()
+        except IndeterminateSystemError as exc:
+            self.indeterminate = str(exc)
+            log.warning("%s", exc)
+
+    def _draw(self) -> None:
+        places, arcs = self.map.drawings()
+        self.sink.map(places, arcs, self.robot.place_id if self.robot else None)
+
+    # -- the end -------------------------------------------------------------------------
+    def finish(self) -> BatchSolution | None:
+        """The offline robust batch solve over every arc (None if the system is indeterminate:
+        ``indeterminate`` then says why and the frames stay at their last estimate)."""
+        if self.indeterminate is not None or not self.map.places:
+            return None
+        try:
+            sol = self.map.solve_offline(self.config.batch_method)
+        except IndeterminateSystemError as exc:
+            self.indeterminate = str(exc)
+            return None
+        self._draw()
+        return sol
+
+    def poses_world(self) -> np.ndarray:
+        """``T_world_robot`` (N, 3) of every recorded observation, from the current frames."""
+        frames = {p: self.map.T_world_place(p) for p in self.map.places}
+        return np.array(
+            [
+                compose(frames[p], T)
+                for p, T in zip(self.trajectory.place_ids, self.trajectory.T_place_robot)
+            ]
+        ).reshape(-1, 3)
+
+    def summary(self) -> dict:
+        loops = [k for k, a in enumerate(self.map.arcs) if a.loop]
+        rejected = [k for k in loops if k in self.map.rejected_loops]
+        return {
+            "keyframes": sum(self.trajectory.keyframe),
+            "places": len(self.map.places),
+            "arcs": self.map.arcs_by_source(),
+            "loop_closures": len(loops) - len(rejected),
+            "rejected_loop_closures": len(rejected),
+            "loop_closures_by_source": self.map.loop_arcs_by_source(),
+            "merges": sum(1 for s in self.steps if s.action == "merged"),
+            "new_place_reasons": dict(sorted(self.refusals.items())),
+            "indeterminate": self.indeterminate,
+        }
+
+
+def _reason_class(reason: str) -> str:
+    """A refusal's reason without its numbers (to count them)."""
+    head = reason.split(":")[0].strip()
+    return head or "unknown"
+
+
+__all__ = [
+    "ARC_SOURCES",
+    "MappingConfig",
+    "Mapper",
+    "PolicyConfig",
+    "RobotState",
+    "StepRecord",
+    "Trajectory",
+]
