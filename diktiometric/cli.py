@@ -18,6 +18,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "match-eval": ("match_eval", "evaluate corner matching and ICP on pairs of views"),
     "compare-merge": ("compare_merge", "compare the classical, paper WLS and factor-graph merges"),
     "occupancy": ("occupancy", "build the sonar occupancy grid of a run"),
+    "optimize": ("optimize", "optimise a logged run offline: the map of places, exports, errors"),
     "view": ("view", "replay a run log or CARMEN log into rerun"),
     "bench": ("bench", "measure speed: sensors, features, match, merge, occupancy, viz"),
 }

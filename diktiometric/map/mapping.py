@@ -164,12 +164,17 @@ class Mapper:
         self.refusals: dict[str, int] = {}
         self.indeterminate: str | None = None
         self.last_stamp_s = -np.inf
+        self.first_stamp_s: float | None = None
+        self.n_observations = 0
         self.n_scans = 0
 
     # -- one observation -----------------------------------------------------------------
     def process(self, obs: Observation) -> StepRecord | None:
         """Take one observation; the record of its keyframe step, or None if it was skipped."""
         self.last_stamp_s = max(self.last_stamp_s, float(obs.stamp_s))
+        if self.first_stamp_s is None:
+            self.first_stamp_s = float(obs.stamp_s)
+        self.n_observations += 1
         if obs.scan is not None:
             self.n_scans += 1
         key = self.selector.offer(obs)

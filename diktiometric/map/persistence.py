@@ -12,7 +12,8 @@ Layout (``docs/mapping.md``)::
      "trajectory": {"indices", "stamps_s", "place_ids", "T_place_robot", "keyframe"},
      "steps": [{"index", "stamp_s", "place_id", "action", "arc_kind", "reason",
                 "loop_closures"}],
-     "refusals": {...}, "last_stamp_s", "n_scans", "indeterminate"}
+     "refusals": {...}, "last_stamp_s", "first_stamp_s", "n_scans", "n_observations",
+     "indeterminate"}
 
 Floats are written by ``repr`` (json's way) so they read back bit for bit; a NaN (the width of
 an ending corner) is written ``null``. Frames are stored as estimated, so a loaded map derives
@@ -175,6 +176,8 @@ def map_to_dict(mapper: Mapper) -> dict:
         "refusals": dict(mapper.refusals),
         "last_stamp_s": _f(mapper.last_stamp_s),
         "n_scans": mapper.n_scans,
+        "n_observations": mapper.n_observations,
+        "first_stamp_s": mapper.first_stamp_s,
         "indeterminate": mapper.indeterminate,
     }
 
@@ -258,4 +261,6 @@ def _mapper_from_dict(doc: dict, config: MappingConfig, sink: Sink | None) -> Ma
     m.refusals = {str(k): int(v) for k, v in doc["refusals"].items()}
     m.last_stamp_s = _nan(doc["last_stamp_s"]) if doc["last_stamp_s"] is not None else -np.inf
     m.n_scans = int(doc["n_scans"])
+    m.n_observations = int(doc["n_observations"])
+    m.first_stamp_s = None if doc["first_stamp_s"] is None else float(doc["first_stamp_s"])
     return m

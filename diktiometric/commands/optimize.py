@@ -1,0 +1,109 @@
+"""Optimise a logged run offline: the diktiometric map (places, arcs, loop closures) of a run
+log or a CARMEN log, its network optimised, the trajectory evaluated against a reference, and
+the exports (map.json, network.g2o, trajectory.tum, corners.ply, polylines.ply, map.png, and
+for a real robot's log a laser occupancy grid map.yaml + map.pgm) in --out."""
+
+from __future__ import annotations
+
+import argparse
+
+from diktiometric.commands.simulate import add_live_arguments
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("log", help="run log (run.jsonl[.gz]) or CARMEN log (.log/.clf[.gz])")
+    parser.add_argument("--reference", default=None, metavar="TUM", help="reference trajectory")
+    parser.add_argument(
+        "--synthetic-odometry",
+        default=None,
+        metavar="SX,SY,STH",
+        help="replace the odometry by the reference poses' increments plus seeded noise of "
+        "these standard deviations (m, m, rad per increment), for corrected logs",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of the synthetic odometry")
+    parser.add_argument("--map", default=None, metavar="SAVED", help="continue a saved map.json")
+    parser.add_argument(
+        "--policy",
+        choices=("ours", "paper"),
+        default="ours",
+        help="place policy: ours (bounded places, registered arcs) or the paper's "
+        "(new place on refusal only, odometric arcs)",
+    )
+    parser.add_argument(
+        "--skip-bad-lines",
+        action="store_true",
+        help="skip bad log lines (counted by reason in summary.json) instead of stopping",
+    )
+    parser.add_argument("--no-figure", action="store_true", help="do not draw map.png")
+    parser.add_argument("--out", required=True, help="results folder")
+    add_live_arguments(parser)
+
+
+def _sigmas(text: str) -> tuple[float, float, float]:
+    from sensors.errors import ConfigError
+
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 3:
+        raise ConfigError(f"--synthetic-odometry: need SX,SY,STH (3 numbers), got {text!r}")
+    return values
+
+
+def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from diktiometric.commands.simulate import close_live_sink, open_live_sink
+    from diktiometric.map.mapping import MappingConfig, PolicyConfig
+    from diktiometric.runners.optimize import FIGURE_NAME, OptimizeConfig, optimize_log
+
+    policy = PolicyConfig() if args.policy == "ours" else PolicyConfig.paper()
+    config = OptimizeConfig(
+        mapping=MappingConfig(policy=policy),
+        synthetic_sigmas=None if args.synthetic_odometry is None else _sigmas(args.synthetic_odometry),
+        seed=args.seed,
+        lenient=args.skip_bad_lines,
+    )
+    sink = open_live_sink(args, occupancy=False)
+    try:
+        result = optimize_log(
+            args.log, args.out, config, args.reference, args.map, sink=sink, progress=True
+        )
+    finally:
+        close_live_sink(args, sink)
+    s = result.summary
+    if not args.no_figure and result.mapper.map.places:
+        from viz.figures import plot_diktiometric_map
+
+        places, arcs = result.mapper.map.drawings()
+        title = f"{s['log']} ({args.policy} policy)"
+        if s["synthetic_odometry"]:
+            title += ", synthetic odometry"
+        plot_diktiometric_map(
+            Path(args.out) / FIGURE_NAME,
+            places,
+            arcs,
+            trajectory_world_xy=result.poses_world[:, :2],
+            title=title,
+        )
+    arcs = ", ".join(f"{k} {v}" for k, v in s["arcs"].items())
+    print(
+        f"{s['scans']} scans, {s['keyframes']} keyframes, {s['places']} places, arcs: {arcs}; "
+        f"{s['loop_closures']} loop closures ({s['rejected_loop_closures']} rejected); "
+        f"{s['scans_per_s']} scans/s"
+    )
+    if s["optimisation"]["status"] != "solved":
+        print(f"optimize: warning: {s['optimisation']['message']}")
+    if s["skipped_lines"]:
+        print(f"skipped {s['skipped_lines']} bad lines: {s['bad_lines']}")
+    if s["errors"]:
+        for name, e in s["errors"].items():
+            if e:
+                print(
+                    f"{name}: RPE {e['rpe_trans_mean_m']:.3f} ± {e['rpe_trans_std_m']:.3f} m, "
+                    f"{e['rpe_rot_mean_deg']:.2f} ± {e['rpe_rot_std_deg']:.2f}°, "
+                    f"ATE {e['ate_rmse_m']:.3f} m over {e['n_pairs']} pairs"
+                )
+    print(f"results in {args.out}")
+    return 0
