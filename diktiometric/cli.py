@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "occupancy": ("occupancy", "build the sonar occupancy grid of a run"),
     "optimize": ("optimize", "optimise a logged run offline: the map of places, exports, errors"),
     "view": ("view", "replay a run log or CARMEN log into rerun"),
+    "explore": ("explore", "explore a world autonomously: the agents negotiate where to go"),
     "bench": ("bench", "measure speed: sensors, features, match, merge, occupancy, viz"),
 }
 

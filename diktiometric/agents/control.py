@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from diktiometric.agents.knowledge import Knowledge
+from diktiometric.agents.knowledge import Knowledge, nearest_open
 from diktiometric.agents.negotiation import Negotiation, NegotiationConfig, Proposal, Review
 from diktiometric.agents.queues import BROADCAST, Message
 from diktiometric.agents.scheduler import Agent
@@ -285,27 +285,50 @@ class ExplorerAgent(Agent):
 
 
 class PlannerAgent(Agent):
-    """PP: A* on the costmap of the representations taking part (``Knowledge.costmap``)."""
+    """PP: A* on the costmap of the representations taking part (``Knowledge.costmap``).
+
+    The robot may stand where the costmap is blocked (a wall seen nearer than the inflation,
+    sonar noise): PP then plans from the nearest open cell within ``escape_m`` (the path
+    starts at the robot). A request may allow ``tolerance_m`` round its goal: a blocked goal
+    is replaced by the nearest open cell within it (MOVE asks so when it replans)."""
 
     name = "PP"
 
-    def __init__(self, knowledge: Knowledge) -> None:
+    def __init__(self, knowledge: Knowledge, escape_m: float = 0.6) -> None:
         super().__init__()
         self.k = knowledge
+        self.escape_m = escape_m
+
+    def plan_to(self, goal_xy: np.ndarray, tolerance_m: float = 0.0) -> dict:
+        cm = self.k.costmap()
+        start = nearest_open(cm, self.k.robot_xy, self.escape_m)
+        if start is None:
+            return {"reachable": False, "reason": "start blocked", "path_xy": np.zeros((0, 2))}
+        goal = np.asarray(goal_xy, dtype=float)[:2]
+        if tolerance_m > 0:
+            open_goal = nearest_open(cm, goal, tolerance_m)
+            goal = goal if open_goal is None else open_goal
+        res = plan(cm, start, goal)
+        if not res.reachable:
+            return {"reachable": False, "reason": res.reason, "path_xy": np.zeros((0, 2))}
+        path = np.vstack([self.k.robot_xy[None, :], res.path_xy])
+        return {"reachable": True, "reason": "ok", "path_xy": path, "goal_xy": list(goal),
+                "length_m": res.length_m}
 
     def on_message(self, message: Message) -> None:
         if message.kind == "plan_request":
-            res = plan(self.k.costmap(), self.k.robot_xy, np.asarray(message.body["target_xy"]))
+            body = message.body
             self.reply(
                 message,
                 "plan",
-                {"reachable": res.reachable, "reason": res.reason, "path_xy": res.path_xy,
-                 "length_m": res.length_m if res.reachable else None},
+                self.plan_to(np.asarray(body["target_xy"]), float(body.get("tolerance_m", 0))),
             )
         elif message.kind == "check_path":
             path = np.asarray(message.body["path_xy"], dtype=float).reshape(-1, 2)
+            # The stretch within the escape distance of the robot is where it stands.
+            far = np.hypot(*(path - self.k.robot_xy).T) > self.escape_m
             cm = self.k.costmap()
-            rows, cols = cm.spec.cell_of(path)
+            rows, cols = cm.spec.cell_of(path[far])
             inside = cm.spec.inside(rows, cols)
             blocked = bool((~inside).any() or cm.blocked[rows[inside], cols[inside]].any())
             self.reply(message, "path_state", {"blocked": blocked})
@@ -316,12 +339,15 @@ class PlannerAgent(Agent):
 @dataclass(frozen=True)
 class MoveConfig:
     """``step_m``: the longest drive between two sensings; ``waypoint_m``: spacing of the
-    waypoints taken from PP's path; ``arrive_m``: how near the target counts as arrived."""
+    waypoints taken from PP's path; ``arrive_m``: how near the target counts as arrived;
+    ``goal_tolerance_m``: how far a replanned goal may move off a target the grid now holds
+    blocked."""
 
     step_m: float = 0.5
     waypoint_m: float = 0.5
     arrive_m: float = 0.1
     max_replans: int = 5
+    goal_tolerance_m: float = 0.4
 
 
 def waypoints_of(path_xy: np.ndarray, spacing_m: float) -> np.ndarray:
@@ -381,6 +407,7 @@ class MoveAgent(Agent):
             elif message.kind == "plan":
                 if message.body["reachable"]:
                     self._waypoints = waypoints_of(message.body["path_xy"], self.config.waypoint_m)
+                    self._target = np.asarray(message.body["goal_xy"], dtype=float)
                     self.state = "step"
                 else:
                     self._done(False, "blocked: " + message.body["reason"])
@@ -400,7 +427,10 @@ class MoveAgent(Agent):
         if self._replans > self.config.max_replans:
             self._done(False, "blocked: too many replans")
             return
-        (self._pending,) = self.send("PP", "plan_request", {"target_xy": list(self._target)})
+        (self._pending,) = self.send(
+            "PP", "plan_request",
+            {"target_xy": list(self._target), "tolerance_m": self.config.goal_tolerance_m},
+        )
         self.state = "waiting"
 
     def tick(self) -> None:

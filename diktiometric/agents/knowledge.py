@@ -32,6 +32,7 @@ class Knowledge:
     T_world_robot: np.ndarray = field(default_factory=lambda: np.zeros(3))
     version: int = 0  # bumped by every sensing cycle
     _costmap: tuple[int, Costmap] | None = None
+    _grid_costmap: tuple[int, Costmap] | None = None
 
     @classmethod
     def create(
@@ -52,6 +53,22 @@ class Knowledge:
             return p
         return self.laser.probability()
 
+    def grid_costmap(self) -> Costmap:
+        """The sonar grid's own costmap (what SONMAP's strategy reads), once per cycle."""
+        if self._grid_costmap is None or self._grid_costmap[0] != self.version:
+            self._grid_costmap = (
+                self.version,
+                build_costmap(self.grid.probability(), self.spec, self.planner),
+            )
+        return self._grid_costmap[1]
+
+    def standing(self, costmap: Costmap, within_m: float = 0.6) -> np.ndarray:
+        """Where the robot stands for planning: its own position, or — when the costmap
+        holds it blocked (a wall nearer than the inflation, sonar noise) — the centre of the
+        nearest open cell within ``within_m``; its own position if there is none."""
+        open_xy = nearest_open(costmap, self.robot_xy, within_m)
+        return self.robot_xy.copy() if open_xy is None else open_xy
+
     def costmap(self) -> Costmap:
         """PP's costmap (known-free cells only), rebuilt once per sensing cycle."""
         if self._costmap is None or self._costmap[0] != self.version:
@@ -62,4 +79,26 @@ class Knowledge:
         return self._costmap[1]
 
 
-__all__ = ["Knowledge"]
+def nearest_open(costmap: Costmap, xy: np.ndarray, within_m: float) -> np.ndarray | None:
+    """The centre of the open (unblocked) cell nearest to ``xy`` within ``within_m`` (``xy``
+    itself when its cell is open; None when there is none or ``xy`` is outside)."""
+    spec = costmap.spec
+    (r,), (c,) = spec.cell_of(np.asarray(xy, dtype=float)[:2])
+    if not spec.inside(np.array([r]), np.array([c]))[0]:
+        return None
+    if not costmap.blocked[r, c]:
+        return np.asarray(xy, dtype=float)[:2].copy()
+    k = int(np.ceil(within_m / spec.resolution_m))
+    r0, r1 = max(r - k, 0), min(r + k + 1, spec.shape[0])
+    c0, c1 = max(c - k, 0), min(c + k + 1, spec.shape[1])
+    rr, cc = np.nonzero(~costmap.blocked[r0:r1, c0:c1])
+    if rr.size == 0:
+        return None
+    d2 = (rr + r0 - r) ** 2 + (cc + c0 - c) ** 2
+    best = np.lexsort((cc, rr, d2))[0]
+    if d2[best] * spec.resolution_m**2 > within_m**2:
+        return None
+    return spec.centre_of(np.array([rr[best] + r0]), np.array([cc[best] + c0]))[0]
+
+
+__all__ = ["Knowledge", "nearest_open"]

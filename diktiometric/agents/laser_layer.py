@@ -35,6 +35,7 @@ class LaserLayer:
         self.config = config
         self.logodds = np.zeros(spec.shape)
         self._clearance: np.ndarray | None = None
+        self._distance: np.ndarray | None = None
 
     def update(self, T_grid_robot: np.ndarray, scan: LaserScan) -> None:
         """Fuse one scan taken at ``T_grid_robot`` (grid frame)."""
@@ -68,6 +69,7 @@ class LaserLayer:
         flat[free] = np.maximum(flat[free] + cfg.l_free, -cfg.clamp)
         flat[hit] = np.minimum(flat[hit] + cfg.l_occupied, cfg.clamp)
         self._clearance = None
+        self._distance = None
 
     def occupied(self) -> np.ndarray:
         return self.logodds > self.config.occupied_logodds
@@ -82,15 +84,7 @@ class LaserLayer:
         """Distance [m] from each cell centre to the nearest laser obstacle cell, 0 on cells
         not known free (cached until the next update)."""
         if self._clearance is None:
-            from scipy import ndimage
-
-            occ = self.occupied()
-            if occ.any():
-                d = ndimage.distance_transform_edt(~occ, sampling=self.spec.resolution_m)
-                d = d - self.spec.resolution_m / 2
-            else:
-                d = np.full(self.spec.shape, np.inf)
-            self._clearance = np.where(self.known_free(), d, 0.0)
+            self._clearance = np.where(self.known_free(), self._obstacle_distance(), 0.0)
         return self._clearance
 
     def clearance_m(self, points_xy: np.ndarray) -> np.ndarray:
@@ -102,16 +96,23 @@ class LaserLayer:
 
     def obstacle_clearance_m(self, points_xy: np.ndarray) -> np.ndarray:
         """Distance (N,) to the nearest laser obstacle, known free or not."""
-        from scipy import ndimage
-
-        occ = self.occupied()
         rows, cols = self.spec.cell_of(points_xy)
         ok = self.spec.inside(rows, cols)
         out = np.full(len(rows), np.inf)
-        if occ.any() and ok.any():
-            d = ndimage.distance_transform_edt(~occ, sampling=self.spec.resolution_m)
-            out[ok] = d[rows[ok], cols[ok]] - self.spec.resolution_m / 2
+        out[ok] = self._obstacle_distance()[rows[ok], cols[ok]]
         return out
+
+    def _obstacle_distance(self) -> np.ndarray:
+        if self._distance is None:
+            from scipy import ndimage
+
+            occ = self.occupied()
+            if occ.any():
+                d = ndimage.distance_transform_edt(~occ, sampling=self.spec.resolution_m)
+                self._distance = d - self.spec.resolution_m / 2
+            else:
+                self._distance = np.full(self.spec.shape, np.inf)
+        return self._distance
 
     def in_sight(self, from_xy: np.ndarray, to_xy: np.ndarray, stop_short_m: float) -> np.ndarray:
         src = np.asarray(from_xy, dtype=float).reshape(-1, 2)

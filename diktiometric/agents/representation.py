@@ -144,12 +144,15 @@ class LasmapAgent(RepresentationAgent):
 
     def on_change(self, entry: Entry) -> None:
         if entry.key == "laser":
-            # The cycle step has located the view; LASMAP adds it to its chains and free space.
+            # The cycle step has modelled and located the view; LASMAP adds it to its chains
+            # and its free space, both on the grid at the grid's pose (the true pose in
+            # simulation, as the cycle fuses the sonar: see the runner's note on frames).
             sensed = self.board.value("sensed")
-            view, T_world_view = sensed["view"], sensed["T_world_view"]
-            self.k.laser.update(T_world_view, sensed["obs"].scan)
+            obs, view = sensed["obs"], sensed["view"]
+            T_grid = sensed["T_grid_robot"]
+            self.k.laser.update(T_grid, obs.scan)
             if view is not None:
-                self.k.chains.add_view(view, T_world_view)
+                self.k.chains.add_view(view, T_grid)
             self.write(
                 "place",
                 {
@@ -286,6 +289,12 @@ class SonmapAgent(RepresentationAgent):
         else:
             super().on_change(entry)
 
+    def _T_standing(self) -> np.ndarray:
+        """The robot's pose for the grid's reachability: moved to the nearest open cell when
+        the grid's costmap holds its own cell blocked (else nothing would be reachable)."""
+        xy = self.k.standing(self.k.grid_costmap())
+        return np.array([xy[0], xy[1], self.k.T_world_robot[2]])
+
     def _gain_map(self) -> tuple[np.ndarray, float]:
         if self._gain is None or self._gain[0] != self.k.version:
             g = information_gain(
@@ -295,7 +304,7 @@ class SonmapAgent(RepresentationAgent):
         return self._gain[1], self._gain[2]
 
     def propose(self) -> list[dict]:
-        targets = entropy_targets(self.k.grid, self.k.T_world_robot, self.config, self.k.planner)
+        targets = entropy_targets(self.k.grid, self._T_standing(), self.config, self.k.planner)
         targets = [t for t in targets if not _near_any(np.asarray(t.xy), self.tried, 1.0)]
         if not targets:
             return []
@@ -313,7 +322,7 @@ class SonmapAgent(RepresentationAgent):
 
     def review(self, proposal: Proposal) -> Review:
         rev = review_proposal(
-            self.k.grid, self.k.T_world_robot, np.asarray(proposal.target_xy), self.k.planner
+            self.k.grid, self._T_standing(), np.asarray(proposal.target_xy), self.k.planner
         )
         if not rev.accept:
             return Review(proposal.proposal_id, self.name, 0.0, rev.reason, rev.counter_xy)
@@ -328,7 +337,7 @@ class SonmapAgent(RepresentationAgent):
         self.tried.append(np.asarray(vetoed.target_xy))
         for s in suggestions:
             s = np.asarray(s, dtype=float)
-            rev = review_proposal(self.k.grid, self.k.T_world_robot, s, self.k.planner)
+            rev = review_proposal(self.k.grid, self._T_standing(), s, self.k.planner)
             if rev.accept and not _near_any(s, self.tried, TABOO_M):
                 return _proposal_body(
                     self.name, s, vetoed.preference * 0.8, vetoed.key,

@@ -49,11 +49,38 @@ def run(args: argparse.Namespace) -> int:
     finally:
         close_live_sink(args, sink)
     if not args.no_figures:
-        from diktiometric.runners.explore import draw_figures
-
-        draw_figures(result, world, config)
+        draw_figures(result, world, f"{world.name}: {args.strategy}, seed {args.seed}")
     summary = result.summary()
     print(json.dumps(summary, indent=2))
     print(f"exit: {result.exit_reason}" + (f" ({result.exit_detail})" if result.exit_detail else ""))
     print(f"results in {result.out_dir}")
     return 0
+
+
+def draw_figures(result, world, title: str) -> None:
+    """fig3.png (world, map of places, grid) and coverage.png, from the result's plain data."""
+    from pathlib import Path
+
+    from diktiometric.runners.explore import COVERAGE_FIGURE_NAME, FIGURE_NAME
+    from diktiometric.runners.simulate import segments_by_material
+    from viz.figures import plot_coverage, plot_fig3
+
+    out = Path(result.out_dir)
+    if result.spec is not None:
+        plot_fig3(
+            out / FIGURE_NAME,
+            segments_by_material(world),
+            result.place_drawings,
+            result.arc_drawings,
+            result.prob_grid,
+            result.spec.origin_xy,
+            result.spec.resolution_m,
+            robot_path_world_xy=result.true_xy,
+            title=f"{title}: {result.exit_reason}",
+        )
+    plot_coverage(
+        out / COVERAGE_FIGURE_NAME,
+        {title: (result.distance_curve_m, result.coverage_curve)},
+        title=f"{title}: reachable area known",
+        target=0.9,
+    )

@@ -96,10 +96,10 @@ class ChainMap:
     config: LasmapStrategyConfig = field(default_factory=LasmapStrategyConfig)
     edges: list[np.ndarray] = field(default_factory=list)  # per view (M, 2, 2)
     corners: list[np.ndarray] = field(default_factory=list)  # per view real corners (K, 2)
-    chain_links: list[list[tuple[int, int]]] = field(default_factory=list)
     open: list[EndingCorner] = field(default_factory=list)
     attempts: list[tuple[np.ndarray, np.ndarray, int]] = field(default_factory=list)
     n_corners_seen: int = 0
+    _stack_cache: dict = field(default_factory=dict, repr=False)
 
     @property
     def n_views(self) -> int:
@@ -111,7 +111,7 @@ class ChainMap:
         k = self.n_views
         T = np.asarray(T_map_view, dtype=float)
         xy = {c.id: transform_points(T, c.xy[None, :])[0] for c in view.corners}
-        segs, links, endings = [], [], []
+        segs, endings = [], []
         for chain in view.chains:
             ids = chain.corner_ids
             n = len(ids)
@@ -120,7 +120,6 @@ class ChainMap:
                 pairs.append((ids[-1], ids[0]))
             for a, b in pairs:
                 segs.append(np.stack([xy[a], xy[b]]))
-                links.append((a, b))
             if chain.closed or n < 2:
                 continue
             for end, nb in ((ids[0], ids[1]), (ids[-1], ids[-2])):
@@ -142,19 +141,33 @@ class ChainMap:
         view_edges = np.array(segs).reshape(-1, 2, 2)
         view_corners = np.array(real).reshape(-1, 2)
         # The new view may close endings already open; its own endings may be closed already.
-        self.open = [e for e in self.open if not self._closes(e, view_edges, view_corners)]
+        if self.open:
+            closed = self._closes_all(self.open, view_edges, view_corners)
+            self.open = [e for e, c in zip(self.open, closed, strict=True) if not c]
         self.edges.append(view_edges)
         self.corners.append(view_corners)
-        self.chain_links.append([(k, a, b) for a, b in links])
         for e in endings:
             if self._closed_by_others(e) or self._duplicate(e):
                 continue
             self.open.append(e)
 
-    def _closes(self, e: EndingCorner, edges: np.ndarray, corners: np.ndarray) -> bool:
+    def _closes(
+        self,
+        e: EndingCorner,
+        edges: np.ndarray,
+        corners: np.ndarray,
+        edge_owner: np.ndarray | None = None,
+        corner_owner: np.ndarray | None = None,
+    ) -> bool:
+        """Whether the edges (M, 2, 2) or real corners (K, 2) close ``e``; with owners, those
+        of ``e``'s own view are left out (a view cannot close its own ending)."""
         cfg = self.config
-        if len(corners) and np.min(np.hypot(*(corners - e.xy).T)) <= cfg.near_corner_m:
-            return True
+        if len(corners):
+            near = np.hypot(*(corners - e.xy).T) <= cfg.near_corner_m
+            if corner_owner is not None:
+                near &= corner_owner != e.view
+            if near.any():
+                return True
         if not len(edges):
             return False
         a, b = edges[:, 0], edges[:, 1]
@@ -162,21 +175,60 @@ class ChainMap:
         length = np.hypot(u[:, 0], u[:, 1])
         ok = length > 1e-9
         u = u / np.where(ok, length, 1.0)[:, None]
-        parallel = np.abs(u @ e.direction) >= cfg.parallel_cos
+        hit = ok & (np.abs(u @ e.direction) >= cfg.parallel_cos)
+        if edge_owner is not None:
+            hit &= edge_owner != e.view
         beyond = e.xy + cfg.continue_m * e.direction
         for p in (e.xy, beyond):
             w = p - a
             s = np.einsum("ij,ij->i", w, u)
             off = np.abs(w[:, 0] * u[:, 1] - w[:, 1] * u[:, 0])
-            parallel &= (s >= 0) & (s <= length) & (off <= cfg.on_line_m)
-        return bool(np.any(parallel & ok))
+            hit &= (s >= 0) & (s <= length) & (off <= cfg.on_line_m)
+        return bool(np.any(hit))
+
+    def _closes_all(
+        self, endings: list[EndingCorner], edges: np.ndarray, corners: np.ndarray
+    ) -> np.ndarray:
+        """:meth:`_closes` for many endings at once (the edges and corners of one view)."""
+        cfg = self.config
+        xy = np.array([e.xy for e in endings])
+        d = np.array([e.direction for e in endings])
+        out = np.zeros(len(endings), dtype=bool)
+        if len(corners):
+            dist = np.hypot(*(xy[:, None, :] - corners[None, :, :]).transpose(2, 0, 1))
+            out |= (dist <= cfg.near_corner_m).any(axis=1)
+        if len(edges):
+            a, b = edges[:, 0], edges[:, 1]
+            u = b - a
+            length = np.hypot(u[:, 0], u[:, 1])
+            ok = length > 1e-9
+            u = u / np.where(ok, length, 1.0)[:, None]
+            hit = ok[None, :] & (np.abs(d @ u.T) >= cfg.parallel_cos)
+            for p in (xy, xy + cfg.continue_m * d):
+                w = p[:, None, :] - a[None, :, :]
+                sp = np.einsum("nmj,mj->nm", w, u)
+                off = np.abs(w[..., 0] * u[None, :, 1] - w[..., 1] * u[None, :, 0])
+                hit &= (sp >= 0) & (sp <= length[None, :]) & (off <= cfg.on_line_m)
+            out |= hit.any(axis=1)
+        return out
 
     def _closed_by_others(self, e: EndingCorner) -> bool:
-        return any(
-            self._closes(e, self.edges[k], self.corners[k])
-            for k in range(self.n_views)
-            if k != e.view
-        )
+        edges, edge_owner = self._stacked(self.edges)
+        corners, corner_owner = self._stacked(self.corners)
+        return self._closes(e, edges, corners, edge_owner, corner_owner)
+
+    def _stacked(self, per_view: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """All views' rows in one array and the view of each row (cached per view count)."""
+        key = (id(per_view), len(per_view))
+        got = self._stack_cache.get(key)
+        if got is None:
+            shape = (0, 2, 2) if per_view is self.edges else (0, 2)
+            rows = np.concatenate(per_view) if per_view else np.zeros(shape)
+            owner = np.repeat(np.arange(len(per_view)), [len(v) for v in per_view])
+            got = (rows, owner)
+            self._stack_cache = {k: v for k, v in self._stack_cache.items() if k[0] != key[0]}
+            self._stack_cache[key] = got
+        return got
 
     def _duplicate(self, e: EndingCorner) -> bool:
         cfg = self.config

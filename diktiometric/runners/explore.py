@@ -20,10 +20,12 @@ Every agent is always there (LASER, SONAR, PP, MOVE, GUIEX and EXPLORER); the so
 the map of places are built in every run (the cycle step, ``diktiometric.cycle``, runs after
 every motion of at most ``step_m``), so the coverage figures compare like with like.
 
-Frames: the grid frame is the world frame (the cycle fuses the sonar at the true pose in
-simulation, and LASMAP's laser free space follows the same rule); the map of places is
-located by the cycle itself, and its views enter LASMAP's chains at the place frames derived
-from the arcs (drift included).
+Frames: the grid frame is the world frame — the cycle fuses the sonar at the true pose in
+simulation, and LASMAP's laser free space and its chains (the views it plans on) follow the
+same rule. The map of places is the cycle's own (located by its matcher, frames composed
+along its arcs); ``wall_coverage`` and ``median_view_error_m`` (how far the map puts each view
+from where it was taken) measure it as it is. LASMAP plans on the grid's frame because, as
+measured, the map of places drifts by metres over an exploration's turns in place.
 """
 
 from __future__ import annotations
@@ -64,7 +66,7 @@ from diktiometric.lasmap.strategy import LasmapStrategyConfig, closed_polygons
 from diktiometric.planner import PlannerConfig
 from diktiometric.results import write_json
 from diktiometric.runners.simulate import robot_config_dict, segments_by_material
-from diktiometric.sink import NullSink, Sink
+from diktiometric.sink import ArcDrawing, NullSink, PlaceDrawing, Sink
 from diktiometric.sonmap.occupancy import GridSpec, OccupancyGrid, write_map_server
 from diktiometric.sonmap.strategy import SonmapConfig
 from sensors.errors import ConfigError
@@ -98,7 +100,9 @@ EXIT_REASONS = (
 class ExploreConfig:
     """One exploration. Budgets: ``max_cycles`` sensings, ``max_distance_m`` travelled,
     ``max_time_s`` of wall time (None: no limit). ``planner_margin_m`` is added to the robot's
-    radius for PP's inflation. ``coverage_every``: cycles between two points of the coverage
+    radius for PP's inflation; ``free_thresh`` is the p(occupied) under which PP counts a cell
+    free (0.46: one sonar reading's free evidence, p 0.45 — map_server's 0.196 takes seven,
+    and the robot could not leave its own disk). ``coverage_every``: cycles between two points of the coverage
     curve."""
 
     strategy: str = "negotiated"
@@ -108,6 +112,7 @@ class ExploreConfig:
     max_time_s: float | None = None
     resolution_m: float = 0.05
     planner_margin_m: float = 0.05
+    free_thresh: float = 0.46
     robot: RobotConfig = field(default_factory=RobotConfig)
     cycle: CycleConfig = field(default_factory=CycleConfig)
     move: MoveConfig = field(default_factory=MoveConfig)
@@ -151,11 +156,12 @@ class ExploreResult:
     coverage_curve: np.ndarray
     true_xy: np.ndarray
     map_segments_xy: np.ndarray
-    places_xy: np.ndarray
-    arcs_xy: np.ndarray
+    place_drawings: list
+    arc_drawings: list
     prob_grid: np.ndarray
     spec: GridSpec | None
     right_side: dict
+    view_error_m: float
     cycle_ms: float
     round_ms: float
     agent_messages: int
@@ -190,6 +196,7 @@ class ExploreResult:
             "right_side": self.right_side,
             "agent_messages": self.agent_messages,
             "blackboard_writes": self.blackboard_writes,
+            "median_view_error_m": round(self.view_error_m, 4),
             "median_cycle_ms": round(self.cycle_ms, 3),
             "median_round_ms": round(self.round_ms, 3),
             "wall_time_s": round(self.wall_time_s, 3),
@@ -249,7 +256,9 @@ def explore_run(
     rng = np.random.default_rng(config.seed)
     robot = SimRobot(world, rng, config.robot)
     radius = robot.radius_m
-    planner = PlannerConfig(robot_radius_m=radius + config.planner_margin_m)
+    planner = PlannerConfig(
+        robot_radius_m=radius + config.planner_margin_m, free_thresh=config.free_thresh
+    )
     spec = GridSpec.for_world(world, config.resolution_m)
     grid = OccupancyGrid(spec)
     write_json(
@@ -336,9 +345,10 @@ def explore_run(
             knowledge.version += 1
             T_world_view = _view_pose(cycle, rec, T_world_first, obs)
             view, state.view = state.view, None
+            state.view_err.append(float(np.hypot(*(T_world_view[:2] - obs.true_pose[:2]))))
             if view is not None and "LASMAP" not in members:
                 # No LASMAP agent: the chains still grow, for the summary's closed polygons.
-                knowledge.chains.add_view(view, T_world_view)
+                knowledge.chains.add_view(view, obs.true_pose)
             state.cycles += 1
             if state.cycles % config.coverage_every == 0 or state.cycles == 1:
                 state.curve_d.append(robot.distance_m)
@@ -354,6 +364,7 @@ def explore_run(
                     "obs": obs,
                     "view": view,
                     "T_world_view": T_world_view,
+                    "T_grid_robot": obs.true_pose,
                     "place_id": rec.place_id,
                     "T_place_robot": rec.T_place_robot,
                     "matched": rec.matched,
@@ -404,14 +415,12 @@ def explore_run(
             cycle.finish()
         segs = map_segments(cycle, T_world_first)
         frames = cycle.map.world_frames(T_world_first)
-        places_xy = np.array([frames[p.id][:2] for p in cycle.map.places if p.id in frames])
-        arcs_xy = np.array(
-            [
-                [frames[a.source_id][:2], frames[a.target_id][:2]]
-                for a in cycle.map.arcs
-                if a.source_id in frames and a.target_id in frames
-            ]
-        ).reshape(-1, 2, 2)
+        place_drawings = [
+            PlaceDrawing(p.id, frames[p.id], p.view, p.n_views)
+            for p in cycle.map.places
+            if p.id in frames
+        ]
+        arc_drawings = [ArcDrawing(a.source_id, a.target_id, a.kind) for a in cycle.map.arcs]
         result = ExploreResult(
             out_dir=out_dir,
             exit_reason=exit_reason,
@@ -430,11 +439,12 @@ def explore_run(
             coverage_curve=np.asarray(state.curve_c),
             true_xy=np.asarray(state.true_xy).reshape(-1, 2),
             map_segments_xy=segs,
-            places_xy=places_xy.reshape(-1, 2),
-            arcs_xy=arcs_xy,
+            place_drawings=place_drawings,
+            arc_drawings=arc_drawings,
             prob_grid=grid.probability(),
             spec=spec,
             right_side=dict(state.right) if right_x is not None else {},
+            view_error_m=float(np.median(state.view_err)) if state.view_err else 0.0,
             cycle_ms=float(np.median(state.cycle_ms)) if state.cycle_ms else 0.0,
             round_ms=float(np.median(explorer.round_ms)) if explorer.round_ms else 0.0,
             agent_messages=arch.bus.sent,
@@ -456,6 +466,7 @@ class _RunState:
     cycle_ms: list = field(default_factory=list)
     right: dict = field(default_factory=lambda: {"proposed": 0, "vetoed": 0, "chosen": 0})
     view: object = None
+    view_err: list = field(default_factory=list)
 
 
 def _view_pose(cycle: Cycle, rec: StepRecord, T_world_first: np.ndarray, obs) -> np.ndarray:

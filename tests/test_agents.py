@@ -1,0 +1,383 @@
+"""The DAAR architecture and the Proposal Mechanism: blackboard, queues, scheduler, rules."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from diktiometric.agents.blackboard import Blackboard
+from diktiometric.agents.control import ExplorerAgent, waypoints_of
+from diktiometric.agents.negotiation import Negotiation, NegotiationConfig, Proposal, Review
+from diktiometric.agents.queues import BROADCAST, Bus, InProcessTransport, plain
+from diktiometric.agents.runlog import AgentLogWriter, read_agent_log
+from diktiometric.agents.scheduler import Agent, Architecture
+from sensors.errors import ConfigError
+
+# --- blackboard ---------------------------------------------------------------------------------
+
+
+def _counter():
+    n = iter(range(1, 10_000))
+    return lambda: next(n)
+
+
+def test_blackboard_versions_and_subscriptions():
+    records = []
+    board = Blackboard(_counter(), records.append)
+    board.subscribe("B", "pose")
+    board.subscribe("C", "pose")
+    e1 = board.write("pose", [0.0, 0.0], "A")
+    e2 = board.write("pose", [1.0, 0.0], "A")
+    board.write("other", 5, "A")
+    assert (e1.version, e2.version) == (1, 2)
+    assert board.value("pose") == [1.0, 0.0] and board.version("pose") == 2
+    assert board.version("missing") == 0 and board.value("missing", "x") == "x"
+    # each subscriber gets every write of its key, in order; none of the unsubscribed key
+    assert [board.take("B").version for _ in range(2)] == [1, 2]
+    assert board.take("B") is None
+    assert board.next_seq("C") == e1.seq
+    # a writer is not notified of its own write
+    board.subscribe("A", "pose")
+    board.write("pose", [2.0, 0.0], "A")
+    assert board.next_seq("A") is None
+    assert [r["key"] for r in records] == ["pose", "pose", "other", "pose"]
+    assert records[1]["value"] == [1.0, 0.0] and records[1]["writer"] == "A"
+
+
+# --- queues -------------------------------------------------------------------------------------
+
+
+def test_queues_one_to_one_in_order_and_broadcast():
+    records = []
+    bus = Bus(InProcessTransport(), _counter(), records.append)
+    for name in ("A", "B", "C"):
+        bus.register(name)
+    bus.send("A", "C", "first")
+    bus.send("B", "C", "second")
+    bus.send("A", "C", "third")
+    sent = bus.send("C", BROADCAST, "call")
+    assert sorted(m.receiver for m in sent) == ["A", "B"]  # everyone but the sender
+    t = bus.transport
+    assert [t.receive("C").kind for _ in range(3)] == ["first", "second", "third"]
+    assert t.receive("C") is None
+    assert t.receive("A").kind == "call" and t.receive("B").kind == "call"
+    assert [r["msg"] for r in records] == ["first", "second", "third", "call", "call"]
+    with pytest.raises(ConfigError, match="unknown agent"):
+        bus.send("A", "Z", "hello")
+    with pytest.raises(ConfigError, match="duplicate"):
+        bus.register("A")
+
+
+def test_message_bodies_become_plain_json():
+    body = {"xy": np.array([1.0, 2.0]), "big": np.zeros(1000), "n": np.int64(3), "v": np.nan}
+    out = plain(body)
+    assert out == {"xy": [1.0, 2.0], "big": {"array": [1000]}, "n": 3, "v": "nan"}
+    json.dumps(out, allow_nan=False)
+
+
+# --- scheduler ----------------------------------------------------------------------------------
+
+
+class _Pinger(Agent):
+    """Sends ``n`` pings to PONG, writes a counter on the blackboard each reply."""
+
+    name = "PING"
+
+    def __init__(self, n: int) -> None:
+        super().__init__()
+        self.left = n
+
+    def busy(self) -> bool:
+        return self.left > 0 and not getattr(self, "_waiting", False)
+
+    def tick(self) -> None:
+        self.left -= 1
+        self._waiting = True
+        self.send("PONG", "ping", {"left": self.left})
+
+    def on_message(self, message) -> None:
+        if message.kind == "pong":
+            self._waiting = False
+            self.write("pongs", message.body["count"])
+        else:
+            super().on_message(message)
+
+
+class _Ponger(Agent):
+    name = "PONG"
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.count = 0
+
+    def on_message(self, message) -> None:
+        if message.kind == "ping":
+            self.count += 1
+            self.reply(message, "pong", {"count": self.count})
+        else:
+            super().on_message(message)
+
+
+class _Watcher(Agent):
+    name = "WATCH"
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.seen = []
+
+    def attach(self, arch) -> None:
+        super().attach(arch)
+        self.board.subscribe(self.name, "pongs")
+
+    def on_change(self, entry) -> None:
+        self.seen.append((entry.version, entry.value))
+
+
+def _run_ping(tmp_path, name: str) -> bytes:
+    path = tmp_path / name
+    with AgentLogWriter(path) as log:
+        arch = Architecture(log)
+        watcher = _Watcher()
+        for a in (_Pinger(5), _Ponger(), watcher):
+            arch.add(a)
+        arch.run()
+    assert watcher.seen == [(k, k) for k in range(1, 6)]
+    text = path.read_bytes()
+    # the creation time aside (first line), the log is the same byte for byte
+    return text.split(b"\n", 1)[1]
+
+
+def test_scheduler_is_deterministic_and_quiesces(tmp_path):
+    a = _run_ping(tmp_path, "a.jsonl")
+    b = _run_ping(tmp_path, "b.jsonl")
+    assert a == b
+    header, records, complete = read_agent_log(tmp_path / "a.jsonl")
+    assert complete and header["format"] == "diktiometric-agents"
+    kinds = [(r["kind"], r.get("msg") or r.get("key")) for r in records]
+    assert kinds.count(("message", "ping")) == 5 and kinds.count(("blackboard", "pongs")) == 5
+
+
+def test_agent_log_cut_short_stays_readable(tmp_path):
+    path = tmp_path / "cut.jsonl"
+    log = AgentLogWriter(path)
+    log({"kind": "message", "seq": 1})
+    log({"kind": "message", "seq": 2})
+    log._file.write('{"kind": "mess')  # the line being written when the run stopped
+    log._file.flush()
+    _, records, complete = read_agent_log(path)
+    assert not complete and [r["seq"] for r in records] == [1, 2]
+
+
+def test_non_representation_agents_refuse_a_call_for_proposals():
+    arch = Architecture()
+    replies = []
+
+    class Caller(Agent):
+        name = "EXPLORER"
+
+        def on_message(self, message):
+            replies.append((message.sender, message.kind, message.body.get("request")))
+
+    class Quiet(Agent):
+        pass
+
+    caller = arch.add(Caller())
+    for name in ("LASER", "PP", "MOVE"):
+        q = Quiet()
+        q.name = name
+        arch.add(q)
+    caller.send(BROADCAST, "call_for_proposals", {"round": 1})
+    arch.run()
+    assert sorted(replies) == [
+        (n, "refusal", "call_for_proposals") for n in ("LASER", "MOVE", "PP")
+    ]
+
+
+# --- the rules of a negotiation -----------------------------------------------------------------
+
+
+def _p(pid, proposer="LASMAP", stage=0, counter_to=None, pref=0.5):
+    return Proposal(pid, proposer, (float(pid), 0.0), pref, f"k{pid}", "", counter_to, stage)
+
+
+def test_negotiation_veto_and_maximum_consensus():
+    neg = Negotiation(1, NegotiationConfig(max_counter_rounds=1))
+    for pid in (1, 2, 3):
+        neg.add_proposal(_p(pid))
+    for pid, (a, b) in {1: (0.9, 0.9), 2: (0.6, 0.7), 3: (1.0, 1.0)}.items():
+        neg.add_review(Review(pid, "LASMAP", a))
+        neg.add_review(Review(pid, "SONMAP", b))
+    neg.add_review(Review(3, "SONMAP", 0.0, "occupied in the occupancy grid", (1.0, 1.0)))
+    assert neg.vetoes(3) == (("SONMAP", "occupied in the occupancy grid"),)
+    assert np.isnan(neg.consensus(3))
+    assert neg.consensus(2) == pytest.approx(0.65)
+    assert [p.proposal_id for p in neg.ranking()] == [1, 2]
+    assert [p.proposal_id for p in neg.to_counter()] == [3]
+    assert neg.suggestions(3) == [(1.0, 1.0)]
+    # PP found no path to the best: it is out of the ranking, and drawn with PP's reason
+    neg.rejected[1] = "no path: goal unreachable"
+    assert [p.proposal_id for p in neg.ranking()] == [2]
+    drawn = {d.proposal_id: d for d in neg.drawings()}
+    assert drawn[1].vetoes == (("PP", "no path: goal unreachable"),)
+    assert drawn[3].vetoes[0][0] == "SONMAP"
+
+
+def test_negotiation_ties_go_to_the_earlier_proposal_and_counters_are_bounded():
+    neg = Negotiation(1, NegotiationConfig(max_counter_rounds=1))
+    neg.add_proposal(_p(2))
+    neg.add_proposal(_p(1))
+    for pid in (1, 2):
+        neg.add_review(Review(pid, "A", 0.5))
+    assert [p.proposal_id for p in neg.ranking()] == [1, 2]
+    neg.add_proposal(_p(3))
+    neg.add_review(Review(3, "A", 0.0, "no"))
+    assert len(neg.to_counter()) == 1
+    neg.stage = 1
+    neg.add_proposal(_p(4, stage=1, counter_to=3))
+    neg.add_review(Review(4, "A", 0.0, "no again"))
+    assert neg.to_counter() == []  # the bound: one round of counters only
+    with pytest.raises(ConfigError):
+        Review(1, "A", 1.5)
+    with pytest.raises(ConfigError):
+        neg.add_proposal(_p(1))
+
+
+class _Proposer(Agent):
+    """A representation agent with a fixed list of targets; it vetoes targets with x < 0
+    and counters a vetoed target by moving it to x + 10."""
+
+    def __init__(self, name, targets, relax=True):
+        super().__init__()
+        self.name = name
+        self.targets = targets
+        self.relax = relax
+
+    def on_message(self, message):
+        b = message.body
+        if message.kind == "call_for_proposals":
+            if not self.targets:
+                self.refuse(message, "nothing")
+                return
+            props = [
+                {"id": -1, "proposer": self.name, "target_xy": [x, 0.0], "preference": pref,
+                 "key": f"{self.name}{x}", "note": "", "counter_to": None, "stage": 0}
+                for x, pref in self.targets
+            ]
+            self.reply(message, "proposals", {"round": b["round"], "proposals": props})
+        elif message.kind == "call_for_reviews":
+            revs = []
+            for p in b["proposals"]:
+                x = p["target_xy"][0]
+                if x < 0:
+                    revs.append(Review(p["id"], self.name, 0.0, "x < 0", (x + 10, 0.0)))
+                else:
+                    revs.append(Review(p["id"], self.name, p["preference"]))
+            self.reply(message, "reviews",
+                       {"round": b["round"], "reviews": [r.to_body() for r in revs]})
+        elif message.kind == "counter_request" and self.relax:
+            props = []
+            for item in b["vetoed"]:
+                p = item["proposal"]
+                sx, sy = item["suggestions"][0]
+                props.append({**p, "target_xy": [sx, sy], "counter_to": p["id"],
+                              "preference": p["preference"] * 0.5})
+            self.reply(message, "proposals", {"round": b["round"], "proposals": props})
+        else:
+            super().on_message(message)
+
+
+class _FakePP(Agent):
+    name = "PP"
+
+    def on_message(self, message):
+        if message.kind == "plan_request":
+            x, y = message.body["target_xy"]
+            ok = x < 50
+            self.reply(message, "plan", {"reachable": ok, "reason": "ok" if ok else "far",
+                                         "path_xy": np.array([[0.0, 0.0], [x, y]])})
+        else:
+            super().on_message(message)
+
+
+class _FakeMove(Agent):
+    name = "MOVE"
+
+    def __init__(self):
+        super().__init__()
+        self.driven = []
+
+    def on_message(self, message):
+        if message.kind == "drive":
+            self.driven.append(tuple(message.body["target_xy"]))
+            self.reply(message, "drive_result", {"arrived": True, "reason": "arrived"})
+        else:
+            super().on_message(message)
+
+
+def _negotiate(proposers, max_counter_rounds=2, rounds=1):
+    arch = Architecture()
+    budget_left = [rounds]
+
+    def budget():
+        if budget_left[0] <= 0:
+            return "max_cycles"
+        budget_left[0] -= 1
+        return None
+
+    seen = []
+    explorer = ExplorerAgent(
+        NegotiationConfig(max_counter_rounds=max_counter_rounds),
+        budget,
+        on_round=lambda neg, chosen, path: seen.append((neg, chosen)),
+    )
+    move = _FakeMove()
+    for a in (*proposers, explorer, _FakePP(), move):
+        arch.add(a)
+    arch.run()
+    return explorer, move, seen
+
+
+def test_proposal_mechanism_through_messages():
+    # A's best target is vetoed by B (x < 0); A counters at x + 10 = 7, which wins (0.45 vs
+    # the mean of B's own 0.4 and A's 0.4)
+    a = _Proposer("A", [(-3.0, 0.9), (1.0, 0.2)])
+    b = _Proposer("B", [(2.0, 0.4)])
+    explorer, move, seen = _negotiate([a, b])
+    (neg, chosen), = seen
+    assert explorer.stats.proposals == 3 and explorer.stats.counter_proposals == 1
+    assert explorer.stats.vetoes == 1
+    counter = neg.proposals[chosen]
+    assert counter.counter_to == 1 and counter.target_xy == (7.0, 0.0)
+    assert move.driven == [(7.0, 0.0)]
+    assert explorer.exit_reason == "max_cycles"
+
+
+def test_unplannable_winner_falls_to_the_next_and_nothing_left_stops():
+    a = _Proposer("A", [(60.0, 1.0), (3.0, 0.5)])
+    explorer, move, _ = _negotiate([a])
+    assert move.driven == [(3.0, 0.0)] and explorer.stats.pp_rejected == 1
+    quiet = _Proposer("A", [])
+    explorer, move, _ = _negotiate([quiet])
+    assert explorer.exit_reason == "done" and "A: nothing" in explorer.exit_detail
+    assert move.driven == []
+
+
+def test_counter_rounds_bounded_and_no_relaxing_means_no_counter():
+    # B vetoes every x < 0; A's counters at x + 10 = -5 are vetoed again: with one round of
+    # counters allowed, A is asked once; the round ends with nothing acceptable
+    a = _Proposer("A", [(-15.0, 0.9)])
+    b = _Proposer("B", [], relax=False)
+    explorer, move, seen = _negotiate([a, b], max_counter_rounds=1)
+    assert explorer.stats.counter_proposals == 1 and move.driven == []
+    a = _Proposer("A", [(-15.0, 0.9)], relax=False)
+    explorer, _, _ = _negotiate([a, _Proposer("B", [], relax=False)])
+    assert explorer.stats.counter_proposals == 0
+
+
+def test_waypoints_along_a_path():
+    path = np.column_stack([np.linspace(0, 2, 41), np.zeros(41)])
+    w = waypoints_of(path, 0.5)
+    assert np.allclose(w[:, 0], [0.5, 1.0, 1.5, 2.0])
+    assert np.allclose(waypoints_of(path[:1], 0.5), path[:1])
