@@ -131,7 +131,8 @@ class ExplorerAgent(Agent):
         new = []
         for m in replies:
             if m.kind == "refusal":
-                self._refusals.append(f"{m.sender}: {m.body.get('reason', '')}")
+                if m.body.get("reason") != "not my capability":
+                    self._refusals.append(f"{m.sender}: {m.body.get('reason', '')}")
                 continue
             for body in m.body.get("proposals", ()):
                 self._next_id += 1

@@ -26,6 +26,7 @@ from diktiometric.agents.negotiation import NegotiationConfig, Proposal, Review
 from diktiometric.agents.queues import Message
 from diktiometric.agents.scheduler import Agent
 from diktiometric.lasmap.strategy import viewpoints
+from diktiometric.planner import reachable_mask
 from diktiometric.sonmap.strategy import (
     SonmapConfig,
     entropy_targets,
@@ -273,6 +274,7 @@ class SonmapAgent(RepresentationAgent):
         super().__init__(knowledge, negotiation)
         self.config = config
         self._gain: tuple[int, np.ndarray, float] | None = None
+        self._reach = None
 
     def attach(self, arch) -> None:
         super().attach(arch)
@@ -305,7 +307,7 @@ class SonmapAgent(RepresentationAgent):
 
     def propose(self) -> list[dict]:
         targets = entropy_targets(self.k.grid, self._T_standing(), self.config, self.k.planner)
-        targets = [t for t in targets if not _near_any(np.asarray(t.xy), self.tried, 1.0)]
+        targets = [t for t in targets if not _near_any(np.asarray(t.xy), self.tried, TABOO_M)]
         if not targets:
             return []
         best = max(t.gain_bits for t in targets)
@@ -320,12 +322,40 @@ class SonmapAgent(RepresentationAgent):
     def nothing_to_propose(self) -> str:
         return "reachable entropy low"
 
+    def _known_reach(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The cells the robot can reach through cells the grid knows free (what SONMAP's own
+        targets are drawn from), and for every cell the nearest of them (rows, cols)."""
+        if self._reach is None or self._reach[0] != self.k.version:
+            from scipy import ndimage
+
+            reach = reachable_mask(self.k.grid_costmap(), self._T_standing()[:2])
+            if reach.any():
+                _, (ri, ci) = ndimage.distance_transform_edt(~reach, return_indices=True)
+            else:
+                ri = ci = np.zeros(reach.shape, dtype=np.int64)
+            self._reach = (self.k.version, reach, ri, ci)
+        return self._reach[1], self._reach[2], self._reach[3]
+
     def review(self, proposal: Proposal) -> Review:
-        rev = review_proposal(
-            self.k.grid, self._T_standing(), np.asarray(proposal.target_xy), self.k.planner
-        )
+        target = np.asarray(proposal.target_xy)
+        rev = review_proposal(self.k.grid, self._T_standing(), target, self.k.planner)
         if not rev.accept:
             return Review(proposal.proposal_id, self.name, 0.0, rev.reason, rev.counter_xy)
+        # review_proposal lets unknown cells pass (SONMAP objects to what it knows is in the
+        # way); SONMAP also vetoes a target it cannot vouch for — not reachable through cells
+        # it knows free — and suggests the nearest one it can.
+        reach, ri, ci = self._known_reach()
+        spec = self.k.spec
+        (r,), (c,) = spec.cell_of(target)
+        if not reach[r, c]:
+            counter = None
+            if reach.any():
+                x, y = spec.centre_of(np.array([ri[r, c]]), np.array([ci[r, c]]))[0]
+                counter = (float(x), float(y))
+            return Review(
+                proposal.proposal_id, self.name, 0.0,
+                "not reachable through cells the occupancy grid knows free", counter,
+            )
         gain, best = self._gain_map()
         (r,), (c,) = self.k.spec.cell_of(np.asarray(proposal.target_xy))
         g = float(gain[r, c]) / best
@@ -338,7 +368,9 @@ class SonmapAgent(RepresentationAgent):
         for s in suggestions:
             s = np.asarray(s, dtype=float)
             rev = review_proposal(self.k.grid, self._T_standing(), s, self.k.planner)
-            if rev.accept and not _near_any(s, self.tried, TABOO_M):
+            reach, _, _ = self._known_reach()
+            (r,), (c,) = self.k.spec.cell_of(s)
+            if rev.accept and reach[r, c] and not _near_any(s, self.tried, TABOO_M):
                 return _proposal_body(
                     self.name, s, vetoed.preference * 0.8, vetoed.key,
                     "counter: reviewer's suggestion", vetoed.proposal_id,

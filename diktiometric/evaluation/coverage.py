@@ -28,12 +28,13 @@ from sensors.world import LASER_MATERIALS, World
 @dataclass(frozen=True, eq=False)
 class CoverageTruth:
     """What the figures compare against: ``reachable`` cells (grid shape) and the
-    laser-visible wall samples ``wall_xy`` (N, 2), world frame, metres."""
+    laser-visible wall samples ``wall_xy`` (N, 2), world frame, metres, with the length of wall
+    each stands for."""
 
     spec: GridSpec
     reachable: np.ndarray
     wall_xy: np.ndarray
-    sample_m: float
+    wall_sample_m: np.ndarray  # (N,) the length of wall each sample stands for
 
     @property
     def reachable_area_m2(self) -> float:
@@ -41,7 +42,7 @@ class CoverageTruth:
 
     @property
     def wall_length_m(self) -> float:
-        return float(len(self.wall_xy)) * self.sample_m
+        return float(self.wall_sample_m.sum())
 
 
 def coverage_truth(
@@ -56,14 +57,17 @@ def coverage_truth(
     costmap = build_costmap(truth, spec, PlannerConfig(robot_radius_m=radius_m))
     reach = reachable_mask(costmap, np.asarray(world.start_pose, dtype=float)[:2])
     laser = world.segment_mask(LASER_MATERIALS)
-    samples = []
+    samples, lengths = [], []
     for a, b in zip(world.seg_a[laser], world.seg_b[laser], strict=True):
-        n = max(int(np.ceil(np.hypot(*(b - a)) / sample_m)), 1)
+        length = float(np.hypot(*(b - a)))
+        n = max(int(round(length / sample_m)), 1)
         t = (np.arange(n) + 0.5) / n
         samples.append(a + t[:, None] * (b - a))
+        lengths.append(np.full(n, length / n))
     wall = np.vstack(samples) if samples else np.zeros((0, 2))
+    wall_len = np.concatenate(lengths) if lengths else np.zeros(0)
     if not reach.any() or not len(wall):
-        return CoverageTruth(spec, reach, np.zeros((0, 2)), sample_m)
+        return CoverageTruth(spec, reach, np.zeros((0, 2)), np.zeros(0))
     # Probe positions: reachable cells on a coarse lattice.
     step = max(int(round(probe_m / spec.resolution_m)), 1)
     rows, cols = np.nonzero(reach)
@@ -78,7 +82,7 @@ def coverage_truth(
         if near.any():
             idx = np.flatnonzero(near)
             visible[idx] = world.line_of_sight(p, wall[idx], LASER_MATERIALS, tolerance_m=1e-3)
-    return CoverageTruth(spec, reach, wall[visible], sample_m)
+    return CoverageTruth(spec, reach, wall[visible], wall_len[visible])
 
 
 def coverage_reachable(
@@ -116,7 +120,7 @@ def wall_coverage(map_segments_xy: np.ndarray, truth: CoverageTruth, tolerance_m
     if not len(truth.wall_xy):
         return 0.0
     d = segment_distance(truth.wall_xy, map_segments_xy)
-    return float(np.mean(d <= tolerance_m))
+    return float(truth.wall_sample_m[d <= tolerance_m].sum() / truth.wall_sample_m.sum())
 
 
 def distance_to(distance_m: np.ndarray, coverage: np.ndarray, level: float) -> float | None:

@@ -67,7 +67,7 @@ from diktiometric.planner import PlannerConfig
 from diktiometric.results import write_json
 from diktiometric.runners.simulate import robot_config_dict, segments_by_material
 from diktiometric.sink import ArcDrawing, NullSink, PlaceDrawing, Sink
-from diktiometric.sonmap.occupancy import GridSpec, OccupancyGrid, write_map_server
+from diktiometric.sonmap.occupancy import GridSpec, OccupancyGrid, SonarModel, write_map_server
 from diktiometric.sonmap.strategy import SonmapConfig
 from sensors.errors import ConfigError
 from sensors.geometry import compose
@@ -103,7 +103,10 @@ class ExploreConfig:
     radius for PP's inflation; ``free_thresh`` is the p(occupied) under which PP counts a cell
     free (0.46: one sonar reading's free evidence, p 0.45 — map_server's 0.196 takes seven,
     and the robot could not leave its own disk). ``coverage_every``: cycles between two points of the coverage
-    curve."""
+    curve. ``sonar_model``: the grid's inverse sonar model without occlusion (the default
+    model's occlusion keeps a cell once held occupied from being cleared by the free cones
+    behind it, so a door the wide beam first sees shut stays shut; measured on fig3, seed 1:
+    coverage 0.92 and the upper rooms never entered with it, 0.99 without)."""
 
     strategy: str = "negotiated"
     seed: int = 1
@@ -121,6 +124,7 @@ class ExploreConfig:
     sonmap: SonmapConfig = field(default_factory=SonmapConfig)
     frontier: FrontierConfig = field(default_factory=FrontierConfig)
     coverage_every: int = 1
+    sonar_model: SonarModel = field(default_factory=lambda: SonarModel(occlusion_logodds=None))
 
     def __post_init__(self) -> None:
         if self.strategy not in STRATEGIES:
@@ -148,7 +152,9 @@ class ExploreResult:
     stats: RoundStats
     coverage_reachable: float
     wall_coverage: float
+    wall_coverage_views: float
     closed_polygons: int
+    corners_seen: int
     places: int
     loop_closures: int
     wall_time_s: float
@@ -177,7 +183,9 @@ class ExploreResult:
             "work_done": self.exit_reason == DONE,
             "coverage_reachable": round(self.coverage_reachable, 4),
             "wall_coverage": round(self.wall_coverage, 4),
+            "wall_coverage_views": round(self.wall_coverage_views, 4),
             "closed_polygons": self.closed_polygons,
+            "corners_seen": self.corners_seen,
             "distance_m": round(self.distance_m, 3),
             "distance_to_90": None if d90 is None else round(d90, 3),
             "distance_to_95": None if d95 is None else round(d95, 3),
@@ -224,6 +232,38 @@ def map_segments(cycle: Cycle, T_world_first: np.ndarray) -> np.ndarray:
     return np.array(out).reshape(-1, 2, 2)
 
 
+def places_document(cycle: Cycle, T_world_first: np.ndarray) -> dict:
+    """The map of places as JSON-able data: every place (its frame in the world frame, its
+    view's corners and chains in the place frame) and every arc (its displacement, covariance
+    and source), and the robot's place."""
+    frames = cycle.map.world_frames(T_world_first)
+    places = []
+    for p in cycle.map.places:
+        view = p.view
+        places.append(
+            {
+                "id": p.id,
+                "T_world_place": frames.get(p.id),
+                "n_views": p.n_views,
+                "corners": [
+                    {"id": c.id, "xy": c.xy, "cov": c.cov, "kind": c.kind.value,
+                     "ending_reason": None if c.ending_reason is None else c.ending_reason.value}
+                    for c in view.corners
+                ],
+                "chains": [
+                    {"corner_ids": list(ch.corner_ids), "closed": ch.closed} for ch in view.chains
+                ],
+            }
+        )
+    arcs = [
+        {"source": a.source_id, "target": a.target_id, "T_source_target": a.T_source_target,
+         "cov": a.cov, "kind": a.kind}
+        for a in cycle.map.arcs
+    ]
+    return {"format": "diktiometric-places", "version": 1, "places": places, "arcs": arcs,
+            "current_place": cycle.map.current_id}
+
+
 def _right_side_of(world: World) -> float | None:
     """fig3's glass partition: the x of a vertical glass polyline spanning the world's
     height, if the world has one (the right-hand side beyond it is unreachable)."""
@@ -259,8 +299,12 @@ def explore_run(
     planner = PlannerConfig(
         robot_radius_m=radius + config.planner_margin_m, free_thresh=config.free_thresh
     )
-    spec = GridSpec.for_world(world, config.resolution_m)
-    grid = OccupancyGrid(spec)
+    # The grid covers the obstacles and the start (a world's bounds are its obstacles').
+    xmin, ymin, xmax, ymax = world.bounds()
+    sx, sy = (float(v) for v in world.start_pose[:2])
+    bounds = (min(xmin, sx), min(ymin, sy), max(xmax, sx), max(ymax, sy))
+    spec = GridSpec.around(bounds, config.resolution_m, margin_m=0.5)
+    grid = OccupancyGrid(spec, config.sonar_model)
     write_json(
         out_dir / "config.json",
         {
@@ -406,8 +450,9 @@ def explore_run(
                     pass
                 exit_reason = explorer.exit_reason or "done"
                 exit_detail = explorer.exit_detail
-                if exit_reason == DONE and knowledge.chains.n_corners_seen == 0:
-                    exit_reason, exit_detail = "no_corners", "the laser saw no corner at all"
+                if knowledge.chains.n_corners_seen == 0:
+                    exit_detail = f"the laser saw no corner at all ({exit_reason}: {exit_detail})"
+                    exit_reason = "no_corners"
         except KeyboardInterrupt:
             exit_reason, exit_detail = "interrupted", "Ctrl-C"
         finally:
@@ -431,7 +476,9 @@ def explore_run(
             stats=explorer.stats,
             coverage_reachable=coverage_reachable(grid.logodds, truth),
             wall_coverage=wall_coverage(segs, truth),
+            wall_coverage_views=wall_coverage(knowledge.chains.all_edges(), truth),
             closed_polygons=closed_polygons(knowledge.chains),
+            corners_seen=knowledge.chains.n_corners_seen,
             places=len(cycle.map.places),
             loop_closures=state.loops,
             wall_time_s=time.perf_counter() - t_start,
@@ -451,6 +498,7 @@ def explore_run(
             blackboard_writes=arch.blackboard.writes,
         )
     write_map_server(grid, out_dir)
+    write_json(out_dir / MAP_NAME, places_document(cycle, T_world_first))
     write_json(out_dir / "summary.json", result.summary())
     return result
 
