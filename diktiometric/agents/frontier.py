@@ -1,8 +1,9 @@
 """The frontier baseline (Yamauchi 1997, "A frontier-based approach for autonomous
 exploration"): go to the nearest frontier of the occupancy grid.
 
-A frontier cell is a known-free cell (log-odds below ``-observed_logodds``) next to an
-unknown one (|log-odds| at most ``observed_logodds``: never observed either way), 8-connected;
+A frontier cell is a known-free cell (log-odds below ``free_logodds``: -0.16, p 0.46, what
+PP counts free) next to an unknown one (|log-odds| at most ``unknown_logodds``: no reading
+either way to speak of), 8-connected;
 frontier regions of fewer than ``min_cells`` cells are noise. The robot cannot stand on a
 frontier cell itself when it lies within its radius of a wall, so each region is approached
 from the reachable cells (PP's costmap, known-free only) within ``approach_m`` of it; the
@@ -22,7 +23,8 @@ from sensors.errors import ConfigError
 
 @dataclass(frozen=True)
 class FrontierConfig:
-    observed_logodds: float = 0.5
+    free_logodds: float = -0.16
+    unknown_logodds: float = 0.1
     min_cells: int = 6
     approach_m: float = 0.6
     max_targets: int = 4
@@ -42,9 +44,8 @@ class FrontierTarget:
 def frontier_cells(logodds: np.ndarray, config: FrontierConfig = FrontierConfig()) -> np.ndarray:
     from scipy import ndimage
 
-    t = config.observed_logodds
-    free = logodds < -t
-    unknown = np.abs(logodds) <= t
+    free = logodds < config.free_logodds
+    unknown = np.abs(logodds) <= config.unknown_logodds
     near_unknown = ndimage.binary_dilation(unknown, np.ones((3, 3), bool))
     return free & near_unknown
 
@@ -54,8 +55,12 @@ def frontier_targets(
     costmap: Costmap,
     robot_xy: np.ndarray,
     config: FrontierConfig = FrontierConfig(),
+    avoid_xy: np.ndarray | None = None,
+    avoid_m: float = 0.4,
 ) -> list[FrontierTarget]:
-    """Nearest-frontier targets, nearest first (empty: no frontier left within reach)."""
+    """Nearest-frontier targets, nearest first (empty: no frontier left within reach).
+    Approach cells within ``avoid_m`` of the points ``avoid_xy`` (K, 2) (targets tried
+    before) are not used."""
     from scipy import ndimage
     from scipy.sparse.csgraph import dijkstra
 
@@ -74,6 +79,15 @@ def frontier_targets(
     approach = reach & (dist <= config.approach_m)
     region = labels[ri, ci]
     approach &= sizes[region] >= config.min_cells
+    if avoid_xy is not None and len(avoid_xy):
+        xs, ys = spec.centres_xy()
+        for ax, ay in np.asarray(avoid_xy, dtype=float).reshape(-1, 2):
+            cols = np.abs(xs - ax) <= avoid_m
+            rows = np.abs(ys - ay) <= avoid_m
+            if cols.any() and rows.any():
+                sub = (ys[rows][:, None] - ay) ** 2 + (xs[cols][None, :] - ax) ** 2
+                block = approach[np.ix_(rows, cols)]
+                approach[np.ix_(rows, cols)] = block & (sub > avoid_m**2)
     if not approach.any():
         return []
     (sr,), (sc,) = spec.cell_of(np.asarray(robot_xy, dtype=float)[:2])

@@ -389,8 +389,10 @@ class FrontierAgent(RepresentationAgent):
         self.config = config
 
     def propose(self) -> list[dict]:
+        cm = self.k.costmap()
         targets = frontier_targets(
-            self.k.grid.logodds, self.k.costmap(), self.k.robot_xy, self.config
+            self.k.grid.logodds, cm, self.k.standing(cm), self.config,
+            avoid_xy=np.array(self.tried).reshape(-1, 2), avoid_m=TABOO_M,
         )
         out = []
         for t in targets:

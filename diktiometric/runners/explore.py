@@ -168,6 +168,7 @@ class ExploreResult:
     spec: GridSpec | None
     right_side: dict
     view_error_m: float
+    stage_ms: dict
     cycle_ms: float
     round_ms: float
     agent_messages: int
@@ -381,6 +382,7 @@ def explore_run(
             t0 = time.perf_counter()
             rec = cycle.step(obs)
             state.cycle_ms.append((time.perf_counter() - t0) * 1e3)
+            state.stage_ms.append(dataclasses.astuple(rec.times))
             if move is not None:
                 grid.clear_swept(prev, obs.true_pose, radius)  # it drove through them
             state.last_pose = obs.true_pose.copy()
@@ -492,6 +494,7 @@ def explore_run(
             spec=spec,
             right_side=dict(state.right) if right_x is not None else {},
             view_error_m=float(np.median(state.view_err)) if state.view_err else 0.0,
+            stage_ms=_stage_medians(state.stage_ms),
             cycle_ms=float(np.median(state.cycle_ms)) if state.cycle_ms else 0.0,
             round_ms=float(np.median(explorer.round_ms)) if explorer.round_ms else 0.0,
             agent_messages=arch.bus.sent,
@@ -515,6 +518,7 @@ class _RunState:
     right: dict = field(default_factory=lambda: {"proposed": 0, "vetoed": 0, "chosen": 0})
     view: object = None
     view_err: list = field(default_factory=list)
+    stage_ms: list = field(default_factory=list)
 
 
 def _view_pose(cycle: Cycle, rec: StepRecord, T_world_first: np.ndarray, obs) -> np.ndarray:
@@ -544,6 +548,17 @@ def _start_problem(world: World, radius_m: float, truth) -> tuple[str, str] | No
             f"({truth.reachable.sum() * cell_area:.3f} m^2)",
         )
     return None
+
+
+def _stage_medians(rows: list[tuple]) -> dict:
+    """Median wall time [ms] of each stage of the cycle step over the run."""
+    from diktiometric.cycle import StageTimes
+
+    names = [f.name for f in dataclasses.fields(StageTimes)]
+    if not rows:
+        return dict.fromkeys(names, 0.0)
+    a = np.asarray(rows, dtype=float)
+    return {n: round(float(np.median(a[:, k])), 3) for k, n in enumerate(names)}
 
 
 def _config_dict(config: ExploreConfig) -> dict:
