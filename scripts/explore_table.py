@@ -29,10 +29,16 @@ def one(job: tuple[str, str, int, int, str]) -> dict:
 
     world = resolve_world(world_name)
     folder = Path(out) / f"{world_name}-{strategy}-{seed}"
-    r = explore_run(world, folder, ExploreConfig(strategy=strategy, seed=seed,
-                                                  max_cycles=max_cycles))
-    return {"world": world_name, "strategy": strategy, "seed": seed, **r.summary(),
-            "curve": [r.distance_curve_m.tolist(), r.coverage_curve.tolist()]}
+    r = explore_run(
+        world, folder, ExploreConfig(strategy=strategy, seed=seed, max_cycles=max_cycles)
+    )
+    return {
+        "world": world_name,
+        "strategy": strategy,
+        "seed": seed,
+        **r.summary(),
+        "curve": [r.distance_curve_m.tolist(), r.coverage_curve.tolist()],
+    }
 
 
 def table(rows: list[dict]) -> str:
@@ -53,8 +59,9 @@ def table(rows: list[dict]) -> str:
     worlds = sorted({r["world"] for r in rows})
     for w in worlds:
         for s in STRATEGIES:
-            rs = sorted((r for r in rows if r["world"] == w and r["strategy"] == s),
-                        key=lambda r: r["seed"])
+            rs = sorted(
+                (r for r in rows if r["world"] == w and r["strategy"] == s), key=lambda r: r["seed"]
+            )
             if not rs:
                 continue
             out.append(
@@ -87,24 +94,40 @@ def main() -> None:
     results = out / "results.jsonl"
     if not args.render_only:
         os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-        jobs = [(w, s, seed, args.max_cycles, str(out)) for w in args.worlds
-                for s in args.strategies for seed in args.seeds]
+        jobs = [
+            (w, s, seed, args.max_cycles, str(out))
+            for w in args.worlds
+            for s in args.strategies
+            for seed in args.seeds
+        ]
         with ProcessPoolExecutor(args.jobs) as pool, results.open("a") as f:
             for row in pool.map(one, jobs):
                 f.write(json.dumps(row) + "\n")
                 f.flush()
-                print(row["world"], row["strategy"], row["seed"], row["exit_reason"],
-                      row["coverage_reachable"], row["distance_to_90"], flush=True)
+                print(
+                    row["world"],
+                    row["strategy"],
+                    row["seed"],
+                    row["exit_reason"],
+                    row["coverage_reachable"],
+                    row["distance_to_90"],
+                    flush=True,
+                )
     rows = [json.loads(line) for line in results.read_text().splitlines() if line.strip()]
     (out / "table.md").write_text(table(rows))
     from viz.figures import plot_coverage
 
     for w in sorted({r["world"] for r in rows}):
         seed = min(r["seed"] for r in rows if r["world"] == w)
-        curves = {r["strategy"]: tuple(r["curve"]) for r in rows
-                  if r["world"] == w and r["seed"] == seed}
-        plot_coverage(out / f"coverage-{w}.png", curves,
-                      title=f"{w}, seed {seed}: reachable area known", target=0.9)
+        curves = {
+            r["strategy"]: tuple(r["curve"]) for r in rows if r["world"] == w and r["seed"] == seed
+        }
+        plot_coverage(
+            out / f"coverage-{w}.png",
+            curves,
+            title=f"{w}, seed {seed}: reachable area known",
+            target=0.9,
+        )
     print((out / "table.md").read_text())
 
 

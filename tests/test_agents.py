@@ -261,8 +261,16 @@ class _Proposer(Agent):
                 self.refuse(message, "nothing")
                 return
             props = [
-                {"id": -1, "proposer": self.name, "target_xy": [x, 0.0], "preference": pref,
-                 "key": f"{self.name}{x}", "note": "", "counter_to": None, "stage": 0}
+                {
+                    "id": -1,
+                    "proposer": self.name,
+                    "target_xy": [x, 0.0],
+                    "preference": pref,
+                    "key": f"{self.name}{x}",
+                    "note": "",
+                    "counter_to": None,
+                    "stage": 0,
+                }
                 for x, pref in self.targets
             ]
             self.reply(message, "proposals", {"round": b["round"], "proposals": props})
@@ -274,15 +282,22 @@ class _Proposer(Agent):
                     revs.append(Review(p["id"], self.name, 0.0, "x < 0", (x + 10, 0.0)))
                 else:
                     revs.append(Review(p["id"], self.name, p["preference"]))
-            self.reply(message, "reviews",
-                       {"round": b["round"], "reviews": [r.to_body() for r in revs]})
+            self.reply(
+                message, "reviews", {"round": b["round"], "reviews": [r.to_body() for r in revs]}
+            )
         elif message.kind == "counter_request" and self.relax:
             props = []
             for item in b["vetoed"]:
                 p = item["proposal"]
                 sx, sy = item["suggestions"][0]
-                props.append({**p, "target_xy": [sx, sy], "counter_to": p["id"],
-                              "preference": p["preference"] * 0.5})
+                props.append(
+                    {
+                        **p,
+                        "target_xy": [sx, sy],
+                        "counter_to": p["id"],
+                        "preference": p["preference"] * 0.5,
+                    }
+                )
             self.reply(message, "proposals", {"round": b["round"], "proposals": props})
         else:
             super().on_message(message)
@@ -295,8 +310,15 @@ class _FakePP(Agent):
         if message.kind == "plan_request":
             x, y = message.body["target_xy"]
             ok = x < 50
-            self.reply(message, "plan", {"reachable": ok, "reason": "ok" if ok else "far",
-                                         "path_xy": np.array([[0.0, 0.0], [x, y]])})
+            self.reply(
+                message,
+                "plan",
+                {
+                    "reachable": ok,
+                    "reason": "ok" if ok else "far",
+                    "path_xy": np.array([[0.0, 0.0], [x, y]]),
+                },
+            )
         else:
             super().on_message(message)
 
@@ -345,7 +367,7 @@ def test_proposal_mechanism_through_messages():
     a = _Proposer("A", [(-3.0, 0.9), (1.0, 0.2)])
     b = _Proposer("B", [(2.0, 0.4)])
     explorer, move, seen = _negotiate([a, b])
-    (neg, chosen), = seen
+    ((neg, chosen),) = seen
     assert explorer.stats.proposals == 3 and explorer.stats.counter_proposals == 1
     assert explorer.stats.vetoes == 1
     counter = neg.proposals[chosen]

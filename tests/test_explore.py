@@ -29,15 +29,30 @@ ROOM = {
     "robot": {"start": [0.8, 0.8, 0.0], "radius": 0.2},
     "obstacles": [
         {"name": "outer", "material": "wall", "polygon": [[0, 0], [4, 0], [4, 3], [0, 3]]},
-        {"name": "box", "material": "wall", "polygon": [[2.2, 1.2], [2.8, 1.2], [2.8, 1.8],
-                                                       [2.2, 1.8]]},
+        {
+            "name": "box",
+            "material": "wall",
+            "polygon": [[2.2, 1.2], [2.8, 1.2], [2.8, 1.8], [2.2, 1.8]],
+        },
     ],
 }
 
 SUMMARY_KEYS = {
-    "coverage_reachable", "wall_coverage", "closed_polygons", "distance_m", "distance_to_90",
-    "cycles", "collisions", "proposals", "vetoes", "counter_proposals", "chosen_unreachable",
-    "places", "loop_closures", "wall_time_s", "exit_reason",
+    "coverage_reachable",
+    "wall_coverage",
+    "closed_polygons",
+    "distance_m",
+    "distance_to_90",
+    "cycles",
+    "collisions",
+    "proposals",
+    "vetoes",
+    "counter_proposals",
+    "chosen_unreachable",
+    "places",
+    "loop_closures",
+    "wall_time_s",
+    "exit_reason",
 }
 
 
@@ -46,8 +61,7 @@ def room_runs(tmp_path_factory):
     world = world_from_dict(ROOM)
     out = tmp_path_factory.mktemp("explore")
     runs = [
-        explore_run(world, out / name, ExploreConfig(seed=3, max_cycles=25))
-        for name in ("a", "b")
+        explore_run(world, out / name, ExploreConfig(seed=3, max_cycles=25)) for name in ("a", "b")
     ]
     return world, out, runs
 
@@ -68,8 +82,17 @@ def test_short_explore_on_a_room(room_runs):
     header, records, complete = read_agent_log(out / "a" / "agents.jsonl")
     assert complete and header["extra"]["strategy"] == "negotiated"
     kinds = {r.get("msg") for r in records if r["kind"] == "message"}
-    assert {"call_for_proposals", "proposals", "call_for_reviews", "reviews", "refusal",
-            "plan_request", "plan", "drive", "drive_result"} <= kinds
+    assert {
+        "call_for_proposals",
+        "proposals",
+        "call_for_reviews",
+        "reviews",
+        "refusal",
+        "plan_request",
+        "plan",
+        "drive",
+        "drive_result",
+    } <= kinds
     for name in ("map.yaml", "map.pgm", "map.json", "config.json"):
         assert (out / "a" / name).exists()
 
@@ -109,8 +132,9 @@ def test_start_inside_an_obstacle(tmp_path, capsys):
         return
     r = explore_run(world, tmp_path / "lib")
     assert r.exit_reason == "start_blocked" and r.cycles == 0
-    assert main(["explore", "--world", str(path), "--out", str(tmp_path / "o"),
-                 "--no-figures"]) == 0
+    assert (
+        main(["explore", "--world", str(path), "--out", str(tmp_path / "o"), "--no-figures"]) == 0
+    )
     s = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert s["exit_reason"] == "start_blocked" and "overlaps an obstacle" in s["exit_detail"]
     assert "Traceback" not in capsys.readouterr().err
@@ -122,8 +146,11 @@ def test_no_free_space(tmp_path):
         "description": "a box barely bigger than the robot",
         "robot": {"start": [0.3, 0.3, 0.0], "radius": 0.25},
         "obstacles": [
-            {"name": "outer", "material": "wall", "polygon": [[0, 0], [0.6, 0], [0.6, 0.6],
-                                                             [0, 0.6]]}
+            {
+                "name": "outer",
+                "material": "wall",
+                "polygon": [[0, 0], [0.6, 0], [0.6, 0.6], [0, 0.6]],
+            }
         ],
     }
     r = explore_run(world_from_dict(doc), tmp_path)
@@ -179,10 +206,12 @@ def test_chain_map_closes_an_ending_seen_from_another_view():
     # same wall go on to x = 4: the ending is closed. A corner-to-corner square closes a
     # polygon.
     cov = np.eye(2) * 1e-4
-    end = Corner(1, np.array([2.0, 0.0]), cov, CornerKind.ENDING,
-                 ending_reason=EndingReason.OCCLUDED)
-    start = Corner(0, np.array([0.0, 0.0]), cov, CornerKind.ENDING,
-                   ending_reason=EndingReason.NO_ECHO)
+    end = Corner(
+        1, np.array([2.0, 0.0]), cov, CornerKind.ENDING, ending_reason=EndingReason.OCCLUDED
+    )
+    start = Corner(
+        0, np.array([0.0, 0.0]), cov, CornerKind.ENDING, ending_reason=EndingReason.NO_ECHO
+    )
     v0 = _view([start, end], [Chain((0, 1))])
     chains = ChainMap()
     chains.add_view(v0, np.array([0.0, 1.0, 0.0]))  # taken from y = 1 (above the wall)

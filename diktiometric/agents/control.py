@@ -138,8 +138,14 @@ class ExplorerAgent(Agent):
                 self._next_id += 1
                 p = Proposal.from_body({**body, "id": self._next_id, "stage": stage})
                 p = Proposal(
-                    self._next_id, m.sender, p.target_xy, p.preference, p.key, p.note,
-                    p.counter_to, stage,
+                    self._next_id,
+                    m.sender,
+                    p.target_xy,
+                    p.preference,
+                    p.key,
+                    p.note,
+                    p.counter_to,
+                    stage,
                 )
                 self.neg.add_proposal(p)
                 new.append(p)
@@ -191,8 +197,11 @@ class ExplorerAgent(Agent):
             sent = self.send(
                 proposer,
                 "counter_request",
-                {"round": self.neg.round_id, "stage": self.neg.stage,
-                 "vetoed": by_proposer[proposer]},
+                {
+                    "round": self.neg.round_id,
+                    "stage": self.neg.stage,
+                    "vetoed": by_proposer[proposer],
+                },
             )
             waiting |= {m.seq for m in sent}
         self._waiting, self._replies, self.state = waiting, [], "countering"
@@ -214,9 +223,7 @@ class ExplorerAgent(Agent):
             self._round_failed()
             return
         self._chosen = self._ranking.pop(0)
-        self._ask(
-            "PP", "plan_request", {"target_xy": list(self._chosen.target_xy)}, "planning"
-        )
+        self._ask("PP", "plan_request", {"target_xy": list(self._chosen.target_xy)}, "planning")
 
     def _got_plan(self, replies: list[Message]) -> None:
         (m,) = replies
@@ -236,13 +243,16 @@ class ExplorerAgent(Agent):
             self.on_round(self.neg, p.proposal_id, path)
         self.write(
             "target",
-            {"round": self.neg.round_id, "proposal": p.proposal_id, "proposer": p.proposer,
-             "target_xy": list(p.target_xy), "consensus": self.neg.consensus(p.proposal_id)},
+            {
+                "round": self.neg.round_id,
+                "proposal": p.proposal_id,
+                "proposer": p.proposer,
+                "target_xy": list(p.target_xy),
+                "consensus": self.neg.consensus(p.proposal_id),
+            },
         )
         self.write("activity", {"state": "moving", "round": self.neg.round_id})
-        self._ask(
-            "MOVE", "drive", {"target_xy": list(p.target_xy), "path_xy": path}, "driving"
-        )
+        self._ask("MOVE", "drive", {"target_xy": list(p.target_xy), "path_xy": path}, "driving")
 
     def _got_drive(self, replies: list[Message]) -> None:
         (m,) = replies
@@ -268,20 +278,32 @@ class ExplorerAgent(Agent):
 
     def _outcome(self, chosen: Proposal | None, reached: bool, reason: str) -> None:
         tried = [
-            {"proposer": self.neg.proposals[pid].proposer, "key": self.neg.proposals[pid].key,
-             "target_xy": list(self.neg.proposals[pid].target_xy), "reached": False}
+            {
+                "proposer": self.neg.proposals[pid].proposer,
+                "key": self.neg.proposals[pid].key,
+                "target_xy": list(self.neg.proposals[pid].target_xy),
+                "reached": False,
+            }
             for pid in sorted(self.neg.rejected)
         ]
         if chosen is not None:
             tried.append(
-                {"proposer": chosen.proposer, "key": chosen.key,
-                 "target_xy": list(chosen.target_xy), "reached": reached}
+                {
+                    "proposer": chosen.proposer,
+                    "key": chosen.key,
+                    "target_xy": list(chosen.target_xy),
+                    "reached": reached,
+                }
             )
         self.write(
             "outcome",
-            {"round": self.neg.round_id,
-             "chosen": None if chosen is None else chosen.proposal_id,
-             "reached": reached, "reason": reason, "tried": tried},
+            {
+                "round": self.neg.round_id,
+                "chosen": None if chosen is None else chosen.proposal_id,
+                "reached": reached,
+                "reason": reason,
+                "tried": tried,
+            },
         )
 
 
@@ -313,8 +335,13 @@ class PlannerAgent(Agent):
         if not res.reachable:
             return {"reachable": False, "reason": res.reason, "path_xy": np.zeros((0, 2))}
         path = np.vstack([self.k.robot_xy[None, :], res.path_xy])
-        return {"reachable": True, "reason": "ok", "path_xy": path, "goal_xy": list(goal),
-                "length_m": res.length_m}
+        return {
+            "reachable": True,
+            "reason": "ok",
+            "path_xy": path,
+            "goal_xy": list(goal),
+            "length_m": res.length_m,
+        }
 
     def on_message(self, message: Message) -> None:
         if message.kind == "plan_request":
@@ -396,8 +423,10 @@ class MoveAgent(Agent):
             self._waypoints = waypoints_of(message.body["path_xy"], self.config.waypoint_m)
             self._blocked = self._replans = 0
             self.state = "step"
-        elif message.reply_to is not None and self._pending is not None and (
-            message.reply_to == self._pending.seq
+        elif (
+            message.reply_to is not None
+            and self._pending is not None
+            and (message.reply_to == self._pending.seq)
         ):
             self._pending = None
             if message.kind == "path_state":
@@ -429,7 +458,8 @@ class MoveAgent(Agent):
             self._done(False, "blocked: too many replans")
             return
         (self._pending,) = self.send(
-            "PP", "plan_request",
+            "PP",
+            "plan_request",
             {"target_xy": list(self._target), "tolerance_m": self.config.goal_tolerance_m},
         )
         self.state = "waiting"
@@ -440,7 +470,8 @@ class MoveAgent(Agent):
                 self._done(False, "budget")
                 return
             (self._pending,) = self.send(
-                "PP", "check_path",
+                "PP",
+                "check_path",
                 {"path_xy": np.vstack([self.body.true_pose[:2], self._waypoints])},
             )
             self.state = "waiting"
@@ -449,9 +480,10 @@ class MoveAgent(Agent):
         if float(np.hypot(*(self._target - pose[:2]))) <= self.config.arrive_m:
             self._done(True, "arrived")
             return
-        while len(self._waypoints) > 1 and float(
-            np.hypot(*(self._waypoints[0] - pose[:2]))
-        ) <= self.config.arrive_m:
+        while (
+            len(self._waypoints) > 1
+            and float(np.hypot(*(self._waypoints[0] - pose[:2]))) <= self.config.arrive_m
+        ):
             self._waypoints = self._waypoints[1:]
         goal = self._waypoints[0] if len(self._waypoints) else self._target
         d = goal - pose[:2]

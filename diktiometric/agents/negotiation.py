@@ -187,7 +187,11 @@ class Negotiation:
                 np.asarray(p.target_xy, dtype=float),
                 self.consensus(p.proposal_id),
                 self.vetoes(p.proposal_id)
-                + ((("PP", self.rejected[p.proposal_id]),) if p.proposal_id in self.rejected else ()),
+                + (
+                    (("PP", self.rejected[p.proposal_id]),)
+                    if p.proposal_id in self.rejected
+                    else ()
+                ),
                 p.counter_to,
             )
             for p in sorted(self.proposals.values(), key=lambda p: p.proposal_id)

@@ -235,14 +235,18 @@ class LasmapAgent(RepresentationAgent):
         for s in suggestions:
             s = np.asarray(s, dtype=float)
             close = float(np.hypot(*(s - e.xy))) <= self.config.sight_m
-            if close and not _near_any(s, self.tried, TABOO_M) and self.k.laser.in_sight(
-                s[None, :], e.xy, 0.15
-            )[0]:
-                return _proposal_body(self.name, s, pref, e.key, "counter: reviewer's suggestion",
-                                      vetoed.proposal_id)
+            if (
+                close
+                and not _near_any(s, self.tried, TABOO_M)
+                and self.k.laser.in_sight(s[None, :], e.xy, 0.15)[0]
+            ):
+                return _proposal_body(
+                    self.name, s, pref, e.key, "counter: reviewer's suggestion", vetoed.proposal_id
+                )
         for xy, _ in self._candidates(e):
-            return _proposal_body(self.name, xy, pref, e.key, "counter: next viewpoint",
-                                  vetoed.proposal_id)
+            return _proposal_body(
+                self.name, xy, pref, e.key, "counter: next viewpoint", vetoed.proposal_id
+            )
         return None
 
     def learn(self, outcome: dict) -> None:
@@ -285,8 +289,11 @@ class SonmapAgent(RepresentationAgent):
             grid = self.k.grid
             self.write(
                 "grid",
-                {"index": entry.value["index"], "updates": grid.n_updates,
-                 "observed": int(grid.observed().sum())},
+                {
+                    "index": entry.value["index"],
+                    "updates": grid.n_updates,
+                    "observed": int(grid.observed().sum()),
+                },
             )
         else:
             super().on_change(entry)
@@ -313,7 +320,10 @@ class SonmapAgent(RepresentationAgent):
         best = max(t.gain_bits for t in targets)
         return [
             _proposal_body(
-                self.name, t.xy, t.gain_bits / best, f"entropy {t.xy[0]:.2f},{t.xy[1]:.2f}",
+                self.name,
+                t.xy,
+                t.gain_bits / best,
+                f"entropy {t.xy[0]:.2f},{t.xy[1]:.2f}",
                 f"entropy {t.entropy_bits:.2f} bit, gain {t.gain_bits:.0f} bit",
             )
             for t in targets
@@ -353,8 +363,11 @@ class SonmapAgent(RepresentationAgent):
                 x, y = spec.centre_of(np.array([ri[r, c]]), np.array([ci[r, c]]))[0]
                 counter = (float(x), float(y))
             return Review(
-                proposal.proposal_id, self.name, 0.0,
-                "not reachable through cells the occupancy grid knows free", counter,
+                proposal.proposal_id,
+                self.name,
+                0.0,
+                "not reachable through cells the occupancy grid knows free",
+                counter,
             )
         gain, best = self._gain_map()
         (r,), (c,) = self.k.spec.cell_of(np.asarray(proposal.target_xy))
@@ -372,8 +385,12 @@ class SonmapAgent(RepresentationAgent):
             (r,), (c,) = self.k.spec.cell_of(s)
             if rev.accept and reach[r, c] and not _near_any(s, self.tried, TABOO_M):
                 return _proposal_body(
-                    self.name, s, vetoed.preference * 0.8, vetoed.key,
-                    "counter: reviewer's suggestion", vetoed.proposal_id,
+                    self.name,
+                    s,
+                    vetoed.preference * 0.8,
+                    vetoed.key,
+                    "counter: reviewer's suggestion",
+                    vetoed.proposal_id,
                 )
         return None
 
@@ -391,8 +408,12 @@ class FrontierAgent(RepresentationAgent):
     def propose(self) -> list[dict]:
         cm = self.k.costmap()
         targets = frontier_targets(
-            self.k.grid.logodds, cm, self.k.standing(cm), self.config,
-            avoid_xy=np.array(self.tried).reshape(-1, 2), avoid_m=TABOO_M,
+            self.k.grid.logodds,
+            cm,
+            self.k.standing(cm),
+            self.config,
+            avoid_xy=np.array(self.tried).reshape(-1, 2),
+            avoid_m=TABOO_M,
         )
         out = []
         for t in targets:
@@ -400,8 +421,11 @@ class FrontierAgent(RepresentationAgent):
                 continue
             out.append(
                 _proposal_body(
-                    self.name, t.xy, 1.0 / (1.0 + t.path_m / 5.0),
-                    f"frontier {t.xy[0]:.2f},{t.xy[1]:.2f}", f"{t.cells} frontier cells",
+                    self.name,
+                    t.xy,
+                    1.0 / (1.0 + t.path_m / 5.0),
+                    f"frontier {t.xy[0]:.2f},{t.xy[1]:.2f}",
+                    f"{t.cells} frontier cells",
                 )
             )
         return out

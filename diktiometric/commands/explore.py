@@ -52,7 +52,9 @@ def run(args: argparse.Namespace) -> int:
         draw_figures(result, world, f"{world.name}: {args.strategy}, seed {args.seed}")
     summary = result.summary()
     print(json.dumps(summary, indent=2))
-    print(f"exit: {result.exit_reason}" + (f" ({result.exit_detail})" if result.exit_detail else ""))
+    print(
+        f"exit: {result.exit_reason}" + (f" ({result.exit_detail})" if result.exit_detail else "")
+    )
     print(f"results in {result.out_dir}")
     return 0
 

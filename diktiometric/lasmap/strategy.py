@@ -242,18 +242,20 @@ class ChainMap:
     def record_attempt(self, e: EndingCorner) -> None:
         """The robot went to look at ``e`` (and it may still be open)."""
         for k, (xy, d, n) in enumerate(self.attempts):
-            if float(np.hypot(*(xy - e.xy))) <= self.config.same_ending_m and float(
-                d @ e.direction
-            ) > 0.7:
+            if (
+                float(np.hypot(*(xy - e.xy))) <= self.config.same_ending_m
+                and float(d @ e.direction) > 0.7
+            ):
                 self.attempts[k] = (xy, d, n + 1)
                 return
         self.attempts.append((e.xy.copy(), e.direction.copy(), 1))
 
     def attempts_of(self, e: EndingCorner) -> int:
         for xy, d, n in self.attempts:
-            if float(np.hypot(*(xy - e.xy))) <= self.config.same_ending_m and float(
-                d @ e.direction
-            ) > 0.7:
+            if (
+                float(np.hypot(*(xy - e.xy))) <= self.config.same_ending_m
+                and float(d @ e.direction) > 0.7
+            ):
                 return n
         return 0
 

@@ -61,8 +61,8 @@ from diktiometric.evaluation.coverage import (
     wall_coverage,
 )
 from diktiometric.lasmap.features import extract_local_view
-from diktiometric.lasmap.views import LocalView
 from diktiometric.lasmap.strategy import LasmapStrategyConfig, closed_polygons
+from diktiometric.lasmap.views import LocalView
 from diktiometric.planner import PlannerConfig
 from diktiometric.results import write_json
 from diktiometric.runners.simulate import robot_config_dict, segments_by_material
@@ -102,9 +102,9 @@ class ExploreConfig:
     ``max_time_s`` of wall time (None: no limit). ``planner_margin_m`` is added to the robot's
     radius for PP's inflation; ``free_thresh`` is the p(occupied) under which PP counts a cell
     free (0.46: one sonar reading's free evidence, p 0.45 — map_server's 0.196 takes seven,
-    and the robot could not leave its own disk). ``coverage_every``: cycles between two points of the coverage
-    curve. ``sonar_model``: the grid's inverse sonar model without occlusion (the default
-    model's occlusion keeps a cell once held occupied from being cleared by the free cones
+    and the robot could not leave its own disk). ``coverage_every``: cycles between two points
+    of the coverage curve. ``sonar_model``: the grid's inverse sonar model without occlusion
+    (the default model's occlusion keeps a cell once held occupied from being cleared by the free cones
     behind it, so a door the wide beam first sees shut stays shut; measured on fig3, seed 1:
     coverage 0.92 and the upper rooms never entered with it, 0.99 without)."""
 
@@ -247,8 +247,13 @@ def places_document(cycle: Cycle, T_world_first: np.ndarray) -> dict:
                 "T_world_place": frames.get(p.id),
                 "n_views": p.n_views,
                 "corners": [
-                    {"id": c.id, "xy": c.xy, "cov": c.cov, "kind": c.kind.value,
-                     "ending_reason": None if c.ending_reason is None else c.ending_reason.value}
+                    {
+                        "id": c.id,
+                        "xy": c.xy,
+                        "cov": c.cov,
+                        "kind": c.kind.value,
+                        "ending_reason": None if c.ending_reason is None else c.ending_reason.value,
+                    }
                     for c in view.corners
                 ],
                 "chains": [
@@ -257,12 +262,22 @@ def places_document(cycle: Cycle, T_world_first: np.ndarray) -> dict:
             }
         )
     arcs = [
-        {"source": a.source_id, "target": a.target_id, "T_source_target": a.T_source_target,
-         "cov": a.cov, "kind": a.kind}
+        {
+            "source": a.source_id,
+            "target": a.target_id,
+            "T_source_target": a.T_source_target,
+            "cov": a.cov,
+            "kind": a.kind,
+        }
         for a in cycle.map.arcs
     ]
-    return {"format": "diktiometric-places", "version": 1, "places": places, "arcs": arcs,
-            "current_place": cycle.map.current_id}
+    return {
+        "format": "diktiometric-places",
+        "version": 1,
+        "places": places,
+        "arcs": arcs,
+        "current_place": cycle.map.current_id,
+    }
 
 
 def _right_side_of(world: World) -> float | None:
