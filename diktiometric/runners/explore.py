@@ -104,9 +104,9 @@ class ExploreConfig:
     free (0.46: one sonar reading's free evidence, p 0.45 — map_server's 0.196 takes seven,
     and the robot could not leave its own disk). ``coverage_every``: cycles between two points
     of the coverage curve. ``sonar_model``: the grid's inverse sonar model without occlusion
-    (the default model's occlusion keeps a cell once held occupied from being cleared by the free cones
-    behind it, so a door the wide beam first sees shut stays shut; measured on fig3, seed 1:
-    coverage 0.92 and the upper rooms never entered with it, 0.99 without)."""
+    (the default model's occlusion keeps a cell once held occupied from being cleared by the
+    free cones behind it, so a door the wide beam first sees shut stays shut; measured on
+    fig3, seed 1: coverage 0.92 and the upper rooms never entered with it, 0.99 without)."""
 
     strategy: str = "negotiated"
     seed: int = 1
