@@ -1,5 +1,6 @@
 """Measure speed. SUBJECT is one of the benchmark modules (sensors, features, match, merge,
-occupancy, viz, explore) or ``all``. Prints the figures and writes ``bench-SUBJECT.json`` to --out."""
+occupancy, viz, explore) or ``all``. Prints the figures and writes ``bench-SUBJECT.json`` to
+--out."""
 
 from __future__ import annotations
 
