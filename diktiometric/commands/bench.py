@@ -1,12 +1,12 @@
 """Measure speed. SUBJECT is one of the benchmark modules (sensors, features, match, merge,
-occupancy, viz, explore) or ``all``. Prints the figures and writes ``bench-SUBJECT.json`` to
+occupancy, cycle, viz, explore) or ``all``. Prints the figures and writes ``bench-SUBJECT.json`` to
 --out."""
 
 from __future__ import annotations
 
 import argparse
 
-SUBJECTS = ("sensors", "features", "match", "merge", "occupancy", "viz", "explore")
+SUBJECTS = ("sensors", "features", "match", "merge", "occupancy", "cycle", "viz", "explore")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
