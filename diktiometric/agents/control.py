@@ -239,8 +239,7 @@ class ExplorerAgent(Agent):
         self.stats.chosen += 1
         self.stats.chosen_by[p.proposer] = self.stats.chosen_by.get(p.proposer, 0) + 1
         self._failed_rounds = 0
-        if self.on_round is not None:
-            self.on_round(self.neg, p.proposal_id, path)
+        self._publish(p.proposal_id, path)
         self.write(
             "target",
             {
@@ -267,14 +266,27 @@ class ExplorerAgent(Agent):
 
     def _round_failed(self) -> None:
         self.round_ms.append((time.perf_counter() - self._t0) * 1e3)
-        if self.on_round is not None:
-            self.on_round(self.neg, None, np.zeros((0, 2)))
+        self._publish(None, np.zeros((0, 2)))
         self._failed_rounds += 1
         self._outcome(None, False, "no acceptable proposal with a path")
         if self._failed_rounds >= self.max_failed_rounds:
             self.finish("done", "no acceptable proposal with a path")
         else:
             self.state = "idle"
+
+    def _publish(self, chosen: int | None, path: np.ndarray) -> None:
+        """The round on the blackboard (``negotiation``: GUIEX draws it) and to the hook."""
+        self.write(
+            "negotiation",
+            {
+                "round": self.neg.round_id,
+                "proposals": self.neg.drawings(),
+                "chosen": chosen,
+                "path_xy": path,
+            },
+        )
+        if self.on_round is not None:
+            self.on_round(self.neg, chosen, path)
 
     def _outcome(self, chosen: Proposal | None, reached: bool, reason: str) -> None:
         tried = [

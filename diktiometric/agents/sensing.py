@@ -3,8 +3,8 @@
 After every sensing MOVE writes ``sensed`` (the observation and what the cycle step made of
 it). LASER and SONAR publish their device's reading of it as the blackboard's current
 sensor readings (``laser``, ``sonar``); the representation agents subscribe to those. GUIEX
-subscribes to the readings, the place, the target and the activity, and hands them to the
-visualisation sink (``diktiometric.sink``); it also shows every agent message.
+subscribes to the readings, the grid, the negotiation rounds and the activity, and hands them
+to the visualisation sink (``diktiometric.sink``); it also shows every agent message.
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ class GuiexAgent(Agent):
 
     def attach(self, arch) -> None:
         super().attach(arch)
-        for key in ("sensed", "grid", "activity"):
+        for key in ("sensed", "grid", "activity", "negotiation"):
             self.board.subscribe(self.name, key)
 
     def on_change(self, entry: Entry) -> None:
@@ -68,6 +68,8 @@ class GuiexAgent(Agent):
             self._n += 1
             if self._n % self.grid_every == 1 or self.grid_every == 1:
                 send_grid(self.sink, self.grid)
+        elif entry.key == "negotiation":
+            self.sink.negotiation(v["round"], v["proposals"], v["chosen"], v["path_xy"])
         elif entry.key == "activity":
             self.sink.text("INFO", f"activity: {v}")
 

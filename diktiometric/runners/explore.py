@@ -435,8 +435,7 @@ def explore_run(
             bar.update(1)
 
         def on_round(neg: Negotiation, chosen: int | None, path: np.ndarray) -> None:
-            drawings = neg.drawings()
-            sink.negotiation(neg.round_id, drawings, chosen, path)
+            # fig3's right-hand side, beyond the glass partition: proposed, vetoed, chosen.
             if right_x is not None:
                 for p in neg.proposals.values():
                     if p.proposer == "LASMAP" and p.target_xy[0] > right_x:
