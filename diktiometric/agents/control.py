@@ -424,7 +424,6 @@ class MoveAgent(Agent):
         self._request: Message | None = None
         self._waypoints = np.zeros((0, 2))
         self._target = np.zeros(2)
-        self._blocked = 0
         self._replans = 0
         self._pending: Message | None = None
 
@@ -433,7 +432,7 @@ class MoveAgent(Agent):
             self._request = message
             self._target = np.asarray(message.body["target_xy"], dtype=float)
             self._waypoints = waypoints_of(message.body["path_xy"], self.config.waypoint_m)
-            self._blocked = self._replans = 0
+            self._replans = 0
             self.state = "step"
         elif (
             message.reply_to is not None
@@ -503,8 +502,13 @@ class MoveAgent(Agent):
         turn = float(wrap_angle(math.atan2(d[1], d[0]) - pose[2])) if dist > 1e-9 else 0.0
         move = self.body.execute(turn, min(self.config.step_m, dist))
         self.sense(move)
-        self._blocked = self._blocked + 1 if move.collided else 0
-        if self._blocked >= 2:
+        if move.collided:
+            # The body touched something the maps did not hold: say where (a bumper's
+            # reading), and give the drive up; the next round plans with it.
+            pose = self.body.true_pose
+            r = self.body.radius_m
+            contact = pose[:2] + r * np.array([math.cos(pose[2]), math.sin(pose[2])])
+            self.write("contact", {"xy": contact, "robot_xy": pose[:2].copy()})
             self._done(False, "collision")
             return
         self.state = "check"

@@ -71,6 +71,11 @@ class LaserLayer:
         self._clearance = None
         self._distance = None
 
+    def invalidate(self) -> None:
+        """After an edit of ``logodds`` from outside (a contact): drop the cached maps."""
+        self._clearance = None
+        self._distance = None
+
     def occupied(self) -> np.ndarray:
         return self.logodds > self.config.occupied_logodds
 

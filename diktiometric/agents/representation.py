@@ -39,6 +39,19 @@ log = logging.getLogger(__name__)
 TABOO_M = 0.4  # a target within this of one tried before is not proposed again
 
 
+CONTACT_M = 0.1  # the obstacle a contact reveals: a disk of this radius at the contact point
+
+
+def _mark_disk(logodds: np.ndarray, spec, xy: np.ndarray, value: float) -> None:
+    xs, ys = spec.centres_xy()
+    cols = np.flatnonzero(np.abs(xs - xy[0]) <= CONTACT_M)
+    rows = np.flatnonzero(np.abs(ys - xy[1]) <= CONTACT_M)
+    if cols.size and rows.size:
+        d2 = (ys[rows][:, None] - xy[1]) ** 2 + (xs[cols][None, :] - xy[0]) ** 2
+        block = logodds[np.ix_(rows, cols)]
+        logodds[np.ix_(rows, cols)] = np.where(d2 <= CONTACT_M**2, value, block)
+
+
 def _near_any(xy: np.ndarray, points: list[np.ndarray], radius_m: float) -> bool:
     return any(float(np.hypot(*(xy - p))) <= radius_m for p in points)
 
@@ -69,6 +82,7 @@ class RepresentationAgent(Agent):
     def attach(self, arch) -> None:
         super().attach(arch)
         self.board.subscribe(self.name, "outcome")
+        self.board.subscribe(self.name, "contact")
 
     def on_message(self, message: Message) -> None:
         body = message.body
@@ -98,6 +112,14 @@ class RepresentationAgent(Agent):
     def on_change(self, entry: Entry) -> None:
         if entry.key == "outcome":
             self.learn(entry.value)
+        elif entry.key == "contact":
+            self.on_contact(np.asarray(entry.value["xy"], dtype=float))
+
+    def on_contact(self, xy: np.ndarray) -> None:
+        """The robot touched an obstacle at ``xy``: the grid holds it occupied (a disk of
+        ``CONTACT_M``) — what SONMAP and FRONTIER do; LASMAP marks its laser layer."""
+        _mark_disk(self.k.grid.logodds, self.k.spec, xy, self.k.grid.model.clamp_logodds)
+        self.k.version += 1  # PP's costmap is rebuilt
 
     # --- the strategy (subclasses) ---------------------------------------------------------
     def propose(self) -> list[dict]:
@@ -165,6 +187,11 @@ class LasmapAgent(RepresentationAgent):
             )
         else:
             super().on_change(entry)
+
+    def on_contact(self, xy: np.ndarray) -> None:
+        _mark_disk(self.k.laser.logodds, self.k.spec, xy, self.k.laser.config.clamp)
+        self.k.laser.invalidate()
+        self.k.version += 1
 
     def _candidates(self, ending):
         robot = self.k.robot_xy
