@@ -80,7 +80,8 @@ class ExplorerAgent(Agent):
         self._failed_rounds = 0
         self._refusals: list[str] = []
         self.round_ms: list[float] = []  # wall time of each round's negotiation (to a choice)
-        self._t0 = 0.0
+        self.round_cpu_ms: list[float] = []  # the same in this process's CPU time
+        self._t0 = self._c0 = 0.0
 
     # --- the round as a state machine --------------------------------------------------------
     def busy(self) -> bool:
@@ -91,7 +92,7 @@ class ExplorerAgent(Agent):
         if reason is not None:
             self.finish(reason, "budget")
             return
-        self._t0 = time.perf_counter()
+        self._t0, self._c0 = time.perf_counter(), time.process_time()
         self.stats.rounds += 1
         self.neg = Negotiation(self.stats.rounds, self.config)
         self.write("activity", {"state": "negotiating", "round": self.neg.round_id})
@@ -233,7 +234,7 @@ class ExplorerAgent(Agent):
             self.stats.pp_rejected += 1
             self._plan_next()
             return
-        self.round_ms.append((time.perf_counter() - self._t0) * 1e3)
+        self._timed()
         path = np.asarray(m.body["path_xy"], dtype=float)
         p = self._chosen
         self.stats.chosen += 1
@@ -265,7 +266,7 @@ class ExplorerAgent(Agent):
         self.state = "idle"
 
     def _round_failed(self) -> None:
-        self.round_ms.append((time.perf_counter() - self._t0) * 1e3)
+        self._timed()
         self._publish(None, np.zeros((0, 2)))
         self._failed_rounds += 1
         self._outcome(None, False, "no acceptable proposal with a path")
@@ -273,6 +274,10 @@ class ExplorerAgent(Agent):
             self.finish("done", "no acceptable proposal with a path")
         else:
             self.state = "idle"
+
+    def _timed(self) -> None:
+        self.round_ms.append((time.perf_counter() - self._t0) * 1e3)
+        self.round_cpu_ms.append((time.process_time() - self._c0) * 1e3)
 
     def _publish(self, chosen: int | None, path: np.ndarray) -> None:
         """The round on the blackboard (``negotiation``: GUIEX draws it) and to the hook."""

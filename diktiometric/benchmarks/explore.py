@@ -5,7 +5,9 @@ strategy). Goals on 2 cores: a cycle <= 10 ms, a round <= 20 ms.
 
 ``repeats`` is the exploration's budget in cycles. The round's time includes every agent's
 part: LASMAP's viewpoints and reviews, SONMAP's entropy targets and its reviews (each
-``review_proposal`` builds its own costmap), counter-proposals, PP's A*.
+``review_proposal`` builds its own costmap), counter-proposals, PP's A*. The ``*_cpu_ms``
+figures are the process's CPU time over the same spans: on a shared machine they say what
+the code costs when the wall-clock figures are inflated by other processes.
 """
 
 from __future__ import annotations
@@ -36,6 +38,8 @@ def run(repeats: int = 150) -> dict:
         "median_cycle_stages_ms": r.stage_ms,
         "median_round_ms": round(r.round_ms, 3),
         "round_goal_ms": ROUND_GOAL_MS,
+        "median_cycle_cpu_ms": round(r.cycle_cpu_ms, 3),
+        "median_round_cpu_ms": round(r.round_cpu_ms, 3),
         "agent_messages": r.agent_messages,
         "blackboard_writes": r.blackboard_writes,
         "wall_time_s": round(r.wall_time_s, 3),

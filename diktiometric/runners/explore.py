@@ -171,6 +171,8 @@ class ExploreResult:
     stage_ms: dict
     cycle_ms: float
     round_ms: float
+    cycle_cpu_ms: float
+    round_cpu_ms: float
     agent_messages: int
     blackboard_writes: int
 
@@ -208,6 +210,8 @@ class ExploreResult:
             "median_view_error_m": round(self.view_error_m, 4),
             "median_cycle_ms": round(self.cycle_ms, 3),
             "median_round_ms": round(self.round_ms, 3),
+            "median_cycle_cpu_ms": round(self.cycle_cpu_ms, 3),
+            "median_round_cpu_ms": round(self.round_cpu_ms, 3),
             "wall_time_s": round(self.wall_time_s, 3),
         }
 
@@ -394,9 +398,10 @@ def explore_run(
         def sense(move=None) -> None:
             prev = robot.true_pose.copy() if move is None else state.last_pose
             obs = robot.sense()
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             rec = cycle.step(obs)
             state.cycle_ms.append((time.perf_counter() - t0) * 1e3)
+            state.cycle_cpu_ms.append((time.process_time() - c0) * 1e3)
             state.stage_ms.append(dataclasses.astuple(rec.times))
             if move is not None:
                 grid.clear_swept(prev, obs.true_pose, radius)  # it drove through them
@@ -511,6 +516,8 @@ def explore_run(
             stage_ms=_stage_medians(state.stage_ms),
             cycle_ms=float(np.median(state.cycle_ms)) if state.cycle_ms else 0.0,
             round_ms=float(np.median(explorer.round_ms)) if explorer.round_ms else 0.0,
+            cycle_cpu_ms=float(np.median(state.cycle_cpu_ms)) if state.cycle_cpu_ms else 0.0,
+            round_cpu_ms=float(np.median(explorer.round_cpu_ms)) if explorer.round_cpu_ms else 0.0,
             agent_messages=arch.bus.sent,
             blackboard_writes=arch.blackboard.writes,
         )
@@ -533,6 +540,7 @@ class _RunState:
     view: object = None
     view_err: list = field(default_factory=list)
     stage_ms: list = field(default_factory=list)
+    cycle_cpu_ms: list = field(default_factory=list)
 
 
 def _view_pose(cycle: Cycle, rec: StepRecord, T_world_first: np.ndarray, obs) -> np.ndarray:
