@@ -106,7 +106,13 @@ def test_same_seed_same_run(room_runs):
     agents_b = (out / "b" / "agents.jsonl").read_bytes().split(b"\n", 1)[1]
     assert agents_a == agents_b
     sa, sb = a.summary(), b.summary()
-    for k in ("wall_time_s", "median_cycle_ms", "median_round_ms"):
+    for k in (
+        "wall_time_s",
+        "median_cycle_ms",
+        "median_round_ms",
+        "median_cycle_cpu_ms",
+        "median_round_cpu_ms",
+    ):
         sa.pop(k), sb.pop(k)
     assert sa == sb
 
