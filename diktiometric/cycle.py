@@ -1,5 +1,8 @@
 """The robot's cycle, one step at a time: Sense → Model → Match → Merge (paper, section 1).
 
+Move is the runner's (the simulated robot driving its route, or the next record of a log, or
+the explorer's plan); the step takes what the robot sensed after it.
+
 Every runner (simulate, replay, the benchmarks, the merge comparison's routes; next optimize
 and explore) hands each observation to one ``Cycle``; none writes the loop again. The API::
 
@@ -42,7 +45,7 @@ from diktiometric.lasmap.features import FeatureConfig, extract_local_view
 from diktiometric.lasmap.matching import MatchConfig
 from diktiometric.lasmap.views import LocalView
 from diktiometric.map.mergers import MERGE_METHODS, merger_factory
-from diktiometric.map.places import Located, PlaceMap, corner_locator
+from diktiometric.map.places import Located, MapOfPlaces, PlaceMap, corner_locator
 from diktiometric.map.policy import PlacePolicy
 from diktiometric.sink import (
     ArcDrawing,
@@ -93,11 +96,11 @@ class CycleConfig:
 class StageTimes:
     """Wall time of each stage of one step [ms] (0 for a stage that did not run)."""
 
-    model_ms: float = 0.0
-    match_ms: float = 0.0
-    merge_ms: float = 0.0
-    grid_ms: float = 0.0
-    sink_ms: float = 0.0
+    model_ms: float
+    match_ms: float
+    merge_ms: float
+    grid_ms: float
+    sink_ms: float
 
 
 @dataclass(frozen=True, eq=False)
@@ -142,7 +145,7 @@ class Cycle:
     ``sensors.logs.runlog.RunLogWriter``) records every observation; ``radius_m`` is the robot's
     (its footprint is cleared in the grid). ``model`` replaces the local-view extraction (a
     synthetic sensor); ``place_map`` replaces the map built from ``config`` (another locator or
-    merger).
+    merger, or any ``map.places.MapOfPlaces``: a network of places).
     """
 
     def __init__(
@@ -153,7 +156,7 @@ class Cycle:
         run_log=None,
         radius_m: float = 0.3,
         model: ViewModel | None = None,
-        place_map: PlaceMap | None = None,
+        place_map: MapOfPlaces | None = None,
     ) -> None:
         self.config = config
         self.sink = NullSink() if sink is None else sink
@@ -169,12 +172,14 @@ class Cycle:
                 return extract_local_view(obs.scan, features, index=obs.index, stamp_s=obs.stamp_s)
 
         self.model = model
-        self.map = place_map or PlaceMap(
-            config.policy,
-            merger_factory(config.merge, config.odometry),
-            corner_locator(config.match),
-            config.odometry,
-        )
+        if place_map is None:
+            place_map = PlaceMap(
+                config.policy,
+                merger_factory(config.merge, config.odometry),
+                corner_locator(config.match),
+                config.odometry,
+            )
+        self.map = place_map
         self.n_cycles = 0
         self._odom_last_view: np.ndarray | None = None  # odometric pose of the last view
         self._T_world_first: np.ndarray | None = None  # the first place's frame, for drawing
@@ -214,8 +219,10 @@ class Cycle:
         if self.grid is not None and obs.sonar is not None:
             if self.n_cycles % self.config.grid_every == 0:
                 send_grid(sink, self.grid)
-        if located is not None and (located.merged or located.new_place):
-            self.send_map()
+        if located is not None and (
+            located.merged or located.new_place or located.closed_place_id is not None
+        ):
+            self.send_map()  # the map changed: a place grew, opened or closed
         t_sink += _ms(t0)
         record = self._record(obs, view, located, t_model, t_grid, t_sink)
         self.n_cycles += 1
