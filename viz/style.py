@@ -17,6 +17,7 @@ CORNER_COLOURS = {"convex": "#e41a1c", "concave": "#377eb8", "ending": "#ff7f00"
 # ending corners: one marker per EndingReason value (diktiometric.lasmap.views.EndingReason)
 ENDING_MARKERS = {"occluded": "x", "no_echo": "s", "field_of_view": "D", "depth_jump": "^"}
 LASER_COLOUR = "#7b3294"
+LASER_MAP_COLOUR = "#cfb0e8"  # the cells hit so far: a pale laser colour, under the walls
 SONAR_COLOUR = "#41ab5d"
 TRUTH_COLOUR = "#000000"  # true corners, markers of the known answer
 TRUE_WALL_COLOUR = "#999999"  # the true room drawn under an estimate
@@ -72,6 +73,7 @@ CURRENT_PLACE_COLOUR = "#ffbf00"  # the place the robot is located in
 PROPOSER_COLOURS = {"LASMAP": "#e7298a", "SONMAP": "#1b9e77", "EXPLORER": "#7570b3"}
 CHOSEN_COLOUR = "#00c000"
 VETO_COLOUR = "#d62728"
+COUNTER_COLOUR = "#ff7f00"  # the arrow from a vetoed proposal to its counter-proposal
 PLANNED_PATH_COLOUR = "#00a0ff"
 COVERAGE_COLOURS = {
     "negotiated": "#1f77b4",

@@ -39,6 +39,7 @@ from viz.rerun.columns import (
 from viz.style import (
     ARC_COLOURS,
     CHOSEN_COLOUR,
+    COUNTER_COLOUR,
     CURRENT_PLACE_COLOUR,
     PLACE_AXIS_COLOURS,
     PLANNED_PATH_COLOUR,
@@ -49,6 +50,7 @@ from viz.style import (
 )
 
 PLACE_AXIS_M = 0.5  # length of a place frame's axes in the map view
+GRAPH_UNITS_PER_M = 60.0  # place origins in the map graph view
 
 
 class ViewArrayCache:
@@ -131,7 +133,8 @@ def send_map(rec: rr.RecordingStream, rows: Rows, cache: ViewArrayCache) -> None
             )
         arcs_counts.append(len(drawn))
         node_ids += [f"P{p.place_id}" for p in places]
-        node_xy.append(poses[:, :2] * [1.0, -1.0])  # the graph view draws y down
+        # the graph view draws y down, in its own units (a node's box is ~40 of them wide)
+        node_xy.append(poses[:, :2] * [GRAPH_UNITS_PER_M, -GRAPH_UNITS_PER_M])
         node_counts.append(len(places))
         edge_pairs += [(f"P{a.source_id}", f"P{a.target_id}") for a in drawn]
         pair_counts.append(len(drawn))
@@ -273,7 +276,7 @@ def looks() -> dict[str, object]:
         "map/places/labels": rr.Points2D.from_fields(
             colors=[(0, 0, 0)], radii=[0.06], show_labels=True
         ),
-        "map/places/corners": rr.Points2D.from_fields(radii=[0.07]),
+        "map/places/corners": rr.Points2D.from_fields(radii=[0.07], show_labels=False),
         "map/places/views": rr.LineStrips2D.from_fields(colors=[(68, 68, 68)], radii=[0.025]),
         "map/places/extents": rr.LineStrips2D.from_fields(colors=[(127, 127, 127)], radii=[0.008]),
         "map/places/frames": rr.Arrows2D.from_fields(radii=[0.02]),
@@ -286,7 +289,7 @@ def looks() -> dict[str, object]:
         "negotiation/vetoes": rr.Points2D.from_fields(
             colors=[rgb(VETO_COLOUR)], radii=[0.25], show_labels=True, draw_order=25.0
         ),
-        "negotiation/counters": rr.Arrows2D.from_fields(colors=[rgb(VETO_COLOUR)], radii=[0.03]),
+        "negotiation/counters": rr.Arrows2D.from_fields(colors=[rgb(COUNTER_COLOUR)], radii=[0.03]),
         "negotiation/chosen": rr.Points2D.from_fields(
             colors=[rgb(CHOSEN_COLOUR)], radii=[0.3], show_labels=True, draw_order=24.0
         ),
