@@ -55,12 +55,11 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from diktiometric.commands.simulate import close_live_sink, open_live_sink
-    from diktiometric.map.mapping import MappingConfig, PolicyConfig
+    from diktiometric.map.mapping import MappingConfig
     from diktiometric.runners.optimize import FIGURE_NAME, OptimizeConfig, optimize_log
 
-    policy = PolicyConfig() if args.policy == "ours" else PolicyConfig.paper()
     config = OptimizeConfig(
-        mapping=MappingConfig(policy=policy),
+        mapping=MappingConfig() if args.policy == "ours" else MappingConfig.paper(),
         synthetic_sigmas=None if args.synthetic_odometry is None else _sigmas(args.synthetic_odometry),
         seed=args.seed,
         lenient=args.skip_bad_lines,

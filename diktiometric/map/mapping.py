@@ -30,6 +30,7 @@ recorded as ``(place id, T_place_robot)``; skipped scans by odometry from their 
 from __future__ import annotations
 
 import logging
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -57,7 +58,7 @@ class PolicyConfig:
     """When a place stops growing, and where a new place's arc comes from."""
 
     max_place_extent_m: float | None = 2.0
-    max_place_views: int | None = 20
+    max_place_views: int | None = 10
     arc_source: str = "registered"  # "registered" (corners, then ICP, then odometry) | "odometry"
 
     def __post_init__(self) -> None:
@@ -93,6 +94,15 @@ class MappingConfig:
     loop_kernel: str = "cauchy"  # robust kernel of loop arcs in iSAM2
     loop_kernel_k: float = 3.0
     batch_method: str = "gnc"  # the offline solve at the end
+    # Not in the paper: a view located by its corners is registered once more by ICP of its
+    # scan against the place's echo points, started from the corners' D (corners give the
+    # basin, the scans the last centimetres: real corners are few and noisy).
+    refine_icp: bool = True
+
+    @classmethod
+    def paper(cls) -> MappingConfig:
+        """The paper's map: its place policy, odometric arcs, D from the corners alone."""
+        return cls(policy=PolicyConfig.paper(), refine_icp=False)
 
     def odometry_cov(self, delta: np.ndarray) -> np.ndarray:
         """Covariance of one odometric increment ``T_prev_next`` (additive, prev frame)."""
@@ -212,16 +222,21 @@ class Mapper:
         m = match_views(view, place.view, T0, P0, cfg.match)
         full = self._full(place, T0)
         if m.matched and not full:
-            merged = merge_wls(place.view, view, m.pairs, m.T_place_view, m.cov, solver="sparse")
+            D, C = m.T_place_view, m.cov
+            if cfg.refine_icp:
+                icp = icp_register(pts, place.points_place_xy, D, cfg.icp)
+                if icp.matched:
+                    D, C = icp.T_place_view, se2.symmetrise(icp.cov, cfg.arc_floor)
+            merged = merge_wls(place.view, view, m.pairs, D, C, solver="sparse")
             place.view = merged.view
-            moved = transform_points(m.T_place_view, pts)
+            moved = transform_points(D, pts)
             place.points_place_xy = thin_points(
                 np.vstack([place.points_place_xy, moved]), cfg.point_cell_m
             )
             place.keyframes.append(obs.index)
-            place.view_poses.append(m.T_place_view.copy())
-            self.robot = RobotState(place.id, m.T_place_view, m.cov, np.array(obs.odom_pose))
-            self.trajectory.append(obs, place.id, m.T_place_view, key=True)
+            place.view_poses.append(D.copy())
+            self.robot = RobotState(place.id, D, C, np.array(obs.odom_pose))
+            self.trajectory.append(obs, place.id, D, key=True)
             return StepRecord(obs.index, obs.stamp_s, place.id, "merged")
         reason = full if (m.matched and full) else m.reason
         self.refusals[_reason_class(reason)] = self.refusals.get(_reason_class(reason), 0) + 1
@@ -319,9 +334,10 @@ class Mapper:
 
 
 def _reason_class(reason: str) -> str:
-    """A refusal's reason without its numbers (to count them)."""
-    head = reason.split(":")[0].strip()
-    return head or "unknown"
+    """A refusal's reason without its numbers and details (to count them)."""
+    head = re.sub(r"\(.*?\)", "", reason.split(":")[0])
+    head = re.sub(r"^\d+ ", "", head.strip())
+    return re.sub(r"\s+", " ", head).strip() or "unknown"
 
 
 __all__ = [

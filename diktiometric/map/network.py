@@ -91,6 +91,12 @@ class DiktiometricMap:
         self.arcs: list[Arc] = []
         self.network = PlaceNetwork(loop_kernel=loop_kernel, loop_kernel_k=loop_kernel_k)
         self.rejected_loops: set[int] = set()  # arc indices the robust solve gave weight 0
+        # Marginals of place frames, computed once when first asked. A new place at the end of
+        # a chain leaves older places' marginals unchanged, and a loop closure only shrinks
+        # them: a cached covariance is never smaller than the current one, so it can only widen
+        # the loop gate, never hide a candidate. Recomputing every place's marginal at every
+        # new place would make mapping quadratic in the number of places.
+        self._cov_cache: dict[int, np.ndarray] = {}
 
     # -- growing -------------------------------------------------------------------------
     def add_place(self, place: Place, T_world_place_guess: np.ndarray) -> None:
@@ -112,6 +118,7 @@ class DiktiometricMap:
         """The robust batch solve; its frames become the map's, its rejections are kept."""
         sol = self.network.solve_batch(method)
         self.network.adopt(sol.poses)
+        self._cov_cache.clear()
         self.rejected_loops = {k for k, w in sol.loop_weights.items() if w < 0.5}
         return sol
 
@@ -121,8 +128,12 @@ class DiktiometricMap:
 
     def cov_world_place(self, place_id: int) -> np.ndarray:
         """Marginal covariance of a place frame (additive form, world frame)."""
-        T = self.T_world_place(place_id)
-        return se2.from_tangent(T, self.network.marginal_cov(place_id))
+        cov = self._cov_cache.get(place_id)
+        if cov is None:
+            T = self.T_world_place(place_id)
+            cov = se2.from_tangent(T, self.network.marginal_cov(place_id))
+            self._cov_cache[place_id] = cov
+        return cov
 
     def T_world(self, place_id: int, T_place_x: np.ndarray) -> np.ndarray:
         return compose(self.T_world_place(place_id), T_place_x)
