@@ -128,7 +128,7 @@ def test_office_closes_its_loop_with_centimetre_trajectory_and_corners(office, o
     # The map's real corners, in the world frame by the same alignment, against the world's.
     world = resolve_world("office")
     vertices = np.vstack([o.vertices_xy for o in world.obstacles])
-    xy, _, kinds = m.corners_world()
+    xy, _, kinds = m.map.corners_world()
     real = transform_points(np.array(e.T_ref_est), xy[[k != "ending" for k in kinds]])
     d = np.min(np.linalg.norm(real[:, None, :] - vertices[None], axis=2), axis=1)
     near = d < 0.3  # a corner of the world, not a corner where a wall is occluded
@@ -155,9 +155,10 @@ def test_wrong_loop_closures_injected_leave_the_trajectory_within_5_cm(office, o
     assert np.max(diff) < 0.05
 
 
-def test_save_reload_continue_equals_one_run_straight_through(office, tmp_path):
+def test_save_reload_continue_equals_one_run_straight_through(office, office_saved, tmp_path):
     obs, _ = office
-    full = _run(obs)
+    full = load_map(office_saved)  # the run straight through, before its offline solve
+    full.finish()
     half = len(obs) // 2
     first = _run(obs[:half])
     save_map(first, tmp_path / "half.json")
