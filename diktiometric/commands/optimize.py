@@ -60,7 +60,9 @@ def run(args: argparse.Namespace) -> int:
 
     config = OptimizeConfig(
         mapping=MappingConfig() if args.policy == "ours" else MappingConfig.paper(),
-        synthetic_sigmas=None if args.synthetic_odometry is None else _sigmas(args.synthetic_odometry),
+        synthetic_sigmas=None
+        if args.synthetic_odometry is None
+        else _sigmas(args.synthetic_odometry),
         seed=args.seed,
         lenient=args.skip_bad_lines,
     )

@@ -25,7 +25,11 @@ from sensors.errors import ConfigError
 from sensors.logs import write_tum
 
 # RGB in [0, 1] by corner kind (convex, concave, ending), as the figures draw them.
-KIND_COLOURS = {"convex": (0.84, 0.15, 0.16), "concave": (0.12, 0.47, 0.71), "ending": (0.5, 0.5, 0.5)}
+KIND_COLOURS = {
+    "convex": (0.84, 0.15, 0.16),
+    "concave": (0.12, 0.47, 0.71),
+    "ending": (0.5, 0.5, 0.5),
+}
 
 
 def write_network_g2o(dmap: DiktiometricMap, path: str | Path) -> Path:

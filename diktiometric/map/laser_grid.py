@@ -88,9 +88,9 @@ def laser_grid(
     for s, pose in zip(scans, T):
         ok = s.valid & (s.ranges_m <= model.max_range_m)
         if np.any(ok):
-            pts = transform_points(compose(pose, s.T_robot_sensor), s.points_sensor_xy()[
-                ok[s.valid]
-            ])
+            pts = transform_points(
+                compose(pose, s.T_robot_sensor), s.points_sensor_xy()[ok[s.valid]]
+            )
             lo, hi = np.minimum(lo, pts.min(0)), np.maximum(hi, pts.max(0))
     spec = GridSpec.around((lo[0], lo[1], hi[0], hi[1]), resolution_m, margin_m=0.5)
     grid = OccupancyGrid(spec)

@@ -106,7 +106,9 @@ def view_from_dict(d: dict) -> LocalView:
     chains = tuple(
         Chain(
             tuple(int(i) for i in ch["corner_ids"]),
-            tuple(Line(float(a), float(r), np.asarray(C, float), int(n)) for a, r, C, n in ch["edges"]),
+            tuple(
+                Line(float(a), float(r), np.asarray(C, float), int(n)) for a, r, C, n in ch["edges"]
+            ),
             bool(ch["closed"]),
         )
         for ch in d["chains"]
