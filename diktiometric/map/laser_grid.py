@@ -85,7 +85,7 @@ def laser_grid(
     if not scans:
         raise ConfigError("laser_grid: no scans")
     lo, hi = T[:, :2].min(0), T[:, :2].max(0)
-    for s, pose in zip(scans, T):
+    for s, pose in zip(scans, T, strict=True):
         ok = s.valid & (s.ranges_m <= model.max_range_m)
         if np.any(ok):
             pts = transform_points(
@@ -94,6 +94,6 @@ def laser_grid(
             lo, hi = np.minimum(lo, pts.min(0)), np.maximum(hi, pts.max(0))
     spec = GridSpec.around((lo[0], lo[1], hi[0], hi[1]), resolution_m, margin_m=0.5)
     grid = OccupancyGrid(spec)
-    for s, pose in zip(scans, T):
+    for s, pose in zip(scans, T, strict=True):
         update_laser(grid, pose, s, model)
     return grid

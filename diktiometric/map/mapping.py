@@ -313,7 +313,9 @@ class Mapper:
         return np.array(
             [
                 compose(frames[p], T)
-                for p, T in zip(self.trajectory.place_ids, self.trajectory.T_place_robot)
+                for p, T in zip(
+                    self.trajectory.place_ids, self.trajectory.T_place_robot, strict=True
+                )
             ]
         ).reshape(-1, 3)
 

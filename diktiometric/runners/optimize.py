@@ -265,7 +265,7 @@ def _export(mapper, out_dir, observations, stamps, poses, config) -> dict:
     if grid:
         by_index = {o.index: o for o in observations}
         scans, at = [], []
-        for i, T in zip(mapper.trajectory.indices, poses):
+        for i, T in zip(mapper.trajectory.indices, poses, strict=True):
             o = by_index.get(i)
             if o is not None and o.scan is not None:
                 scans.append(o.scan)
