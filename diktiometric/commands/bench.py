@@ -1,11 +1,12 @@
 """Measure speed. SUBJECT is one of the benchmark modules (sensors, features, match, merge,
-occupancy, viz) or ``all``. Prints the figures and writes ``bench-SUBJECT.json`` to --out."""
+occupancy, viz, optimize) or ``all``. Prints the figures and writes ``bench-SUBJECT.json`` to
+--out."""
 
 from __future__ import annotations
 
 import argparse
 
-SUBJECTS = ("sensors", "features", "match", "merge", "occupancy", "viz")
+SUBJECTS = ("sensors", "features", "match", "merge", "occupancy", "viz", "optimize")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
