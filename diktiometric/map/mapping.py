@@ -1,6 +1,9 @@
 """Building the diktiometric map from a stream of observations (Model→Match→Merge per keyframe).
 
-One keyframe (``diktiometric.map.keyframes``) at a time:
+``Mapper`` is a map of places the cycle step drives (``diktiometric.map.places.MapOfPlaces``):
+each keyframe (``diktiometric.map.keyframes``) goes through ``diktiometric.cycle.Cycle``, which
+senses, models the local view and hands it to :meth:`Mapper.locate_and_merge` — the network
+of places is the cycle's map, not a second copy of its loop. One keyframe at a time:
 
 1. **Model** — the scan's local view (corners) and its echo points, robot frame.
 2. **Match** — self-location in the *current* place, with the odometric prediction of
@@ -31,23 +34,27 @@ from __future__ import annotations
 
 import logging
 import re
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from diktiometric.evaluation.matching import odometry_covariance
-from diktiometric.lasmap.features import FeatureConfig, extract_local_view
+from diktiometric.cycle import Cycle, CycleConfig
+from diktiometric.cycle import StepRecord as CycleRecord
+from diktiometric.lasmap.features import FeatureConfig
 from diktiometric.lasmap.matching import IcpConfig, MatchConfig, icp_register, match_views
 from diktiometric.lasmap.merging import merge_wls
+from diktiometric.lasmap.views import LocalView
 from diktiometric.map import se2
 from diktiometric.map.keyframes import KeyframeConfig, KeyframeSelector
 from diktiometric.map.loop_closure import LoopConfig, close_loops
 from diktiometric.map.network import ARC_SOURCES, Arc, DiktiometricMap, Place, thin_points
+from diktiometric.map.places import Located
 from diktiometric.sink import NullSink, Sink
 from graph.network import BatchSolution, IndeterminateSystemError
 from sensors.errors import ConfigError
-from sensors.geometry import between, compose, transform_points
-from sensors.odometry import OdometryConfig
+from sensors.geometry import between, compose, inverse, transform_points
+from sensors.odometry import OdometryConfig, motion_covariance
 from sensors.types import Observation
 
 log = logging.getLogger(__name__)
@@ -106,7 +113,7 @@ class MappingConfig:
 
     def odometry_cov(self, delta: np.ndarray) -> np.ndarray:
         """Covariance of one odometric increment ``T_prev_next`` (additive, prev frame)."""
-        _, P = odometry_covariance(np.vstack([np.zeros(3), delta]), self.odometry)
+        P = se2.from_tangent(delta, motion_covariance(delta, self.odometry))
         return P + np.diag(np.square(self.odometry_floor_sigmas))
 
     @property
@@ -115,9 +122,9 @@ class MappingConfig:
 
 
 @dataclass(frozen=True)
-class StepRecord:
-    """What one keyframe did: ``action`` is ``first``, ``merged`` or ``new_place`` (with the
-    arc's source in ``arc_kind`` and why the place was left in ``reason``)."""
+class MapStep:
+    """What one keyframe did to the map: ``action`` is ``first``, ``merged`` or ``new_place``
+    (with the arc's source in ``arc_kind`` and why the place was left in ``reason``)."""
 
     index: int
     stamp_s: float
@@ -130,13 +137,12 @@ class StepRecord:
 
 @dataclass
 class RobotState:
-    """Where the robot is: its place, ``T_place_robot`` at the last keyframe with covariance,
-    and that keyframe's odometry (to predict the next)."""
+    """Where the robot is: its place and ``T_place_robot`` at the last keyframe, with its
+    covariance (additive form, place frame)."""
 
     place_id: int
     T_place_key: np.ndarray
     cov_place_key: np.ndarray
-    odom_key: np.ndarray
 
 
 @dataclass
@@ -168,9 +174,16 @@ class Mapper:
         self.sink = sink if sink is not None else NullSink()
         self.map = DiktiometricMap(config.loop_kernel, config.loop_kernel_k)
         self.selector = KeyframeSelector(config.keyframes)
+        # The cycle step (Sense, Model, then this map's Match and Merge) runs every keyframe.
+        self.cycle = Cycle(
+            CycleConfig(features=config.features, match=config.match, odometry=config.odometry),
+            sink=self.sink,
+            place_map=self,
+        )
         self.robot: RobotState | None = None
+        self.odom_key = np.zeros(3)  # odometry at the last keyframe
         self.trajectory = Trajectory()
-        self.steps: list[StepRecord] = []
+        self.steps: list[MapStep] = []
         self.refusals: dict[str, int] = {}
         self.indeterminate: str | None = None
         self.last_stamp_s = -np.inf
@@ -179,8 +192,10 @@ class Mapper:
         self.n_scans = 0
 
     # -- one observation -----------------------------------------------------------------
-    def process(self, obs: Observation) -> StepRecord | None:
-        """Take one observation; the record of its keyframe step, or None if it was skipped."""
+    def process(self, obs: Observation) -> CycleRecord | None:
+        """Take one observation: a keyframe steps through the cycle (whose Match and Merge are
+        :meth:`locate_and_merge`), another is posed by odometry from the last keyframe.
+        Returns the cycle's record of a keyframe, None for a skipped observation."""
         self.last_stamp_s = max(self.last_stamp_s, float(obs.stamp_s))
         if self.first_stamp_s is None:
             self.first_stamp_s = float(obs.stamp_s)
@@ -191,36 +206,59 @@ class Mapper:
         if key is None:
             if self.robot is not None:
                 r = self.robot
-                T = compose(r.T_place_key, between(r.odom_key, obs.odom_pose))
+                T = compose(r.T_place_key, between(self.odom_key, obs.odom_pose))
                 self.trajectory.append(obs, r.place_id, T, key=False)
             return None
-        view = extract_local_view(obs.scan, self.config.features, obs.index, obs.stamp_s)
-        pts = transform_points(obs.scan.T_robot_sensor, obs.scan.points_sensor_xy())
-        pts = thin_points(pts, self.config.point_cell_m)
         if self.robot is None:
-            record = self._first(obs, view, pts)
-        else:
-            record = self._keyframe(obs, view, pts)
-        self.steps.append(record)
+            self.odom_key = np.array(obs.odom_pose, float)  # anchors the first place
+        record = self.cycle.step(obs)
+        self.odom_key = np.array(obs.odom_pose, float)
+        self.trajectory.append(obs, self.robot.place_id, self.robot.T_place_key, key=True)
         return record
 
-    def _first(self, obs: Observation, view, pts) -> StepRecord:
-        place = Place(0, view, pts, [obs.index], [np.zeros(3)])
-        self.map.add_place(place, np.asarray(obs.odom_pose, float))
-        self._update()
-        self.robot = RobotState(0, np.zeros(3), np.zeros((3, 3)), np.array(obs.odom_pose))
-        self.trajectory.append(obs, 0, np.zeros(3), key=True)
-        self._draw()
-        return StepRecord(obs.index, obs.stamp_s, 0, "first")
+    # -- the map's part of one cycle (diktiometric.map.places.MapOfPlaces) ---------------
+    @property
+    def places(self) -> list[Place]:
+        return list(self.map.places.values())
 
-    def _keyframe(self, obs: Observation, view, pts) -> StepRecord:
+    @property
+    def arcs(self) -> list[Arc]:
+        return self.map.arcs
+
+    @property
+    def current_id(self) -> int | None:
+        return None if self.robot is None else self.robot.place_id
+
+    related_id = current_id
+
+    @property
+    def T_place_robot(self) -> np.ndarray:
+        return np.zeros(3) if self.robot is None else self.robot.T_place_key
+
+    def world_frames(self, T_world_first: np.ndarray) -> dict[int, np.ndarray]:
+        """The network's current frames, moved so the first place sits at ``T_world_first``."""
+        if not self.map.places:
+            return {}
+        first = min(self.map.places)
+        T_shift = compose(np.asarray(T_world_first, float), inverse(self.map.T_world_place(first)))
+        return {p: compose(T_shift, self.map.T_world_place(p)) for p in self.map.places}
+
+    def locate_and_merge(self, view: LocalView, odom_delta: np.ndarray) -> Located:
+        """Match the view in the current place; merge it, or open a new place with its arc and
+        seek loop closures (see the module docstring)."""
+        pts = thin_points(view.points_xy, self.config.point_cell_m)
+        t0 = time.perf_counter()
+        if self.robot is None:
+            return self._first(view, pts)
         cfg, r = self.config, self.robot
-        delta = between(r.odom_key, obs.odom_pose)
+        delta = np.asarray(odom_delta, float)
         T0, P0 = se2.compose_cov(r.T_place_key, r.cov_place_key, delta, cfg.odometry_cov(delta))
         P0 = se2.symmetrise(P0)
         place = self.map.places[r.place_id]
         m = match_views(view, place.view, T0, P0, cfg.match)
+        match_ms = _ms(t0)
         full = self._full(place, T0)
+        t1 = time.perf_counter()
         if m.matched and not full:
             D, C = m.T_place_view, m.cov
             if cfg.refine_icp:
@@ -233,29 +271,67 @@ class Mapper:
             place.points_place_xy = thin_points(
                 np.vstack([place.points_place_xy, moved]), cfg.point_cell_m
             )
-            place.keyframes.append(obs.index)
+            place.keyframes.append(view.index)
             place.view_poses.append(D.copy())
-            self.robot = RobotState(place.id, D, C, np.array(obs.odom_pose))
-            self.trajectory.append(obs, place.id, D, key=True)
-            return StepRecord(obs.index, obs.stamp_s, place.id, "merged")
+            self.robot = RobotState(place.id, D, C)
+            self.steps.append(MapStep(view.index, view.stamp_s, place.id, "merged"))
+            return Located(
+                place.id,
+                True,
+                False,
+                True,
+                "",
+                len(m.pairs),
+                D,
+                C,
+                None,
+                None,
+                match_ms,
+                _ms(t1),
+            )
         reason = full if (m.matched and full) else m.reason
         self.refusals[_reason_class(reason)] = self.refusals.get(_reason_class(reason), 0) + 1
         D, C, kind = self._arc_displacement(m, place, pts, T0, P0)
-        new = Place(len(self.map.places), view, pts, [obs.index], [np.zeros(3)])
+        new = Place(len(self.map.places), view, pts, [view.index], [np.zeros(3)])
         self.map.add_place(new, compose(self.map.T_world_place(place.id), D))
-        self.map.add_arc(Arc(place.id, new.id, D, C, kind))
+        arc = Arc(place.id, new.id, D, C, kind)
+        self.map.add_arc(arc)
         self._update()
         loops = []
         if self.indeterminate is None and cfg.loop.enabled:
             loops = close_loops(self.map, new, cfg.loop, cfg.match, cfg.icp, cfg.arc_floor)
-            for arc in loops:
-                self.map.add_arc(arc)
+            for loop in loops:
+                self.map.add_arc(loop)
             if loops:
                 self._update()
-        self.robot = RobotState(new.id, np.zeros(3), np.zeros((3, 3)), np.array(obs.odom_pose))
-        self.trajectory.append(obs, new.id, np.zeros(3), key=True)
-        self._draw()
-        return StepRecord(obs.index, obs.stamp_s, new.id, "new_place", kind, reason, len(loops))
+        self.robot = RobotState(new.id, np.zeros(3), np.zeros((3, 3)))
+        self.steps.append(
+            MapStep(view.index, view.stamp_s, new.id, "new_place", kind, reason, len(loops))
+        )
+        return Located(
+            new.id,
+            False,
+            True,
+            m.matched,
+            reason,
+            len(m.pairs),
+            np.zeros(3),
+            np.zeros((3, 3)),
+            place.id,
+            arc,
+            match_ms,
+            _ms(t1),
+        )
+
+    def _first(self, view: LocalView, pts: np.ndarray) -> Located:
+        place = Place(0, view, pts, [view.index], [np.zeros(3)])
+        self.map.add_place(place, self.odom_key)  # the map's world frame: odometry's
+        self._update()
+        self.robot = RobotState(0, np.zeros(3), np.zeros((3, 3)))
+        self.steps.append(MapStep(view.index, view.stamp_s, 0, "first"))
+        return Located(
+            0, False, True, None, "", 0, np.zeros(3), np.zeros((3, 3)), None, None, 0.0, 0.0
+        )
 
     def _full(self, place: Place, T_place_view: np.ndarray) -> str:
         """Why the policy closes ``place`` to a view predicted at ``T_place_view`` ('' if not)."""
@@ -291,7 +367,7 @@ class Mapper:
 
     def _draw(self) -> None:
         places, arcs = self.map.drawings()
-        self.sink.map(places, arcs, self.robot.place_id if self.robot else None)
+        self.sink.map(places, arcs, self.current_id)
 
     # -- the end -------------------------------------------------------------------------
     def finish(self) -> BatchSolution | None:
@@ -305,6 +381,7 @@ class Mapper:
             self.indeterminate = str(exc)
             return None
         self._draw()
+        self.sink.flush()
         return sol
 
     def poses_world(self) -> np.ndarray:
@@ -335,6 +412,10 @@ class Mapper:
         }
 
 
+def _ms(t0: float) -> float:
+    return (time.perf_counter() - t0) * 1e3
+
+
 def _reason_class(reason: str) -> str:
     """A refusal's reason without its numbers and details (to count them)."""
     head = re.sub(r"\(.*?\)", "", reason.split(":")[0])
@@ -347,7 +428,7 @@ __all__ = [
     "MappingConfig",
     "Mapper",
     "PolicyConfig",
+    "MapStep",
     "RobotState",
-    "StepRecord",
     "Trajectory",
 ]

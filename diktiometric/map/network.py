@@ -69,6 +69,14 @@ class Arc:
     kind: str  # one of ARC_SOURCES
     loop: bool = False
 
+    @property
+    def source_id(self) -> int:  # the names of diktiometric.map.places.Arc
+        return self.source
+
+    @property
+    def target_id(self) -> int:
+        return self.target
+
 
 def thin_points(points_xy: np.ndarray, cell_m: float) -> np.ndarray:
     """One point per ``cell_m`` square (the first in input order): bounds a place's cloud."""

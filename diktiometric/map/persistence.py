@@ -38,7 +38,7 @@ from diktiometric.lasmap.views import (
     Line,
     LocalView,
 )
-from diktiometric.map.mapping import Mapper, MappingConfig, RobotState, StepRecord, Trajectory
+from diktiometric.map.mapping import Mapper, MappingConfig, MapStep, RobotState, Trajectory
 from diktiometric.map.network import Arc, Place
 from diktiometric.results import write_json
 from diktiometric.sink import Sink
@@ -159,7 +159,7 @@ def map_to_dict(mapper: Mapper) -> dict:
             "place_id": r.place_id,
             "T_place_key": _a(r.T_place_key),
             "cov_place_key": _a(r.cov_place_key),
-            "odom_key": _a(r.odom_key),
+            "odom_key": _a(mapper.odom_key),
         },
         "keyframes": {
             "last": None
@@ -245,8 +245,11 @@ def _mapper_from_dict(doc: dict, config: MappingConfig, sink: Sink | None) -> Ma
             int(r["place_id"]),
             np.asarray(r["T_place_key"], float),
             np.asarray(r["cov_place_key"], float),
-            np.asarray(r["odom_key"], float),
         )
+        m.odom_key = np.asarray(r["odom_key"], float)
+        m.cycle._odom_last_view = m.odom_key.copy()
+        m.cycle.n_cycles = len(doc["steps"])
+        m.cycle._T_world_first = m.map.T_world_place(min(m.map.places))
     last = doc["keyframes"]["last"]
     if last is not None:
         m.selector._last = Observation(int(last["index"]), float(last["stamp_s"]), last["odom"])
@@ -259,7 +262,7 @@ def _mapper_from_dict(doc: dict, config: MappingConfig, sink: Sink | None) -> Ma
         [np.asarray(T, float) for T in t["T_place_robot"]],
         [bool(k) for k in t["keyframe"]],
     )
-    m.steps = [StepRecord(**s) for s in doc["steps"]]
+    m.steps = [MapStep(**s) for s in doc["steps"]]
     m.refusals = {str(k): int(v) for k, v in doc["refusals"].items()}
     m.last_stamp_s = _nan(doc["last_stamp_s"]) if doc["last_stamp_s"] is not None else -np.inf
     m.n_scans = int(doc["n_scans"])
