@@ -147,7 +147,7 @@ def test_a_log_cut_mid_record_is_optimised_up_to_its_end(shared_data, tmp_path):
 
 
 def test_synthetic_odometry_is_seeded_and_says_so(run_log, tmp_path):
-    cfg = OptimizeConfig(synthetic_sigmas=(0.02, 0.02, 0.01), seed=3)
+    cfg = OptimizeConfig(synthetic_sigmas=(0.05, 0.01, 0.05, 0.01), seed=3)
     a = optimize_log(run_log, tmp_path / "a", cfg)
     optimize_log(run_log, tmp_path / "b", cfg)
     assert a.summary["synthetic_odometry"]["seed"] == 3

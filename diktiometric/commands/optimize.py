@@ -16,9 +16,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--synthetic-odometry",
         default=None,
-        metavar="SX,SY,STH",
-        help="replace the odometry by the reference poses' increments plus seeded noise of "
-        "these standard deviations (m, m, rad per increment), for corrected logs",
+        metavar="SIGMAS",
+        help="replace the odometry by the reference poses' increments through the motion model "
+        "with these sigmas, seeded: σ_rot_per_rad,σ_rot_per_m,σ_trans_per_m,σ_trans_per_rad "
+        "(e.g. 0.05,0.01,0.05,0.01), for corrected logs",
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the synthetic odometry")
     parser.add_argument("--map", default=None, metavar="SAVED", help="continue a saved map.json")
@@ -39,30 +40,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_live_arguments(parser)
 
 
-def _sigmas(text: str) -> tuple[float, float, float]:
-    from sensors.errors import ConfigError
-
-    try:
-        values = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        values = ()
-    if len(values) != 3:
-        raise ConfigError(f"--synthetic-odometry: need SX,SY,STH (3 numbers), got {text!r}")
-    return values
-
-
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from diktiometric.commands.simulate import close_live_sink, open_live_sink
     from diktiometric.map.mapping import MappingConfig
     from diktiometric.runners.optimize import FIGURE_NAME, OptimizeConfig, optimize_log
+    from sensors.logs.synthetic import parse_sigmas
 
     config = OptimizeConfig(
         mapping=MappingConfig() if args.policy == "ours" else MappingConfig.paper(),
         synthetic_sigmas=None
         if args.synthetic_odometry is None
-        else _sigmas(args.synthetic_odometry),
+        else parse_sigmas(args.synthetic_odometry),
         seed=args.seed,
         lenient=args.skip_bad_lines,
     )

@@ -7,9 +7,9 @@ over-states the uncertainty of two places that share a chain of arcs, so the gat
 side of trying). C is a candidate when the predicted distance between the two frames, less
 ``overlap_m`` (how far apart two views can be and still share corners), is within the gate in
 Mahalanobis terms along the line joining them (1 degree of freedom). The nearest few in that
-sense are matched: corners first, with the prediction as the matcher's odometric prior; ICP of
-the scans from the prediction where corners refuse and the prediction is tight enough for ICP's
-small basin.
+sense are matched: corners first, with the prediction as the matcher's odometric prior;
+scan-to-place registration (``lasmap.matching.scan_to_map``) of the new view's scan from the
+prediction where corners refuse and the prediction is tight enough for its small basin.
 """
 
 from __future__ import annotations
@@ -18,9 +18,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from diktiometric.lasmap.matching import IcpConfig, MatchConfig, icp_register, match_views
+from diktiometric.lasmap.matching import MatchConfig, match_views
+from diktiometric.lasmap.matching.scan_to_map import ScanToMapConfig
 from diktiometric.map import se2
-from diktiometric.map.network import Arc, DiktiometricMap, Place
+from diktiometric.map.network import Arc, DiktiometricMap, Place, register_points
 from sensors.errors import ConfigError
 
 
@@ -34,8 +35,8 @@ class LoopConfig:
     skip_recent: int = 3  # the last places before the new one are its neighbours, not loops
     max_candidates: int = 3  # matched per new place, nearest (Mahalanobis) first
     max_closures: int = 1  # accepted per new place
-    icp: bool = True  # try ICP where corners refuse
-    icp_max_sigma_m: float = 0.3  # ... only if the prediction is this certain (ICP's basin)
+    icp: bool = True  # try scan registration where corners refuse
+    icp_max_sigma_m: float = 0.3  # ... only if the prediction is this certain (its basin)
 
     def __post_init__(self) -> None:
         if not (self.overlap_m >= 0 and self.gate_chi2 > 0):
@@ -81,7 +82,7 @@ def close_loops(
     new: Place,
     config: LoopConfig,
     match: MatchConfig,
-    icp: IcpConfig,
+    registration: ScanToMapConfig,
     cov_floor: np.ndarray,
 ) -> list[Arc]:
     """Try the candidates of the new place; the loop arcs found (``new`` → candidate), not yet
@@ -98,10 +99,13 @@ def close_loops(
             sigma = float(np.sqrt(np.max(np.linalg.eigvalsh(cand.cov[:2, :2]))))
             if not config.icp or sigma > config.icp_max_sigma_m:
                 continue
-            r = icp_register(new.points_place_xy, place.points_place_xy, cand.T_C_Q, icp)
-            if not r.matched:
+            # The new place's own view only: its cloud also holds seed points of its neighbours.
+            reg = register_points(
+                new.view.points_xy, place.cloud, cand.T_C_Q, registration, cov_floor
+            )
+            if reg is None:
                 continue
-            D, C, kind = r.T_place_view, r.cov, "icp"
+            D, C, kind = reg[0], reg[1], "icp"
         T_QC, cov_QC = se2.inverse_cov(D, se2.symmetrise(C, cov_floor))
         found.append(Arc(new.id, cand.place_id, T_QC, se2.symmetrise(cov_QC), kind, loop=True))
         if len(found) >= config.max_closures:

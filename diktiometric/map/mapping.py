@@ -42,13 +42,15 @@ import numpy as np
 from diktiometric.cycle import Cycle, CycleConfig
 from diktiometric.cycle import StepRecord as CycleRecord
 from diktiometric.lasmap.features import FeatureConfig
-from diktiometric.lasmap.matching import IcpConfig, MatchConfig, icp_register, match_views
+from diktiometric.lasmap.matching import MatchConfig, match_views
+from diktiometric.lasmap.matching.scan_to_map import PlaceMap as PointMap
+from diktiometric.lasmap.matching.scan_to_map import ScanToMapConfig
 from diktiometric.lasmap.merging import merge_wls
 from diktiometric.lasmap.views import LocalView
 from diktiometric.map import se2
 from diktiometric.map.keyframes import KeyframeConfig, KeyframeSelector
 from diktiometric.map.loop_closure import LoopConfig, close_loops
-from diktiometric.map.network import ARC_SOURCES, Arc, DiktiometricMap, Place, thin_points
+from diktiometric.map.network import ARC_SOURCES, Arc, DiktiometricMap, Place, register_points
 from diktiometric.map.places import Located
 from diktiometric.sink import NullSink, Sink
 from graph.network import BatchSolution, IndeterminateSystemError
@@ -88,7 +90,16 @@ class MappingConfig:
 
     features: FeatureConfig = FeatureConfig()
     match: MatchConfig = MatchConfig()
-    icp: IcpConfig = IcpConfig()
+    registration: ScanToMapConfig = ScanToMapConfig()  # scan-to-place, "icp" arcs
+    # A loop is registered from a looser prediction (wider gates) and must be well posed in
+    # every direction: a corridor's scans fix nothing along it, and a wrong loop costs more
+    # than a missed one (information ratio 0.1, five times the sequential arcs').
+    loop_registration: ScanToMapConfig = ScanToMapConfig(
+        gates_m=(1.0, 0.5, 0.25, 0.1),
+        min_inlier_fraction=0.5,
+        max_rmse_m=0.05,
+        min_information_ratio=0.1,
+    )
     keyframes: KeyframeConfig = KeyframeConfig()
     policy: PolicyConfig = PolicyConfig()
     loop: LoopConfig = LoopConfig()
@@ -97,13 +108,16 @@ class MappingConfig:
     # Registered covariances (ICP's from its residuals, the matcher's EKF) assume independent
     # errors and are optimistic on real scans; this floor keeps one arc from dominating.
     arc_floor_sigmas: tuple[float, float, float] = (0.01, 0.01, float(np.deg2rad(0.25)))
-    point_cell_m: float = 0.05  # a place's echo points thinned to one per cell
+    point_cell_m: float = 0.05  # a place's echo points: one per voxel of this size
+    # A new place's cloud starts with the points of the place it leaves within this radius of
+    # the new frame, so registration never starts from a single scan.
+    seed_radius_m: float = 4.0
     loop_kernel: str = "cauchy"  # robust kernel of loop arcs in iSAM2
     loop_kernel_k: float = 3.0
     batch_method: str = "gnc"  # the offline solve at the end
-    # Not in the paper: a view located by its corners is registered once more by ICP of its
-    # scan against the place's echo points, started from the corners' D (corners give the
-    # basin, the scans the last centimetres: real corners are few and noisy).
+    # Not in the paper: a view located by its corners is registered once more, scan to place,
+    # started from the corners' D (corners give the basin, the scans the last centimetres:
+    # real corners are few and noisy).
     refine_icp: bool = True
 
     @classmethod
@@ -246,7 +260,7 @@ class Mapper:
     def locate_and_merge(self, view: LocalView, odom_delta: np.ndarray) -> Located:
         """Match the view in the current place; merge it, or open a new place with its arc and
         seek loop closures (see the module docstring)."""
-        pts = thin_points(view.points_xy, self.config.point_cell_m)
+        pts = view.points_xy
         t0 = time.perf_counter()
         if self.robot is None:
             return self._first(view, pts)
@@ -262,15 +276,12 @@ class Mapper:
         if m.matched and not full:
             D, C = m.T_place_view, m.cov
             if cfg.refine_icp:
-                icp = icp_register(pts, place.points_place_xy, D, cfg.icp)
-                if icp.matched:
-                    D, C = icp.T_place_view, se2.symmetrise(icp.cov, cfg.arc_floor)
+                reg = register_points(pts, place.cloud, D, cfg.registration, cfg.arc_floor)
+                if reg is not None:
+                    D, C = reg
             merged = merge_wls(place.view, view, m.pairs, D, C, solver="sparse")
             place.view = merged.view
-            moved = transform_points(D, pts)
-            place.points_place_xy = thin_points(
-                np.vstack([place.points_place_xy, moved]), cfg.point_cell_m
-            )
+            place.cloud.add(transform_points(D, pts))
             place.keyframes.append(view.index)
             place.view_poses.append(D.copy())
             self.robot = RobotState(place.id, D, C)
@@ -292,14 +303,21 @@ class Mapper:
         reason = full if (m.matched and full) else m.reason
         self.refusals[_reason_class(reason)] = self.refusals.get(_reason_class(reason), 0) + 1
         D, C, kind = self._arc_displacement(m, place, pts, T0, P0)
-        new = Place(len(self.map.places), view, pts, [view.index], [np.zeros(3)])
+        cloud = PointMap(cfg.point_cell_m)
+        cloud.add(pts)
+        if cfg.seed_radius_m > 0:
+            seed = place.cloud.within(D[:2], cfg.seed_radius_m)
+            cloud.add(transform_points(inverse(D), seed))
+        new = Place(len(self.map.places), view, cloud, [view.index], [np.zeros(3)])
         self.map.add_place(new, compose(self.map.T_world_place(place.id), D))
         arc = Arc(place.id, new.id, D, C, kind)
         self.map.add_arc(arc)
         self._update()
         loops = []
         if self.indeterminate is None and cfg.loop.enabled:
-            loops = close_loops(self.map, new, cfg.loop, cfg.match, cfg.icp, cfg.arc_floor)
+            loops = close_loops(
+                self.map, new, cfg.loop, cfg.match, cfg.loop_registration, cfg.arc_floor
+            )
             for loop in loops:
                 self.map.add_arc(loop)
             if loops:
@@ -324,7 +342,9 @@ class Mapper:
         )
 
     def _first(self, view: LocalView, pts: np.ndarray) -> Located:
-        place = Place(0, view, pts, [view.index], [np.zeros(3)])
+        cloud = PointMap(self.config.point_cell_m)
+        cloud.add(pts)
+        place = Place(0, view, cloud, [view.index], [np.zeros(3)])
         self.map.add_place(place, self.odom_key)  # the map's world frame: odometry's
         self._update()
         self.robot = RobotState(0, np.zeros(3), np.zeros((3, 3)))
@@ -351,9 +371,9 @@ class Mapper:
             return T0, P0, "odometry"
         if m.matched:
             return m.T_place_view, se2.symmetrise(m.cov, cfg.arc_floor), "corners"
-        icp = icp_register(pts, place.points_place_xy, T0, cfg.icp)
-        if icp.matched:
-            return icp.T_place_view, se2.symmetrise(icp.cov, cfg.arc_floor), "icp"
+        reg = register_points(pts, place.cloud, T0, cfg.registration, cfg.arc_floor)
+        if reg is not None:
+            return reg[0], reg[1], "icp"
         return T0, P0, "odometry"
 
     def _update(self) -> None:

@@ -2,12 +2,13 @@
 that optimises the places' frames.
 
 * A **place** keeps its contents in its own frame: its local or extended view (corners,
-  chains) and the echo points of the scans merged into it (for ICP). Its frame is the frame of
-  the view that opened it.
+  chains) and the echo points of the scans merged into it (for scan-to-place registration).
+  Its frame is the frame of the view that opened it.
 * An **arc** holds the rigid displacement ``T_source_target`` between two place frames with
   its covariance, and says where it came from: ``corners`` (the corner matcher), ``icp`` (scan
-  registration), ``odometry`` (odometry alone). A loop-closure arc (``loop=True``) joins the
-  new place to an older one its view self-located in.
+  registration, ``lasmap.matching.scan_to_map``), ``odometry`` (odometry alone). A
+  loop-closure arc (``loop=True``) joins the new place to an older one its view self-located
+  in.
 * Only place frames are optimised (``graph.network.PlaceNetwork``: iSAM2 as the map grows, a
   robust batch solve offline); corners never leave their place's frame. Global products —
   corners in one frame, the trajectory — are *derived* by composing the current frames.
@@ -22,6 +23,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from diktiometric.lasmap.matching.scan_to_map import PlaceMap as PointMap
+from diktiometric.lasmap.matching.scan_to_map import ScanToMapConfig, register_scan
 from diktiometric.lasmap.views import LocalView
 from diktiometric.map import se2
 from diktiometric.sink import ArcDrawing, PlaceDrawing
@@ -35,15 +38,20 @@ ARC_SOURCES = ("corners", "icp", "odometry")
 class Place:
     """One place: its view and echo points in the place frame, the keyframes merged into it.
 
-    ``points_place_xy`` are the echoes (m, place frame) of its scans, thinned to one point per
-    ``point_cell_m`` cell; ``view_poses`` the ``T_place_view`` of each merged keyframe.
+    ``cloud`` holds the echoes (m, place frame) of its scans, one point per voxel, with their
+    normals (``lasmap.matching.scan_to_map.PlaceMap``), for scan-to-place registration;
+    ``view_poses`` the ``T_place_view`` of each merged keyframe.
     """
 
     id: int
     view: LocalView
-    points_place_xy: np.ndarray
+    cloud: PointMap
     keyframes: list[int] = field(default_factory=list)
     view_poses: list[np.ndarray] = field(default_factory=list)
+
+    @property
+    def points_place_xy(self) -> np.ndarray:
+        return self.cloud.points_xy
 
     @property
     def n_views(self) -> int:
@@ -78,13 +86,20 @@ class Arc:
         return self.target
 
 
-def thin_points(points_xy: np.ndarray, cell_m: float) -> np.ndarray:
-    """One point per ``cell_m`` square (the first in input order): bounds a place's cloud."""
-    if len(points_xy) == 0 or cell_m <= 0:
-        return points_xy
-    cells = np.floor(points_xy / cell_m).astype(np.int64)
-    _, first = np.unique(cells, axis=0, return_index=True)
-    return points_xy[np.sort(first)]
+def register_points(
+    points_view_xy: np.ndarray,
+    cloud: PointMap,
+    T_place_prior: np.ndarray,
+    config: ScanToMapConfig,
+    cov_floor: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Scan-to-place registration of view points (view frame) from a prior ``T_place_view``:
+    the registered pose and its covariance (additive form, floored), or None if refused."""
+    r = register_scan(points_view_xy, cloud, T_place_prior, config)
+    if not r.accepted:
+        return None
+    cov = se2.from_tangent(r.T_place_scan, r.cov)
+    return r.T_place_scan, se2.symmetrise(cov, cov_floor)
 
 
 class DiktiometricMap:

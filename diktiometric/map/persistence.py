@@ -4,6 +4,7 @@ Layout (``docs/mapping.md``)::
 
     {"format": "diktiometric-map", "version": 1,
      "places": [{"id", "T_world_place", "keyframes", "view_poses", "points_place_xy",
+                 "normals_place_xy",
                  "view": {"corners": [...], "chains": [...], "relations": [...], "index",
                           "stamp_s", "points_xy"}}],
      "arcs": [{"source", "target", "T_source_target", "cov", "kind", "loop", "rejected"}],
@@ -29,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from diktiometric.lasmap.matching.scan_to_map import PlaceMap as PointMap
 from diktiometric.lasmap.views import (
     Chain,
     Corner,
@@ -137,6 +139,7 @@ def map_to_dict(mapper: Mapper) -> dict:
                 "keyframes": list(p.keyframes),
                 "view_poses": [_a(T) for T in p.view_poses],
                 "points_place_xy": _a(p.points_place_xy),
+                "normals_place_xy": _a(p.cloud.normals_xy),
                 "view": view_to_dict(p.view),
             }
             for p in dm.places.values()
@@ -210,14 +213,32 @@ def load_map(
         raise ConfigError(f"{path}: malformed map ({type(exc).__name__}: {exc})") from exc
 
 
+def _cloud(voxel_m: float, points_xy: np.ndarray, normals_xy: np.ndarray) -> PointMap:
+    """A place's point map as saved: the same points (one a voxel already, so ``add`` keeps
+    them all, in order) and the saved normals. A point's normal depends on the map as it was
+    when the point arrived, so recomputing them at once would move later registrations by a
+    millimetre or so; the normals are put back as they were (``PlaceMap`` has no public way)."""
+    cloud = PointMap(voxel_m)
+    cloud.add(points_xy)
+    if len(cloud.points_xy) != len(normals_xy):
+        raise ValueError(f"{len(points_xy)} points but {len(normals_xy)} normals")
+    cloud._n = normals_xy.copy()
+    return cloud
+
+
 def _mapper_from_dict(doc: dict, config: MappingConfig, sink: Sink | None) -> Mapper:
     m = Mapper(config, sink)
     frames = {}
     for d in doc["places"]:
+        cloud = _cloud(
+            config.point_cell_m,
+            np.asarray(d["points_place_xy"], float).reshape(-1, 2),
+            np.asarray(d["normals_place_xy"], float).reshape(-1, 2),
+        )
         place = Place(
             int(d["id"]),
             view_from_dict(d["view"]),
-            np.asarray(d["points_place_xy"], float).reshape(-1, 2),
+            cloud,
             [int(k) for k in d["keyframes"]],
             [np.asarray(T, float) for T in d["view_poses"]],
         )

@@ -28,10 +28,8 @@ from diktiometric.map.persistence import load_map, save_map
 from diktiometric.results import write_json
 from diktiometric.sink import Sink, log_observation
 from diktiometric.sonmap.occupancy import write_map_server
-from sensors.errors import ConfigError
-from sensors.geometry import between, compose
 from sensors.logs import open_log, read_tum
-from sensors.types import Observation
+from sensors.logs.synthetic import synthetic_odometry
 
 log = logging.getLogger(__name__)
 
@@ -43,24 +41,19 @@ FIGURE_NAME = "map.png"
 class OptimizeConfig:
     """What the runner does besides mapping.
 
-    ``synthetic_sigmas`` (m, m, rad): replace the log's odometry by the increments of its
-    reference poses plus seeded Gaussian noise of these standard deviations on each increment's
-    x, y and theta (for corrected logs, which carry no raw odometry). ``lenient``: skip bad log
+    ``synthetic_sigmas``: replace the log's odometry by the increments of its reference poses
+    through the motion model with these four sigmas, seeded (``sensors.logs.synthetic``; for
+    corrected logs, which carry no raw odometry). ``lenient``: skip bad log
     lines (counted by reason) instead of stopping at the first. ``grid``: a laser occupancy
     grid (None: when the log has no sonar, i.e. a real robot's log).
     """
 
     mapping: MappingConfig = MappingConfig()
-    synthetic_sigmas: tuple[float, float, float] | None = None
+    synthetic_sigmas: tuple[float, float, float, float] | None = None
     seed: int = 0
     lenient: bool = False
     grid: bool | None = None
     grid_resolution_m: float = 0.05
-
-    def __post_init__(self) -> None:
-        s = self.synthetic_sigmas
-        if s is not None and (len(s) != 3 or not all(v >= 0 and np.isfinite(v) for v in s)):
-            raise ConfigError(f"synthetic odometry sigmas must be 3 numbers >= 0, got {s}")
 
 
 @dataclass(frozen=True)
@@ -70,25 +63,6 @@ class OptimizeResult:
     mapper: Mapper = field(repr=False)
     stamps_s: np.ndarray = field(repr=False)
     poses_world: np.ndarray = field(repr=False)
-
-
-def synthetic_odometry(
-    observations: list[Observation], sigmas: tuple[float, float, float], seed: int
-) -> list[Observation]:
-    """The observations with ``odom_pose`` rebuilt from the increments of ``true_pose`` plus
-    seeded noise (one draw of 3 normals per increment, in file order)."""
-    if any(o.true_pose is None for o in observations):
-        raise ConfigError("synthetic odometry needs a reference pose for every observation")
-    rng = np.random.default_rng(seed)
-    out, odom = [], None
-    for k, o in enumerate(observations):
-        if k == 0:
-            odom = np.asarray(o.true_pose, float)
-        else:
-            d = between(observations[k - 1].true_pose, o.true_pose) + rng.normal(0.0, sigmas)
-            odom = compose(odom, d)
-        out.append(Observation(o.index, o.stamp_s, odom, o.scan, o.sonar, o.true_pose))
-    return out
 
 
 _LOCATION = re.compile(r"^.*?:\d+: ")
@@ -154,8 +128,10 @@ def optimize_log(
             **dataclasses.asdict(config),
         },
     )
+    synthetic_note = None
     if config.synthetic_sigmas is not None:
-        observations = synthetic_odometry(observations, config.synthetic_sigmas, config.seed)
+        synth = synthetic_odometry(observations, config.synthetic_sigmas, config.seed)
+        observations, synthetic_note = synth.observations, synth.provenance
     ref = _reference(observations, reference_path)
     if map_path is not None:
         mapper = load_map(map_path, config.mapping, sink)
@@ -189,15 +165,6 @@ def optimize_log(
     export_s = time.perf_counter() - t2
     odom = np.array([o.odom_pose for o in observations]).reshape(-1, 3)
     odom_stamps = np.array([o.stamp_s for o in observations])
-    synthetic_note = (
-        None
-        if config.synthetic_sigmas is None
-        else {
-            "sigmas": list(config.synthetic_sigmas),
-            "seed": config.seed,
-            "note": "odometry synthesised from the log's reference poses plus seeded noise",
-        }
-    )
     wall = map_s + solve_s
     n_scans = sum(1 for o in observations_new if o.scan is not None)
     summary = {
