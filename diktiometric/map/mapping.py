@@ -119,6 +119,9 @@ class MappingConfig:
     # started from the corners' D (corners give the basin, the scans the last centimetres:
     # real corners are few and noisy).
     refine_icp: bool = True
+    # Linearisations of the weighted least squares merge: the paper takes one (D is fixed, so
+    # further Gauss–Newton steps only re-linearise the internal relations, and cost as much).
+    merge_iterations: int = 1
 
     @classmethod
     def paper(cls) -> MappingConfig:
@@ -279,7 +282,9 @@ class Mapper:
                 reg = register_points(pts, place.cloud, D, cfg.registration, cfg.arc_floor)
                 if reg is not None:
                     D, C = reg
-            merged = merge_wls(place.view, view, m.pairs, D, C, solver="sparse")
+            merged = merge_wls(
+                place.view, view, m.pairs, D, C, solver="sparse", iterations=cfg.merge_iterations
+            )
             place.view = merged.view
             place.cloud.add(transform_points(D, pts))
             place.keyframes.append(view.index)
