@@ -240,7 +240,10 @@ class Cycle:
             for p in self.map.places
             if p.id in frames
         ]
-        arcs = [ArcDrawing(a.source_id, a.target_id, a.kind) for a in self.map.arcs]
+        arcs = [
+            ArcDrawing(a.source_id, a.target_id, "loop" if a.loop else a.kind)
+            for a in self.map.arcs
+        ]
         self.sink.map(places, arcs, self.map.current_id)
 
     def _record(

@@ -43,13 +43,15 @@ class Arc:
     """An arc between two places: the target place's frame in the source's, with covariance.
 
     ``kind``: ``odometry`` (the robot's odometry since the last view located in the source) or
-    ``corners`` (the matcher located the view that opened the target in the source)."""
+    ``corners`` (the matcher located the view that opened the target in the source); ``loop``:
+    the arc closes a loop (a network of places adds those, ``diktiometric.map.mapping``)."""
 
     source_id: int
     target_id: int
     T_source_target: np.ndarray  # (3,)
     cov: np.ndarray  # (3, 3), source frame
     kind: str
+    loop: bool = False
 
 
 class Place:
