@@ -226,3 +226,21 @@ def test_corners_stay_in_their_place_frame(office_saved):
     np.testing.assert_allclose(
         xy[ids == 3], transform_points(m.map.T_world_place(3), before), atol=1e-12
     )
+
+
+def test_laser_grid_is_free_along_beams_and_occupied_at_echoes(tmp_path):
+    from diktiometric.map.laser_grid import laser_grid
+    from diktiometric.sonmap.occupancy import read_map_server, write_map_server
+
+    # A robot at the centre of a 4 m square room: every beam ends on a wall 2 m away or more.
+    angles = np.linspace(-np.pi, np.pi, 360, endpoint=False)
+    c, s = np.abs(np.cos(angles)), np.abs(np.sin(angles))
+    ranges = 2.0 / np.maximum(c, s)
+    scan = LaserScan(angles, ranges, 10.0)
+    grid = laser_grid([scan] * 5, np.zeros((5, 3)), resolution_m=0.05)
+    p = grid.probability()
+    rows, cols = grid.spec.cell_of(np.array([[1.0, 0.3], [2.0, 0.3], [-2.0, -1.0], [0.0, 1.99]]))
+    assert p[rows[0], cols[0]] < 0.3  # inside the room: free
+    assert p[rows[1], cols[1]] > 0.7 and p[rows[2], cols[2]] > 0.7  # on a wall: occupied
+    loaded = read_map_server(write_map_server(grid, tmp_path))
+    assert loaded.occupancy().shape == grid.spec.shape
