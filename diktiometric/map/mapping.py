@@ -279,7 +279,7 @@ class Mapper:
         if m.matched and not full:
             D, C = m.T_place_view, m.cov
             if cfg.refine_icp:
-                reg = register_points(pts, place.cloud, D, cfg.registration, cfg.arc_floor)
+                reg = register_points(pts, place.cloud, D, cfg.registration, cfg.arc_floor, C)
                 if reg is not None:
                     D, C = reg
             merged = merge_wls(
@@ -376,7 +376,7 @@ class Mapper:
             return T0, P0, "odometry"
         if m.matched:
             return m.T_place_view, se2.symmetrise(m.cov, cfg.arc_floor), "corners"
-        reg = register_points(pts, place.cloud, T0, cfg.registration, cfg.arc_floor)
+        reg = register_points(pts, place.cloud, T0, cfg.registration, cfg.arc_floor, P0)
         if reg is not None:
             return reg[0], reg[1], "icp"
         return T0, P0, "odometry"

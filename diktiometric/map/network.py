@@ -92,10 +92,16 @@ def register_points(
     T_place_prior: np.ndarray,
     config: ScanToMapConfig,
     cov_floor: np.ndarray,
+    prior_cov: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """Scan-to-place registration of view points (view frame) from a prior ``T_place_view``:
-    the registered pose and its covariance (additive form, floored), or None if refused."""
-    r = register_scan(points_view_xy, cloud, T_place_prior, config)
+    the registered pose and its covariance (additive form, floored), or None if refused.
+
+    ``prior_cov`` (3×3, additive form, place frame) enters the registration as a Gaussian
+    term, so a direction the scans leave weak (along a corridor) is held by the prior rather
+    than by the normals' noise; the covariance returned is the scans' alone."""
+    info = None if prior_cov is None else np.linalg.inv(se2.symmetrise(prior_cov, cov_floor))
+    r = register_scan(points_view_xy, cloud, T_place_prior, config, prior_information=info)
     if not r.accepted:
         return None
     cov = se2.from_tangent(r.T_place_scan, r.cov)
