@@ -24,6 +24,7 @@ from viz.drawables import (
     local_view_arrays,
     place_extent_place_xy,
 )
+from viz.figures.occupancy import draw_grid
 from viz.figures.run import draw_world
 from viz.style import (
     ARC_COLOURS,
@@ -32,7 +33,6 @@ from viz.style import (
     CURRENT_PLACE_COLOUR,
     EDGE_COLOUR,
     MATERIAL_COLOURS,
-    OCCUPANCY_CMAP,
     PATH_COLOURS,
     PLACE_AXIS_COLOURS,
     PLACE_EXTENT_COLOUR,
@@ -116,8 +116,8 @@ def draw_diktiometric_map(
                 label=_once(seen, "current place" if current else "place extent"),
                 zorder=1.5,
             )
-        parts = local_view_arrays(p.view)
-        for edge in parts["edges"]:
+        parts = local_view_arrays([p.view])
+        for edge in parts.edges():
             ax.plot(
                 *transform_points(T, edge).T,
                 "-",
@@ -126,18 +126,14 @@ def draw_diktiometric_map(
                 label=_once(seen, "extended views"),
                 zorder=2,
             )
-        xy = (
-            transform_points(T, parts["corners_xy"])
-            if len(parts["corners_xy"])
-            else np.zeros((0, 2))
-        )
+        xy = transform_points(T, parts.corners_xy) if len(parts.corners_xy) else np.zeros((0, 2))
         for kind in ("convex", "concave"):
-            mask = parts["class_ids"] == CORNER_CLASS_IDS[kind]
+            mask = parts.class_ids == CORNER_CLASS_IDS[kind]
             if np.any(mask):
                 ax.scatter(
                     *xy[mask].T, s=18, color=CORNER_COLOURS[kind], zorder=4, label=_once(seen, kind)
                 )
-        mask = parts["class_ids"] == CORNER_CLASS_IDS["ending"]
+        mask = parts.class_ids == CORNER_CLASS_IDS["ending"]
         if np.any(mask):
             ax.scatter(
                 *xy[mask].T,
@@ -256,15 +252,7 @@ def plot_fig3(
     prob = np.asarray(prob_grid, dtype=float)
     x0, y0 = (float(v) for v in np.asarray(origin_xy, dtype=float)[:2])
     extent = (x0, x0 + prob.shape[1] * resolution_m, y0, y0 + prob.shape[0] * resolution_m)
-    grid_ax.imshow(
-        prob,
-        origin="lower",
-        extent=extent,
-        cmap=OCCUPANCY_CMAP,
-        vmin=0.0,
-        vmax=1.0,
-        interpolation="nearest",
-    )
+    draw_grid(grid_ax, prob, extent)
     # the glass outlined on the grid too: the sonar sees it, the laser does not
     glass = segments_by_material.get("glass") if segments_by_material else None
     if glass is not None and len(glass):
