@@ -165,3 +165,20 @@ def test_bad_lines_are_counted_by_reason_without_file_and_line():
     ]
     counts = bad_lines_by_reason(problems)
     assert sum(counts.values()) == 3 and len(counts) == 2
+
+
+@pytest.mark.parametrize(
+    "text, words",
+    [
+        ("{not json", "cannot read the map"),
+        ('{"format": "something-else"}', "not a diktiometric-map file"),
+        ('{"format": "diktiometric-map", "version": 99}', "version 99"),
+        ('{"format": "diktiometric-map", "version": 1, "places": []}', "malformed map"),
+    ],
+)
+def test_a_bad_map_file_is_one_clear_error(run_log, tmp_path, capsys, text, words):
+    bad = tmp_path / "bad.json"
+    bad.write_text(text)
+    code = main(["optimize", str(run_log), "--map", str(bad), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert code == 1 and str(bad) in err and words in err
