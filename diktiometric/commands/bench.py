@@ -1,12 +1,23 @@
 """Measure speed. SUBJECT is one of the benchmark modules (sensors, features, match, merge,
-occupancy, cycle, viz, explore) or ``all``. Prints the figures and writes ``bench-SUBJECT.json`` to
+occupancy, cycle, viz, optimize, explore) or ``all``. Prints the figures and writes
+``bench-SUBJECT.json`` to
 --out."""
 
 from __future__ import annotations
 
 import argparse
 
-SUBJECTS = ("sensors", "features", "match", "merge", "occupancy", "cycle", "viz", "explore")
+SUBJECTS = (
+    "sensors",
+    "features",
+    "match",
+    "merge",
+    "occupancy",
+    "cycle",
+    "viz",
+    "optimize",
+    "explore",
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

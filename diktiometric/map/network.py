@@ -2,12 +2,13 @@
 that optimises the places' frames.
 
 * A **place** keeps its contents in its own frame: its local or extended view (corners,
-  chains) and the echo points of the scans merged into it (for ICP). Its frame is the frame of
-  the view that opened it.
+  chains) and the echo points of the scans merged into it (for scan-to-place registration).
+  Its frame is the frame of the view that opened it.
 * An **arc** holds the rigid displacement ``T_source_target`` between two place frames with
   its covariance, and says where it came from: ``corners`` (the corner matcher), ``icp`` (scan
-  registration), ``odometry`` (odometry alone). A loop-closure arc (``loop=True``) joins the
-  new place to an older one its view self-located in.
+  registration, ``lasmap.matching.scan_to_map``), ``odometry`` (odometry alone). A
+  loop-closure arc (``loop=True``) joins the new place to an older one its view self-located
+  in.
 * Only place frames are optimised (``graph.network.PlaceNetwork``: iSAM2 as the map grows, a
   robust batch solve offline); corners never leave their place's frame. Global products —
   corners in one frame, the trajectory — are *derived* by composing the current frames.
@@ -22,6 +23,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from diktiometric.lasmap.matching.scan_to_map import PlaceMap as PointMap
+from diktiometric.lasmap.matching.scan_to_map import ScanToMapConfig, register_scan
 from diktiometric.lasmap.views import LocalView
 from diktiometric.map import se2
 from diktiometric.sink import ArcDrawing, PlaceDrawing
@@ -35,15 +38,20 @@ ARC_SOURCES = ("corners", "icp", "odometry")
 class Place:
     """One place: its view and echo points in the place frame, the keyframes merged into it.
 
-    ``points_place_xy`` are the echoes (m, place frame) of its scans, thinned to one point per
-    ``point_cell_m`` cell; ``view_poses`` the ``T_place_view`` of each merged keyframe.
+    ``cloud`` holds the echoes (m, place frame) of its scans, one point per voxel, with their
+    normals (``lasmap.matching.scan_to_map.PlaceMap``), for scan-to-place registration;
+    ``view_poses`` the ``T_place_view`` of each merged keyframe.
     """
 
     id: int
     view: LocalView
-    points_place_xy: np.ndarray
+    cloud: PointMap
     keyframes: list[int] = field(default_factory=list)
     view_poses: list[np.ndarray] = field(default_factory=list)
+
+    @property
+    def points_place_xy(self) -> np.ndarray:
+        return self.cloud.points_xy
 
     @property
     def n_views(self) -> int:
@@ -69,14 +77,35 @@ class Arc:
     kind: str  # one of ARC_SOURCES
     loop: bool = False
 
+    @property
+    def source_id(self) -> int:  # the names of diktiometric.map.places.Arc
+        return self.source
 
-def thin_points(points_xy: np.ndarray, cell_m: float) -> np.ndarray:
-    """One point per ``cell_m`` square (the first in input order): bounds a place's cloud."""
-    if len(points_xy) == 0 or cell_m <= 0:
-        return points_xy
-    cells = np.floor(points_xy / cell_m).astype(np.int64)
-    _, first = np.unique(cells, axis=0, return_index=True)
-    return points_xy[np.sort(first)]
+    @property
+    def target_id(self) -> int:
+        return self.target
+
+
+def register_points(
+    points_view_xy: np.ndarray,
+    cloud: PointMap,
+    T_place_prior: np.ndarray,
+    config: ScanToMapConfig,
+    cov_floor: np.ndarray,
+    prior_cov: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Scan-to-place registration of view points (view frame) from a prior ``T_place_view``:
+    the registered pose and its covariance (additive form, floored), or None if refused.
+
+    ``prior_cov`` (3×3, additive form, place frame) enters the registration as a Gaussian
+    term, so a direction the scans leave weak (along a corridor) is held by the prior rather
+    than by the normals' noise; the covariance returned is the scans' alone."""
+    info = None if prior_cov is None else np.linalg.inv(se2.symmetrise(prior_cov, cov_floor))
+    r = register_scan(points_view_xy, cloud, T_place_prior, config, prior_information=info)
+    if not r.accepted:
+        return None
+    cov = se2.from_tangent(r.T_place_scan, r.cov)
+    return r.T_place_scan, se2.symmetrise(cov, cov_floor)
 
 
 class DiktiometricMap:
@@ -91,6 +120,12 @@ class DiktiometricMap:
         self.arcs: list[Arc] = []
         self.network = PlaceNetwork(loop_kernel=loop_kernel, loop_kernel_k=loop_kernel_k)
         self.rejected_loops: set[int] = set()  # arc indices the robust solve gave weight 0
+        # Marginals of place frames, computed once when first asked. A new place at the end of
+        # a chain leaves older places' marginals unchanged, and a loop closure only shrinks
+        # them: a cached covariance is never smaller than the current one, so it can only widen
+        # the loop gate, never hide a candidate. Recomputing every place's marginal at every
+        # new place would make mapping quadratic in the number of places.
+        self._cov_cache: dict[int, np.ndarray] = {}
 
     # -- growing -------------------------------------------------------------------------
     def add_place(self, place: Place, T_world_place_guess: np.ndarray) -> None:
@@ -112,6 +147,7 @@ class DiktiometricMap:
         """The robust batch solve; its frames become the map's, its rejections are kept."""
         sol = self.network.solve_batch(method)
         self.network.adopt(sol.poses)
+        self._cov_cache.clear()
         self.rejected_loops = {k for k, w in sol.loop_weights.items() if w < 0.5}
         return sol
 
@@ -121,8 +157,12 @@ class DiktiometricMap:
 
     def cov_world_place(self, place_id: int) -> np.ndarray:
         """Marginal covariance of a place frame (additive form, world frame)."""
-        T = self.T_world_place(place_id)
-        return se2.from_tangent(T, self.network.marginal_cov(place_id))
+        cov = self._cov_cache.get(place_id)
+        if cov is None:
+            T = self.T_world_place(place_id)
+            cov = se2.from_tangent(T, self.network.marginal_cov(place_id))
+            self._cov_cache[place_id] = cov
+        return cov
 
     def T_world(self, place_id: int, T_place_x: np.ndarray) -> np.ndarray:
         return compose(self.T_world_place(place_id), T_place_x)
