@@ -1,7 +1,6 @@
 """Measure speed. SUBJECT is one of the benchmark modules (sensors, features, match, merge,
 occupancy, cycle, viz, optimize, explore) or ``all``. Prints the figures and writes
-``bench-SUBJECT.json`` to
---out."""
+``bench-SUBJECT.json`` to --out."""
 
 from __future__ import annotations
 
