@@ -1,7 +1,8 @@
 """Explore a world autonomously: the agents negotiate where the robot goes next (the
 Proposal Mechanism) until nothing acceptable is left or a budget runs out. Writes run.jsonl
-(the observations), agents.jsonl (every message and blackboard write), map.yaml + map.pgm
-(the grid), fig3.png, coverage.png, config.json and summary.json into --out."""
+(the observations), agents.jsonl (every message and blackboard write), map.json (the map of
+places), map.yaml + map.pgm (the grid), fig3.png, coverage.png, config.json and summary.json
+into --out."""
 
 from __future__ import annotations
 
@@ -30,13 +31,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import json
     import sys
+    from dataclasses import replace
 
     from diktiometric.commands.simulate import close_live_sink, open_live_sink
+    from diktiometric.cycle import CycleConfig
     from diktiometric.runners.explore import ExploreConfig, explore_run
+    from sensors.errors import ConfigError
     from sensors.world import resolve_world
 
+    if args.no_local_views:
+        raise ConfigError(
+            "explore: LASMAP works on the local views; --no-local-views does not apply"
+        )
     world = resolve_world(args.world)
     config = ExploreConfig(
+        cycle=replace(CycleConfig(), grid_every=args.grid_every),
         strategy=args.strategy,
         seed=args.seed,
         max_cycles=args.max_cycles,
