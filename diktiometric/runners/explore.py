@@ -442,6 +442,8 @@ def explore_run(
         def on_round(neg: Negotiation, chosen: int | None, path: np.ndarray) -> None:
             # fig3's right-hand side, beyond the glass partition: proposed, vetoed, chosen.
             if right_x is not None:
+                if chosen is not None and neg.proposals[chosen].target_xy[0] > right_x:
+                    state.right["chosen_any_proposer"] += 1
                 for p in neg.proposals.values():
                     if p.proposer == "LASMAP" and p.target_xy[0] > right_x:
                         state.right["proposed"] += 1
@@ -536,7 +538,9 @@ class _RunState:
     curve_c: list = field(default_factory=list)
     true_xy: list = field(default_factory=list)
     cycle_ms: list = field(default_factory=list)
-    right: dict = field(default_factory=lambda: {"proposed": 0, "vetoed": 0, "chosen": 0})
+    right: dict = field(
+        default_factory=lambda: {"proposed": 0, "vetoed": 0, "chosen": 0, "chosen_any_proposer": 0}
+    )
     view: object = None
     view_err: list = field(default_factory=list)
     stage_ms: list = field(default_factory=list)
