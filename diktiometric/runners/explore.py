@@ -420,8 +420,6 @@ def explore_run(
                 state.curve_d.append(robot.distance_m)
                 state.curve_c.append(coverage_reachable(grid.logodds, truth))
             state.true_xy.append(obs.true_pose[:2].copy())
-            if rec.new_place and rec.arc_kind == "loop":
-                state.loops += 1
             arch.blackboard.write(
                 "sensed",
                 {
@@ -488,7 +486,10 @@ def explore_run(
             for p in cycle.map.places
             if p.id in frames
         ]
-        arc_drawings = [ArcDrawing(a.source_id, a.target_id, a.kind) for a in cycle.map.arcs]
+        arc_drawings = [
+            ArcDrawing(a.source_id, a.target_id, "loop" if a.loop else a.kind)
+            for a in cycle.map.arcs
+        ]
         result = ExploreResult(
             out_dir=out_dir,
             exit_reason=exit_reason,
@@ -503,7 +504,7 @@ def explore_run(
             closed_polygons=closed_polygons(knowledge.chains),
             corners_seen=knowledge.chains.n_corners_seen,
             places=len(cycle.map.places),
-            loop_closures=state.loops,
+            loop_closures=sum(1 for a in cycle.map.arcs if a.loop),
             wall_time_s=time.perf_counter() - t_start,
             distance_curve_m=np.asarray(state.curve_d),
             coverage_curve=np.asarray(state.curve_c),
@@ -532,7 +533,6 @@ def explore_run(
 @dataclass
 class _RunState:
     cycles: int = 0
-    loops: int = 0
     last_pose: np.ndarray | None = None
     curve_d: list = field(default_factory=list)
     curve_c: list = field(default_factory=list)
