@@ -272,6 +272,7 @@ def places_document(cycle: Cycle, T_world_first: np.ndarray) -> dict:
             "T_source_target": a.T_source_target,
             "cov": a.cov,
             "kind": a.kind,
+            "loop": a.loop,
         }
         for a in cycle.map.arcs
     ]
