@@ -1,11 +1,22 @@
 """Measure speed. SUBJECT is one of the benchmark modules (sensors, features, match, merge,
-occupancy, cycle, viz) or ``all``. Prints the figures and writes ``bench-SUBJECT.json`` to --out."""
+occupancy, cycle, viz, optimize, explore) or ``all``. Prints the figures and writes
+``bench-SUBJECT.json`` to --out."""
 
 from __future__ import annotations
 
 import argparse
 
-SUBJECTS = ("sensors", "features", "match", "merge", "occupancy", "cycle", "viz")
+SUBJECTS = (
+    "sensors",
+    "features",
+    "match",
+    "merge",
+    "occupancy",
+    "cycle",
+    "viz",
+    "optimize",
+    "explore",
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

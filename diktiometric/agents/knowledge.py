@@ -1,0 +1,104 @@
+"""What the representation agents know, and the costmap PP plans on.
+
+LASMAP's knowledge is the map's chains (:class:`diktiometric.lasmap.strategy.ChainMap`) and
+the laser's free space (:class:`LaserLayer`); SONMAP's is the sonar occupancy grid. PP plans
+on the representations that take part in the run (``members``): with SONMAP, on the grid's
+known-free cells (the sonar sees glass); with LASMAP, its laser obstacles are added (the
+laser sees absorbers the sonar does not); LASMAP alone gives PP only the laser layer —
+which holds free what lies behind glass, the failure the paper warns of.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from diktiometric.agents.laser_layer import LaserLayer
+from diktiometric.lasmap.strategy import ChainMap, LasmapStrategyConfig
+from diktiometric.planner import Costmap, PlannerConfig, build_costmap
+from diktiometric.sonmap.occupancy import GridSpec, OccupancyGrid
+
+
+@dataclass
+class Knowledge:
+    spec: GridSpec
+    grid: OccupancyGrid
+    laser: LaserLayer
+    chains: ChainMap
+    planner: PlannerConfig
+    members: frozenset[str]  # representations PP plans with: {"LASMAP", "SONMAP"}
+    robot_xy: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    T_world_robot: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    version: int = 0  # bumped by every sensing cycle
+    _costmap: tuple[int, Costmap] | None = None
+    _grid_costmap: tuple[int, Costmap] | None = None
+
+    @classmethod
+    def create(
+        cls,
+        spec: GridSpec,
+        grid: OccupancyGrid,
+        planner: PlannerConfig,
+        members: frozenset[str],
+        lasmap: LasmapStrategyConfig = LasmapStrategyConfig(),
+    ) -> Knowledge:
+        return cls(spec, grid, LaserLayer(spec), ChainMap(lasmap), planner, members)
+
+    def pp_probability(self) -> np.ndarray:
+        if "SONMAP" in self.members:
+            p = self.grid.probability()
+            if "LASMAP" in self.members:
+                p = np.where(self.laser.occupied(), 1.0, p)
+            return p
+        return self.laser.probability()
+
+    def grid_costmap(self) -> Costmap:
+        """The sonar grid's own costmap (what SONMAP's strategy reads), once per cycle."""
+        if self._grid_costmap is None or self._grid_costmap[0] != self.version:
+            self._grid_costmap = (
+                self.version,
+                build_costmap(self.grid.probability(), self.spec, self.planner),
+            )
+        return self._grid_costmap[1]
+
+    def standing(self, costmap: Costmap, within_m: float = 0.6) -> np.ndarray:
+        """Where the robot stands for planning: its own position, or — when the costmap
+        holds it blocked (a wall nearer than the inflation, sonar noise) — the centre of the
+        nearest open cell within ``within_m``; its own position if there is none."""
+        open_xy = nearest_open(costmap, self.robot_xy, within_m)
+        return self.robot_xy.copy() if open_xy is None else open_xy
+
+    def costmap(self) -> Costmap:
+        """PP's costmap (known-free cells only), rebuilt once per sensing cycle."""
+        if self._costmap is None or self._costmap[0] != self.version:
+            self._costmap = (
+                self.version,
+                build_costmap(self.pp_probability(), self.spec, self.planner),
+            )
+        return self._costmap[1]
+
+
+def nearest_open(costmap: Costmap, xy: np.ndarray, within_m: float) -> np.ndarray | None:
+    """The centre of the open (unblocked) cell nearest to ``xy`` within ``within_m`` (``xy``
+    itself when its cell is open; None when there is none or ``xy`` is outside)."""
+    spec = costmap.spec
+    (r,), (c,) = spec.cell_of(np.asarray(xy, dtype=float)[:2])
+    if not spec.inside(np.array([r]), np.array([c]))[0]:
+        return None
+    if not costmap.blocked[r, c]:
+        return np.asarray(xy, dtype=float)[:2].copy()
+    k = int(np.ceil(within_m / spec.resolution_m))
+    r0, r1 = max(r - k, 0), min(r + k + 1, spec.shape[0])
+    c0, c1 = max(c - k, 0), min(c + k + 1, spec.shape[1])
+    rr, cc = np.nonzero(~costmap.blocked[r0:r1, c0:c1])
+    if rr.size == 0:
+        return None
+    d2 = (rr + r0 - r) ** 2 + (cc + c0 - c) ** 2
+    best = np.lexsort((cc, rr, d2))[0]
+    if d2[best] * spec.resolution_m**2 > within_m**2:
+        return None
+    return spec.centre_of(np.array([rr[best] + r0]), np.array([cc[best] + c0]))[0]
+
+
+__all__ = ["Knowledge", "nearest_open"]

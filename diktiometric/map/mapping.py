@@ -1,0 +1,459 @@
+"""Building the diktiometric map from a stream of observations (Model→Match→Merge per keyframe).
+
+``Mapper`` is a map of places the cycle step drives (``diktiometric.map.places.MapOfPlaces``):
+each keyframe (``diktiometric.map.keyframes``) goes through ``diktiometric.cycle.Cycle``, which
+senses, models the local view and hands it to :meth:`Mapper.locate_and_merge` — the network
+of places is the cycle's map, not a second copy of its loop. One keyframe at a time:
+
+1. **Model** — the scan's local view (corners) and its echo points, robot frame.
+2. **Match** — self-location in the *current* place, with the odometric prediction of
+   ``T_place_view`` as the matcher's prior.
+3. **Merge** — matched, and the place policy lets the place grow: the view is merged into the
+   place's extended view (the paper's weighted least squares) and the robot is located in it.
+   Otherwise a **new place** opens at the view's frame, with an arc from the place it leaves:
+   its displacement from registering the view against that place — the corners if they
+   matched (the place was closed by a bound), else ICP of the scans started from odometry,
+   else odometry alone. The paper computes this arc from odometry alone; ``arc_source=
+   "odometry"`` keeps that.
+4. **Loop** — a new place's view is matched against older places the network's estimate and
+   marginals say may overlap (``diktiometric.map.loop_closure``); each match adds a robust loop
+   arc. The network is updated (iSAM2) after every new place.
+
+The place policy (paper: a new place only when the view cannot self-locate) gains two bounds
+in :class:`PolicyConfig`: a place's **extent** (a view predicted farther than
+``max_place_extent_m`` from the place frame starts a new place: the corners' error grows with
+their lever arm from the frame, and a new frame keeps it local, as the paper wants uncertainty
+"locally bounded") and its **number of views** (the dense weighted least squares costs O(k³)
+in the place's corners). ``PolicyConfig.paper()`` has neither.
+
+The robot is located relative to its current place: every observation (keyframe or not) is
+recorded as ``(place id, T_place_robot)``; skipped scans by odometry from their keyframe.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from diktiometric.cycle import Cycle, CycleConfig
+from diktiometric.cycle import StepRecord as CycleRecord
+from diktiometric.lasmap.features import FeatureConfig
+from diktiometric.lasmap.matching import MatchConfig, match_views
+from diktiometric.lasmap.matching.scan_to_map import PlaceMap as PointMap
+from diktiometric.lasmap.matching.scan_to_map import ScanToMapConfig
+from diktiometric.lasmap.merging import merge_wls
+from diktiometric.lasmap.views import LocalView
+from diktiometric.map import se2
+from diktiometric.map.keyframes import KeyframeConfig, KeyframeSelector
+from diktiometric.map.loop_closure import LoopConfig, close_loops
+from diktiometric.map.network import ARC_SOURCES, Arc, DiktiometricMap, Place, register_points
+from diktiometric.map.places import Located
+from diktiometric.sink import NullSink, Sink
+from graph.network import BatchSolution, IndeterminateSystemError
+from sensors.errors import ConfigError
+from sensors.geometry import between, compose, inverse, transform_points
+from sensors.odometry import OdometryConfig, motion_covariance
+from sensors.types import Observation
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    """When a place stops growing, and where a new place's arc comes from."""
+
+    max_place_extent_m: float | None = 2.0
+    max_place_views: int | None = 10
+    arc_source: str = "registered"  # "registered" (corners, then ICP, then odometry) | "odometry"
+
+    def __post_init__(self) -> None:
+        if self.arc_source not in ("registered", "odometry"):
+            raise ConfigError(
+                f"arc_source must be 'registered' or 'odometry', got {self.arc_source!r}"
+            )
+        if self.max_place_views is not None and self.max_place_views < 1:
+            raise ConfigError("max_place_views must be >= 1")
+
+    @classmethod
+    def paper(cls) -> PolicyConfig:
+        """The paper's policy: a new place only on refusal, its arc from odometry."""
+        return cls(max_place_extent_m=None, max_place_views=None, arc_source="odometry")
+
+
+@dataclass(frozen=True)
+class MappingConfig:
+    """Everything the map builder uses (metres, radians)."""
+
+    features: FeatureConfig = FeatureConfig()
+    match: MatchConfig = MatchConfig()
+    registration: ScanToMapConfig = ScanToMapConfig()  # scan-to-place, "icp" arcs
+    # A loop is registered from a looser prediction (wider gates) and must be well posed in
+    # every direction: a corridor's scans fix nothing along it, and a wrong loop costs more
+    # than a missed one (information ratio 0.1, five times the sequential arcs').
+    loop_registration: ScanToMapConfig = ScanToMapConfig(
+        gates_m=(1.0, 0.5, 0.25, 0.1),
+        min_inlier_fraction=0.5,
+        max_rmse_m=0.05,
+        min_information_ratio=0.1,
+    )
+    keyframes: KeyframeConfig = KeyframeConfig()
+    policy: PolicyConfig = PolicyConfig()
+    loop: LoopConfig = LoopConfig()
+    odometry: OdometryConfig = OdometryConfig(alpha1=0.05, alpha2=0.002, alpha3=0.02, alpha4=0.002)
+    odometry_floor_sigmas: tuple[float, float, float] = (0.02, 0.02, float(np.deg2rad(1.0)))
+    # Registered covariances (ICP's from its residuals, the matcher's EKF) assume independent
+    # errors and are optimistic on real scans; this floor keeps one arc from dominating.
+    arc_floor_sigmas: tuple[float, float, float] = (0.01, 0.01, float(np.deg2rad(0.25)))
+    point_cell_m: float = 0.05  # a place's echo points: one per voxel of this size
+    # A new place's cloud starts with the points of the place it leaves within this radius of
+    # the new frame, so registration never starts from a single scan.
+    seed_radius_m: float = 4.0
+    loop_kernel: str = "cauchy"  # robust kernel of loop arcs in iSAM2
+    loop_kernel_k: float = 3.0
+    batch_method: str = "gnc"  # the offline solve at the end
+    # Not in the paper: a view located by its corners is registered once more, scan to place,
+    # started from the corners' D (corners give the basin, the scans the last centimetres:
+    # real corners are few and noisy).
+    refine_icp: bool = True
+    # Linearisations of the weighted least squares merge: the paper takes one (D is fixed, so
+    # further Gauss–Newton steps only re-linearise the internal relations, and cost as much).
+    merge_iterations: int = 1
+
+    @classmethod
+    def paper(cls) -> MappingConfig:
+        """The paper's map: its place policy, odometric arcs, D from the corners alone."""
+        return cls(policy=PolicyConfig.paper(), refine_icp=False)
+
+    def odometry_cov(self, delta: np.ndarray) -> np.ndarray:
+        """Covariance of one odometric increment ``T_prev_next`` (additive, prev frame)."""
+        P = se2.from_tangent(delta, motion_covariance(delta, self.odometry))
+        return P + np.diag(np.square(self.odometry_floor_sigmas))
+
+    @property
+    def arc_floor(self) -> np.ndarray:
+        return np.square(np.asarray(self.arc_floor_sigmas, float))
+
+
+@dataclass(frozen=True)
+class MapStep:
+    """What one keyframe did to the map: ``action`` is ``first``, ``merged`` or ``new_place``
+    (with the arc's source in ``arc_kind`` and why the place was left in ``reason``)."""
+
+    index: int
+    stamp_s: float
+    place_id: int
+    action: str
+    arc_kind: str = ""
+    reason: str = ""
+    loop_closures: int = 0
+
+
+@dataclass
+class RobotState:
+    """Where the robot is: its place and ``T_place_robot`` at the last keyframe, with its
+    covariance (additive form, place frame)."""
+
+    place_id: int
+    T_place_key: np.ndarray
+    cov_place_key: np.ndarray
+
+
+@dataclass
+class Trajectory:
+    """Every observation's ``(place id, T_place_robot)``, in log order."""
+
+    indices: list[int] = field(default_factory=list)
+    stamps_s: list[float] = field(default_factory=list)
+    place_ids: list[int] = field(default_factory=list)
+    T_place_robot: list[np.ndarray] = field(default_factory=list)
+    keyframe: list[bool] = field(default_factory=list)
+
+    def append(self, obs: Observation, place_id: int, T: np.ndarray, key: bool) -> None:
+        self.indices.append(int(obs.index))
+        self.stamps_s.append(float(obs.stamp_s))
+        self.place_ids.append(int(place_id))
+        self.T_place_robot.append(np.asarray(T, float).copy())
+        self.keyframe.append(bool(key))
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+
+class Mapper:
+    """Builds the diktiometric map one observation at a time (see the module docstring)."""
+
+    def __init__(self, config: MappingConfig = MappingConfig(), sink: Sink | None = None) -> None:
+        self.config = config
+        self.sink = sink if sink is not None else NullSink()
+        self.map = DiktiometricMap(config.loop_kernel, config.loop_kernel_k)
+        self.selector = KeyframeSelector(config.keyframes)
+        # The cycle step (Sense, Model, then this map's Match and Merge) runs every keyframe.
+        self.cycle = Cycle(
+            CycleConfig(features=config.features, match=config.match, odometry=config.odometry),
+            sink=self.sink,
+            place_map=self,
+        )
+        self.robot: RobotState | None = None
+        self.odom_key = np.zeros(3)  # odometry at the last keyframe
+        self.trajectory = Trajectory()
+        self.steps: list[MapStep] = []
+        self.refusals: dict[str, int] = {}
+        self.indeterminate: str | None = None
+        self.last_stamp_s = -np.inf
+        self.first_stamp_s: float | None = None
+        self.n_observations = 0
+        self.n_scans = 0
+
+    # -- one observation -----------------------------------------------------------------
+    def process(self, obs: Observation) -> CycleRecord | None:
+        """Take one observation: a keyframe steps through the cycle (whose Match and Merge are
+        :meth:`locate_and_merge`), another is posed by odometry from the last keyframe.
+        Returns the cycle's record of a keyframe, None for a skipped observation."""
+        self.last_stamp_s = max(self.last_stamp_s, float(obs.stamp_s))
+        if self.first_stamp_s is None:
+            self.first_stamp_s = float(obs.stamp_s)
+        self.n_observations += 1
+        if obs.scan is not None:
+            self.n_scans += 1
+        key = self.selector.offer(obs)
+        if key is None:
+            if self.robot is not None:
+                r = self.robot
+                T = compose(r.T_place_key, between(self.odom_key, obs.odom_pose))
+                self.trajectory.append(obs, r.place_id, T, key=False)
+            return None
+        if self.robot is None:
+            self.odom_key = np.array(obs.odom_pose, float)  # anchors the first place
+        record = self.cycle.step(obs)
+        self.odom_key = np.array(obs.odom_pose, float)
+        self.trajectory.append(obs, self.robot.place_id, self.robot.T_place_key, key=True)
+        return record
+
+    # -- the map's part of one cycle (diktiometric.map.places.MapOfPlaces) ---------------
+    @property
+    def places(self) -> list[Place]:
+        return list(self.map.places.values())
+
+    @property
+    def arcs(self) -> list[Arc]:
+        return self.map.arcs
+
+    @property
+    def current_id(self) -> int | None:
+        return None if self.robot is None else self.robot.place_id
+
+    related_id = current_id
+
+    @property
+    def T_place_robot(self) -> np.ndarray:
+        return np.zeros(3) if self.robot is None else self.robot.T_place_key
+
+    def world_frames(self, T_world_first: np.ndarray) -> dict[int, np.ndarray]:
+        """The network's current frames, moved so the first place sits at ``T_world_first``."""
+        if not self.map.places:
+            return {}
+        first = min(self.map.places)
+        T_shift = compose(np.asarray(T_world_first, float), inverse(self.map.T_world_place(first)))
+        return {p: compose(T_shift, self.map.T_world_place(p)) for p in self.map.places}
+
+    def locate_and_merge(self, view: LocalView, odom_delta: np.ndarray) -> Located:
+        """Match the view in the current place; merge it, or open a new place with its arc and
+        seek loop closures (see the module docstring)."""
+        pts = view.points_xy
+        t0 = time.perf_counter()
+        if self.robot is None:
+            return self._first(view, pts)
+        cfg, r = self.config, self.robot
+        delta = np.asarray(odom_delta, float)
+        T0, P0 = se2.compose_cov(r.T_place_key, r.cov_place_key, delta, cfg.odometry_cov(delta))
+        P0 = se2.symmetrise(P0)
+        place = self.map.places[r.place_id]
+        m = match_views(view, place.view, T0, P0, cfg.match)
+        match_ms = _ms(t0)
+        full = self._full(place, T0)
+        t1 = time.perf_counter()
+        if m.matched and not full:
+            D, C = m.T_place_view, m.cov
+            if cfg.refine_icp:
+                reg = register_points(pts, place.cloud, D, cfg.registration, cfg.arc_floor, C)
+                if reg is not None:
+                    D, C = reg
+            merged = merge_wls(
+                place.view, view, m.pairs, D, C, solver="sparse", iterations=cfg.merge_iterations
+            )
+            place.view = merged.view
+            place.cloud.add(transform_points(D, pts))
+            place.keyframes.append(view.index)
+            place.view_poses.append(D.copy())
+            self.robot = RobotState(place.id, D, C)
+            self.steps.append(MapStep(view.index, view.stamp_s, place.id, "merged"))
+            return Located(
+                place.id,
+                True,
+                False,
+                True,
+                "",
+                len(m.pairs),
+                D,
+                C,
+                None,
+                None,
+                match_ms,
+                _ms(t1),
+            )
+        reason = full if (m.matched and full) else m.reason
+        self.refusals[_reason_class(reason)] = self.refusals.get(_reason_class(reason), 0) + 1
+        D, C, kind = self._arc_displacement(m, place, pts, T0, P0)
+        cloud = PointMap(cfg.point_cell_m)
+        cloud.add(pts)
+        if cfg.seed_radius_m > 0:
+            seed = place.cloud.within(D[:2], cfg.seed_radius_m)
+            cloud.add(transform_points(inverse(D), seed))
+        new = Place(len(self.map.places), view, cloud, [view.index], [np.zeros(3)])
+        self.map.add_place(new, compose(self.map.T_world_place(place.id), D))
+        arc = Arc(place.id, new.id, D, C, kind)
+        self.map.add_arc(arc)
+        self._update()
+        loops = []
+        if self.indeterminate is None and cfg.loop.enabled:
+            loops = close_loops(
+                self.map, new, cfg.loop, cfg.match, cfg.loop_registration, cfg.arc_floor
+            )
+            for loop in loops:
+                self.map.add_arc(loop)
+            if loops:
+                self._update()
+        self.robot = RobotState(new.id, np.zeros(3), np.zeros((3, 3)))
+        self.steps.append(
+            MapStep(view.index, view.stamp_s, new.id, "new_place", kind, reason, len(loops))
+        )
+        return Located(
+            new.id,
+            False,
+            True,
+            m.matched,
+            reason,
+            len(m.pairs),
+            np.zeros(3),
+            np.zeros((3, 3)),
+            place.id,
+            arc,
+            match_ms,
+            _ms(t1),
+        )
+
+    def _first(self, view: LocalView, pts: np.ndarray) -> Located:
+        cloud = PointMap(self.config.point_cell_m)
+        cloud.add(pts)
+        place = Place(0, view, cloud, [view.index], [np.zeros(3)])
+        self.map.add_place(place, self.odom_key)  # the map's world frame: odometry's
+        self._update()
+        self.robot = RobotState(0, np.zeros(3), np.zeros((3, 3)))
+        self.steps.append(MapStep(view.index, view.stamp_s, 0, "first"))
+        return Located(
+            0, False, True, None, "", 0, np.zeros(3), np.zeros((3, 3)), None, None, 0.0, 0.0
+        )
+
+    def _full(self, place: Place, T_place_view: np.ndarray) -> str:
+        """Why the policy closes ``place`` to a view predicted at ``T_place_view`` ('' if not)."""
+        pol = self.config.policy
+        if pol.max_place_views is not None and place.n_views >= pol.max_place_views:
+            return f"place full: {place.n_views} views"
+        if pol.max_place_extent_m is not None:
+            d = float(np.hypot(T_place_view[0], T_place_view[1]))
+            if d > pol.max_place_extent_m:
+                return f"place extent: view {d:.2f} m from the place frame"
+        return ""
+
+    def _arc_displacement(self, m, place: Place, pts, T0, P0):
+        """``T_place_new``, its covariance and its source (see the module docstring)."""
+        cfg = self.config
+        if cfg.policy.arc_source == "odometry":
+            return T0, P0, "odometry"
+        if m.matched:
+            return m.T_place_view, se2.symmetrise(m.cov, cfg.arc_floor), "corners"
+        reg = register_points(pts, place.cloud, T0, cfg.registration, cfg.arc_floor, P0)
+        if reg is not None:
+            return reg[0], reg[1], "icp"
+        return T0, P0, "odometry"
+
+    def _update(self) -> None:
+        if self.indeterminate is not None:
+            return
+        try:
+            self.map.update()
+        except IndeterminateSystemError as exc:
+            self.indeterminate = str(exc)
+            log.warning("%s", exc)
+
+    def _draw(self) -> None:
+        places, arcs = self.map.drawings()
+        self.sink.map(places, arcs, self.current_id)
+
+    # -- the end -------------------------------------------------------------------------
+    def finish(self) -> BatchSolution | None:
+        """The offline robust batch solve over every arc (None if the system is indeterminate:
+        ``indeterminate`` then says why and the frames stay at their last estimate)."""
+        if self.indeterminate is not None or not self.map.places:
+            return None
+        try:
+            sol = self.map.solve_offline(self.config.batch_method)
+        except IndeterminateSystemError as exc:
+            self.indeterminate = str(exc)
+            return None
+        self._draw()
+        self.sink.flush()
+        return sol
+
+    def poses_world(self) -> np.ndarray:
+        """``T_world_robot`` (N, 3) of every recorded observation, from the current frames."""
+        frames = {p: self.map.T_world_place(p) for p in self.map.places}
+        return np.array(
+            [
+                compose(frames[p], T)
+                for p, T in zip(
+                    self.trajectory.place_ids, self.trajectory.T_place_robot, strict=True
+                )
+            ]
+        ).reshape(-1, 3)
+
+    def summary(self) -> dict:
+        loops = [k for k, a in enumerate(self.map.arcs) if a.loop]
+        rejected = [k for k in loops if k in self.map.rejected_loops]
+        return {
+            "keyframes": sum(self.trajectory.keyframe),
+            "places": len(self.map.places),
+            "arcs": self.map.arcs_by_source(),
+            "loop_closures": len(loops) - len(rejected),
+            "rejected_loop_closures": len(rejected),
+            "loop_closures_by_source": self.map.loop_arcs_by_source(),
+            "merges": sum(1 for s in self.steps if s.action == "merged"),
+            "new_place_reasons": dict(sorted(self.refusals.items())),
+            "indeterminate": self.indeterminate,
+        }
+
+
+def _ms(t0: float) -> float:
+    return (time.perf_counter() - t0) * 1e3
+
+
+def _reason_class(reason: str) -> str:
+    """A refusal's reason without its numbers and details (to count them)."""
+    head = re.sub(r"\(.*?\)", "", reason.split(":")[0])
+    head = re.sub(r"^\d+ ", "", head.strip())
+    return re.sub(r"\s+", " ", head).strip() or "unknown"
+
+
+__all__ = [
+    "ARC_SOURCES",
+    "MappingConfig",
+    "Mapper",
+    "PolicyConfig",
+    "MapStep",
+    "RobotState",
+    "Trajectory",
+]
