@@ -314,6 +314,16 @@ def test_recording_holds_the_known_answers(tmp_path):
     (edge,) = state.get("local_view/edges", "LineStrips2D:strips")
     np.testing.assert_allclose(edge, [[1, 0], [1, 1], [0, 1]])
     np.testing.assert_allclose(state.get("local_view/ending", "Points2D:positions"), [[0, 1]])
+    # the real corners' 2-sigma ellipses, twenty times larger: the convex corner (1, 0) with
+    # sigma 1 cm in x, 2 cm in y spans +-0.4 m and +-0.8 m; the ending corner has none
+    convex, concave = (
+        np.asarray(e) for e in state.get("local_view/covariances", "LineStrips2D:strips")
+    )
+    np.testing.assert_allclose(convex.min(axis=0), [0.6, -0.8], atol=1e-3)
+    np.testing.assert_allclose(convex.max(axis=0), [1.4, 0.8], atol=1e-3)
+    np.testing.assert_allclose(
+        (concave.min(axis=0) + concave.max(axis=0)) / 2, [1.0, 1.0], atol=1e-3
+    )
     # the ending reason is the point's class, whose annotation label the viewer shows
     occluded = ENDING_CLASS_IDS[EndingReason.OCCLUDED]
     assert state.get("local_view/ending", "Points2D:class_ids") == [occluded]
@@ -645,17 +655,7 @@ def test_saved_rrd_passes_rerun_verify_and_carries_the_blueprint(tmp_path):
     sink.close()
     sink.rec.disconnect()
     _verify(rrd)
-    # the layout, then the layout again once the first scans were in: the local view opens on
-    # the scan, points (1, 0) and (-2, 0) of the view frame (y negated above the y-up mirror)
-    reader = RrdReader(str(rrd))
-    blueprints = reader.blueprints()
-    assert len(blueprints) == 2
-    ranges = [
-        chunk.to_record_batch().column("VisualBounds2D:range").to_pylist()[0][0]
-        for chunk in reader.store(store=blueprints[1]).stream()
-        if "VisualBounds2D:range" in chunk.to_record_batch().schema.names
-    ]
-    assert ranges == [{"x_range": [-3.0, 2.0], "y_range": [-0.5, 0.5]}]
+    assert len(RrdReader(str(rrd)).blueprints()) == 1
 
 
 @pytest.fixture(scope="module")

@@ -40,7 +40,8 @@ local_view/edges                  LineStrips2D: one strip per chain through its 
 local_view/corners                Points2D by kind (class ids), every corner
 local_view/ending                 Points2D: ending corners, larger; class id = the reason,
                                   shown as its label
-local_view/covariances            LineStrips2D: 2-sigma ellipses of the corners
+local_view/covariances            LineStrips2D: 2-sigma ellipses of the real corners, their
+                                  axes ELLIPSE_MAGNIFY (20) times longer
 grid                              y-up mirror — static
 grid/occupancy                    Transform3D: origin of cell (0, 0), scale = cell size
 grid/occupancy/image              Image (L8): occupied black, free white, unknown grey;
@@ -92,11 +93,10 @@ import logging
 import queue
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 import rerun as rr
-import rerun.blueprint as rrb
 
 from diktiometric.lasmap.views import CornerKind, LocalView
 from diktiometric.sink import ArcDrawing, PlaceDrawing, ProposalDrawing
@@ -146,19 +146,10 @@ log = logging.getLogger(__name__)
 PATH_WINDOW = 32  # cycles: a path row holds at most this many new points
 LASER_MAP_CELL_M = 0.05
 LASER_MAP_EVERY = 4  # cycles: the laser map is an overview, one scan in four feeds it
+ELLIPSE_MAGNIFY = 20.0  # the local view's ellipses: 2 sigma, axes twenty times longer
 LASER_MAP_GROWTH = 0.1  # a new row of the laser map when it has grown by a tenth
 ROOTS_2D = ("world", "robot", "local_view", "grid", "map", "negotiation")
 _Y_UP = rr.Transform3D(mat3x3=np.diag([1.0, -1.0, 1.0]))
-
-
-def local_view_bounds(points_xy: np.ndarray) -> tuple[float, float, float, float]:
-    """What the local view opens on: the box round the middle 95 % of the scan points
-    (view frame) and the robot, 10 % wider, to the next half metre."""
-    lo = np.minimum(np.percentile(points_xy, 2.5, axis=0), 0.0)
-    hi = np.maximum(np.percentile(points_xy, 97.5, axis=0), 0.0)
-    pad = 0.1 * (hi - lo) + 0.3
-    lo, hi = np.floor((lo - pad) * 2) / 2, np.ceil((hi + pad) * 2) / 2
-    return float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1])
 
 
 class RerunSink:
@@ -171,11 +162,7 @@ class RerunSink:
         flush_every: int = 256,
         max_latency_s: float = 0.5,
         background: bool = False,
-        blueprint: Callable[..., rrb.Blueprint] | None = None,
     ) -> None:
-        """``blueprint``: the layout's builder (``viz.blueprint.build_blueprint`` with its
-        options); given, the sink sends the layout again once the first scans are in, with
-        the local view fitted to them (rerun would fit whatever it drew first)."""
         if flush_every < 1:
             raise ConfigError(f"rerun sink: flush_every must be >= 1, got {flush_every}")
         self.rec = recording
@@ -210,7 +197,6 @@ class RerunSink:
         self._messages: list[tuple[int, float, str]] = []
         self._view_cache = ViewArrayCache()
         self._last_map_key: tuple | None = None
-        self._blueprint = blueprint
         self._log_static_frame()
 
     # --- the Sink protocol -------------------------------------------------------------
@@ -625,10 +611,6 @@ class RerunSink:
         """The batch's local views: their scan points, corners, chain edges, ending corners and
         ellipses (view frame), and the corners placed at the robot's pose in the world view."""
         parts = local_view_arrays([view for view, _ in rows.data])
-        if self._blueprint is not None and len(parts.points_xy):
-            bounds = local_view_bounds(parts.points_xy)
-            self.rec.send_blueprint(self._blueprint(local_bounds_xy=bounds))
-            self._blueprint = None  # once: later the user's own zoom wins
         indexes = rows_time_columns(rows)
         n_corners = parts.corner_counts
         send = self.rec.send_columns
@@ -652,18 +634,24 @@ class RerunSink:
             indexes=indexes,
             columns=points_columns(parts.ending_xy, parts.ending_counts, parts.ending_class_ids),
         )
-        ellipses = covariance_ellipses(parts.corners_xy, parts.covs)
+        # the real corners' ellipses (as in the figures: an ending corner's is long along its
+        # ray and says little), magnified: a centimetre does not show at room scale
+        real = parts.class_ids != CORNER_CLASS_IDS[CornerKind.ENDING]
+        view_of_corner = np.repeat(np.arange(len(n_corners)), n_corners)
+        ellipses = covariance_ellipses(
+            parts.corners_xy[real], parts.covs[real] * ELLIPSE_MAGNIFY**2
+        )
+        n_real = np.bincount(view_of_corner[real], minlength=len(n_corners))
         send(
             "local_view/covariances",
             indexes=indexes,
-            columns=fixed_strips_columns(ellipses, n_corners),
+            columns=fixed_strips_columns(ellipses, n_real),
         )
         placed = [k for k, (_, T) in enumerate(rows.data) if T is not None]
         if not placed:
             return
         # views before the robot's first pose are not placed in the world view
-        first = np.concatenate([[0], np.cumsum(n_corners)]).astype(int)
-        keep = np.concatenate([np.arange(first[k], first[k + 1]) for k in placed]).astype(int)
+        keep = np.isin(view_of_corner, placed)
         sub = rows.subset(placed)
         indexes = rows_time_columns(sub)
         send(
