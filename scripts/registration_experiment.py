@@ -36,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--synthetic-odometry",
         metavar="SIGMAS",
-        help="sx,sy,stheta per metre/radian of motion (see sensors/logs/synthetic.py)",
+        help="xy_per_m,xy_per_rad,theta_per_m,theta_per_rad (sensors/logs/synthetic.py)",
     )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", required=True)
@@ -76,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
                 np.array([o.true_pose for o in with_truth]),
             )
             notes.append("reference: the log's own corrected poses")
-        result = run_chain(obs, config, reference)
+        result = run_chain(obs, config, reference, progress=True)
         result.notes.extend(notes)
     except DiktiometricError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -12,7 +12,10 @@ Methods (``ChainConfig.method``), each kept runnable for a reproducible comparis
   a place is bounded in extent (``place_extent_m`` from its origin, or ``place_max_keyframes``);
   a new place starts at the keyframe that leaves it, seeded with the old place's points within
   ``seed_radius_m`` (so tracking never starts from an empty map), joined by an arc holding the
-  registered pose and its covariance.
+  registered pose and its covariance. A fit that is refused or does not converge ends the
+  place too (``new_place_on_doubt``, the paper's rule that a view which cannot self-locate
+  starts a new place): the keyframe is placed by odometry and starts an unseeded place, so a
+  slip becomes an arc the loops can correct instead of a distortion inside a rigid place.
 
 With ``loop_closure`` a place that is left is registered against the older places whose
 centres lie within ``loop_gate_m`` of its own (current estimate; places fewer than
@@ -31,7 +34,7 @@ import logging
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 
 import numpy as np
 import scipy.sparse as sp
@@ -81,8 +84,10 @@ class ChainConfig:
     use_odometry_prior: bool = False  # add the odometry as a Gaussian term to the registration
     voxel_m: float = 0.05
     normal_neighbours: int = 8
+    map_rebuild_fraction: float = 0.0  # PlaceMap.rebuild_fraction
     place_extent_m: float = 8.0
     place_max_keyframes: int = 0  # 0: unbounded
+    new_place_on_doubt: bool = True  # a refused or unconverged fit starts an unseeded place
     seed_radius_m: float = 8.0
     loop_closure: bool = False
     loop_gate_m: float = 4.0
@@ -92,6 +97,13 @@ class ChainConfig:
         gates_m=(1.0, 0.5, 0.25, 0.1), min_inlier_fraction=0.5, max_rmse_m=0.05
     )
     loop_kernel_c: float = 1.0  # Cauchy scale on a loop arc's whitened residual
+    loop_cov_inflation: float = 10.0  # a map-to-map fit's residuals are far from independent
+    # A chain arc (place to next place) is as uncertain as the drift over the path driven in
+    # the place: σ = floor + share of the path (m, rad per m).
+    chain_sigma_xy_m: float = 0.01
+    chain_sigma_xy_per_m: float = 0.01
+    chain_sigma_theta_rad: float = float(np.deg2rad(0.2))
+    chain_sigma_theta_per_m: float = float(np.deg2rad(0.1))
     optimise_every_closure: bool = True
 
     def __post_init__(self) -> None:
@@ -102,6 +114,9 @@ class ChainConfig:
 
     def as_dict(self) -> dict:
         return asdict(self)
+
+    def new_place_map(self) -> PlaceMap:
+        return PlaceMap(self.voxel_m, self.normal_neighbours, self.map_rebuild_fraction)
 
 
 @dataclass(frozen=True)
@@ -129,7 +144,9 @@ class ChainResult:
     arcs: list[Arc]
     counts: dict[str, int]
     wall_time_s: float
+    cpu_time_s: float = 0.0  # this process's CPU time: steadier than wall time on a shared box
     loop_candidates: int = 0
+    iterations: int = 0  # Gauss–Newton steps of the keyframes' registrations
     errors: TrajectoryErrors | None = None
     odometry_errors: TrajectoryErrors | None = None
     notes: list[str] = field(default_factory=list)
@@ -137,6 +154,13 @@ class ChainResult:
     @property
     def scans_per_s(self) -> float:
         return len(self.stamps_s) / max(self.wall_time_s, 1e-9)
+
+    def arcs_by_kind(self) -> dict[str, int]:
+        """How many arcs came from where: registration, odometry, corners, icp, loop."""
+        out: dict[str, int] = {}
+        for arc in self.arcs:
+            out[arc.kind] = out.get(arc.kind, 0) + 1
+        return out
 
     def summary(self) -> dict:
         """The stable keys of ``summary.json``."""
@@ -146,10 +170,14 @@ class ChainResult:
             "scans": len(self.stamps_s),
             "keyframes": len(self.keyframe_indices),
             "places": len(self.T_world_place),
-            "arcs": dict(self.counts),
+            "arcs": self.arcs_by_kind(),
+            "keyframe_registrations": dict(self.counts),
             "loop_candidates": self.loop_candidates,
+            "registration_iterations": self.iterations,
             "wall_time_s": self.wall_time_s,
             "scans_per_s": self.scans_per_s,
+            "cpu_time_s": self.cpu_time_s,
+            "scans_per_cpu_s": len(self.stamps_s) / max(self.cpu_time_s, 1e-9),
             "notes": list(self.notes),
         }
         if self.errors is not None:
@@ -255,19 +283,23 @@ class _Places:
         self.c = c
         self.T_world_place: list[np.ndarray] = [np.zeros(3)]
         self.members: list[list[tuple[int, np.ndarray]]] = [[]]  # (keyframe #, T_place_key)
-        self.maps: list[PlaceMap] = [PlaceMap(c.voxel_m, c.normal_neighbours)]
+        self.maps: list[PlaceMap] = [c.new_place_map()]
         self.arcs: list[Arc] = []
-        self.counts = {"registration": 0, "odometry": 0, "loop": 0, "refused": 0}
+        # keyframe registrations: accepted, refused, and places ended on a doubtful fit
+        self.counts = {"accepted": 0, "refused": 0, "doubt_places": 0}
+        self.iterations = 0
         self.loop_candidates = 0
         self.T_place_robot = np.zeros(3)
         self.last_cov = np.diag([1e-4, 1e-4, 1e-5])
         self.last_kind = "registration"
+        self.path_m = 0.0  # driven in the current place
 
     def step(self, k: int, key: Keyframe, points_robot: np.ndarray) -> None:
         c = self.c
         place = self.maps[-1]
         prior = compose(self.T_place_robot, key.T_prev_key)
         odo_cov = c.odometry.cov(key.T_prev_key)
+        before = self.T_place_robot
         if len(place):
             info = None
             if c.use_odometry_prior:
@@ -276,33 +308,56 @@ class _Places:
                 A = np.array([[ct, -st, 0.0], [st, ct, 0.0], [0.0, 0.0, 1.0]])
                 info = np.linalg.inv(A @ odo_cov @ A.T)
             res = register_scan(points_robot, place, prior, c.registration, info)
+            self.iterations += res.iterations
+            doubt = not res.accepted or not res.converged
+            if doubt and c.new_place_on_doubt and self.members[-1]:
+                # A fit that slipped would corrupt the place for every later scan: end the
+                # place here, on odometry, and start afresh, so the slip is an arc the loops
+                # can correct rather than a distortion inside a rigid place.
+                self.T_place_robot = prior
+                self.last_cov, self.last_kind = self.last_cov + odo_cov, "odometry"
+                self.counts["doubt_places"] += 1
+                self._new_place(seed=False)
+                place, before = self.maps[-1], self.T_place_robot
+                res = None
+        else:
+            res = None
+        if res is not None:
             if res.accepted:
                 self.T_place_robot = res.T_place_scan
                 self.last_cov, self.last_kind = res.cov, "registration"
-                self.counts["registration"] += 1
+                self.counts["accepted"] += 1
             else:
                 self.T_place_robot = prior
                 self.last_cov, self.last_kind = odo_cov, "odometry"
                 self.counts["refused"] += 1
+        elif len(self.members[-1]):
+            self.T_place_robot = prior
         place.add(transform_points(self.T_place_robot, points_robot))
+        self.path_m += math.hypot(*(self.T_place_robot[:2] - before[:2]))
         self.members[-1].append((k, self.T_place_robot.copy()))
         far = math.hypot(self.T_place_robot[0], self.T_place_robot[1]) > c.place_extent_m
         full = 0 < c.place_max_keyframes <= len(self.members[-1])
         if far or full:
             self._new_place()
 
-    def _new_place(self) -> None:
+    def _new_place(self, seed: bool = True) -> None:
         c = self.c
         T_old_new = self.T_place_robot.copy()
-        seed = self.maps[-1].within(T_old_new[:2], c.seed_radius_m)
-        new = PlaceMap(c.voxel_m, c.normal_neighbours)
-        new.add(transform_points(inverse(T_old_new), seed))
+        new = c.new_place_map()
+        if seed:
+            points = self.maps[-1].within(T_old_new[:2], c.seed_radius_m)
+            new.add(transform_points(inverse(T_old_new), points))
         old = len(self.maps) - 1
         self.maps.append(new)
         self.T_world_place.append(compose(self.T_world_place[-1], T_old_new))
         self.members.append([])
-        self.arcs.append(Arc(old, old + 1, T_old_new, self.last_cov, self.last_kind))
+        sxy = c.chain_sigma_xy_m + c.chain_sigma_xy_per_m * self.path_m
+        sth = c.chain_sigma_theta_rad + c.chain_sigma_theta_per_m * self.path_m
+        drift = np.diag([sxy**2, sxy**2, sth**2])
+        self.arcs.append(Arc(old, old + 1, T_old_new, self.last_cov + drift, self.last_kind))
         self.T_place_robot = np.zeros(3)
+        self.path_m = 0.0
         if c.loop_closure:
             self._close_loops(old)
 
@@ -334,8 +389,8 @@ class _Places:
             res = register_scan(src, self.maps[j], prior, c.loop_registration)
             if not res.accepted:
                 continue
-            self.arcs.append(Arc(j, p, res.T_place_scan, res.cov, "loop"))
-            self.counts["loop"] += 1
+            cov = res.cov * c.loop_cov_inflation
+            self.arcs.append(Arc(j, p, res.T_place_scan, cov, "loop"))
             accepted = True
         if accepted and c.optimise_every_closure:
             self._optimise()
@@ -345,7 +400,7 @@ class _Places:
         self.T_world_place = [x for x in X]
 
 
-def _chain_scan_to_place(obs, keys, c: ChainConfig) -> tuple[np.ndarray, dict]:
+def _chain_scan_to_place(obs, keys, c: ChainConfig, bar) -> tuple[np.ndarray, dict]:
     places = _Places(c)
     points = {}
 
@@ -357,6 +412,7 @@ def _chain_scan_to_place(obs, keys, c: ChainConfig) -> tuple[np.ndarray, dict]:
     places.points_of = points_of
     for k, key in enumerate(keys):
         places.step(k, key, points_of(k))
+        bar.update(1)
     if c.loop_closure:
         places._optimise()
     place_of = np.empty(len(keys), int)
@@ -374,10 +430,11 @@ def _chain_scan_to_place(obs, keys, c: ChainConfig) -> tuple[np.ndarray, dict]:
         "arcs": places.arcs,
         "counts": counts,
         "loop_candidates": places.loop_candidates,
+        "iterations": places.iterations,
     }
 
 
-def _chain_corners_icp(obs, keys, c: ChainConfig) -> tuple[np.ndarray, dict]:
+def _chain_corners_icp(obs, keys, c: ChainConfig, bar) -> tuple[np.ndarray, dict]:
     from diktiometric.lasmap.features import extract_local_view
     from diktiometric.lasmap.matching import icp_register, match_views
 
@@ -407,6 +464,7 @@ def _chain_corners_icp(obs, keys, c: ChainConfig) -> tuple[np.ndarray, dict]:
         T = compose(T, D)
         out.append(T)
         prev_view, prev_pts = view, pts
+        bar.update(1)
     T_world_key = np.array(out)
     return T_world_key, {
         "place_of": np.arange(len(keys)),
@@ -417,7 +475,7 @@ def _chain_corners_icp(obs, keys, c: ChainConfig) -> tuple[np.ndarray, dict]:
     }
 
 
-def _chain_odometry(obs, keys, c: ChainConfig) -> tuple[np.ndarray, dict]:
+def _chain_odometry(obs, keys, c: ChainConfig, bar) -> tuple[np.ndarray, dict]:
     T_world_key = np.array([k.T_odom_robot for k in keys])
     T_world_key = np.array([between(T_world_key[0], T) for T in T_world_key])
     arcs = [
@@ -444,19 +502,26 @@ def run_chain(
     observations: Sequence[Observation],
     config: ChainConfig = ChainConfig(),
     reference: tuple[np.ndarray, np.ndarray] | None = None,
+    progress: bool = False,
 ) -> ChainResult:
     """Run the experiment on a log's observations (file order); ``reference`` is
-    ``(stamps_s, poses)`` to measure against (e.g. from ``read_tum``)."""
+    ``(stamps_s, poses)`` to measure against (e.g. from ``read_tum``); ``progress`` shows a
+    bar over the keyframes on stderr."""
     obs = list(observations)
     if not obs:
         raise ConfigError("the log has no observations")
     start = time.perf_counter()
+    cpu_start = time.process_time()
     keys = select_keyframes(obs, config.keyframes)
     if not keys:
         raise ConfigError("the log has no laser scans: no keyframes")
-    T_world_key, info = _CHAINS[config.method](obs, keys, config)
+    from tqdm import tqdm
+
+    with tqdm(total=len(keys), unit="keyframe", disable=not progress, leave=False) as bar:
+        T_world_key, info = _CHAINS[config.method](obs, keys, config, bar)
     poses = poses_of_all_scans(obs, keys, T_world_key)
     wall = time.perf_counter() - start
+    cpu = time.process_time() - cpu_start
     stamps = np.array([o.stamp_s for o in obs])
     odom = np.array([o.odom_pose for o in obs])
     result = ChainResult(
@@ -470,7 +535,9 @@ def run_chain(
         arcs=info["arcs"],
         counts=info["counts"],
         wall_time_s=wall,
+        cpu_time_s=cpu,
         loop_candidates=info["loop_candidates"],
+        iterations=info.get("iterations", 0),
     )
     if reference is not None:
         ref_stamps, ref_poses = reference
@@ -489,9 +556,23 @@ def with_overrides(config: ChainConfig, **overrides) -> ChainConfig:
             nested.setdefault(head, {})[tail] = value
         else:
             flat[key] = value
+
+    def checked(obj, changes: dict, where: str):
+        names = {f.name for f in fields(obj)}
+        unknown = sorted(set(changes) - names)
+        if unknown:
+            raise ConfigError(
+                f"{where}{unknown[0]}: no such setting (have {', '.join(sorted(names))})"
+            )
+        return replace(obj, **changes)
+
     for head, sub in nested.items():
-        flat[head] = replace(getattr(config, head), **sub)
-    return replace(config, **flat)
+        if head not in {f.name for f in fields(config)} or not hasattr(
+            getattr(config, head), "__dataclass_fields__"
+        ):
+            raise ConfigError(f"{head}: not a group of settings of ChainConfig")
+        flat[head] = checked(getattr(config, head), sub, f"{head}.")
+    return checked(config, flat, "")
 
 
 __all__ = [

@@ -29,7 +29,7 @@ open3d's for 2D queries, TECH-NOTES).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -46,7 +46,9 @@ class ScanToMapConfig:
     """Registration settings (metres, radians)."""
 
     gates_m: tuple[float, ...] = (0.5, 0.2, 0.1)  # correspondence gates, coarse to fine
-    max_iterations: int = 12  # Gauss–Newton steps per gate at most
+    max_iterations: int = 12  # Gauss–Newton steps at the finest gate at most
+    coarse_iterations: int = 12  # ... and at each coarser gate
+    coarse_stride: int = 1  # coarser gates use every n-th scan point
     converged_m: float = 5e-4  # a stage ends when the step is below this ...
     converged_rad: float = 5e-4  # ... and this
     huber_m: float = 0.03  # residuals beyond this get weight huber / |r|
@@ -58,8 +60,12 @@ class ScanToMapConfig:
     min_points: int = 20
     cov_inflation: float = 1.0  # see the module docstring
     point_sigma_m: float = 0.02  # a residual's σ, to weigh the scan against a given prior
-    # Correlative search around the prior: half-widths and steps. Off when search_xy_m == 0.
-    search_xy_m: float = 0.0
+    # Correlative search around the prior: "never", "always" (before Gauss–Newton), or
+    # "on-doubt" (again from the search's best pose when the plain fit is refused or has an
+    # inlier fraction under doubt_inlier_fraction; the better of the two is kept).
+    search: str = "never"
+    doubt_inlier_fraction: float = 0.8
+    search_xy_m: float = 0.3
     search_theta_rad: float = float(np.deg2rad(10.0))
     search_step_m: float = 0.05
     search_step_rad: float = float(np.deg2rad(1.0))
@@ -69,6 +75,8 @@ class ScanToMapConfig:
             raise ConfigError("ScanToMapConfig.gates_m must be positive distances")
         if self.huber_m <= 0 or self.cov_inflation <= 0:
             raise ConfigError("ScanToMapConfig.huber_m and cov_inflation must be positive")
+        if self.search not in ("never", "always", "on-doubt"):
+            raise ConfigError("ScanToMapConfig.search must be never, always or on-doubt")
         if self.search_xy_m < 0 or self.search_step_m <= 0 or self.search_step_rad <= 0:
             raise ConfigError("ScanToMapConfig: search widths must be >= 0 and steps > 0")
 
@@ -91,6 +99,7 @@ class ScanToMapResult:
     iterations: int
     searched: bool = False
     reason: str = ""
+    converged: bool = True  # the last step at the finest gate was under the thresholds
 
     @property
     def accepted(self) -> bool:
@@ -119,18 +128,29 @@ class PlaceMap:
     ``add`` keeps the first point that falls in each ``voxel_m`` cell; the tree and the new
     points' normals are rebuilt lazily, on the next query. Normals of a point are computed once,
     from the map as it is when the point arrives plus the points after it in the same batch.
+    With ``rebuild_fraction`` > 0 the registration's view (:meth:`matching_view`) waits until
+    the points not yet in the tree reach that fraction of those in it: a tree rebuild costs
+    more than a registration, and a scan's new cells are mostly at the edge of what the next
+    scan sees.
     """
 
-    def __init__(self, voxel_m: float = 0.05, normal_neighbours: int = 8) -> None:
-        if voxel_m <= 0 or normal_neighbours < 3:
-            raise ConfigError("PlaceMap: voxel_m must be > 0 and normal_neighbours >= 3")
+    def __init__(
+        self, voxel_m: float = 0.05, normal_neighbours: int = 8, rebuild_fraction: float = 0.0
+    ) -> None:
+        if voxel_m <= 0 or normal_neighbours < 3 or rebuild_fraction < 0:
+            raise ConfigError(
+                "PlaceMap: voxel_m must be > 0, normal_neighbours >= 3, rebuild_fraction >= 0"
+            )
         self.voxel_m = voxel_m
         self.normal_neighbours = normal_neighbours
+        self.rebuild_fraction = rebuild_fraction
+        self._n_pending = 0
         self._cells: set[int] = set()
         self._xy = np.zeros((0, 2))
         self._n = np.zeros((0, 2))
         self._pending: list[np.ndarray] = []
         self._tree: cKDTree | None = None
+        self._table: np.ndarray | None = None
         self._field: tuple | None = None
 
     def __len__(self) -> int:
@@ -151,14 +171,23 @@ class PlaceMap:
             return 0
         cells.update(keys[fresh].tolist())
         self._pending.append(p[np.sort(fresh)])
-        self._tree = None
+        self._n_pending += len(fresh)
         self._field = None
         return len(fresh)
+
+    def matching_view(self) -> tuple[cKDTree, np.ndarray]:
+        """``(tree, table)`` for registration, possibly without the latest points (see the
+        class docstring)."""
+        if self._tree is None or self._n_pending > self.rebuild_fraction * len(self._xy):
+            self._flush()
+        return self._tree, self._table_now()
 
     def _flush(self) -> None:
         if self._pending:
             new = np.vstack(self._pending)
             self._pending = []
+            self._n_pending = 0
+            self._table = None
             self._xy = np.vstack([self._xy, new])
             self._tree = cKDTree(self._xy, balanced_tree=False)
             self._n = np.vstack([self._n, normals_of(new, self._tree, self.normal_neighbours)])
@@ -176,6 +205,20 @@ class PlaceMap:
         """Unit normals (N, 2), one per point."""
         self._flush()
         return self._n
+
+    @property
+    def table(self) -> np.ndarray:
+        """``[x, y, nx, ny]`` (N + 1, 4) of every point, then a row of zeros (the "no partner"
+        row a k-d tree query's missing index points at)."""
+        self._flush()
+        return self._table_now()
+
+    def _table_now(self) -> np.ndarray:
+        if self._table is None:
+            self._table = np.zeros((len(self._xy) + 1, 4))
+            self._table[:-1, :2] = self._xy
+            self._table[:-1, 2:] = self._n
+        return self._table
 
     @property
     def tree(self) -> cKDTree:
@@ -261,60 +304,109 @@ def register_scan(
         return ScanToMapResult(
             REFUSED, T, None, 0.0, math.inf, 0.0, 0, reason="too few points to register"
         )
-    tree, q_all, n_all = place.tree, place.points_xy, place.normals_xy
-    searched = False
-    if c.search_xy_m > 0:
-        T = _correlative(src, place, T, c)
-        searched = True
     T_prior = np.asarray(T_place_prior, float)
     Lp = None if prior_information is None else np.asarray(prior_information, float)
+    if c.search == "always":
+        return _gauss_newton(src, place, _correlative(src, place, T, c), T_prior, Lp, c, True)
+    res = _gauss_newton(src, place, T, T_prior, Lp, c, False)
+    if c.search == "on-doubt" and (
+        not res.accepted or not res.converged or res.inlier_fraction < c.doubt_inlier_fraction
+    ):
+        other = _gauss_newton(src, place, _correlative(src, place, T, c), T_prior, Lp, c, True)
+
+        def rank(x: ScanToMapResult) -> tuple:
+            return (x.accepted, x.converged, x.inlier_fraction)
+
+        if rank(other) > rank(res):
+            return other
+    return res
+
+
+def _gauss_newton(
+    src: np.ndarray,
+    place: PlaceMap,
+    T: np.ndarray,
+    T_prior: np.ndarray,
+    Lp: np.ndarray | None,
+    c: ScanToMapConfig,
+    searched: bool,
+) -> ScanToMapResult:
+    """Point-to-line Gauss–Newton from ``T``, coarse to fine, then the verdict."""
+    tree, table = place.matching_view()
+    tx, ty, th = (float(v) for v in T)
+    # Coarse gates on every coarse_stride-th point (the pose is only roughed in there).
+    sub = src[:: c.coarse_stride] if len(src) >= c.coarse_stride * c.min_points else src
+    stage_points = [sub] * (len(c.gates_m) - 1) + [src]
+    n_map = tree.n
     iterations = 0
     stage = 0
     last = None  # the finest stage's correspondences, for the verdict
-    while iterations < c.max_iterations * len(c.gates_m):
+    converged = False
+    budget = np.cumsum([c.coarse_iterations] * (len(c.gates_m) - 1) + [c.max_iterations])
+    while iterations < budget[-1]:
         gate = c.gates_m[stage]
         iterations += 1
-        cth, sth = math.cos(T[2]), math.sin(T[2])
-        rx = cth * src[:, 0] - sth * src[:, 1]
-        ry = sth * src[:, 0] + cth * src[:, 1]
-        px, py = rx + T[0], ry + T[1]
-        d, idx = tree.query(np.column_stack([px, py]), k=1, distance_upper_bound=gate)
-        ok = d < gate
-        if ok.sum() < c.min_points:
+        pts = stage_points[stage]
+        sx, sy = pts[:, 0], pts[:, 1]
+        moved = np.empty_like(pts)
+        J = np.empty((3, len(pts)))
+        cth, sth = math.cos(th), math.sin(th)
+        rx = cth * sx - sth * sy
+        ry = sth * sx + cth * sy
+        moved[:, 0] = rx + tx
+        moved[:, 1] = ry + ty
+        _, idx = tree.query(moved, k=1, distance_upper_bound=gate)
+        # Unmatched points index the table's last row: a zero normal, so no residual and
+        # no Jacobian, without boolean indexing.
+        G = table[idx]
+        matched = int(np.count_nonzero(idx < n_map))
+        if matched < c.min_points:
             last = None
             break
-        ii = idx[ok]
-        n = n_all[ii]
-        q = q_all[ii]
-        nx, ny = n[:, 0], n[:, 1]
-        r = nx * (px[ok] - q[:, 0]) + ny * (py[ok] - q[:, 1])
-        J = np.column_stack([nx, ny, ny * rx[ok] - nx * ry[ok]])
-        a = np.abs(r)
-        w = np.where(a <= c.huber_m, 1.0, c.huber_m / np.maximum(a, 1e-12))
-        Jw = J * w[:, None]
-        H = Jw.T @ J
-        g = Jw.T @ r
+        nx, ny = G[:, 2], G[:, 3]
+        r = nx * (moved[:, 0] - G[:, 0]) + ny * (moved[:, 1] - G[:, 1])
+        J[0], J[1] = nx, ny
+        J[2] = ny * rx - nx * ry
+        w = np.minimum(1.0, c.huber_m / np.maximum(np.abs(r), 1e-12))
+        Jw = J * w
+        H = Jw @ J.T
+        g = Jw @ r
         if Lp is not None:
             # The scan's terms weighed as residuals of σ = point_sigma_m, against the prior's.
-            e = T - T_prior
+            e = np.array([tx, ty, th]) - T_prior
             e[2] = wrap_angle(e[2])
             k = 1.0 / (c.point_sigma_m**2 * c.cov_inflation)
             H, g = _without_degenerate(H, g, c.min_information_ratio)
             H, g = k * H + Lp, k * g + Lp @ e
-        try:
-            step = -np.linalg.solve(H, g)
-        except np.linalg.LinAlgError:
-            step = -np.linalg.lstsq(H, g, rcond=None)[0]
-        T = T + step
-        T[2] = float(wrap_angle(T[2]))
-        converged = abs(step[0]) + abs(step[1]) < c.converged_m and abs(step[2]) < c.converged_rad
+        dx, dy, dth = _solve3(H, g)
+        tx, ty = tx - dx, ty - dy
+        th = (th - dth + math.pi) % (2.0 * math.pi) - math.pi
+        converged = abs(dx) + abs(dy) < c.converged_m and abs(dth) < c.converged_rad
         if stage == len(c.gates_m) - 1:
-            last = (ok, J, r)
+            last = (idx < n_map, G, rx, ry, r)
             if converged:
                 break
-        elif converged or iterations >= c.max_iterations * (stage + 1):
+        elif converged or iterations >= budget[stage]:
             stage += 1
-    return _verdict(src, last, T, c, iterations, searched)
+    T = np.array([tx, ty, th])
+    return replace(_verdict(src, last, T, c, iterations, searched), converged=converged)
+
+
+def _solve3(H: np.ndarray, g: np.ndarray) -> tuple[float, float, float]:
+    """``H⁻¹ g`` for a symmetric 3×3 H, in closed form (numpy's solve costs ~20× more at this
+    size); least squares when H is singular."""
+    (a, b, c), (_, d, e), (_, _, f) = H.tolist()
+    g0, g1, g2 = g.tolist()
+    A, B, C = d * f - e * e, c * e - b * f, b * e - c * d
+    det = a * A + b * B + c * C
+    if abs(det) <= 1e-12 * max(abs(a * d * f), 1e-300):
+        return tuple(float(v) for v in np.linalg.lstsq(H, g, rcond=None)[0])
+    D, E, F = a * f - c * c, b * c - a * e, a * d - b * b
+    return (
+        (A * g0 + B * g1 + C * g2) / det,
+        (B * g0 + D * g1 + E * g2) / det,
+        (C * g0 + E * g1 + F * g2) / det,
+    )
 
 
 def _without_degenerate(
@@ -348,7 +440,9 @@ def _verdict(src, last, T, c: ScanToMapConfig, iterations, searched) -> ScanToMa
 
     if last is None:
         return refuse(f"fewer than {c.min_points} scan points have a partner within the gates")
-    ok, J, r = last
+    ok, G, rx, ry, r = last
+    G, r = G[ok], r[ok]
+    J = np.column_stack([G[:, 2], G[:, 3], G[:, 3] * rx[ok] - G[:, 2] * ry[ok]])
     rmse = float(np.sqrt(np.mean(r**2)))
     H = J.T @ J
     wt = np.linalg.eigvalsh(H[:2, :2])
