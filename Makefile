@@ -20,7 +20,11 @@ $(STAMP): pyproject.toml scripts/ensure-system-deps.sh
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/diktiometric simulate --world fig3 --seed 1 --out $(DEMO_OUT)
+	mkdir -p $(DEMO_OUT)
+	$(BIN)/diktiometric explore --world fig3 --seed 1 --out $(DEMO_OUT) --rrd $(DEMO_OUT)/explore.rrd
+	@echo "figure (world, diktiometric map, occupancy grid): $(DEMO_OUT)/fig3.png"
+	@echo "coverage over distance: $(DEMO_OUT)/coverage.png"
+	@echo "recording: $(DEMO_OUT)/explore.rrd (open it with $(BIN)/rerun $(DEMO_OUT)/explore.rrd)"
 
 test: $(STAMP)
 	$(BIN)/ruff check .

@@ -29,6 +29,7 @@ ROOM = {
 COMMANDS = {
     "simulate": ["simulate", "--no-figure", "--world"],
     "features": ["features", "--world"],
+    "explore": ["explore", "--max-cycles", "20", "--world"],
     "match-eval": ["match-eval", "--pairs-per-band", "2", "--world"],
     "compare-merge": [
         "compare-merge",
@@ -96,6 +97,9 @@ def test_a_world_without_a_route(tmp_path, capsys, command):
         assert summary["ring_updates"] == 1 and summary["observed_cells"] > 0
         pane = summary["glass"]["pane"]  # out of the sonar's sight: figures over no cell
         assert pane["observed"] == 0 and pane["p_median_observed"] is None
+    elif command == "explore":  # a world needs no route to be explored
+        assert rc == 0, err
+        assert summary["cycles"] > 0 and summary["exit_reason"] in ("done", "max_cycles")
     else:  # not needed by them: they either work or say so in one line
         assert rc in (0, 1), err
         if rc == 1:

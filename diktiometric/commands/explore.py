@@ -23,6 +23,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-cycles", type=int, default=2000, help="budget: sensing cycles")
     parser.add_argument("--max-distance", type=float, default=500.0, help="budget: metres")
     parser.add_argument("--max-time", type=float, default=None, help="budget: wall seconds")
+    parser.add_argument(
+        "--places",
+        choices=("ours", "paper"),
+        default="ours",
+        help="the map of places: ours (registered arcs, loop closure) or the paper's "
+        "(odometric arcs); default ours",
+    )
     parser.add_argument("--out", required=True, help="results folder")
     parser.add_argument("--no-figures", action="store_true", help="skip fig3.png, coverage.png")
     add_live_arguments(parser)
@@ -51,6 +58,7 @@ def run(args: argparse.Namespace) -> int:
         max_cycles=args.max_cycles,
         max_distance_m=args.max_distance,
         max_time_s=args.max_time,
+        places=args.places,
     )
     sink = open_live_sink(args, occupancy=True)
     try:

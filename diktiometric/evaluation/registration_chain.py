@@ -442,11 +442,14 @@ def _chain_corners_icp(obs, keys, c: ChainConfig, bar) -> tuple[np.ndarray, dict
     T = np.zeros(3)
     out = [T]
     arcs = []
-    prev_view = extract_local_view(obs[keys[0].index].scan, index=keys[0].index)
+    # An experiment on the arcs alone (no merge, no grid): the keyframes' views first, then
+    # each consecutive pair registered, as match-eval does for its pairs.
+    views = [extract_local_view(obs[key.index].scan, index=key.index) for key in keys]
+    prev_view = views[0]
     prev_pts = _robot_points(obs[keys[0].index])
     for k in range(1, len(keys)):
         o = obs[keys[k].index]
-        view = extract_local_view(o.scan, index=o.index)
+        view = views[k]
         pts = _robot_points(o)
         odo = keys[k].T_prev_key
         odo_cov = c.odometry.cov(odo)

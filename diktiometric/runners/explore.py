@@ -63,6 +63,8 @@ from diktiometric.evaluation.coverage import (
 from diktiometric.lasmap.features import extract_local_view
 from diktiometric.lasmap.strategy import LasmapStrategyConfig, closed_polygons
 from diktiometric.lasmap.views import LocalView
+from diktiometric.map.loop_closure import LoopConfig
+from diktiometric.map.mapping import Mapper, MappingConfig
 from diktiometric.planner import PlannerConfig
 from diktiometric.results import write_json
 from diktiometric.runners.simulate import robot_config_dict, segments_by_material
@@ -124,6 +126,11 @@ class ExploreConfig:
     sonmap: SonmapConfig = field(default_factory=SonmapConfig)
     frontier: FrontierConfig = field(default_factory=FrontierConfig)
     coverage_every: int = 1
+    # The map of places the cycle grows: "ours" — the network of places with registered arcs
+    # and loop closure (diktiometric.map.mapping.Mapper); "paper" — the paper's places with
+    # odometric arcs (diktiometric.map.places.PlaceMap). Measured on fig3's route, seed 1:
+    # median pose error 0.011 m against 0.50 m.
+    places: str = "ours"
     sonar_model: SonarModel = field(default_factory=lambda: SonarModel(occlusion_logodds=None))
 
     def __post_init__(self) -> None:
@@ -131,6 +138,8 @@ class ExploreConfig:
             raise ConfigError(
                 f"explore: strategy must be one of {', '.join(STRATEGIES)}, got {self.strategy!r}"
             )
+        if self.places not in ("ours", "paper"):
+            raise ConfigError(f"explore: places must be 'ours' or 'paper', got {self.places!r}")
         if self.max_cycles < 1 or not self.max_distance_m > 0:
             raise ConfigError("explore: max_cycles >= 1 and max_distance_m > 0")
         if self.max_time_s is not None and not self.max_time_s > 0:
@@ -374,8 +383,19 @@ def explore_run(
                 state.view = extract_local_view(obs.scan, features, obs.index, obs.stamp_s)
             return state.view
 
+        place_map = None
+        if config.places == "ours":
+            place_map = Mapper(
+                MappingConfig(features=features, match=config.cycle.match, loop=LoopConfig())
+            )
         cycle = Cycle(
-            config.cycle, sink=sink, grid=grid, run_log=run_log, radius_m=radius, model=model
+            config.cycle,
+            sink=sink,
+            grid=grid,
+            run_log=run_log,
+            radius_m=radius,
+            model=model,
+            place_map=place_map,
         )
         guiex = GuiexAgent(sink, grid, config.cycle.grid_every)
 
