@@ -239,16 +239,7 @@ class Cycle:
     def send_map(self) -> None:
         """The map of places to the sink: each place's frame in the world frame (composed along
         the arcs from the first place's pose), its view, its arcs."""
-        frames = self.map.world_frames(self._T_world_first)
-        places = [
-            PlaceDrawing(p.id, frames[p.id], p.view, p.n_views)
-            for p in self.map.places
-            if p.id in frames
-        ]
-        arcs = [
-            ArcDrawing(a.source_id, a.target_id, "loop" if a.loop else a.kind)
-            for a in self.map.arcs
-        ]
+        places, arcs = map_drawings(self.map, self._T_world_first)
         self.sink.map(places, arcs, self.map.current_id)
 
     def _record(
@@ -295,6 +286,23 @@ class Cycle:
             T_place_robot=T_place_robot,
             times=times,
         )
+
+
+def map_drawings(
+    place_map: MapOfPlaces, T_world_first: np.ndarray
+) -> tuple[list[PlaceDrawing], list[ArcDrawing]]:
+    """The map of places as the sink and the figures draw it: each place's frame in the world
+    frame (the first place at ``T_world_first``) with its view, and each arc by its source."""
+    frames = place_map.world_frames(T_world_first)
+    places = [
+        PlaceDrawing(p.id, frames[p.id], p.view, p.n_views)
+        for p in place_map.places
+        if p.id in frames
+    ]
+    arcs = [
+        ArcDrawing(a.source_id, a.target_id, "loop" if a.loop else a.kind) for a in place_map.arcs
+    ]
+    return places, arcs
 
 
 def update_grid(grid: GridLike, obs: Observation, radius_m: float) -> None:

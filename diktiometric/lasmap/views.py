@@ -79,6 +79,15 @@ class Chain:
     edges: tuple[Line, ...] = ()
     closed: bool = False
 
+    def edge_pairs(self) -> list[tuple[int, int]]:
+        """The corner ids at the ends of each edge, in order (a closed chain's last edge joins
+        its last corner to its first)."""
+        ids = self.corner_ids
+        pairs = list(zip(ids[:-1], ids[1:], strict=True))
+        if self.closed and len(ids) > 2:
+            pairs.append((ids[-1], ids[0]))
+        return pairs
+
 
 @dataclass(frozen=True, eq=False)
 class InternalRelation:

@@ -53,7 +53,7 @@ from diktiometric.agents.representation import FrontierAgent, LasmapAgent, Sonma
 from diktiometric.agents.runlog import AgentLogWriter
 from diktiometric.agents.scheduler import Architecture
 from diktiometric.agents.sensing import GuiexAgent, LaserAgent, SonarAgent
-from diktiometric.cycle import Cycle, CycleConfig, StepRecord
+from diktiometric.cycle import Cycle, CycleConfig, StepRecord, map_drawings
 from diktiometric.evaluation.coverage import (
     coverage_reachable,
     coverage_truth,
@@ -67,8 +67,9 @@ from diktiometric.map.loop_closure import LoopConfig
 from diktiometric.map.mapping import Mapper, MappingConfig
 from diktiometric.planner import PlannerConfig
 from diktiometric.results import write_json
+from diktiometric.runners.progress import progress_bar
 from diktiometric.runners.simulate import robot_config_dict, segments_by_material
-from diktiometric.sink import ArcDrawing, NullSink, PlaceDrawing, Sink
+from diktiometric.sink import NullSink, Sink
 from diktiometric.sonmap.occupancy import GridSpec, OccupancyGrid, SonarModel, write_map_server
 from diktiometric.sonmap.strategy import SonmapConfig
 from sensors.errors import ConfigError
@@ -237,11 +238,7 @@ def map_segments(cycle: Cycle, T_world_first: np.ndarray) -> np.ndarray:
         view = place.view
         xy = {c.id: c.xy for c in view.corners}
         for chain in view.chains:
-            ids = chain.corner_ids
-            pairs = list(zip(ids[:-1], ids[1:], strict=True))
-            if chain.closed and len(ids) > 2:
-                pairs.append((ids[-1], ids[0]))
-            for a, b in pairs:
+            for a, b in chain.edge_pairs():
                 out.append(transform_points(frames[place.id], np.stack([xy[a], xy[b]])))
     return np.array(out).reshape(-1, 2, 2)
 
@@ -405,7 +402,9 @@ def explore_run(
 
         arch = Architecture(record)
         T_world_first = robot.true_pose.copy()
-        bar = _progress(progress, config.max_cycles, f"explore {world.name} ({config.strategy})")
+        bar = progress_bar(
+            progress, config.max_cycles, f"explore {world.name} ({config.strategy})", unit="cycle"
+        )
 
         def budget() -> str | None:
             if state.cycles >= config.max_cycles:
@@ -501,16 +500,7 @@ def explore_run(
             bar.close()
             cycle.finish()
         segs = map_segments(cycle, T_world_first)
-        frames = cycle.map.world_frames(T_world_first)
-        place_drawings = [
-            PlaceDrawing(p.id, frames[p.id], p.view, p.n_views)
-            for p in cycle.map.places
-            if p.id in frames
-        ]
-        arc_drawings = [
-            ArcDrawing(a.source_id, a.target_id, "loop" if a.loop else a.kind)
-            for a in cycle.map.arcs
-        ]
+        place_drawings, arc_drawings = map_drawings(cycle.map, T_world_first)
         result = ExploreResult(
             out_dir=out_dir,
             exit_reason=exit_reason,
@@ -610,22 +600,6 @@ def _stage_medians(rows: list[tuple]) -> dict:
 
 def _config_dict(config: ExploreConfig) -> dict:
     return dataclasses.asdict(config)
-
-
-class _NoBar:
-    def update(self, n: int = 1) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
-
-
-def _progress(enabled: bool, total: int, desc: str):
-    if not enabled:
-        return _NoBar()
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=desc, unit="cycle", leave=False)
 
 
 __all__ = ["EXIT_REASONS", "STRATEGIES", "ExploreConfig", "ExploreResult", "explore_run"]

@@ -26,6 +26,7 @@ from diktiometric.map.laser_grid import laser_grid
 from diktiometric.map.mapping import Mapper, MappingConfig
 from diktiometric.map.persistence import load_map, save_map
 from diktiometric.results import write_json
+from diktiometric.runners.progress import progress_bar
 from diktiometric.sink import Sink, log_observation
 from diktiometric.sonmap.occupancy import write_map_server
 from sensors.logs import open_log, read_tum
@@ -143,7 +144,9 @@ def optimize_log(
     else:
         mapper = Mapper(config.mapping, sink)
         observations_new = observations
-    bar = _progress(progress, len(observations_new), f"optimize {Path(log_path).name}")
+    bar = progress_bar(
+        progress, len(observations_new), f"optimize {Path(log_path).name}", unit="obs"
+    )
     t0 = time.perf_counter()
     for k, obs in enumerate(observations_new):
         if sink is not None:
@@ -242,19 +245,3 @@ def _export(mapper, out_dir, observations, stamps, poses, config) -> dict:
             write_map_server(g, out_dir, "map")
             products.update(grid="map.yaml")
     return products
-
-
-class _NoBar:
-    def update(self, n: int = 1) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
-
-
-def _progress(enabled: bool, total: int, desc: str):
-    if not enabled:
-        return _NoBar()
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=desc, unit="obs", leave=False)

@@ -15,6 +15,7 @@ import numpy as np
 
 from diktiometric.cycle import Cycle, CycleConfig, StepRecord, summary_of
 from diktiometric.results import write_json
+from diktiometric.runners.progress import progress_bar
 from diktiometric.sink import GridLike, Sink
 from sensors.errors import ConfigError
 from sensors.geometry import transform_points
@@ -141,7 +142,7 @@ def simulate_run(
         sink.world(segments_by_material(world), world.start_pose, robot.radius_m)
     true_xy, odom_xy, laser_pts, sonar_pts = [], [], [], []
     steps = scans = rings = 0
-    bar = _progress(progress, total=None, desc=f"simulate {world.name}")
+    bar = progress_bar(progress, total=None, desc=f"simulate {world.name}", unit="step")
     records = []
     with RunLogWriter(log_path, header) as writer:
         cycle = Cycle(cycle_config, sink=sink, grid=grid, run_log=writer, radius_m=robot.radius_m)
@@ -202,19 +203,3 @@ def observations_of(
 ) -> list[Observation]:
     """The observations of a run along the world's route, in memory (for tools and tests)."""
     return list(drive(world, np.random.default_rng(seed), step_m, config))
-
-
-class _NoBar:
-    def update(self, n: int = 1) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
-
-
-def _progress(enabled: bool, total: int | None, desc: str):
-    if not enabled:
-        return _NoBar()
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=desc, unit="step", leave=False)

@@ -87,11 +87,7 @@ class MergeTopology:
 def _adjacency(view: LocalView) -> dict[int, set[int]]:
     adj: dict[int, set[int]] = {c.id: set() for c in view.corners}
     for chain in view.chains:
-        ids = chain.corner_ids
-        pairs = list(zip(ids[:-1], ids[1:], strict=True))
-        if chain.closed and len(ids) > 2:
-            pairs.append((ids[-1], ids[0]))
-        for a, b in pairs:
+        for a, b in chain.edge_pairs():
             if a in adj and b in adj:
                 adj[a].add(b)
                 adj[b].add(a)
