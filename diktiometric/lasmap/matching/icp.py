@@ -71,8 +71,13 @@ def normals_2d(points_xy: np.ndarray, k: int) -> np.ndarray:
         return np.tile([1.0, 0.0], (n, 1))
     k = min(k, n)
     _, idx = cKDTree(points_xy).query(points_xy, k=k)
-    nb = points_xy[idx]  # (N, k, 2)
-    d = nb - nb.mean(axis=1, keepdims=True)
+    return neighbourhood_normals(points_xy[idx])
+
+
+def neighbourhood_normals(nb_xy: np.ndarray) -> np.ndarray:
+    """Unit normals (N, 2) of neighbourhoods ``(N, k, 2)``: each one's least-variance
+    direction."""
+    d = nb_xy - nb_xy.mean(axis=1, keepdims=True)
     cxx = (d[..., 0] ** 2).mean(1)
     cyy = (d[..., 1] ** 2).mean(1)
     cxy = (d[..., 0] * d[..., 1]).mean(1)

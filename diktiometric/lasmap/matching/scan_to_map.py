@@ -34,6 +34,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
+from diktiometric.lasmap.matching.icp import neighbourhood_normals
 from sensors.errors import ConfigError
 from sensors.geometry import wrap_angle
 
@@ -113,13 +114,7 @@ def normals_of(points_xy: np.ndarray, tree: cKDTree, k: int) -> np.ndarray:
     if len(points_xy) == 0 or k < 3:
         return np.tile([1.0, 0.0], (len(points_xy), 1))
     _, idx = tree.query(points_xy, k=k)
-    nb = tree.data[idx]  # (N, k, 2)
-    d = nb - nb.mean(axis=1, keepdims=True)
-    cxx = (d[..., 0] ** 2).mean(1)
-    cyy = (d[..., 1] ** 2).mean(1)
-    cxy = (d[..., 0] * d[..., 1]).mean(1)
-    phi = 0.5 * np.arctan2(2 * cxy, cxx - cyy) + 0.5 * np.pi
-    return np.column_stack([np.cos(phi), np.sin(phi)])
+    return neighbourhood_normals(tree.data[idx])
 
 
 class PlaceMap:
