@@ -22,10 +22,11 @@ every motion of at most ``step_m``), so the coverage figures compare like with l
 
 Frames: the grid frame is the world frame — the cycle fuses the sonar at the true pose in
 simulation, and LASMAP's laser free space and its chains (the views it plans on) follow the
-same rule. The map of places is the cycle's own (located by its matcher, frames composed
-along its arcs); ``wall_coverage`` and ``median_view_error_m`` (how far the map puts each view
-from where it was taken) measure it as it is. LASMAP plans on the grid's frame because, as
-measured, the map of places drifts by metres over an exploration's turns in place.
+same rule. The map of places is the cycle's own (``ExploreConfig.places``: the network of
+places by default, the paper's odometric places with ``"paper"``); ``wall_coverage`` and
+``median_view_error_m`` (how far the map puts each view from where it was taken) measure it as
+it is. LASMAP plans on the grid's frame because the paper's places drift by metres over an
+exploration's turns in place, and the network's still drift in the corridor.
 """
 
 from __future__ import annotations
