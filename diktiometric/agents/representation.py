@@ -29,9 +29,9 @@ from diktiometric.lasmap.strategy import viewpoints
 from diktiometric.planner import reachable_mask
 from diktiometric.sonmap.strategy import (
     SonmapConfig,
+    SonmapReviewer,
     entropy_targets,
     information_gain,
-    review_proposal,
 )
 
 log = logging.getLogger(__name__)
@@ -306,6 +306,7 @@ class SonmapAgent(RepresentationAgent):
         self.config = config
         self._gain: tuple[int, np.ndarray, float] | None = None
         self._reach = None
+        self._review = None
 
     def attach(self, arch) -> None:
         super().attach(arch)
@@ -373,9 +374,17 @@ class SonmapAgent(RepresentationAgent):
             self._reach = (self.k.version, reach, ri, ci)
         return self._reach[1], self._reach[2], self._reach[3]
 
+    def _reviewer(self) -> SonmapReviewer:
+        """The grid's reviewer, built once per state of the knowledge (every proposal of a
+        round is reviewed against the same grid and standing pose)."""
+        if self._review is None or self._review[0] != self.k.version:
+            reviewer = SonmapReviewer(self.k.grid, self._T_standing(), self.k.planner)
+            self._review = (self.k.version, reviewer)
+        return self._review[1]
+
     def review(self, proposal: Proposal) -> Review:
         target = np.asarray(proposal.target_xy)
-        rev = review_proposal(self.k.grid, self._T_standing(), target, self.k.planner)
+        rev = self._reviewer().review(target)
         if not rev.accept:
             return Review(proposal.proposal_id, self.name, 0.0, rev.reason, rev.counter_xy)
         # review_proposal lets unknown cells pass (SONMAP objects to what it knows is in the
@@ -407,7 +416,7 @@ class SonmapAgent(RepresentationAgent):
         self.tried.append(np.asarray(vetoed.target_xy))
         for s in suggestions:
             s = np.asarray(s, dtype=float)
-            rev = review_proposal(self.k.grid, self._T_standing(), s, self.k.planner)
+            rev = self._reviewer().review(s)
             reach, _, _ = self._known_reach()
             (r,), (c,) = self.k.spec.cell_of(s)
             if rev.accept and reach[r, c] and not _near_any(s, self.tried, TABOO_M):

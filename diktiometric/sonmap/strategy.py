@@ -132,63 +132,90 @@ class SonmapReview:
     counter_xy: tuple[float, float] | None = None
 
 
+class SonmapReviewer:
+    """SONMAP's review of proposed targets against one state of the grid: the costmap (unknown
+    cells allowed), what the robot can reach and each cell's nearest reachable cell are built
+    once and serve every target of a negotiation round."""
+
+    def __init__(
+        self,
+        grid: OccupancyGrid,
+        T_grid_robot: np.ndarray,
+        planner: PlannerConfig = PlannerConfig(),
+    ) -> None:
+        from dataclasses import replace
+
+        self.grid = grid
+        self.planner = planner
+        self.spec = grid.spec
+        self.prob = grid.probability()
+        self.costmap = build_costmap(self.prob, self.spec, replace(planner, allow_unknown=True))
+        self.reach = reachable_mask(self.costmap, np.asarray(T_grid_robot, dtype=float)[:2])
+        self._nearest: tuple[np.ndarray, np.ndarray] | None = None
+
+    def _counter(self, r: int, c: int) -> tuple[float, float] | None:
+        """The reachable cell nearest to cell (r, c) (Euclidean, through the distance
+        transform's indices of the nearest zero), as a counter-proposal."""
+        if not self.reach.any():
+            return None
+        if self._nearest is None:
+            from scipy import ndimage
+
+            _, (ri, ci) = ndimage.distance_transform_edt(~self.reach, return_indices=True)
+            self._nearest = (ri, ci)
+        ri, ci = self._nearest
+        r = int(np.clip(r, 0, self.spec.shape[0] - 1))
+        c = int(np.clip(c, 0, self.spec.shape[1] - 1))
+        x, y = self.spec.centre_of(np.array([ri[r, c]]), np.array([ci[r, c]]))[0]
+        return (float(x), float(y))
+
+    def review(self, target_xy: np.ndarray) -> SonmapReview:
+        """Veto a target outside the grid, on or within the robot's radius of an occupied cell,
+        or where the robot cannot get to (unknown cells allowed: SONMAP objects only to what it
+        knows is in the way), with the nearest reachable cell as a counter-proposal; else
+        accept it with consensus 1 - the highest p(occupied) under the robot's disk there."""
+        spec = self.spec
+        target = np.asarray(target_xy, dtype=float)[:2]
+        if not np.all(np.isfinite(target)):
+            raise ConfigError(f"sonmap: the target must be finite, got {list(target)}")
+        (r,), (c,) = spec.cell_of(target)
+        if not spec.inside(np.array([r]), np.array([c]))[0]:
+            return SonmapReview(False, 0.0, "outside the occupancy grid", self._counter(r, c))
+        if self.costmap.occupied[r, c]:
+            return SonmapReview(False, 0.0, "occupied in the occupancy grid", self._counter(r, c))
+        if self.costmap.blocked[r, c]:
+            return SonmapReview(
+                False, 0.0, "within the robot's radius of an occupied cell", self._counter(r, c)
+            )
+        if not self.reach[r, c]:
+            return SonmapReview(
+                False, 0.0, "unreachable in the occupancy grid", self._counter(r, c)
+            )
+        k = int(math.ceil(self.planner.robot_radius_m / spec.resolution_m))
+        r0, r1 = max(r - k, 0), min(r + k + 1, spec.shape[0])
+        c0, c1 = max(c - k, 0), min(c + k + 1, spec.shape[1])
+        rr, cc = np.mgrid[r0:r1, c0:c1]
+        disk = (rr - r) ** 2 + (cc - c) ** 2 <= k * k
+        p_max = float(self.prob[r0:r1, c0:c1][disk].max())
+        return SonmapReview(True, 1.0 - p_max, "reachable and clear in the occupancy grid")
+
+
 def review_proposal(
     grid: OccupancyGrid,
     T_grid_robot: np.ndarray,
     target_xy: np.ndarray,
     planner: PlannerConfig = PlannerConfig(),
 ) -> SonmapReview:
-    """Review a target proposed by another agent (e.g. LASMAP near an ending corner): veto it
-    when it lies outside the grid, on or within the robot's radius of an occupied cell, or
-    where the robot cannot get to (unknown cells allowed: SONMAP objects only to what it knows
-    is in the way); else accept it. A veto comes with the nearest reachable cell as a
-    counter-proposal."""
-    from dataclasses import replace
-
-    from scipy import ndimage
-
-    spec = grid.spec
-    target = np.asarray(target_xy, dtype=float)[:2]
-    if not np.all(np.isfinite(target)):
-        raise ConfigError(f"sonmap: the target must be finite, got {list(target)}")
-    costmap = build_costmap(grid.probability(), spec, replace(planner, allow_unknown=True))
-    reach = reachable_mask(costmap, np.asarray(T_grid_robot, dtype=float)[:2])
-
-    def counter() -> tuple[float, float] | None:
-        if not reach.any():
-            return None
-        # Nearest reachable cell to the target (Euclidean, through the distance transform's
-        # indices of the nearest zero).
-        _, (ri, ci) = ndimage.distance_transform_edt(~reach, return_indices=True)
-        (r,), (c,) = spec.cell_of(target)
-        r = int(np.clip(r, 0, spec.shape[0] - 1))
-        c = int(np.clip(c, 0, spec.shape[1] - 1))
-        x, y = spec.centre_of(np.array([ri[r, c]]), np.array([ci[r, c]]))[0]
-        return (float(x), float(y))
-
-    (r,), (c,) = spec.cell_of(target)
-    if not spec.inside(np.array([r]), np.array([c]))[0]:
-        return SonmapReview(False, 0.0, "outside the occupancy grid", counter())
-    if costmap.occupied[r, c]:
-        return SonmapReview(False, 0.0, "occupied in the occupancy grid", counter())
-    if costmap.blocked[r, c]:
-        return SonmapReview(False, 0.0, "within the robot's radius of an occupied cell", counter())
-    if not reach[r, c]:
-        return SonmapReview(False, 0.0, "unreachable in the occupancy grid", counter())
-    res = spec.resolution_m
-    k = int(math.ceil(planner.robot_radius_m / res))
-    r0, r1 = max(r - k, 0), min(r + k + 1, spec.shape[0])
-    c0, c1 = max(c - k, 0), min(c + k + 1, spec.shape[1])
-    rr, cc = np.mgrid[r0:r1, c0:c1]
-    disk = (rr - r) ** 2 + (cc - c) ** 2 <= k * k
-    p_max = float(grid.probability()[r0:r1, c0:c1][disk].max())
-    return SonmapReview(True, 1.0 - p_max, "reachable and clear in the occupancy grid")
+    """Review one target proposed by another agent (e.g. LASMAP near an ending corner); see
+    :meth:`SonmapReviewer.review`. Reviewing several against one grid: a ``SonmapReviewer``."""
+    return SonmapReviewer(grid, T_grid_robot, planner).review(target_xy)
 
 
 __all__ = [
     "EntropyTarget",
     "SonmapConfig",
     "SonmapReview",
+    "SonmapReviewer",
     "entropy_bits",
     "entropy_targets",
     "information_gain",
