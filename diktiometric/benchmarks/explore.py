@@ -4,8 +4,8 @@ a path, or to nothing acceptable), on an exploration of ``fig3`` (seed 1, the de
 strategy). Goals on 2 cores: a cycle <= 10 ms, a round <= 20 ms.
 
 ``repeats`` is the exploration's budget in cycles. The round's time includes every agent's
-part: LASMAP's viewpoints and reviews, SONMAP's entropy targets and its reviews (each
-``review_proposal`` builds its own costmap), counter-proposals, PP's A*. The ``*_cpu_ms``
+part: LASMAP's viewpoints and reviews, SONMAP's entropy targets and its reviews (one
+``SonmapReviewer`` a round), counter-proposals, PP's A*. The ``*_cpu_ms``
 figures are the process's CPU time over the same spans: on a shared machine they say what
 the code costs when the wall-clock figures are inflated by other processes.
 """
