@@ -95,6 +95,11 @@ def test_short_explore_on_a_room(room_runs):
     } <= kinds
     for name in ("map.yaml", "map.pgm", "map.json", "config.json"):
         assert (out / "a" / name).exists()
+    # The map of places is the network's saved map: it loads, with the places the run made.
+    from diktiometric.map.persistence import load_map
+
+    loaded = load_map(out / "a" / "map.json")
+    assert len(loaded.places) == s["places"] and loaded.places
 
 
 def test_same_seed_same_run(room_runs):

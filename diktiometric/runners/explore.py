@@ -66,6 +66,7 @@ from diktiometric.lasmap.strategy import LasmapStrategyConfig, closed_polygons
 from diktiometric.lasmap.views import LocalView
 from diktiometric.map.loop_closure import LoopConfig
 from diktiometric.map.mapping import Mapper, MappingConfig
+from diktiometric.map.persistence import save_map
 from diktiometric.planner import PlannerConfig
 from diktiometric.results import write_json
 from diktiometric.runners.progress import progress_bar
@@ -537,7 +538,10 @@ def explore_run(
             blackboard_writes=arch.blackboard.writes,
         )
     write_map_server(grid, out_dir)
-    write_json(out_dir / MAP_NAME, places_document(cycle, T_world_first))
+    if place_map is not None:  # the network's saved map (diktiometric.map.persistence)
+        save_map(place_map, out_dir / MAP_NAME)
+    else:
+        write_json(out_dir / MAP_NAME, places_document(cycle, T_world_first))
     write_json(out_dir / "summary.json", result.summary())
     return result
 
