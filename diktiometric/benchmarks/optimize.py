@@ -55,13 +55,9 @@ def _policies():
     return {"ours": MappingConfig(), "paper": MappingConfig.paper()}
 
 
-def simulated() -> dict:
-    from diktiometric.runners.simulate import observations_of
-    from sensors.world import resolve_world
-
-    obs = observations_of(resolve_world("office"), seed=0)
-    st = np.array([o.stamp_s for o in obs])
-    true = np.array([o.true_pose for o in obs])
+def _by_policy(obs, stamps_s, reference, rejected: bool = False) -> dict:
+    """Each policy's map of ``obs``: its speed, counts and errors against the reference poses
+    at ``stamps_s``."""
     out = {}
     for name, cfg in _policies().items():
         m, dt = _map(obs, cfg)
@@ -72,9 +68,20 @@ def simulated() -> dict:
             "places": s["places"],
             "arcs": s["arcs"],
             "loop_closures": s["loop_closures"],
-            **_errors(m, st, true),
+            **({"rejected_loop_closures": s["rejected_loop_closures"]} if rejected else {}),
+            **_errors(m, stamps_s, reference),
         }
     return out
+
+
+def simulated() -> dict:
+    from diktiometric.runners.simulate import observations_of
+    from sensors.world import resolve_world
+
+    obs = observations_of(resolve_world("office"), seed=0)
+    st = np.array([o.stamp_s for o in obs])
+    true = np.array([o.true_pose for o in obs])
+    return _by_policy(obs, st, true)
 
 
 def robustness(n_wrong: int = 5, seed: int = 7) -> dict:
@@ -129,20 +136,7 @@ def intel() -> dict | None:
         return None
     obs = open_log(d / "intel-raw.clf").observations
     ref = read_tum(d / "intel-raw.reference.tum")
-    out = {}
-    for name, cfg in _policies().items():
-        m, dt = _map(obs, cfg)
-        s = m.summary()
-        out[name] = {
-            "scans": len(obs),
-            "scans_per_s": round(len(obs) / dt, 1),
-            "places": s["places"],
-            "arcs": s["arcs"],
-            "loop_closures": s["loop_closures"],
-            "rejected_loop_closures": s["rejected_loop_closures"],
-            **_errors(m, *ref),
-        }
-    return out
+    return _by_policy(obs, *ref, rejected=True)
 
 
 def run(repeats: int = 1) -> dict:
