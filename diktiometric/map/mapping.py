@@ -291,20 +291,7 @@ class Mapper:
             place.view_poses.append(D.copy())
             self.robot = RobotState(place.id, D, C)
             self.steps.append(MapStep(view.index, view.stamp_s, place.id, "merged"))
-            return Located(
-                place.id,
-                True,
-                False,
-                True,
-                "",
-                len(m.pairs),
-                D,
-                C,
-                None,
-                None,
-                match_ms,
-                _ms(t1),
-            )
+            return Located.merged_into(place.id, len(m.pairs), D, C, match_ms, _ms(t1))
         reason = full if (m.matched and full) else m.reason
         self.refusals[_reason_class(reason)] = self.refusals.get(_reason_class(reason), 0) + 1
         D, C, kind = self._arc_displacement(m, place, pts, T0, P0)
@@ -331,19 +318,8 @@ class Mapper:
         self.steps.append(
             MapStep(view.index, view.stamp_s, new.id, "new_place", kind, reason, len(loops))
         )
-        return Located(
-            new.id,
-            False,
-            True,
-            m.matched,
-            reason,
-            len(m.pairs),
-            np.zeros(3),
-            np.zeros((3, 3)),
-            place.id,
-            arc,
-            match_ms,
-            _ms(t1),
+        return Located.opened(
+            new.id, m.matched, reason, len(m.pairs), place.id, arc, match_ms, _ms(t1)
         )
 
     def _first(self, view: LocalView, pts: np.ndarray) -> Located:
@@ -354,9 +330,7 @@ class Mapper:
         self._update()
         self.robot = RobotState(0, np.zeros(3), np.zeros((3, 3)))
         self.steps.append(MapStep(view.index, view.stamp_s, 0, "first"))
-        return Located(
-            0, False, True, None, "", 0, np.zeros(3), np.zeros((3, 3)), None, None, 0.0, 0.0
-        )
+        return Located.opened(0, None, "", 0, None, None, 0.0, 0.0)
 
     def _full(self, place: Place, T_place_view: np.ndarray) -> str:
         """Why the policy closes ``place`` to a view predicted at ``T_place_view`` ('' if not)."""

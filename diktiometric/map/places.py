@@ -93,6 +93,60 @@ class Located:
     match_ms: float
     merge_ms: float
 
+    @classmethod
+    def merged_into(
+        cls,
+        place_id: int,
+        n_pairs: int,
+        T_place_view: np.ndarray,
+        cov: np.ndarray,
+        match_ms: float,
+        merge_ms: float,
+    ) -> Located:
+        """The view self-located in the current place and was merged into it."""
+        return cls(
+            place_id,
+            True,
+            False,
+            True,
+            "",
+            n_pairs,
+            T_place_view,
+            cov,
+            None,
+            None,
+            match_ms,
+            merge_ms,
+        )
+
+    @classmethod
+    def opened(
+        cls,
+        place_id: int,
+        matched: bool | None,
+        reason: str,
+        n_pairs: int,
+        closed_place_id: int | None,
+        arc: Arc | None,
+        match_ms: float,
+        merge_ms: float,
+    ) -> Located:
+        """The view opened a new place (its frame: D is the identity, exact)."""
+        return cls(
+            place_id,
+            False,
+            True,
+            matched,
+            reason,
+            n_pairs,
+            np.zeros(3),
+            np.zeros((3, 3)),
+            closed_place_id,
+            arc,
+            match_ms,
+            merge_ms,
+        )
+
 
 # Match: the view against a place, from the odometric prior of D (pose and covariance).
 Locator = Callable[[LocalView, Place, np.ndarray, np.ndarray], MatchResult]
@@ -202,19 +256,8 @@ class PlaceMap:
                 merge_ms = _ms(t0)
                 place.n_views += 1
                 self.T_place_robot, self.cov_place_robot = np.asarray(D, float), np.asarray(cov)
-                return Located(
-                    place.id,
-                    True,
-                    False,
-                    True,
-                    "",
-                    n_pairs,
-                    self.T_place_robot,
-                    self.cov_place_robot,
-                    None,
-                    None,
-                    match_ms,
-                    merge_ms,
+                return Located.merged_into(
+                    place.id, n_pairs, self.T_place_robot, self.cov_place_robot, match_ms, merge_ms
                 )
             reason = why
             self.current_id = None
@@ -255,20 +298,7 @@ class PlaceMap:
             self.arcs.append(arc)
         self.current_id = self.related_id = new.id
         self.T_place_robot, self.cov_place_robot = np.zeros(3), np.zeros((3, 3))
-        return Located(
-            new.id,
-            False,
-            True,
-            matched,
-            reason,
-            n_pairs,
-            self.T_place_robot,
-            self.cov_place_robot,
-            closed,
-            arc,
-            match_ms,
-            merge_ms,
-        )
+        return Located.opened(new.id, matched, reason, n_pairs, closed, arc, match_ms, merge_ms)
 
     def world_frames(self, T_world_first: np.ndarray) -> dict[int, np.ndarray]:
         """T_world_place of every place, composing the arcs from the first place, whose frame
