@@ -352,22 +352,24 @@ def test_empty_and_headless_files_are_errors(tmp_path: Path) -> None:
 def test_follow_yields_records_while_they_are_written(tmp_path: Path, name: str) -> None:
     observations = _observations(8)
     path = tmp_path / name
-    written: list[int] = []
+    # Indices are noted before each write: the follower may see a record as soon as the
+    # writer flushes it, before the write call returns.
+    begun: list[int] = []
 
     def writer() -> None:
         time.sleep(0.05)  # the follower starts before the file exists
         with RunLogWriter(path, HEADER) as w:
             for obs in observations:
+                begun.append(obs.index)
                 w.write(obs)
-                written.append(obs.index)
                 time.sleep(0.01)
 
     thread = threading.Thread(target=writer)
     thread.start()
     got = []
     for obs in follow_run_log(path, poll_s=0.005, timeout_s=10.0):
-        # A record is yielded only after it was written, never ahead of the writer.
-        assert obs.index in written
+        # A record is yielded only once its write has begun, never ahead of the writer.
+        assert obs.index in begun
         got.append(obs)
     thread.join()
     assert len(got) == len(observations)  # stopped at the end record, not by the timeout
