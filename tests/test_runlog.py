@@ -320,7 +320,10 @@ def test_wrong_beam_count_names_the_line(tmp_path: Path) -> None:
     [
         ('{"format": "something-else"}', "not a diktiometric-run log"),
         ("FLASER 3 1 2 3", "not JSON"),
-        (json.dumps({"format": FORMAT_NAME, "version": FORMAT_VERSION + 1}), "version 2"),
+        (
+            json.dumps({"format": FORMAT_NAME, "version": FORMAT_VERSION + 1}),
+            f"version {FORMAT_VERSION + 1}",
+        ),
         (
             json.dumps(
                 {"format": FORMAT_NAME, "version": 1, "world": None, "seed": None, "sensors": {}}
@@ -439,3 +442,106 @@ def test_round_trip_property(tmp_path_factory, data, gz: bool) -> None:
     assert log.complete and len(log) == len(observations)
     for a, b in zip(observations, log, strict=True):
         assert_same_observation(a, b)
+
+
+# -- the agents' events (version 2) ------------------------------------------------------------
+
+_MESSAGE = {
+    "kind": "message",
+    "seq": 4,
+    "sender": "EXPLORER",
+    "receiver": "LASMAP",
+    "msg": "call_for_proposals",
+    "reply_to": None,
+    "body": {"round": 1, "targets": [[1.5, 2.0]]},
+}
+_WRITE = {
+    "kind": "blackboard",
+    "seq": 5,
+    "key": "activity",
+    "version": 2,
+    "writer": "EXPLORER",
+    "value": "negotiating",
+}
+
+
+@pytest.mark.parametrize("name", ["events.jsonl", "events.jsonl.gz"])
+def test_events_are_kept_in_order_between_observations(tmp_path: Path, name: str) -> None:
+    observations = _observations(3)
+    with RunLogWriter(tmp_path / name, HEADER) as w:
+        w.write(observations[0])
+        w.write_event(_MESSAGE)
+        w.write(observations[1])
+        w.write_event(_WRITE)
+        w.write(observations[2])
+    lines = [json.loads(x)["kind"] for x in _text(tmp_path / name).splitlines()[1:]]
+    assert [k for k in lines if k in ("obs", "message", "blackboard")] == [
+        "obs",
+        "message",
+        "obs",
+        "blackboard",
+        "obs",
+    ]
+    log = read_run_log(tmp_path / name)
+    assert log.complete and len(log) == 3
+    assert log.events == [_MESSAGE, _WRITE]
+    assert [o.index for o in follow_run_log(tmp_path / name, timeout_s=1.0)] == [0, 1, 2]
+
+
+def _text(path: Path) -> str:
+    data = path.read_bytes()
+    return (gzip.decompress(data) if data[:2] == b"\x1f\x8b" else data).decode()
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"seq": -1}, "'seq' must be a non-negative integer"),
+        ({"sender": 3}, "'sender' must be a string"),
+        ({"reply_to": "x"}, "'reply_to' must be an integer or null"),
+        ({"extra": 1}, "unknown field(s) extra"),
+    ],
+)
+def test_a_bad_event_is_refused_on_writing_and_named_on_reading(
+    tmp_path: Path, change: dict, message: str
+) -> None:
+    bad = {**_MESSAGE, **change}
+    with RunLogWriter(tmp_path / "w.jsonl", HEADER) as w, pytest.raises(LogFormatError) as err:
+        w.write_event(bad)
+    assert message in str(err.value)
+    path = tmp_path / "r.jsonl"
+    _write(path, _observations(2))
+    lines = path.read_text().splitlines()
+    lines.insert(2, json.dumps(bad))
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(LogFormatError) as err:
+        read_run_log(path)
+    assert err.value.line == 3 and message in err.value.reason
+
+
+def test_a_version_1_log_holds_no_events(tmp_path: Path) -> None:
+    v1 = RunLogHeader(world=None, seed=None, sensors={}, version=1)
+    path = tmp_path / "v1.jsonl"
+    with RunLogWriter(path, v1) as w:
+        w.write(_observations(1)[0])
+        with pytest.raises(LogFormatError, match="version-1 run log holds no events"):
+            w.write_event(_MESSAGE)
+    assert read_run_log(path).complete  # its end record has no 'events'
+    lines = path.read_text().splitlines()
+    lines.insert(2, json.dumps(_MESSAGE))
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(LogFormatError, match="needs format version 2"):
+        read_run_log(path)
+
+
+def test_the_end_record_counts_the_events(tmp_path: Path) -> None:
+    path = tmp_path / "n.jsonl"
+    with RunLogWriter(path, HEADER) as w:
+        w.write_event(_MESSAGE)
+        w.write_event(_WRITE)
+    lines = path.read_text().splitlines()
+    assert json.loads(lines[-1]) == {"kind": "end", "observations": 0, "events": 2}
+    del lines[1]
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(LogFormatError, match="end record says 2 events, 1 were read"):
+        read_run_log(path)

@@ -12,7 +12,17 @@ Layout (every line is one JSON object, UTF-8, ``\\n``-terminated; see ``docs/log
      "laser": {"geometry": 0, "ranges_m": [r, null, ...]} | null,
      "sonar": {"geometry": 0, "ranges_m": [...]} | null, "true_pose": [x, y, theta] | null}
     ...
-    {"kind": "end", "observations": N}                                     # written by close()
+    {"kind": "message", "seq": 7, "sender": "EXPLORER", "receiver": "LASMAP",
+     "msg": "call_for_proposals", "reply_to": null, "body": {...}}          # version 2 on
+    {"kind": "blackboard", "seq": 9, "key": "activity", "version": 3, "writer": "EXPLORER",
+     "value": ...}                                                          # version 2 on
+    ...
+    {"kind": "end", "observations": N, "events": M}                        # written by close()
+
+Version 2 adds the *event* records: the messages the agents send and the blackboard writes
+(``diktiometric.agents``), in the order they happened among the observations, so one log holds
+everything a run did. Their bodies are plain JSON (the agents' data, not validated here beyond
+its keys). A version-1 log has no events and its end record no ``events``.
 
 Everything about a scan that does not change from scan to scan (beam angles, range limit,
 sigmas, mounting) is written once as a *geometry* record, the first time it is used, and the
@@ -52,7 +62,7 @@ from sensors.types import LaserScan, Observation, SonarRing
 log = logging.getLogger(__name__)
 
 FORMAT_NAME = "diktiometric-run"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 _HEADER_KEYS = {"format", "version", "created", "world", "seed", "sensors", "extra"}
 _OBS_KEYS = {"kind", "index", "stamp_s", "odom", "laser", "sonar", "true_pose"}
@@ -75,7 +85,12 @@ _SONAR_GEOMETRY_KEYS = {
     "range_sigma_m",
 }
 _SENSOR_READING_KEYS = {"geometry", "ranges_m"}
-_END_KEYS = {"kind", "observations"}
+_END_KEYS = {1: {"kind", "observations"}, 2: {"kind", "observations", "events"}}
+# The agents' events (version 2 on): a message sent, a blackboard written.
+EVENT_KEYS = {
+    "message": {"kind", "seq", "sender", "receiver", "msg", "reply_to", "body"},
+    "blackboard": {"kind", "seq", "key", "version", "writer", "value"},
+}
 
 
 @dataclass(frozen=True)
@@ -157,6 +172,7 @@ class RunLogWriter:
             self._gz = gzip.GzipFile(fileobj=raw, mode="wb", filename="", mtime=0)
         self._line = 0
         self._count = 0
+        self._events = 0
         self._last_index: int | None = None
         self._last_stamp_s: float | None = None
         self._laser_ids: dict[tuple, int] = {}
@@ -196,6 +212,29 @@ class RunLogWriter:
     def count(self) -> int:
         """Observations written so far."""
         return self._count
+
+    @property
+    def events(self) -> int:
+        """Events (messages, blackboard writes) written so far."""
+        return self._events
+
+    def write_event(self, record: dict) -> None:
+        """Append one event: an agent's message or a blackboard write (keys: ``EVENT_KEYS``).
+        Usable as the agents' record callback (``diktiometric.agents.Architecture``)."""
+        if self._closed:
+            raise LogFormatError(str(self.path), None, "run log writer is closed")
+        if self.header.version < 2:
+            raise LogFormatError(
+                str(self.path), self._line + 1, "a version-1 run log holds no events"
+            )
+        try:
+            _event(record)
+        except _BadRecord as exc:
+            raise LogFormatError(
+                str(self.path), self._line + 1, f"cannot write event: {exc}"
+            ) from None
+        self._write_obj(dict(record))
+        self._events += 1
 
     def _write_obj(self, obj: dict) -> None:
         try:
@@ -313,7 +352,10 @@ class RunLogWriter:
             return
         self._closed = True
         try:
-            self._write_obj({"kind": "end", "observations": self._count})
+            end = {"kind": "end", "observations": self._count}
+            if self.header.version >= 2:
+                end["events"] = self._events
+            self._write_obj(end)
         finally:
             self._close_files()
 
@@ -344,14 +386,17 @@ def _check_ranges(ranges: np.ndarray, name: str, fail) -> None:
 class RunLog:
     """A run log read back: iterate it for its observations.
 
-    ``skipped`` counts lines not used: bad lines skipped by a lenient read and the partial
-    tail of a cut log; ``problems`` says why, one ``file:line: reason`` each. ``complete`` is
-    True when the writer's ``end`` record was read (the run was closed properly).
+    ``events`` holds the agents' messages and blackboard writes (version 2 on) as the plain
+    records they were written as, in order. ``skipped`` counts lines not used: bad lines
+    skipped by a lenient read and the partial tail of a cut log; ``problems`` says why, one
+    ``file:line: reason`` each. ``complete`` is True when the writer's ``end`` record was read
+    (the run was closed properly).
     """
 
     path: Path
     header: RunLogHeader
     observations: list[Observation]
+    events: list[dict] = field(default_factory=list)
     skipped: int = 0
     problems: list[str] = field(default_factory=list)
     complete: bool = False
@@ -414,6 +459,23 @@ def _keys(obj: dict, expected: set[str], what: str) -> None:
         raise _BadRecord(f"{what} lacks field(s) {', '.join(sorted(missing))}")
     if unknown:
         raise _BadRecord(f"{what} has unknown field(s) {', '.join(sorted(unknown))}")
+
+
+def _event(obj: dict) -> dict:
+    """An event record checked for its kind, keys and the types the agents' log relies on."""
+    kind = obj.get("kind")
+    _keys(obj, EVENT_KEYS[kind], f"{kind} record")
+    if type(obj["seq"]) is not int or obj["seq"] < 0:
+        raise _BadRecord(f"{kind} record 'seq' must be a non-negative integer, got {obj['seq']!r}")
+    names = ("sender", "receiver", "msg") if kind == "message" else ("key", "writer")
+    for name in names:
+        if not isinstance(obj[name], str):
+            raise _BadRecord(f"{kind} record '{name}' must be a string, got {obj[name]!r}")
+    if kind == "message" and not (obj["reply_to"] is None or type(obj["reply_to"]) is int):
+        raise _BadRecord("message record 'reply_to' must be an integer or null")
+    if kind == "blackboard" and (type(obj["version"]) is not int or obj["version"] < 1):
+        raise _BadRecord("blackboard record 'version' must be a positive integer")
+    return obj
 
 
 def _parse_json(text: str) -> Any:
@@ -483,16 +545,20 @@ class _SonarGeometry:
 class _RecordParser:
     """Turns record lines (after the header) into Observations, keeping the stream's state."""
 
-    def __init__(self) -> None:
+    def __init__(self, version: int = FORMAT_VERSION) -> None:
+        self.version = version
+        self.events: list[dict] = []
         self.laser: dict[int, _LaserGeometry] = {}
         self.sonar: dict[int, _SonarGeometry] = {}
         self.last_index: int | None = None
         self.last_stamp_s: float | None = None
         self.ended = False
         self.declared_count: int | None = None
+        self.declared_events: int | None = None
 
     def parse(self, text: str) -> Observation | None:
-        """The observation of one line, or None for a geometry / end record."""
+        """The observation of one line, or None for a geometry, event or end record (events
+        are kept in ``events``)."""
         if self.ended:
             raise _BadRecord("record after the end record")
         obj = _parse_json(text)
@@ -533,13 +599,20 @@ class _RecordParser:
                 range_sigma_m=_nonneg(obj["range_sigma_m"], "sonar_geometry range_sigma_m"),
             )
             return None
+        if kind in EVENT_KEYS:
+            if self.version < 2:
+                raise _BadRecord(f"record kind {kind!r} needs format version 2 (log is 1)")
+            self.events.append(_event(obj))
+            return None
         if kind == "end":
-            _keys(obj, _END_KEYS, "end record")
-            n = obj["observations"]
-            if type(n) is not int or n < 0:
-                raise _BadRecord(f"end record 'observations' must be a count, got {n!r}")
+            _keys(obj, _END_KEYS[min(self.version, 2)], "end record")
+            for name in ("observations", "events"):
+                n = obj.get(name, 0)
+                if type(n) is not int or n < 0:
+                    raise _BadRecord(f"end record '{name}' must be a count, got {n!r}")
             self.ended = True
-            self.declared_count = n
+            self.declared_count = obj["observations"]
+            self.declared_events = obj.get("events")
             return None
         raise _BadRecord(f"unknown record kind {kind!r}")
 
@@ -645,8 +718,8 @@ def read_run_log(path: str | os.PathLike, lenient: bool = False) -> RunLog:
         raise LogFormatError(str(path), 1, f"run log {what}")
     lineno, first = fl.lines[0]
     header = _parse_header(path, decode_line(path, lineno, first))
-    parser = _RecordParser()
-    out = RunLog(path=path, header=header, observations=[])
+    parser = _RecordParser(header.version)
+    out = RunLog(path=path, header=header, observations=[], events=parser.events)
 
     def problem(line: int, message: str) -> None:
         out.skipped += 1
@@ -670,13 +743,15 @@ def read_run_log(path: str | os.PathLike, lenient: bool = False) -> RunLog:
         out.problems.append(f"{path}: gzip stream truncated after line {fl.tail_lineno - 1}")
     out.complete = parser.ended
     # The end record counts what the writer wrote; only a read that skipped nothing can check it.
-    if parser.ended and out.skipped == 0 and parser.declared_count != len(out.observations):
-        raise LogFormatError(
-            str(path),
-            None,
-            f"end record says {parser.declared_count} observations, "
-            f"{len(out.observations)} were read",
-        )
+    if parser.ended and out.skipped == 0:
+        for what, declared, read in (
+            ("observations", parser.declared_count, len(out.observations)),
+            ("events", parser.declared_events, len(out.events)),
+        ):
+            if declared is not None and declared != read:
+                raise LogFormatError(
+                    str(path), None, f"end record says {declared} {what}, {read} were read"
+                )
     return out
 
 
@@ -704,6 +779,7 @@ def follow_run_log(
                 text = decode_line(path, lineno, raw)
                 if header is None:
                     header = _parse_header(path, text)
+                    parser = _RecordParser(header.version)
                     continue
                 try:
                     obs = parser.parse(text)
@@ -724,6 +800,7 @@ def follow_run_log(
 
 
 __all__ = [
+    "EVENT_KEYS",
     "FORMAT_NAME",
     "FORMAT_VERSION",
     "RunLog",
