@@ -107,35 +107,45 @@ class Costmap:
 
     def graph(self):
         """The same moves as a scipy CSR matrix over unpadded flat cells (row * cols + col),
-        weighted by step length times the target cell's factor; built on first use."""
+        weighted by step length times the target cell's factor; built on first use.
+
+        Built as CSR directly: each row's steps in increasing column (``SORTED_STEPS``), the
+        canonical order a conversion from coordinates would sort them into."""
         if "graph" not in self._search_lists:
             from scipy.sparse import csr_matrix
 
             rows_n, cols_n = self.spec.shape
-            open_ = ~self.blocked
-            flat = np.arange(rows_n * cols_n).reshape(self.spec.shape)
-            factor = self.factor.ravel()
-            src, dst, weight = [], [], []
-            for dr, dc in STEPS:
-                r0, r1 = max(0, -dr), rows_n - max(0, dr)
-                c0, c1 = max(0, -dc), cols_n - max(0, dc)
-                ok = open_[r0:r1, c0:c1] & open_[r0 + dr : r1 + dr, c0 + dc : c1 + dc]
-                if dr and dc:
-                    ok &= open_[r0 + dr : r1 + dr, c0:c1] & open_[r0:r1, c0 + dc : c1 + dc]
-                s_ = flat[r0:r1, c0:c1][ok]
-                d_ = s_ + dr * cols_n + dc
-                src.append(s_)
-                dst.append(d_)
-                weight.append(self.spec.resolution_m * math.hypot(dr, dc) * factor[d_])
             n = rows_n * cols_n
-            self._search_lists["graph"] = csr_matrix(
-                (np.concatenate(weight), (np.concatenate(src), np.concatenate(dst))), shape=(n, n)
-            )
+            w = cols_n + 2  # the open cells on a grid padded by one blocked cell
+            open_pad = np.zeros((rows_n + 2, w), dtype=bool)
+            open_pad[1:-1, 1:-1] = ~self.blocked
+            open_pad = open_pad.ravel()
+            cells = np.flatnonzero(~self.blocked.ravel())  # the rows that have edges
+            pad = cells + (cells // cols_n) * 2 + w + 1
+            ok = np.empty((len(cells), len(SORTED_STEPS)), dtype=bool)
+            for k, (dr, dc) in enumerate(SORTED_STEPS):
+                ok[:, k] = open_pad[pad + dr * w + dc]
+                if dr and dc:
+                    ok[:, k] &= open_pad[pad + dr * w] & open_pad[pad + dc]
+            offset = np.array([dr * cols_n + dc for dr, dc in SORTED_STEPS])
+            step_m = self.spec.resolution_m * np.hypot(*np.array(SORTED_STEPS, dtype=float).T)
+            row, k = np.nonzero(ok)
+            src = cells[row]
+            dst = src + offset[k]
+            counts = np.zeros(n, dtype=np.int64)
+            counts[cells] = np.count_nonzero(ok, axis=1)
+            indptr = np.concatenate([[0], np.cumsum(counts)])
+            graph = csr_matrix((step_m[k] * self.factor.ravel()[dst], dst, indptr), shape=(n, n))
+            graph.has_sorted_indices = True
+            self._search_lists["graph"] = graph
+            self._search_lists["graph_src"] = src
         return self._search_lists["graph"]
 
 
 # The 8 steps (d_row, d_col), in the order of the bits of a cell's move mask.
 STEPS = ((0, 1), (0, -1), (1, 0), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
+# The same steps in increasing flat offset (d_row * cols + d_col): a CSR row's column order.
+SORTED_STEPS = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
 
 
 @dataclass(frozen=True)
@@ -326,9 +336,7 @@ def _plan_astar_compiled(costmap: Costmap, start: tuple, goal: tuple) -> PlanRes
     rows_n, cols_n = spec.shape
     graph = costmap.graph()
     lists = costmap._search_lists
-    if "graph_src" not in lists:
-        lists["graph_src"] = np.repeat(np.arange(graph.shape[0]), np.diff(graph.indptr))
-    src = lists["graph_src"]
+    src = lists["graph_src"]  # the row of every edge
     flat = np.arange(rows_n * cols_n)
     dr = np.abs(flat // cols_n - goal[0])
     dc = np.abs(flat % cols_n - goal[1])

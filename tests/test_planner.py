@@ -147,6 +147,12 @@ def test_costs_are_optimal_against_dijkstra():
                 dst.append(idx[r2, c2])
                 w.append(RES * math.hypot(dr, dc) * cm.factor[r2, c2])
     graph = coo_matrix((w, (src, dst)), shape=(rows * cols, rows * cols)).tocsr()
+    graph.sort_indices()
+    # The costmap's own graph (built as CSR directly) is this one, edge for edge and in order.
+    ours = cm.graph()
+    assert np.array_equal(ours.indptr, graph.indptr)
+    assert np.array_equal(ours.indices, graph.indices)
+    assert np.array_equal(ours.data, graph.data)
     free = np.argwhere(~cm.blocked)
     start = free[0]
     dist = dijkstra(graph, indices=idx[tuple(start)])

@@ -36,6 +36,7 @@ class LaserLayer:
         self.logodds = np.zeros(spec.shape)
         self._clearance: np.ndarray | None = None
         self._distance: np.ndarray | None = None
+        self._occupied: np.ndarray | None = None
 
     def update(self, T_grid_robot: np.ndarray, scan: LaserScan) -> None:
         """Fuse one scan taken at ``T_grid_robot`` (grid frame)."""
@@ -68,16 +69,19 @@ class LaserLayer:
         free &= ~hit
         flat[free] = np.maximum(flat[free] + cfg.l_free, -cfg.clamp)
         flat[hit] = np.minimum(flat[hit] + cfg.l_occupied, cfg.clamp)
-        self._clearance = None
-        self._distance = None
+        self.invalidate()
 
     def invalidate(self) -> None:
         """After an edit of ``logodds`` from outside (a contact): drop the cached maps."""
         self._clearance = None
         self._distance = None
+        self._occupied = None
 
     def occupied(self) -> np.ndarray:
-        return self.logodds > self.config.occupied_logodds
+        """The known obstacles (cached until the next update: every sight line reads it)."""
+        if self._occupied is None:
+            self._occupied = self.logodds > self.config.occupied_logodds
+        return self._occupied
 
     def known_free(self) -> np.ndarray:
         return self.logodds < self.config.free_logodds

@@ -53,7 +53,18 @@ def _mark_disk(logodds: np.ndarray, spec, xy: np.ndarray, value: float) -> None:
 
 
 def _near_any(xy: np.ndarray, points: list[np.ndarray], radius_m: float) -> bool:
-    return any(float(np.hypot(*(xy - p))) <= radius_m for p in points)
+    return bool(_near_mask(np.asarray(xy, dtype=float)[None, :], points, radius_m)[0])
+
+
+def _near_mask(xys: np.ndarray, points: list[np.ndarray], radius_m: float) -> np.ndarray:
+    """(N,) True where a point of ``xys`` (N, 2) lies within ``radius_m`` of any of
+    ``points``."""
+    xys = np.asarray(xys, dtype=float).reshape(-1, 2)
+    if not len(points):
+        return np.zeros(len(xys), dtype=bool)
+    p = np.asarray(points, dtype=float).reshape(-1, 2)
+    d = np.hypot(xys[:, None, 0] - p[None, :, 0], xys[:, None, 1] - p[None, :, 1])
+    return (d <= radius_m).any(axis=1)
 
 
 def _proposal_body(proposer: str, xy, preference: float, key: str, note: str, counter_to=None):
@@ -194,12 +205,11 @@ class LasmapAgent(RepresentationAgent):
         self.k.version += 1
 
     def _candidates(self, ending):
-        robot = self.k.robot_xy
-        return [
-            (xy, s)
-            for xy, s in viewpoints(ending, self.k.laser, robot, self.k.chains.config)
-            if not _near_any(xy, self.tried, TABOO_M)
-        ]
+        cands = viewpoints(ending, self.k.laser, self.k.robot_xy, self.k.chains.config)
+        if not cands:
+            return []
+        taboo = _near_mask(np.array([xy for xy, _ in cands]), self.tried, TABOO_M)
+        return [c for c, t in zip(cands, taboo, strict=True) if not t]
 
     def propose(self) -> list[dict]:
         robot = self.k.robot_xy
