@@ -175,7 +175,12 @@ class World:
         approaching = (d0 * dn < 0) & (np.abs(dn) > 1e-12)
         with np.errstate(invalid="ignore"):
             foot = np.einsum("ij,ij->i", (c[None, :] + t_face[:, None] * u[None, :]) - a, t_hat)
-        on_face = approaching & (foot >= 0) & (foot <= length)
+        # A negative t_face means the centre is already within the radius of the segment's
+        # line: that is a contact only if the disk overlaps the segment itself now (its foot on
+        # the segment); beside the segment's end, the end point's circle below decides.
+        foot_now = np.einsum("ij,ij->i", c[None, :] - a, t_hat)
+        overlapping = (foot_now >= 0) & (foot_now <= length)
+        on_face = approaching & (foot >= 0) & (foot <= length) & ((t_face >= 0) | overlapping)
         t_face = np.where(on_face, np.maximum(t_face, 0.0), np.inf)
         best = np.minimum(best, t_face)
         # End points: circles of the radius around each vertex.

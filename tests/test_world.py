@@ -74,6 +74,18 @@ def test_first_contact_with_a_segment_end():
     assert d == pytest.approx(2.0 - np.sqrt(0.2**2 - 0.1**2))
 
 
+def test_first_contact_beside_a_segment_on_its_line():
+    # fig3's foam block: the robot 0.05 m below the line of its bottom edge (y = 4) and 1 m
+    # left of it, heading west and a little north, is not touching it (it was counted a
+    # collision at distance 0: the face's contact lay behind the robot)
+    w = resolve_world("fig3")
+    c = np.array([3.0, 3.95])
+    assert w.clearance(c) == pytest.approx(0.95)
+    assert w.first_contact(c, 3.0, 0.25) > 2.0
+    # a disk overlapping a segment's face and moving into it touches it at once
+    assert w.first_contact([4.5, 3.9], np.pi / 2, 0.25) == 0.0
+
+
 @pytest.mark.parametrize("name", builtin_world_names())
 def test_builtin_worlds_load_and_routes_are_free(name):
     w = resolve_world(name)
