@@ -403,3 +403,93 @@ def test_waypoints_along_a_path():
     w = waypoints_of(path, 0.5)
     assert np.allclose(w[:, 0], [0.5, 1.0, 1.5, 2.0])
     assert np.allclose(waypoints_of(path[:1], 0.5), path[:1])
+
+
+def test_consensus_compared_at_its_step_ties_to_the_nearer_target():
+    def negotiation(step):
+        neg = Negotiation(1, NegotiationConfig(consensus_step=step))
+        for pid, xy, c in ((1, (5.0, 0.0), 0.62), (2, (1.0, 0.0), 0.61), (3, (0.5, 0.0), 0.5)):
+            neg.add_proposal(Proposal(pid, "A", xy, c))
+            neg.add_review(Review(pid, "A", c))
+        return neg
+
+    robot = np.zeros(2)
+    # 0.62 and 0.61 lie in the same step of 0.05: the nearer target wins; 0.5 stays behind
+    assert [p.proposal_id for p in negotiation(0.05).ranking(robot)] == [2, 1, 3]
+    assert [p.proposal_id for p in negotiation(0.05).ranking()] == [1, 2, 3]  # no robot: by id
+    assert [p.proposal_id for p in negotiation(0.0).ranking(robot)] == [1, 2, 3]  # exact
+    with pytest.raises(ConfigError):
+        NegotiationConfig(consensus_step=1.0)
+
+
+class _Body:
+    """A robot body at the origin heading along x that records the motions asked of it."""
+
+    radius_m = 0.25
+
+    def __init__(self):
+        self.true_pose = np.zeros(3)
+        self.moves = []
+
+    def execute(self, turn, step):
+        from sensors.robot import MoveResult
+
+        self.moves.append((turn, step))
+        self.true_pose = self.true_pose + np.array([step, 0.0, 0.0])
+        return MoveResult(step, step, False)
+
+
+class _PlanRecorder(Agent):
+    name = "PP"
+
+    def __init__(self):
+        super().__init__()
+        self.requests = []
+
+    def on_message(self, message):
+        self.requests.append(message.kind)
+
+
+def _drive_with_echo_ahead(echo_m):
+    from types import SimpleNamespace
+
+    from diktiometric.agents.control import MoveAgent
+    from sensors.types import SonarRing
+
+    angles = np.arange(24) * (2 * np.pi / 24)
+    ranges = np.full(24, np.inf)
+    ranges[0] = echo_m  # the transducer looking along the direction of motion
+    ranges[6] = 0.2  # one looking sideways: not in the way
+    ring = SonarRing(
+        angles,
+        ranges,
+        0.25 * np.column_stack([np.cos(angles), np.sin(angles)]),
+        6.0,
+        np.deg2rad(12.5),
+        0.02,
+    )
+    arch = Architecture()
+    body, pp = _Body(), _PlanRecorder()
+    move = MoveAgent(body, lambda m: None, lambda: None)
+    for a in (move, pp):
+        arch.add(a)
+    arch.blackboard.write("sensed", {"obs": SimpleNamespace(sonar=ring)}, "MOVE")
+    arch.bus.send(
+        "EXPLORER",
+        "MOVE",
+        "drive",
+        {"target_xy": [2.0, 0.0], "path_xy": np.array([[0.0, 0.0], [2.0, 0.0]])},
+    )
+    arch.run(max_events=6)
+    return body, pp, move, arch.blackboard.value("contact")
+
+
+def test_move_stops_before_a_sonar_echo_ahead_and_asks_for_a_new_path():
+    body, pp, move, contact = _drive_with_echo_ahead(0.3)  # nearer than the 0.5 m step
+    assert body.moves == [] and move.echo_stops == 1
+    assert pp.requests == ["plan_request"]
+    assert contact["source"] == "sonar"
+    assert np.allclose(contact["xy"], [0.25 + 0.3, 0.0])
+    body, pp, move, contact = _drive_with_echo_ahead(2.0)  # beyond the step: it drives
+    assert body.moves and body.moves[0][1] == pytest.approx(0.5)
+    assert move.echo_stops == 0 and contact is None and pp.requests == ["check_path"]

@@ -123,11 +123,13 @@ def test_same_seed_same_run(room_runs):
 
 
 def test_fig3_lasmap_right_hand_side_vetoed_never_chosen(tmp_path):
-    r = explore_run(resolve_world("fig3"), tmp_path, ExploreConfig(seed=1, max_cycles=50))
+    # (80 cycles: the robot looks round the near rooms first, nearer targets winning ties)
+    r = explore_run(resolve_world("fig3"), tmp_path, ExploreConfig(seed=1, max_cycles=80))
     side = r.right_side
     assert side["proposed"] > 0  # LASMAP sees the right-hand side through the glass
     assert side["vetoed"] == side["proposed"] and side["chosen"] == 0
     assert r.collisions == 0 and r.stats.chosen_unreachable == 0
+    assert r.summary()["chosen_outside_reach"] == 0
     assert bool(np.all(r.true_xy[:, 0] < 10.0))  # the robot stays left of the glass
 
 

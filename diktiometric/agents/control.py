@@ -15,7 +15,12 @@ EXPLORER runs the Proposal Mechanism (``diktiometric.agents.negotiation``) as me
 
 MOVE drives a path waypoint to waypoint, sensing after every step of at most ``step_m`` (the
 cycle step runs there); after each step it asks PP whether the rest of the path is still
-free in the grid, and for a new path when it is not.
+free in the grid, and for a new path when it is not. Before each step it looks at the current
+sonar readings (a robot's local safety layer): a transducer whose cone holds the direction of
+motion and whose echo is nearer than the step (and a margin) stops it; the echo goes on the
+blackboard as a ``contact`` (source ``sonar``: the maps hold it as an obstacle) and MOVE asks PP
+for a new path — the grid may hold free what the sonar echoes now (glass its wide cones swept
+free at grazing incidence).
 """
 
 from __future__ import annotations
@@ -216,7 +221,9 @@ class ExplorerAgent(Agent):
             self._choose()
 
     def _choose(self) -> None:
-        self._ranking = self.neg.ranking()
+        sensed = self.board.value("sensed")
+        robot_xy = None if sensed is None else np.asarray(sensed["T_grid_robot"], float)[:2]
+        self._ranking = self.neg.ranking(robot_xy)
         self._plan_next()
 
     def _plan_next(self) -> None:
@@ -386,13 +393,16 @@ class MoveConfig:
     """``step_m``: the longest drive between two sensings; ``waypoint_m``: spacing of the
     waypoints taken from PP's path; ``arrive_m``: how near the target counts as arrived;
     ``goal_tolerance_m``: how far a replanned goal may move off a target the grid now holds
-    blocked."""
+    blocked; ``echo_stop``: stop before a sonar echo ahead nearer than the step plus
+    ``echo_margin_m`` (False: drive on the grid alone)."""
 
     step_m: float = 0.5
     waypoint_m: float = 0.5
     arrive_m: float = 0.1
     max_replans: int = 5
     goal_tolerance_m: float = 0.4
+    echo_stop: bool = True  # the local safety check on the current sonar readings
+    echo_margin_m: float = 0.05  # an echo ahead nearer than the step plus this stops it
 
 
 def waypoints_of(path_xy: np.ndarray, spacing_m: float) -> np.ndarray:
@@ -431,6 +441,7 @@ class MoveAgent(Agent):
         self._target = np.zeros(2)
         self._replans = 0
         self._pending: Message | None = None
+        self.echo_stops = 0
 
     def on_message(self, message: Message) -> None:
         if message.kind == "drive":
@@ -505,7 +516,17 @@ class MoveAgent(Agent):
         d = goal - pose[:2]
         dist = float(np.hypot(*d))
         turn = float(wrap_angle(math.atan2(d[1], d[0]) - pose[2])) if dist > 1e-9 else 0.0
-        move = self.body.execute(turn, min(self.config.step_m, dist))
+        step = min(self.config.step_m, dist)
+        echo_m = self._echo_ahead(pose, pose[2] + turn, step) if self.config.echo_stop else None
+        if echo_m is not None:
+            heading = pose[2] + turn
+            r = self.body.radius_m
+            ahead = pose[:2] + (r + echo_m) * np.array([math.cos(heading), math.sin(heading)])
+            self.echo_stops += 1
+            self.write("contact", {"xy": ahead, "robot_xy": pose[:2].copy(), "source": "sonar"})
+            self._replan()
+            return
+        move = self.body.execute(turn, step)
         self.sense(move)
         if move.collided:
             # The body touched something the maps did not hold: say where (a bumper's
@@ -513,10 +534,23 @@ class MoveAgent(Agent):
             pose = self.body.true_pose
             r = self.body.radius_m
             contact = pose[:2] + r * np.array([math.cos(pose[2]), math.sin(pose[2])])
-            self.write("contact", {"xy": contact, "robot_xy": pose[:2].copy()})
+            self.write("contact", {"xy": contact, "robot_xy": pose[:2].copy(), "source": "bumper"})
             self._done(False, "collision")
             return
         self.state = "check"
+
+    def _echo_ahead(self, pose: np.ndarray, heading_rad: float, step_m: float) -> float | None:
+        """The nearest echo of the last sonar reading (taken at ``pose``) whose cone holds
+        ``heading_rad`` and that lies within ``step_m`` plus the margin of the body's edge (the
+        transducers sit on it); None when there is none."""
+        sensed = self.board.value("sensed")
+        ring = None if sensed is None else sensed["obs"].sonar
+        if ring is None:
+            return None
+        off = wrap_angle(pose[2] + np.asarray(ring.angles_rad) - heading_rad)
+        ranges = np.asarray(ring.ranges_m)
+        near = (np.abs(off) <= ring.half_angle_rad) & (ranges < step_m + self.config.echo_margin_m)
+        return float(ranges[near].min()) if near.any() else None
 
 
 __all__ = [

@@ -7,8 +7,9 @@ consensus in [0, 1], or a veto with a reason (and, if it can, a suggestion where
 might go instead). A vetoed proposer may relax its preference and counter-propose; the
 counter-proposals are reviewed in turn, for at most ``max_counter_rounds`` rounds. Of the
 acceptable proposals (no veto), the one with maximum consensus wins — the mean of the
-reviewers' consensus, ties to the earlier proposal — and EXPLORER asks PP for a path to it;
-if PP finds none, the next one is tried.
+reviewers' consensus, compared to ``consensus_step`` (the reviews say no more than that), ties
+to the target nearer the robot and then to the earlier proposal — and EXPLORER asks PP for a
+path to it; if PP finds none, the next one is tried.
 
 This module holds the data and the rules; the messages that carry them are the agents'
 (``diktiometric.agents.control``). A proposal travels as :meth:`Proposal.to_body`.
@@ -28,14 +29,20 @@ from sensors.errors import ConfigError
 @dataclass(frozen=True)
 class NegotiationConfig:
     """``max_counter_rounds``: how many rounds of counter-proposals follow the first
-    proposals (0: none); ``max_proposals`` per agent and round."""
+    proposals (0: none); ``max_proposals`` per agent and round; ``consensus_step``: the
+    resolution at which consensus is compared — proposals whose consensus falls in the same
+    step tie, and the tie goes to the target nearer the robot (0: exact comparison, ties to
+    the earlier proposal only)."""
 
     max_counter_rounds: int = 2
     max_proposals: int = 4
+    consensus_step: float = 0.05
 
     def __post_init__(self) -> None:
         if self.max_counter_rounds < 0 or self.max_proposals < 1:
             raise ConfigError("negotiation: max_counter_rounds >= 0 and max_proposals >= 1")
+        if not 0.0 <= self.consensus_step < 1.0:
+            raise ConfigError("negotiation: consensus_step must lie in [0, 1)")
 
 
 @dataclass(frozen=True)
@@ -166,15 +173,26 @@ class Negotiation:
         revs = self.reviews[proposal_id]
         return [revs[k].counter_xy for k in sorted(revs) if revs[k].counter_xy is not None]
 
-    def ranking(self) -> list[Proposal]:
-        """Acceptable proposals (no veto, not rejected by PP), best first: maximum
-        consensus, ties to the lower id."""
+    def ranking(self, robot_xy: np.ndarray | None = None) -> list[Proposal]:
+        """Acceptable proposals (no veto, not rejected by PP), best first: maximum consensus
+        at ``consensus_step``, ties to the target nearer ``robot_xy`` (when given), then to
+        the lower id."""
         ok = [
             p
             for p in self.proposals.values()
             if p.proposal_id not in self.rejected and not math.isnan(self.consensus(p.proposal_id))
         ]
-        return sorted(ok, key=lambda p: (-self.consensus(p.proposal_id), p.proposal_id))
+        step = self.config.consensus_step
+
+        def key(p: Proposal) -> tuple:
+            c = self.consensus(p.proposal_id)
+            level = -math.floor(c / step + 1e-9) if step > 0 else -c
+            if robot_xy is None:
+                return (level, p.proposal_id)
+            d = math.hypot(p.target_xy[0] - robot_xy[0], p.target_xy[1] - robot_xy[1])
+            return (level, d, p.proposal_id)
+
+        return sorted(ok, key=key)
 
     def n_vetoed(self) -> int:
         return sum(1 for pid in self.proposals if self.vetoes(pid))

@@ -25,7 +25,7 @@ from diktiometric.agents.knowledge import Knowledge
 from diktiometric.agents.negotiation import NegotiationConfig, Proposal, Review
 from diktiometric.agents.queues import Message
 from diktiometric.agents.scheduler import Agent
-from diktiometric.lasmap.strategy import viewpoints
+from diktiometric.lasmap.strategy import nearness, viewpoints
 from diktiometric.planner import reachable_mask
 from diktiometric.sonmap.strategy import (
     SonmapConfig,
@@ -162,7 +162,8 @@ class LasmapAgentConfig:
 
 class LasmapAgent(RepresentationAgent):
     """LASMAP: proposes positions from which open chains can be closed (2.C); reviews
-    targets by how many open endings they bring in sight; vetoes a target within the robot's
+    targets by how many open endings they bring in sight and how near the robot they are
+    (``nearness``, as its viewpoints); vetoes a target within the robot's
     radius of a boundary the laser has seen."""
 
     name = "LASMAP"
@@ -249,7 +250,11 @@ class LasmapAgent(RepresentationAgent):
         pending = self.k.chains.pending()
         near = [e for e in pending if float(np.hypot(*(e.xy - xy))) <= self.config.sight_m]
         seen = sum(bool(self.k.laser.in_sight(xy[None, :], e.xy, 0.15)[0]) for e in near)
-        return Review(proposal.proposal_id, self.name, 0.2 + 0.8 * min(1.0, seen / 3.0))
+        # As for its own viewpoints, LASMAP prefers what lies near the robot.
+        near_robot = nearness(float(np.hypot(*(xy - self.k.robot_xy))))
+        return Review(
+            proposal.proposal_id, self.name, (0.2 + 0.8 * min(1.0, seen / 3.0)) * near_robot
+        )
 
     def _clear_near(self, xy: np.ndarray) -> tuple[float, float] | None:
         for r in (0.3, 0.5, 0.8):

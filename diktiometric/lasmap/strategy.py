@@ -273,6 +273,14 @@ class ChainMap:
         return np.concatenate(self.edges) if self.edges else np.zeros((0, 2, 2))
 
 
+NEAR_SCALE_M = 8.0  # a target this far from the robot is worth half one beside it
+
+
+def nearness(distance_m):
+    """LASMAP's preference for targets near the robot, in (0, 1]: ``1 / (1 + d / 8 m)``."""
+    return 1.0 / (1.0 + distance_m / NEAR_SCALE_M)
+
+
 def viewpoints(
     ending: EndingCorner,
     free: FreeSpace,
@@ -298,7 +306,7 @@ def viewpoints(
         return []
     cands, dirs = cands[seen], dirs[seen]
     look = dirs @ ending.direction + 0.5 * (dirs @ ending.normal)  # in [-1.5, 1.5]
-    near = 1.0 / (1.0 + np.hypot(*(cands - np.asarray(robot_xy)[:2]).T) / 8.0)
+    near = nearness(np.hypot(*(cands - np.asarray(robot_xy)[:2]).T))
     score = np.clip(0.5 + look / 3.0, 0.0, 1.0) * near
     order = np.lexsort((np.arange(len(score)), -score))
     return [(cands[i], float(score[i])) for i in order]

@@ -187,6 +187,8 @@ class ExploreResult:
     round_cpu_ms: float
     agent_messages: int
     blackboard_writes: int
+    chosen_outside_reach: int
+    echo_stops: int
 
     def summary(self) -> dict:
         s = self.stats
@@ -213,6 +215,8 @@ class ExploreResult:
             "chosen": s.chosen,
             "chosen_by": dict(sorted((s.chosen_by or {}).items())),
             "chosen_unreachable": s.chosen_unreachable,
+            "chosen_outside_reach": self.chosen_outside_reach,
+            "echo_stops": self.echo_stops,
             "pp_rejected": s.pp_rejected,
             "places": self.places,
             "loop_closures": self.loop_closures,
@@ -344,6 +348,7 @@ def explore_run(
     )
     truth = coverage_truth(world, spec, radius, config.robot.laser.max_range_m)
     right_x = _right_side_of(world)
+    off_reach_m = _distance_to_reach(truth)
     members = {
         "negotiated": frozenset({"LASMAP", "SONMAP"}),
         "lasmap": frozenset({"LASMAP"}),
@@ -460,6 +465,14 @@ def explore_run(
             bar.update(1)
 
         def on_round(neg: Negotiation, chosen: int | None, path: np.ndarray) -> None:
+            if chosen is not None:
+                # A chosen target the robot's centre cannot come within arrival distance of in
+                # the true world (inside the glass case, beyond the glass partition): a bad
+                # choice, whatever became of the drive.
+                (r,), (c,) = spec.cell_of(np.asarray(neg.proposals[chosen].target_xy))
+                inside = spec.inside(np.array([r]), np.array([c]))[0]
+                if not inside or off_reach_m[r, c] > config.move.arrive_m:
+                    state.chosen_outside += 1
             # fig3's right-hand side, beyond the glass partition: proposed, vetoed, chosen.
             if right_x is not None:
                 if chosen is not None and neg.proposals[chosen].target_xy[0] > right_x:
@@ -536,6 +549,8 @@ def explore_run(
             round_cpu_ms=float(np.median(explorer.round_cpu_ms)) if explorer.round_cpu_ms else 0.0,
             agent_messages=arch.bus.sent,
             blackboard_writes=arch.blackboard.writes,
+            chosen_outside_reach=state.chosen_outside,
+            echo_stops=move.echo_stops,
         )
     write_map_server(grid, out_dir)
     if place_map is not None:  # the network's saved map (diktiometric.map.persistence)
@@ -561,6 +576,7 @@ class _RunState:
     view_err: list = field(default_factory=list)
     stage_ms: list = field(default_factory=list)
     cycle_cpu_ms: list = field(default_factory=list)
+    chosen_outside: int = 0
 
 
 def _view_pose(cycle: Cycle, rec: StepRecord, T_world_first: np.ndarray, obs) -> np.ndarray:
@@ -572,6 +588,15 @@ def _view_pose(cycle: Cycle, rec: StepRecord, T_world_first: np.ndarray, obs) ->
         if rec.place_id in frames and T is not None:
             return compose(frames[rec.place_id], T)
     return np.asarray(obs.true_pose, dtype=float)
+
+
+def _distance_to_reach(truth) -> np.ndarray:
+    """Distance [m] from every cell centre to the nearest truly reachable one (0 on them)."""
+    from scipy import ndimage
+
+    if not truth.reachable.any():
+        return np.full(truth.reachable.shape, np.inf)
+    return ndimage.distance_transform_edt(~truth.reachable, sampling=truth.spec.resolution_m)
 
 
 def _start_problem(world: World, radius_m: float, truth) -> tuple[str, str] | None:
