@@ -450,7 +450,7 @@ class _PlanRecorder(Agent):
         self.requests.append(message.kind)
 
 
-def _drive_with_echo_ahead(echo_m):
+def _drive_with_echo_ahead(echo_m, transducer=0, target=(2.0, 0.0)):
     from types import SimpleNamespace
 
     from diktiometric.agents.control import MoveAgent
@@ -458,8 +458,8 @@ def _drive_with_echo_ahead(echo_m):
 
     angles = np.arange(24) * (2 * np.pi / 24)
     ranges = np.full(24, np.inf)
-    ranges[0] = echo_m  # the transducer looking along the direction of motion
-    ranges[6] = 0.2  # one looking sideways: not in the way
+    ranges[6] = 0.2  # the one looking left (+y): 0.2 m beyond the body edge
+    ranges[transducer] = echo_m
     ring = SonarRing(
         angles,
         ranges,
@@ -478,7 +478,7 @@ def _drive_with_echo_ahead(echo_m):
         "EXPLORER",
         "MOVE",
         "drive",
-        {"target_xy": [2.0, 0.0], "path_xy": np.array([[0.0, 0.0], [2.0, 0.0]])},
+        {"target_xy": list(target), "path_xy": np.array([[0.0, 0.0], target])},
     )
     arch.run(max_events=6)
     return body, pp, move, arch.blackboard.value("contact")
@@ -493,3 +493,8 @@ def test_move_stops_before_a_sonar_echo_ahead_and_asks_for_a_new_path():
     body, pp, move, contact = _drive_with_echo_ahead(2.0)  # beyond the step: it drives
     assert body.moves and body.moves[0][1] == pytest.approx(0.5)
     assert move.echo_stops == 0 and contact is None and pp.requests == ["check_path"]
+    # Driving diagonally towards what the left transducer echoes (at 0.15 m): glass met at an
+    # angle, which the transducers looking along the motion do not echo; it stops.
+    body, pp, move, contact = _drive_with_echo_ahead(0.15, transducer=6, target=(2.0, 2.0))
+    assert body.moves == [] and move.echo_stops == 1
+    assert np.allclose(contact["xy"], [0.0, 0.4], atol=0.05)

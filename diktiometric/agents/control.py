@@ -393,8 +393,8 @@ class MoveConfig:
     """``step_m``: the longest drive between two sensings; ``waypoint_m``: spacing of the
     waypoints taken from PP's path; ``arrive_m``: how near the target counts as arrived;
     ``goal_tolerance_m``: how far a replanned goal may move off a target the grid now holds
-    blocked; ``echo_stop``: stop before a sonar echo ahead nearer than the step plus
-    ``echo_margin_m`` (False: drive on the grid alone)."""
+    blocked; ``echo_stop``: stop before a step that would bring the body within
+    ``echo_margin_m`` of a current sonar echo (False: drive on the grid alone)."""
 
     step_m: float = 0.5
     waypoint_m: float = 0.5
@@ -402,7 +402,7 @@ class MoveConfig:
     max_replans: int = 5
     goal_tolerance_m: float = 0.4
     echo_stop: bool = True  # the local safety check on the current sonar readings
-    echo_margin_m: float = 0.05  # an echo ahead nearer than the step plus this stops it
+    echo_margin_m: float = 0.05  # an echo the step would bring the body this near stops it
 
 
 def waypoints_of(path_xy: np.ndarray, spacing_m: float) -> np.ndarray:
@@ -517,13 +517,10 @@ class MoveAgent(Agent):
         dist = float(np.hypot(*d))
         turn = float(wrap_angle(math.atan2(d[1], d[0]) - pose[2])) if dist > 1e-9 else 0.0
         step = min(self.config.step_m, dist)
-        echo_m = self._echo_ahead(pose, pose[2] + turn, step) if self.config.echo_stop else None
-        if echo_m is not None:
-            heading = pose[2] + turn
-            r = self.body.radius_m
-            ahead = pose[:2] + (r + echo_m) * np.array([math.cos(heading), math.sin(heading)])
+        echo_xy = self._echo_ahead(pose, pose[2] + turn, step) if self.config.echo_stop else None
+        if echo_xy is not None:
             self.echo_stops += 1
-            self.write("contact", {"xy": ahead, "robot_xy": pose[:2].copy(), "source": "sonar"})
+            self.write("contact", {"xy": echo_xy, "robot_xy": pose[:2].copy(), "source": "sonar"})
             self._replan()
             return
         move = self.body.execute(turn, step)
@@ -539,18 +536,38 @@ class MoveAgent(Agent):
             return
         self.state = "check"
 
-    def _echo_ahead(self, pose: np.ndarray, heading_rad: float, step_m: float) -> float | None:
-        """The nearest echo of the last sonar reading (taken at ``pose``) whose cone holds
-        ``heading_rad`` and that lies within ``step_m`` plus the margin of the body's edge (the
-        transducers sit on it); None when there is none."""
+    def _echo_ahead(self, pose: np.ndarray, heading_rad: float, step_m: float) -> np.ndarray | None:
+        """The nearest echo of the last sonar reading (taken at ``pose``) that the body would
+        come within ``echo_margin_m`` of on a step of ``step_m`` along ``heading_rad``; None
+        when there is none. An echo lies somewhere on its cone's arc at the range read: the
+        arc is sampled at its axis and half way to its edges."""
         sensed = self.board.value("sensed")
         ring = None if sensed is None else sensed["obs"].sonar
         if ring is None:
             return None
-        off = wrap_angle(pose[2] + np.asarray(ring.angles_rad) - heading_rad)
         ranges = np.asarray(ring.ranges_m)
-        near = (np.abs(off) <= ring.half_angle_rad) & (ranges < step_m + self.config.echo_margin_m)
-        return float(ranges[near].min()) if near.any() else None
+        echo = np.isfinite(ranges)
+        if not echo.any():
+            return None
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        offsets = np.asarray(ring.offsets_robot_xy)[echo]
+        origins = pose[:2] + offsets @ np.array([[c, s], [-s, c]])
+        spread = ring.half_angle_rad * np.array([-0.5, 0.0, 0.5])
+        bearing = pose[2] + np.asarray(ring.angles_rad)[echo][:, None] + spread[None, :]
+        rho = ranges[echo][:, None]
+        points = np.stack(
+            [origins[:, 0:1] + rho * np.cos(bearing), origins[:, 1:2] + rho * np.sin(bearing)],
+            axis=-1,
+        ).reshape(-1, 2)
+        # Distance from each echo to the segment the body's centre sweeps.
+        u = np.array([math.cos(heading_rad), math.sin(heading_rad)])
+        rel = points - pose[:2]
+        along = np.clip(rel @ u, 0.0, step_m)
+        gap = np.hypot(*(rel - along[:, None] * u).T) - self.body.radius_m
+        hit = gap < self.config.echo_margin_m
+        if not hit.any():
+            return None
+        return points[np.flatnonzero(hit)[np.argmin(gap[hit])]]
 
 
 __all__ = [
