@@ -100,6 +100,7 @@ class ChainMap:
     attempts: list[tuple[np.ndarray, np.ndarray, int]] = field(default_factory=list)
     n_corners_seen: int = 0
     _stack_cache: dict = field(default_factory=dict, repr=False)
+    _pending: tuple | None = field(default=None, repr=False)  # (views, attempts, pending)
 
     @property
     def n_views(self) -> int:
@@ -260,8 +261,13 @@ class ChainMap:
         return 0
 
     def pending(self) -> list[EndingCorner]:
-        """Open endings not yet given up."""
-        return [e for e in self.open if self.attempts_of(e) < self.config.max_attempts]
+        """Open endings not yet given up (kept until a view or a visit changes them: every
+        review of a round reads them)."""
+        key = (self.n_views, sum(n for _, _, n in self.attempts))
+        if self._pending is None or self._pending[0] != key:
+            got = [e for e in self.open if self.attempts_of(e) < self.config.max_attempts]
+            self._pending = (key, got)
+        return list(self._pending[1])
 
     def find(self, key: str) -> EndingCorner | None:
         for e in self.open:
