@@ -44,7 +44,8 @@ def one(job: tuple[str, str, int, int, str]) -> dict:
 def table(rows: list[dict]) -> str:
     out = [
         "| world | strategy | seeds | distance to 90 % [m] | distance to 95 % [m] | final coverage "
-        "| wall coverage (map / views) | cycles | collisions | unreachable chosen | exit |",
+        "| wall coverage (map / views) | cycles | collisions "
+        "| chosen, not reached / outside reach | exit |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
 
@@ -73,7 +74,8 @@ def table(rows: list[dict]) -> str:
                 f"{fmt((r['wall_coverage_views'] for r in rs), 2)} "
                 f"| {'/'.join(str(r['cycles']) for r in rs)} "
                 f"| {'/'.join(str(r['collisions']) for r in rs)} "
-                f"| {'/'.join(str(r['chosen_unreachable']) for r in rs)} "
+                f"| {'/'.join(str(r['chosen_unreachable']) for r in rs)} / "
+                f"{'/'.join(str(r.get('chosen_outside_reach', '?')) for r in rs)} "
                 f"| {'/'.join(r['exit_reason'] for r in rs)} |"
             )
     return "\n".join(out) + "\n"

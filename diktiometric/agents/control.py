@@ -16,11 +16,11 @@ EXPLORER runs the Proposal Mechanism (``diktiometric.agents.negotiation``) as me
 MOVE drives a path waypoint to waypoint, sensing after every step of at most ``step_m`` (the
 cycle step runs there); after each step it asks PP whether the rest of the path is still
 free in the grid, and for a new path when it is not. Before each step it looks at the current
-sonar readings (a robot's local safety layer): a transducer whose cone holds the direction of
-motion and whose echo is nearer than the step (and a margin) stops it; the echo goes on the
-blackboard as a ``contact`` (source ``sonar``: the maps hold it as an obstacle) and MOVE asks PP
-for a new path — the grid may hold free what the sonar echoes now (glass its wide cones swept
-free at grazing incidence).
+sonar readings (a robot's local safety layer): an echo the body would come within
+``echo_margin_m`` of on the step stops it; the echo goes on the blackboard as a ``contact``
+(source ``sonar``: the maps hold it as an obstacle) and MOVE asks PP for a new path — the grid
+may hold free what the sonar echoes now (glass its wide cones swept free at grazing
+incidence).
 """
 
 from __future__ import annotations
