@@ -15,7 +15,12 @@ EXPLORER runs the Proposal Mechanism (``diktiometric.agents.negotiation``) as me
 
 MOVE drives a path waypoint to waypoint, sensing after every step of at most ``step_m`` (the
 cycle step runs there); after each step it asks PP whether the rest of the path is still
-free in the grid, and for a new path when it is not.
+free in the grid, and for a new path when it is not. Before each step it looks at the current
+sonar readings (a robot's local safety layer): an echo the body would come within
+``echo_margin_m`` of on the step stops it; the echo goes on the blackboard as a ``contact``
+(source ``sonar``: the maps hold it as an obstacle) and MOVE asks PP for a new path — the grid
+may hold free what the sonar echoes now (glass its wide cones swept free at grazing
+incidence).
 """
 
 from __future__ import annotations
@@ -216,7 +221,9 @@ class ExplorerAgent(Agent):
             self._choose()
 
     def _choose(self) -> None:
-        self._ranking = self.neg.ranking()
+        sensed = self.board.value("sensed")
+        robot_xy = None if sensed is None else np.asarray(sensed["T_grid_robot"], float)[:2]
+        self._ranking = self.neg.ranking(robot_xy)
         self._plan_next()
 
     def _plan_next(self) -> None:
@@ -386,13 +393,16 @@ class MoveConfig:
     """``step_m``: the longest drive between two sensings; ``waypoint_m``: spacing of the
     waypoints taken from PP's path; ``arrive_m``: how near the target counts as arrived;
     ``goal_tolerance_m``: how far a replanned goal may move off a target the grid now holds
-    blocked."""
+    blocked; ``echo_stop``: stop before a step that would bring the body within
+    ``echo_margin_m`` of a current sonar echo (False: drive on the grid alone)."""
 
     step_m: float = 0.5
     waypoint_m: float = 0.5
     arrive_m: float = 0.1
     max_replans: int = 5
     goal_tolerance_m: float = 0.4
+    echo_stop: bool = True  # the local safety check on the current sonar readings
+    echo_margin_m: float = 0.05  # an echo the step would bring the body this near stops it
 
 
 def waypoints_of(path_xy: np.ndarray, spacing_m: float) -> np.ndarray:
@@ -431,6 +441,7 @@ class MoveAgent(Agent):
         self._target = np.zeros(2)
         self._replans = 0
         self._pending: Message | None = None
+        self.echo_stops = 0
 
     def on_message(self, message: Message) -> None:
         if message.kind == "drive":
@@ -505,7 +516,14 @@ class MoveAgent(Agent):
         d = goal - pose[:2]
         dist = float(np.hypot(*d))
         turn = float(wrap_angle(math.atan2(d[1], d[0]) - pose[2])) if dist > 1e-9 else 0.0
-        move = self.body.execute(turn, min(self.config.step_m, dist))
+        step = min(self.config.step_m, dist)
+        echo_xy = self._echo_ahead(pose, pose[2] + turn, step) if self.config.echo_stop else None
+        if echo_xy is not None:
+            self.echo_stops += 1
+            self.write("contact", {"xy": echo_xy, "robot_xy": pose[:2].copy(), "source": "sonar"})
+            self._replan()
+            return
+        move = self.body.execute(turn, step)
         self.sense(move)
         if move.collided:
             # The body touched something the maps did not hold: say where (a bumper's
@@ -513,10 +531,43 @@ class MoveAgent(Agent):
             pose = self.body.true_pose
             r = self.body.radius_m
             contact = pose[:2] + r * np.array([math.cos(pose[2]), math.sin(pose[2])])
-            self.write("contact", {"xy": contact, "robot_xy": pose[:2].copy()})
+            self.write("contact", {"xy": contact, "robot_xy": pose[:2].copy(), "source": "bumper"})
             self._done(False, "collision")
             return
         self.state = "check"
+
+    def _echo_ahead(self, pose: np.ndarray, heading_rad: float, step_m: float) -> np.ndarray | None:
+        """The nearest echo of the last sonar reading (taken at ``pose``) that the body would
+        come within ``echo_margin_m`` of on a step of ``step_m`` along ``heading_rad``; None
+        when there is none. An echo lies somewhere on its cone's arc at the range read: the
+        arc is sampled at its axis and half way to its edges."""
+        sensed = self.board.value("sensed")
+        ring = None if sensed is None else sensed["obs"].sonar
+        if ring is None:
+            return None
+        ranges = np.asarray(ring.ranges_m)
+        echo = np.isfinite(ranges)
+        if not echo.any():
+            return None
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        offsets = np.asarray(ring.offsets_robot_xy)[echo]
+        origins = pose[:2] + offsets @ np.array([[c, s], [-s, c]])
+        spread = ring.half_angle_rad * np.array([-0.5, 0.0, 0.5])
+        bearing = pose[2] + np.asarray(ring.angles_rad)[echo][:, None] + spread[None, :]
+        rho = ranges[echo][:, None]
+        points = np.stack(
+            [origins[:, 0:1] + rho * np.cos(bearing), origins[:, 1:2] + rho * np.sin(bearing)],
+            axis=-1,
+        ).reshape(-1, 2)
+        # Distance from each echo to the segment the body's centre sweeps.
+        u = np.array([math.cos(heading_rad), math.sin(heading_rad)])
+        rel = points - pose[:2]
+        along = np.clip(rel @ u, 0.0, step_m)
+        gap = np.hypot(*(rel - along[:, None] * u).T) - self.body.radius_m
+        hit = gap < self.config.echo_margin_m
+        if not hit.any():
+            return None
+        return points[np.flatnonzero(hit)[np.argmin(gap[hit])]]
 
 
 __all__ = [

@@ -25,7 +25,7 @@ from diktiometric.agents.knowledge import Knowledge
 from diktiometric.agents.negotiation import NegotiationConfig, Proposal, Review
 from diktiometric.agents.queues import Message
 from diktiometric.agents.scheduler import Agent
-from diktiometric.lasmap.strategy import viewpoints
+from diktiometric.lasmap.strategy import nearness, viewpoints
 from diktiometric.planner import reachable_mask
 from diktiometric.sonmap.strategy import (
     SonmapConfig,
@@ -53,7 +53,18 @@ def _mark_disk(logodds: np.ndarray, spec, xy: np.ndarray, value: float) -> None:
 
 
 def _near_any(xy: np.ndarray, points: list[np.ndarray], radius_m: float) -> bool:
-    return any(float(np.hypot(*(xy - p))) <= radius_m for p in points)
+    return bool(_near_mask(np.asarray(xy, dtype=float)[None, :], points, radius_m)[0])
+
+
+def _near_mask(xys: np.ndarray, points: list[np.ndarray], radius_m: float) -> np.ndarray:
+    """(N,) True where a point of ``xys`` (N, 2) lies within ``radius_m`` of any of
+    ``points``."""
+    xys = np.asarray(xys, dtype=float).reshape(-1, 2)
+    if not len(points):
+        return np.zeros(len(xys), dtype=bool)
+    p = np.asarray(points, dtype=float).reshape(-1, 2)
+    d = np.hypot(xys[:, None, 0] - p[None, :, 0], xys[:, None, 1] - p[None, :, 1])
+    return (d <= radius_m).any(axis=1)
 
 
 def _proposal_body(proposer: str, xy, preference: float, key: str, note: str, counter_to=None):
@@ -151,7 +162,8 @@ class LasmapAgentConfig:
 
 class LasmapAgent(RepresentationAgent):
     """LASMAP: proposes positions from which open chains can be closed (2.C); reviews
-    targets by how many open endings they bring in sight; vetoes a target within the robot's
+    targets by how many open endings they bring in sight and how near the robot they are
+    (``nearness``, as its viewpoints); vetoes a target within the robot's
     radius of a boundary the laser has seen."""
 
     name = "LASMAP"
@@ -194,12 +206,11 @@ class LasmapAgent(RepresentationAgent):
         self.k.version += 1
 
     def _candidates(self, ending):
-        robot = self.k.robot_xy
-        return [
-            (xy, s)
-            for xy, s in viewpoints(ending, self.k.laser, robot, self.k.chains.config)
-            if not _near_any(xy, self.tried, TABOO_M)
-        ]
+        cands = viewpoints(ending, self.k.laser, self.k.robot_xy, self.k.chains.config)
+        if not cands:
+            return []
+        taboo = _near_mask(np.array([xy for xy, _ in cands]), self.tried, TABOO_M)
+        return [c for c, t in zip(cands, taboo, strict=True) if not t]
 
     def propose(self) -> list[dict]:
         robot = self.k.robot_xy
@@ -239,7 +250,11 @@ class LasmapAgent(RepresentationAgent):
         pending = self.k.chains.pending()
         near = [e for e in pending if float(np.hypot(*(e.xy - xy))) <= self.config.sight_m]
         seen = sum(bool(self.k.laser.in_sight(xy[None, :], e.xy, 0.15)[0]) for e in near)
-        return Review(proposal.proposal_id, self.name, 0.2 + 0.8 * min(1.0, seen / 3.0))
+        # As for its own viewpoints, LASMAP prefers what lies near the robot.
+        near_robot = nearness(float(np.hypot(*(xy - self.k.robot_xy))))
+        return Review(
+            proposal.proposal_id, self.name, (0.2 + 0.8 * min(1.0, seen / 3.0)) * near_robot
+        )
 
     def _clear_near(self, xy: np.ndarray) -> tuple[float, float] | None:
         for r in (0.3, 0.5, 0.8):

@@ -100,6 +100,7 @@ class ChainMap:
     attempts: list[tuple[np.ndarray, np.ndarray, int]] = field(default_factory=list)
     n_corners_seen: int = 0
     _stack_cache: dict = field(default_factory=dict, repr=False)
+    _pending: tuple | None = field(default=None, repr=False)  # (views, attempts, pending)
 
     @property
     def n_views(self) -> int:
@@ -260,8 +261,13 @@ class ChainMap:
         return 0
 
     def pending(self) -> list[EndingCorner]:
-        """Open endings not yet given up."""
-        return [e for e in self.open if self.attempts_of(e) < self.config.max_attempts]
+        """Open endings not yet given up (kept until a view or a visit changes them: every
+        review of a round reads them)."""
+        key = (self.n_views, sum(n for _, _, n in self.attempts))
+        if self._pending is None or self._pending[0] != key:
+            got = [e for e in self.open if self.attempts_of(e) < self.config.max_attempts]
+            self._pending = (key, got)
+        return list(self._pending[1])
 
     def find(self, key: str) -> EndingCorner | None:
         for e in self.open:
@@ -271,6 +277,14 @@ class ChainMap:
 
     def all_edges(self) -> np.ndarray:
         return np.concatenate(self.edges) if self.edges else np.zeros((0, 2, 2))
+
+
+NEAR_SCALE_M = 8.0  # a target this far from the robot is worth half one beside it
+
+
+def nearness(distance_m):
+    """LASMAP's preference for targets near the robot, in (0, 1]: ``1 / (1 + d / 8 m)``."""
+    return 1.0 / (1.0 + distance_m / NEAR_SCALE_M)
 
 
 def viewpoints(
@@ -298,7 +312,7 @@ def viewpoints(
         return []
     cands, dirs = cands[seen], dirs[seen]
     look = dirs @ ending.direction + 0.5 * (dirs @ ending.normal)  # in [-1.5, 1.5]
-    near = 1.0 / (1.0 + np.hypot(*(cands - np.asarray(robot_xy)[:2]).T) / 8.0)
+    near = nearness(np.hypot(*(cands - np.asarray(robot_xy)[:2]).T))
     score = np.clip(0.5 + look / 3.0, 0.0, 1.0) * near
     order = np.lexsort((np.arange(len(score)), -score))
     return [(cands[i], float(score[i])) for i in order]
