@@ -11,9 +11,9 @@ from diktiometric.agents.blackboard import Blackboard
 from diktiometric.agents.control import ExplorerAgent, waypoints_of
 from diktiometric.agents.negotiation import Negotiation, NegotiationConfig, Proposal, Review
 from diktiometric.agents.queues import BROADCAST, Bus, InProcessTransport, plain
-from diktiometric.agents.runlog import AgentLogWriter, read_agent_log
 from diktiometric.agents.scheduler import Agent, Architecture
 from sensors.errors import ConfigError
+from sensors.logs.runlog import RunLogHeader, RunLogWriter, read_run_log
 
 # --- blackboard ---------------------------------------------------------------------------------
 
@@ -137,8 +137,8 @@ class _Watcher(Agent):
 
 def _run_ping(tmp_path, name: str) -> bytes:
     path = tmp_path / name
-    with AgentLogWriter(path) as log:
-        arch = Architecture(log)
+    with RunLogWriter(path, RunLogHeader(world=None, seed=None, sensors={})) as log:
+        arch = Architecture(log.write_event)
         watcher = _Watcher()
         for a in (_Pinger(5), _Ponger(), watcher):
             arch.add(a)
@@ -153,21 +153,25 @@ def test_scheduler_is_deterministic_and_quiesces(tmp_path):
     a = _run_ping(tmp_path, "a.jsonl")
     b = _run_ping(tmp_path, "b.jsonl")
     assert a == b
-    header, records, complete = read_agent_log(tmp_path / "a.jsonl")
-    assert complete and header["format"] == "diktiometric-agents"
-    kinds = [(r["kind"], r.get("msg") or r.get("key")) for r in records]
+    log = read_run_log(tmp_path / "a.jsonl")
+    assert log.complete and len(log) == 0
+    kinds = [(r["kind"], r.get("msg") or r.get("key")) for r in log.events]
     assert kinds.count(("message", "ping")) == 5 and kinds.count(("blackboard", "pongs")) == 5
 
 
-def test_agent_log_cut_short_stays_readable(tmp_path):
+def test_agents_events_cut_short_stay_readable(tmp_path):
     path = tmp_path / "cut.jsonl"
-    log = AgentLogWriter(path)
-    log({"kind": "message", "seq": 1})
-    log({"kind": "message", "seq": 2})
-    log._file.write('{"kind": "mess')  # the line being written when the run stopped
-    log._file.flush()
-    _, records, complete = read_agent_log(path)
-    assert not complete and [r["seq"] for r in records] == [1, 2]
+    with RunLogWriter(path, RunLogHeader(world=None, seed=None, sensors={})) as w:
+        arch = Architecture(w.write_event)
+        for a in (_Pinger(3), _Ponger()):
+            arch.add(a)
+        arch.run()
+    whole = read_run_log(path).events
+    lines = path.read_text(encoding="utf-8").splitlines(keepends=True)
+    # a run stopped part-way: no end record, and the line being written cut short
+    path.write_text("".join(lines[:-1]) + '{"kind": "mess', encoding="utf-8")
+    log = read_run_log(path)
+    assert not log.complete and log.skipped == 1 and log.events == whole and whole
 
 
 def test_non_representation_agents_refuse_a_call_for_proposals():

@@ -7,7 +7,6 @@ import json
 import numpy as np
 import pytest
 
-from diktiometric.agents.runlog import read_agent_log
 from diktiometric.cli import main
 from diktiometric.evaluation.coverage import (
     coverage_reachable,
@@ -78,10 +77,15 @@ def test_short_explore_on_a_room(room_runs):
     assert np.all(np.diff(a.distance_curve_m) >= 0)
     assert a.coverage_curve[-1] == pytest.approx(a.coverage_reachable)
     # the run log reads back: one observation per cycle
-    assert len(list(read_run_log(out / "a" / "run.jsonl"))) == s["cycles"]
-    header, records, complete = read_agent_log(out / "a" / "agents.jsonl")
-    assert complete and header["extra"]["strategy"] == "negotiated"
-    kinds = {r.get("msg") for r in records if r["kind"] == "message"}
+    log = read_run_log(out / "a" / "run.jsonl")
+    assert len(log) == s["cycles"] and log.complete
+    assert log.header.extra["explore"] == "negotiated"
+    # every message and blackboard write is in the run log, the scheduler's order kept
+    assert [r["seq"] for r in log.events] == sorted(r["seq"] for r in log.events)
+    assert {"activity", "target", "grid"} <= {
+        r["key"] for r in log.events if r["kind"] == "blackboard"
+    }
+    kinds = {r.get("msg") for r in log.events if r["kind"] == "message"}
     assert {
         "call_for_proposals",
         "proposals",
@@ -107,9 +111,6 @@ def test_same_seed_same_run(room_runs):
     assert (out / "a" / "run.jsonl").read_bytes().split(b"\n", 1)[1] == (
         out / "b" / "run.jsonl"
     ).read_bytes().split(b"\n", 1)[1]
-    agents_a = (out / "a" / "agents.jsonl").read_bytes().split(b"\n", 1)[1]
-    agents_b = (out / "b" / "agents.jsonl").read_bytes().split(b"\n", 1)[1]
-    assert agents_a == agents_b
     sa, sb = a.summary(), b.summary()
     for k in (
         "wall_time_s",
@@ -186,8 +187,8 @@ def test_no_corners_at_all(tmp_path):
 def test_budget_leaves_a_readable_log(tmp_path):
     r = explore_run(world_from_dict(ROOM), tmp_path, ExploreConfig(max_cycles=3))
     assert r.exit_reason == "max_cycles" and r.cycles == 3
-    assert len(list(read_run_log(tmp_path / "run.jsonl"))) == 3
-    assert read_agent_log(tmp_path / "agents.jsonl")[2]
+    log = read_run_log(tmp_path / "run.jsonl")
+    assert len(log) == 3 and log.complete and log.events
 
 
 # --- the figures ---------------------------------------------------------------------------------

@@ -1,6 +1,6 @@
 """Explore a world autonomously: the agents negotiate where the robot goes next (the
 Proposal Mechanism) until nothing acceptable is left or a budget runs out. Writes run.jsonl
-(the observations), agents.jsonl (every message and blackboard write), map.json (the map of
+(the observations and every message and blackboard write among them), map.json (the map of
 places), map.yaml + map.pgm (the grid), fig3.png, coverage.png, config.json and summary.json
 into --out."""
 

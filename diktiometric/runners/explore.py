@@ -51,7 +51,6 @@ from diktiometric.agents.frontier import FrontierConfig
 from diktiometric.agents.knowledge import Knowledge
 from diktiometric.agents.negotiation import Negotiation, NegotiationConfig
 from diktiometric.agents.representation import FrontierAgent, LasmapAgent, SonmapAgent
-from diktiometric.agents.runlog import AgentLogWriter
 from diktiometric.agents.scheduler import Architecture
 from diktiometric.agents.sensing import GuiexAgent, LaserAgent, SonarAgent
 from diktiometric.cycle import Cycle, CycleConfig, StepRecord, map_drawings
@@ -83,7 +82,6 @@ log = logging.getLogger(__name__)
 
 STRATEGIES = ("negotiated", "lasmap", "sonmap", "frontier")
 RUN_LOG_NAME = "run.jsonl"
-AGENT_LOG_NAME = "agents.jsonl"
 FIGURE_NAME = "fig3.png"
 COVERAGE_FIGURE_NAME = "coverage.png"
 MAP_NAME = "map.json"
@@ -316,10 +314,11 @@ def explore_run(
     sink: Sink | None = None,
     progress: bool = False,
 ) -> ExploreResult:
-    """Explore ``world`` and write ``run.jsonl``, ``agents.jsonl``, the grid (``map.yaml`` +
-    ``map.pgm``), ``config.json`` and ``summary.json`` into ``out_dir``. A run stopped
-    part-way (a budget, Ctrl-C) still writes all of them; bad input (a start inside an
-    obstacle, no free space) writes its summary with the exit reason and raises nothing."""
+    """Explore ``world`` and write ``run.jsonl`` (observations and the agents' events), the
+    grid (``map.yaml`` + ``map.pgm``), ``config.json`` and ``summary.json`` into ``out_dir``.
+    A run stopped part-way (a budget, Ctrl-C) still writes all of them; bad input (a start
+    inside an obstacle, no free space) writes its summary with the exit reason and raises
+    nothing."""
     from sensors.logs.runlog import RunLogHeader, RunLogWriter
 
     t_start = time.perf_counter()
@@ -359,9 +358,8 @@ def explore_run(
     knowledge.robot_xy = robot.true_pose[:2].copy()
     knowledge.T_world_robot = robot.true_pose.copy()
 
-    for name in (RUN_LOG_NAME, AGENT_LOG_NAME):
-        if (out_dir / name).exists():
-            (out_dir / name).unlink()  # a results folder holds one run
+    if (out_dir / RUN_LOG_NAME).exists():
+        (out_dir / RUN_LOG_NAME).unlink()  # a results folder holds one run
     header = RunLogHeader(
         world=world.name if world.source.endswith(f"{world.name}.json") else world.source,
         seed=config.seed,
@@ -371,13 +369,9 @@ def explore_run(
     sink.world(segments_by_material(world), world.start_pose, radius)
     state = _RunState()
     start_problem = _start_problem(world, radius, truth)
-    with (
-        RunLogWriter(out_dir / RUN_LOG_NAME, header) as run_log,
-        AgentLogWriter(
-            out_dir / AGENT_LOG_NAME,
-            {"world": header.world, "seed": config.seed, "strategy": config.strategy},
-        ) as agent_log,
-    ):
+    # One log holds the run: the observations, and among them every message and blackboard
+    # write of the agents (event records, in the scheduler's order).
+    with RunLogWriter(out_dir / RUN_LOG_NAME, header) as run_log:
         features = config.cycle.features
 
         def model(obs) -> LocalView | None:
@@ -404,7 +398,7 @@ def explore_run(
         guiex = GuiexAgent(sink, grid, config.cycle.grid_every)
 
         def record(rec: dict) -> None:
-            agent_log(rec)
+            run_log.write_event(rec)
             guiex.message(rec)
 
         arch = Architecture(record)
