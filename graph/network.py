@@ -237,6 +237,36 @@ class PlaceNetwork:
             raise ConfigError(f"place {place_id} has not been through an update yet")
         return np.asarray(self._isam.marginalCovariance(place_key(place_id)))
 
+    def relative(
+        self, source: int, targets: list[int]
+    ) -> list[tuple[np.ndarray, np.ndarray]]:
+        """``T_source_target`` predicted by the current estimate for each target, with its 3×3
+        covariance (Pose2 tangent space of ``T_source_target``) from iSAM2's *joint* marginal of
+        the frames: two places that share a chain of arcs share most of their uncertainty, which
+        independent marginals would count twice."""
+        source = int(source)
+        keys = [source, *(int(t) for t in targets)]
+        for p in keys:
+            if p not in self._in_isam:
+                raise ConfigError(f"place {p} has not been through an update yet")
+        if not targets:
+            return []
+        joint = self._isam.jointMarginalCovariance([place_key(p) for p in keys])
+        T_ws = _pose(self._estimate[source])
+        ks = place_key(source)
+        S_ss = np.asarray(joint.at(ks, ks))
+        out = []
+        for t in keys[1:]:
+            kt = place_key(t)
+            rel = T_ws.between(_pose(self._estimate[t]))
+            # T_st perturbed: exp(-Ad(T_ts) ξ_s) · exp(ξ_t), so J = [-Ad(T_ts), I].
+            A = -np.asarray(rel.inverse().AdjointMap())
+            S_st = np.asarray(joint.at(ks, kt))
+            S_tt = np.asarray(joint.at(kt, kt))
+            cov = A @ S_ss @ A.T + A @ S_st + S_st.T @ A.T + S_tt
+            out.append((_xyt(rel), 0.5 * (cov + cov.T)))
+        return out
+
     # -- offline batch solve -------------------------------------------------------------
     def _graph(self, robust_loops: bool) -> tuple[gtsam.NonlinearFactorGraph, list[int]]:
         """The whole network as one graph; also the factor indices of the known inliers."""

@@ -14,6 +14,7 @@ prediction where corners refuse and the prediction is tight enough for its small
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,26 +24,40 @@ from diktiometric.lasmap.matching.scan_to_map import ScanToMapConfig
 from diktiometric.map import se2
 from diktiometric.map.network import Arc, DiktiometricMap, Place, register_points
 from sensors.errors import ConfigError
+from sensors.geometry import wrap_angle
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
 class LoopConfig:
-    """How loop closures are sought (metres, χ² with 1 degree of freedom)."""
+    """How loop closures are sought (metres; gates in χ² of the degrees of freedom named)."""
 
     enabled: bool = True
     overlap_m: float = 3.0  # frames this close may share a view's corners
-    gate_chi2: float = 9.0  # 3σ along the line between the frames
+    gate_chi2: float = 9.0  # 3σ along the line between the frames (1 degree of freedom)
     skip_recent: int = 3  # the last places before the new one are its neighbours, not loops
     max_candidates: int = 3  # matched per new place, nearest (Mahalanobis) first
     max_closures: int = 1  # accepted per new place
     icp: bool = True  # try scan registration where corners refuse
     icp_max_sigma_m: float = 0.3  # ... only if the prediction is this certain (its basin)
+    # The predicted T_C_Q from the joint marginal of the two frames (False: from their
+    # independent marginals, which count the uncertainty they share twice).
+    joint_marginals: bool = True
+    max_joint: int = 40  # places past the independent gate whose joint marginal is computed
+    # A registered loop must agree with its prediction: Mahalanobis d² of the difference under
+    # the sum of the two covariances, χ²(3) (None: no check).
+    verify_chi2: float | None = 16.27  # χ²(3) at 99.9 %
 
     def __post_init__(self) -> None:
         if not (self.overlap_m >= 0 and self.gate_chi2 > 0):
             raise ConfigError("LoopConfig: overlap_m must be >= 0 and gate_chi2 > 0")
         if self.max_candidates < 0 or self.max_closures < 0 or self.skip_recent < 0:
             raise ConfigError("LoopConfig: counts must be >= 0")
+        if self.max_joint < 1:
+            raise ConfigError("LoopConfig: max_joint must be >= 1")
+        if self.verify_chi2 is not None and not self.verify_chi2 > 0:
+            raise ConfigError("LoopConfig: verify_chi2 must be positive or None")
 
 
 @dataclass(frozen=True)
@@ -53,8 +68,20 @@ class Candidate:
     cov: np.ndarray  # its 3×3 covariance (additive form, candidate frame)
 
 
-def candidates(dmap: DiktiometricMap, new_id: int, config: LoopConfig) -> list[Candidate]:
-    """Older places the new place ``new_id`` may close a loop with, best first."""
+def _gate_d2(T_C_Q: np.ndarray, cov: np.ndarray, overlap_m: float) -> float:
+    """Mahalanobis d² (1 dof, along the line joining the frames) of their separation beyond
+    ``overlap_m``; 0 when they are predicted within it."""
+    dist = float(np.hypot(T_C_Q[0], T_C_Q[1]))
+    excess = max(0.0, dist - overlap_m)
+    if excess == 0.0:
+        return 0.0
+    u = T_C_Q[:2] / dist
+    return excess**2 / max(float(u @ cov[:2, :2] @ u), 1e-12)
+
+
+def _independent(dmap: DiktiometricMap, new_id: int, config: LoopConfig) -> list[Candidate]:
+    """The gate on the two frames' independent marginals (cached, cheap; it over-states the
+    uncertainty of places sharing a chain of arcs, so it never hides a joint candidate)."""
     T_wQ = dmap.T_world_place(new_id)
     cov_wQ = dmap.cov_world_place(new_id)
     out = []
@@ -64,17 +91,39 @@ def candidates(dmap: DiktiometricMap, new_id: int, config: LoopConfig) -> list[C
         T_wC = dmap.T_world_place(cid)
         T_Cw, cov_Cw = se2.inverse_cov(T_wC, dmap.cov_world_place(cid))
         T_CQ, cov = se2.compose_cov(T_Cw, cov_Cw, T_wQ, cov_wQ)
-        dist = float(np.hypot(T_CQ[0], T_CQ[1]))
-        excess = max(0.0, dist - config.overlap_m)
-        if excess > 0.0:
-            u = T_CQ[:2] / dist
-            d2 = excess**2 / max(float(u @ cov[:2, :2] @ u), 1e-12)
-        else:
-            d2 = 0.0
+        d2 = _gate_d2(T_CQ, cov, config.overlap_m)
         if d2 <= config.gate_chi2:
             out.append(Candidate(cid, d2, T_CQ, se2.symmetrise(cov)))
-    out.sort(key=lambda c: (c.d2, float(np.hypot(c.T_C_Q[0], c.T_C_Q[1]))))
-    return out[: config.max_candidates]
+    return out
+
+
+def _sorted(cands: list[Candidate]) -> list[Candidate]:
+    return sorted(cands, key=lambda c: (c.d2, float(np.hypot(c.T_C_Q[0], c.T_C_Q[1]))))
+
+
+def candidates(dmap: DiktiometricMap, new_id: int, config: LoopConfig) -> list[Candidate]:
+    """Older places the new place ``new_id`` may close a loop with, best first."""
+    cands = _sorted(_independent(dmap, new_id, config))
+    if config.joint_marginals and cands:
+        cands = cands[: config.max_joint]
+        joint = []
+        rel = dmap.network.relative(new_id, [c.place_id for c in cands])
+        for c, (T_QC, cov_t) in zip(cands, rel, strict=True):
+            T_CQ, cov = se2.inverse_cov(T_QC, se2.from_tangent(T_QC, cov_t))
+            cov = se2.symmetrise(cov)
+            d2 = _gate_d2(T_CQ, cov, config.overlap_m)
+            if d2 <= config.gate_chi2:
+                joint.append(Candidate(c.place_id, d2, T_CQ, cov))
+        cands = _sorted(joint)
+    return cands[: config.max_candidates]
+
+
+def prediction_d2(cand: Candidate, T_C_Q: np.ndarray, cov: np.ndarray) -> float:
+    """Mahalanobis d² (3 dof) of a registered ``T_C_Q`` (additive covariance ``cov``) from the
+    candidate's prediction."""
+    e = np.asarray(T_C_Q, float) - cand.T_C_Q
+    e[2] = wrap_angle(e[2])
+    return float(e @ np.linalg.solve(cand.cov + cov, e))
 
 
 def close_loops(
@@ -94,7 +143,7 @@ def close_loops(
         place = dmap.places[cand.place_id]
         m = match_views(new.view, place.view, cand.T_C_Q, cand.cov, match)
         if m.matched:
-            D, C, kind = m.T_place_view, m.cov, "corners"
+            D, C, kind = m.T_place_view, se2.symmetrise(m.cov, cov_floor), "corners"
         else:
             sigma = float(np.sqrt(np.max(np.linalg.eigvalsh(cand.cov[:2, :2]))))
             if not config.icp or sigma > config.icp_max_sigma_m:
@@ -106,7 +155,11 @@ def close_loops(
             if reg is None:
                 continue
             D, C, kind = reg[0], reg[1], "icp"
-        T_QC, cov_QC = se2.inverse_cov(D, se2.symmetrise(C, cov_floor))
+        d2 = prediction_d2(cand, D, C)
+        log.debug("loop %d->%d %s: d² %.1f from the prediction", new.id, cand.place_id, kind, d2)
+        if config.verify_chi2 is not None and d2 > config.verify_chi2:
+            continue
+        T_QC, cov_QC = se2.inverse_cov(D, C)
         found.append(Arc(new.id, cand.place_id, T_QC, se2.symmetrise(cov_QC), kind, loop=True))
         if len(found) >= config.max_closures:
             break
