@@ -237,9 +237,7 @@ class PlaceNetwork:
             raise ConfigError(f"place {place_id} has not been through an update yet")
         return np.asarray(self._isam.marginalCovariance(place_key(place_id)))
 
-    def relative(
-        self, source: int, targets: list[int]
-    ) -> list[tuple[np.ndarray, np.ndarray]]:
+    def relative(self, source: int, targets: list[int]) -> list[tuple[np.ndarray, np.ndarray]]:
         """``T_source_target`` predicted by the current estimate for each target, with its 3×3
         covariance (Pose2 tangent space of ``T_source_target``) from iSAM2's *joint* marginal of
         the frames: two places that share a chain of arcs share most of their uncertainty, which

@@ -48,6 +48,14 @@ class LoopConfig:
     # A registered loop must agree with its prediction: Mahalanobis d² of the difference under
     # the sum of the two covariances, χ²(3) (None: no check).
     verify_chi2: float | None = 16.27  # χ²(3) at 99.9 %
+    # A loop is kept only if a second loop closes a consistent cycle with it (pairwise
+    # consistency, as PCM): one of the ``pair_window`` places before the new one, registered
+    # against a place within ``pair_radius`` of the candidate, must agree with the loop through
+    # the two short chains joining them, χ²(3) ``pair_chi2``. The chains are short, so the
+    # check is tight however far the map has drifted. 0: every verified loop is kept.
+    pair_window: int = 3
+    pair_radius: int = 3
+    pair_chi2: float = 11.34  # χ²(3) at 99 %
 
     def __post_init__(self) -> None:
         if not (self.overlap_m >= 0 and self.gate_chi2 > 0):
@@ -56,6 +64,8 @@ class LoopConfig:
             raise ConfigError("LoopConfig: counts must be >= 0")
         if self.max_joint < 1:
             raise ConfigError("LoopConfig: max_joint must be >= 1")
+        if self.pair_window < 0 or self.pair_radius < 0 or not self.pair_chi2 > 0:
+            raise ConfigError("LoopConfig: pair_window, pair_radius >= 0 and pair_chi2 > 0")
         if self.verify_chi2 is not None and not self.verify_chi2 > 0:
             raise ConfigError("LoopConfig: verify_chi2 must be positive or None")
 
@@ -101,9 +111,15 @@ def _sorted(cands: list[Candidate]) -> list[Candidate]:
     return sorted(cands, key=lambda c: (c.d2, float(np.hypot(c.T_C_Q[0], c.T_C_Q[1]))))
 
 
-def candidates(dmap: DiktiometricMap, new_id: int, config: LoopConfig) -> list[Candidate]:
-    """Older places the new place ``new_id`` may close a loop with, best first."""
-    cands = _sorted(_independent(dmap, new_id, config))
+def candidates(
+    dmap: DiktiometricMap, new_id: int, config: LoopConfig, among: set[int] | None = None
+) -> list[Candidate]:
+    """Older places the new place ``new_id`` may close a loop with, best first (``among``:
+    only these places)."""
+    cands = _independent(dmap, new_id, config)
+    if among is not None:
+        cands = [c for c in cands if c.place_id in among]
+    cands = _sorted(cands)
     if config.joint_marginals and cands:
         cands = cands[: config.max_joint]
         joint = []
@@ -126,6 +142,107 @@ def prediction_d2(cand: Candidate, T_C_Q: np.ndarray, cov: np.ndarray) -> float:
     return float(e @ np.linalg.solve(cand.cov + cov, e))
 
 
+@dataclass(frozen=True)
+class Loop:
+    """A registered loop hypothesis: ``T_C_Q`` from candidate C to place Q, its covariance
+    (additive form, C frame) and its source."""
+
+    q: int
+    c: int
+    T_C_Q: np.ndarray
+    cov: np.ndarray
+    kind: str
+
+    def arc(self) -> Arc:
+        T_QC, cov_QC = se2.inverse_cov(self.T_C_Q, self.cov)
+        return Arc(self.q, self.c, T_QC, se2.symmetrise(cov_QC), self.kind, loop=True)
+
+    @classmethod
+    def of_arc(cls, arc: Arc) -> Loop:
+        T_CQ, cov = se2.inverse_cov(arc.T_source_target, arc.cov)
+        return cls(arc.source, arc.target, T_CQ, se2.symmetrise(cov), arc.kind)
+
+
+def _attempt(
+    dmap: DiktiometricMap,
+    place: Place,
+    cand: Candidate,
+    config: LoopConfig,
+    match: MatchConfig,
+    registration: ScanToMapConfig,
+    cov_floor: np.ndarray,
+) -> Loop | None:
+    """Register ``place``'s view in the candidate: corners first, scans where they refuse;
+    None if both refuse or the result is not where the prediction says."""
+    target = dmap.places[cand.place_id]
+    m = match_views(place.view, target.view, cand.T_C_Q, cand.cov, match)
+    if m.matched:
+        D, C, kind = m.T_place_view, se2.symmetrise(m.cov, cov_floor), "corners"
+    else:
+        sigma = float(np.sqrt(np.max(np.linalg.eigvalsh(cand.cov[:2, :2]))))
+        if not config.icp or sigma > config.icp_max_sigma_m:
+            return None
+        # The place's own view only: its cloud also holds seed points of its neighbours.
+        reg = register_points(
+            place.view.points_xy, target.cloud, cand.T_C_Q, registration, cov_floor
+        )
+        if reg is None:
+            return None
+        D, C, kind = reg[0], reg[1], "icp"
+    d2 = prediction_d2(cand, D, C)
+    log.debug("loop %d->%d %s: d² %.1f from the prediction", place.id, cand.place_id, kind, d2)
+    if config.verify_chi2 is not None and d2 > config.verify_chi2:
+        return None
+    return Loop(place.id, cand.place_id, D, C, kind)
+
+
+def _chain(dmap: DiktiometricMap, a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
+    """The network's ``T_a_b`` and its covariance (additive form, joint marginal)."""
+    if a == b:
+        return np.zeros(3), np.zeros((3, 3))
+    ((T, cov_t),) = dmap.network.relative(a, [b])
+    return T, se2.from_tangent(T, cov_t)
+
+
+def cycle_d2(dmap: DiktiometricMap, one: Loop, two: Loop) -> float:
+    """Mahalanobis d² (3 dof) of the cycle ``C1 → Q1`` (loop one) against ``C1 → C2 → Q2 →
+    Q1`` (chain, loop two, chain): zero for two loops that agree."""
+    T_c1c2, P_c = _chain(dmap, one.c, two.c)
+    T_q2q1, P_q = _chain(dmap, two.q, one.q)
+    T, P = se2.compose_cov(T_c1c2, P_c, two.T_C_Q, two.cov)
+    T, P = se2.compose_cov(T, P, T_q2q1, P_q)
+    e = one.T_C_Q - T
+    e[2] = wrap_angle(e[2])
+    return float(e @ np.linalg.solve(one.cov + P, e))
+
+
+def _partner(
+    dmap: DiktiometricMap,
+    loop: Loop,
+    config: LoopConfig,
+    match: MatchConfig,
+    registration: ScanToMapConfig,
+    cov_floor: np.ndarray,
+) -> tuple[bool, Loop | None]:
+    """Whether a second loop closes a consistent cycle with ``loop``: first among the loop arcs
+    already in the map, else by registering the places just before ``loop.q`` near ``loop.c``.
+    Returns (consistent, the new partner loop to add, if one was registered)."""
+    near = set(range(loop.c - config.pair_radius, loop.c + config.pair_radius + 1))
+    recent = range(loop.q - config.pair_window, loop.q)
+    for arc in dmap.arcs:
+        if arc.loop and arc.source in recent and arc.target in near:
+            if cycle_d2(dmap, loop, Loop.of_arc(arc)) <= config.pair_chi2:
+                return True, None
+    for p in reversed(recent):
+        if p not in dmap.places:
+            continue
+        for cand in candidates(dmap, p, config, among=near & set(dmap.places)):
+            two = _attempt(dmap, dmap.places[p], cand, config, match, registration, cov_floor)
+            if two is not None and cycle_d2(dmap, loop, two) <= config.pair_chi2:
+                return True, two
+    return False, None
+
+
 def close_loops(
     dmap: DiktiometricMap,
     new: Place,
@@ -134,33 +251,25 @@ def close_loops(
     registration: ScanToMapConfig,
     cov_floor: np.ndarray,
 ) -> list[Arc]:
-    """Try the candidates of the new place; the loop arcs found (``new`` → candidate), not yet
-    added to the map."""
+    """Try the candidates of the new place; the loop arcs found (``new`` → candidate, and a
+    partner loop of an older place that confirmed one), not yet added to the map."""
     if not config.enabled or config.max_closures == 0:
         return []
     found: list[Arc] = []
+    closed = 0
     for cand in candidates(dmap, new.id, config):
-        place = dmap.places[cand.place_id]
-        m = match_views(new.view, place.view, cand.T_C_Q, cand.cov, match)
-        if m.matched:
-            D, C, kind = m.T_place_view, se2.symmetrise(m.cov, cov_floor), "corners"
-        else:
-            sigma = float(np.sqrt(np.max(np.linalg.eigvalsh(cand.cov[:2, :2]))))
-            if not config.icp or sigma > config.icp_max_sigma_m:
-                continue
-            # The new place's own view only: its cloud also holds seed points of its neighbours.
-            reg = register_points(
-                new.view.points_xy, place.cloud, cand.T_C_Q, registration, cov_floor
-            )
-            if reg is None:
-                continue
-            D, C, kind = reg[0], reg[1], "icp"
-        d2 = prediction_d2(cand, D, C)
-        log.debug("loop %d->%d %s: d² %.1f from the prediction", new.id, cand.place_id, kind, d2)
-        if config.verify_chi2 is not None and d2 > config.verify_chi2:
+        loop = _attempt(dmap, new, cand, config, match, registration, cov_floor)
+        if loop is None:
             continue
-        T_QC, cov_QC = se2.inverse_cov(D, C)
-        found.append(Arc(new.id, cand.place_id, T_QC, se2.symmetrise(cov_QC), kind, loop=True))
-        if len(found) >= config.max_closures:
+        if config.pair_window > 0:
+            ok, two = _partner(dmap, loop, config, match, registration, cov_floor)
+            if not ok:
+                log.debug("loop %d->%d: no consistent second loop", loop.q, loop.c)
+                continue
+            if two is not None:
+                found.append(two.arc())
+        found.append(loop.arc())
+        closed += 1
+        if closed >= config.max_closures:
             break
     return found

@@ -1,0 +1,80 @@
+"""Loop closure's statistics: the joint marginal of two place frames, and the cycle check of
+two loops (diktiometric/map/loop_closure.py, graph/network.py)."""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+from diktiometric.map import se2
+from diktiometric.map.loop_closure import Loop, cycle_d2
+from diktiometric.map.network import DiktiometricMap
+from graph.network import PlaceNetwork
+from sensors.geometry import between, compose
+
+COV = np.diag([0.02**2, 0.03**2, 0.01**2])
+STEP = np.array([1.0, 0.1, 0.3])
+
+
+def _chain(net: PlaceNetwork, n: int) -> list[np.ndarray]:
+    """``n`` places joined by arcs of one step; the true frames."""
+    true = [np.zeros(3)]
+    net.add_place(0, true[0])
+    for k in range(1, n):
+        true.append(compose(true[-1], STEP))
+        net.add_place(k, true[-1])
+        net.add_arc(k - 1, k, STEP, COV)
+    net.update()
+    return true
+
+
+def test_relative_pose_covariance_is_the_joint_marginal_not_the_independent_one():
+    net = PlaceNetwork(loop_kernel="gauss")
+    true = _chain(net, 12)
+    net.add_arc(11, 2, between(true[11], true[2]), COV, loop=True)
+    net.update()
+    ((T, cov),) = net.relative(8, [5])
+    np.testing.assert_allclose(T, between(true[8], true[5]), atol=1e-6)
+    # Monte Carlo over the two frames' joint Gaussian (a batch solve's marginals).
+    graph, _ = net._graph(robust_loops=False)
+    values = gtsam.Values()
+    for p, X in net.estimates().items():
+        values.insert(gtsam.symbol("p", p), gtsam.Pose2(*X))
+    keys = [gtsam.symbol("p", 8), gtsam.symbol("p", 5)]
+    J = gtsam.Marginals(graph, values).jointMarginalCovariance(keys).fullMatrix()
+    L = np.linalg.cholesky(J)
+    rng = np.random.default_rng(0)
+    P8, P5 = gtsam.Pose2(*net.estimate(8)), gtsam.Pose2(*net.estimate(5))
+    rel = P8.between(P5)
+    xs = []
+    for _ in range(20000):
+        e = L @ rng.standard_normal(6)
+        a = P8.compose(gtsam.Pose2.Expmap(e[:3]))
+        b = P5.compose(gtsam.Pose2.Expmap(e[3:]))
+        xs.append(gtsam.Pose2.Logmap(rel.between(a.between(b))))
+    mc = np.cov(np.array(xs).T)
+    np.testing.assert_allclose(np.diag(cov), np.diag(mc), rtol=0.1)
+    # Three arcs apart, far less uncertain than the two frames' marginals composed as if
+    # independent (each carries the drift from the anchor).
+    indep = net.marginal_cov(8)[:2, :2].trace() + net.marginal_cov(5)[:2, :2].trace()
+    assert cov[:2, :2].trace() < 0.5 * indep
+
+
+def _map_with_chain(n: int) -> tuple[DiktiometricMap, list[np.ndarray]]:
+    dmap = DiktiometricMap(loop_kernel="gauss")
+    return dmap, _chain(dmap.network, n)
+
+
+def _loop(true, q: int, c: int, offset=np.zeros(3)) -> Loop:
+    return Loop(q, c, between(true[c], true[q]) + offset, se2.symmetrise(COV), "corners")
+
+
+def test_two_loops_that_agree_close_a_consistent_cycle_and_a_shifted_one_does_not():
+    dmap, true = _map_with_chain(20)
+    one, two = _loop(true, 18, 3), _loop(true, 17, 4)
+    assert cycle_d2(dmap, one, two) < 1.0
+    assert cycle_d2(dmap, one, one) < 1e-9  # the same loop, zero-length chains
+    # A loop off by 0.5 m along a corridor (an aliased match) breaks the cycle, however the
+    # long chain between 3 and 18 has drifted: only the short chains enter.
+    shifted = _loop(true, 17, 4, np.array([0.5, 0.0, 0.0]))
+    assert cycle_d2(dmap, one, shifted) > 11.34
