@@ -44,6 +44,10 @@ class LoopConfig:
     # The predicted T_C_Q from the joint marginal of the two frames (False: from their
     # independent marginals, which count the uncertainty they share twice).
     joint_marginals: bool = True
+    # Variance scale of the network's covariances wherever a prediction is judged: sequential
+    # arcs' covariances are optimistic on real scans (on aces-corrected the registered arcs'
+    # errors against the reference have median d² 11.3 where χ²(3) has 2.4).
+    chain_cov_scale: float = 5.0
     max_joint: int = 40  # places past the independent gate whose joint marginal is computed
     # A registered loop must agree with its prediction: Mahalanobis d² of the difference under
     # the sum of the two covariances, χ²(3) (None: no check).
@@ -62,6 +66,8 @@ class LoopConfig:
             raise ConfigError("LoopConfig: overlap_m must be >= 0 and gate_chi2 > 0")
         if self.max_candidates < 0 or self.max_closures < 0 or self.skip_recent < 0:
             raise ConfigError("LoopConfig: counts must be >= 0")
+        if not self.chain_cov_scale >= 1.0:
+            raise ConfigError("LoopConfig: chain_cov_scale must be >= 1")
         if self.max_joint < 1:
             raise ConfigError("LoopConfig: max_joint must be >= 1")
         if self.pair_window < 0 or self.pair_radius < 0 or not self.pair_chi2 > 0:
@@ -101,6 +107,7 @@ def _independent(dmap: DiktiometricMap, new_id: int, config: LoopConfig) -> list
         T_wC = dmap.T_world_place(cid)
         T_Cw, cov_Cw = se2.inverse_cov(T_wC, dmap.cov_world_place(cid))
         T_CQ, cov = se2.compose_cov(T_Cw, cov_Cw, T_wQ, cov_wQ)
+        cov = config.chain_cov_scale * cov
         d2 = _gate_d2(T_CQ, cov, config.overlap_m)
         if d2 <= config.gate_chi2:
             out.append(Candidate(cid, d2, T_CQ, se2.symmetrise(cov)))
@@ -126,7 +133,7 @@ def candidates(
         rel = dmap.network.relative(new_id, [c.place_id for c in cands])
         for c, (T_QC, cov_t) in zip(cands, rel, strict=True):
             T_CQ, cov = se2.inverse_cov(T_QC, se2.from_tangent(T_QC, cov_t))
-            cov = se2.symmetrise(cov)
+            cov = config.chain_cov_scale * se2.symmetrise(cov)
             d2 = _gate_d2(T_CQ, cov, config.overlap_m)
             if d2 <= config.gate_chi2:
                 joint.append(Candidate(c.place_id, d2, T_CQ, cov))
@@ -196,19 +203,19 @@ def _attempt(
     return Loop(place.id, cand.place_id, D, C, kind)
 
 
-def _chain(dmap: DiktiometricMap, a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
-    """The network's ``T_a_b`` and its covariance (additive form, joint marginal)."""
+def _chain(dmap: DiktiometricMap, a: int, b: int, scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """The network's ``T_a_b`` and its covariance (additive form, joint marginal, scaled)."""
     if a == b:
         return np.zeros(3), np.zeros((3, 3))
     ((T, cov_t),) = dmap.network.relative(a, [b])
-    return T, se2.from_tangent(T, cov_t)
+    return T, scale * se2.from_tangent(T, cov_t)
 
 
-def cycle_d2(dmap: DiktiometricMap, one: Loop, two: Loop) -> float:
+def cycle_d2(dmap: DiktiometricMap, one: Loop, two: Loop, chain_cov_scale: float = 1.0) -> float:
     """Mahalanobis d² (3 dof) of the cycle ``C1 → Q1`` (loop one) against ``C1 → C2 → Q2 →
     Q1`` (chain, loop two, chain): zero for two loops that agree."""
-    T_c1c2, P_c = _chain(dmap, one.c, two.c)
-    T_q2q1, P_q = _chain(dmap, two.q, one.q)
+    T_c1c2, P_c = _chain(dmap, one.c, two.c, chain_cov_scale)
+    T_q2q1, P_q = _chain(dmap, two.q, one.q, chain_cov_scale)
     T, P = se2.compose_cov(T_c1c2, P_c, two.T_C_Q, two.cov)
     T, P = se2.compose_cov(T, P, T_q2q1, P_q)
     e = one.T_C_Q - T
@@ -231,14 +238,17 @@ def _partner(
     recent = range(loop.q - config.pair_window, loop.q)
     for arc in dmap.arcs:
         if arc.loop and arc.source in recent and arc.target in near:
-            if cycle_d2(dmap, loop, Loop.of_arc(arc)) <= config.pair_chi2:
+            if cycle_d2(dmap, loop, Loop.of_arc(arc), config.chain_cov_scale) <= config.pair_chi2:
                 return True, None
     for p in reversed(recent):
         if p not in dmap.places:
             continue
         for cand in candidates(dmap, p, config, among=near & set(dmap.places)):
             two = _attempt(dmap, dmap.places[p], cand, config, match, registration, cov_floor)
-            if two is not None and cycle_d2(dmap, loop, two) <= config.pair_chi2:
+            if (
+                two is not None
+                and cycle_d2(dmap, loop, two, config.chain_cov_scale) <= config.pair_chi2
+            ):
                 return True, two
     return False, None
 
