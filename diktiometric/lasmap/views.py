@@ -194,15 +194,21 @@ class LocalView:
 
     def neighbours(self, corner_id: int) -> tuple[int | None, int | None]:
         """The ids before and after a corner along its chain (None past a chain's end)."""
+        return self.derived.get("neighbours", self._neighbour_map).get(corner_id, (None, None))
+
+    def _neighbour_map(self) -> dict[int, tuple[int | None, int | None]]:
+        """Every chained corner's ``(before, after)``, from the first chain that holds it."""
+        out: dict[int, tuple[int | None, int | None]] = {}
         for chain in self.chains:
             ids = chain.corner_ids
-            if corner_id in ids:
-                k = ids.index(corner_id)
-                n = len(ids)
+            n = len(ids)
+            for k, cid in enumerate(ids):
+                if cid in out:
+                    continue
                 before = ids[k - 1] if (k > 0 or chain.closed) else None
                 after = ids[(k + 1) % n] if (k < n - 1 or chain.closed) else None
-                return before, after
-        return None, None
+                out[cid] = (before, after)
+        return out
 
 
 # --- building views and their internal relations -----------------------------------------

@@ -95,56 +95,52 @@ def corner_table(
     )
     if key in view.derived:
         return view.derived[key]
-    n = len(view.corners)
-    ids = np.array([c.id for c in view.corners], dtype=int)
+    corners = view.corners
+    n = len(corners)
+    ids = np.array([c.id for c in corners], dtype=int)
     xy = view.corners_xy.reshape(n, 2).astype(float)
     cov = view.corner_covs.reshape(n, 2, 2).astype(float) + floor_sigma_m**2 * np.eye(2)
-    kind = np.array([KIND_CODE[c.kind] for c in view.corners], dtype=int)
+    kind = np.array([KIND_CODE[c.kind] for c in corners], dtype=int)
     real = kind != KIND_CODE[CornerKind.ENDING]
-    stable = np.array(
-        [
-            c.kind is CornerKind.ENDING
-            and c.ending_reason in STABLE_REASONS
-            and float(np.sqrt(max(np.linalg.eigvalsh(c.cov)[-1], 0.0))) <= stable_ending_sigma_m
-            for c in view.corners
-        ],
-        dtype=bool,
-    )
+    stable = np.zeros(n, dtype=bool)
+    maybe = [
+        k
+        for k, c in enumerate(corners)
+        if c.kind is CornerKind.ENDING and c.ending_reason in STABLE_REASONS
+    ]
+    if maybe:
+        top = np.linalg.eigvalsh(np.stack([corners[k].cov for k in maybe]))[:, -1]
+        stable[maybe] = np.sqrt(np.maximum(top, 0.0)) <= stable_ending_sigma_m
     kind[stable] = STABLE_ENDING
     point = real | stable
-    width = np.array([c.width_rad for c in view.corners], dtype=float)
-    wvar = np.array([c.width_var for c in view.corners], dtype=float)
+    width = np.array([c.width_rad for c in corners], dtype=float)
+    wvar = np.array([c.width_var for c in corners], dtype=float)
     wvar = np.where(np.isfinite(wvar), wvar, width_sigma_rad**2)
-    edge_len = np.full((n, 2), np.nan)
-    edge_real = np.zeros((n, 2), dtype=bool)
-    nb_rows = np.full((n, 2), -1, dtype=int)
-    dir_rad = np.full((n, 2), np.nan)
-    usable = real.copy()
+    # Neighbours along the chains, both sides at once: rows (k, side) -> neighbour row j.
     row = {int(cid): k for k, cid in enumerate(ids)}
-    for k, c in enumerate(view.corners):
-        nbrs = view.neighbours(c.id)
-        for side, nb in enumerate(nbrs):
-            if nb is None or nb not in row:
-                continue
-            j = row[nb]
-            nb_rows[k, side] = j
-            dir_rad[k, side] = float(np.arctan2(*(xy[j] - xy[k])[::-1]))
-            edge_len[k, side] = float(np.hypot(*(xy[j] - xy[k])))
-            edge_real[k, side] = bool(point[j])
-        if stable[k]:
-            usable[k] = True
-        elif not real[k]:
-            # Direction of the ending corner's edge, from its neighbour along the chain.
-            nb = next((b for b in nbrs if b is not None and b in row), None)
-            if nb is None:
-                continue
-            d = xy[k] - xy[row[nb]]
-            norm = float(np.hypot(*d))
-            if norm < 1e-6:
-                continue
-            u = d / norm
-            cov[k] = cov[k] + ending_along_sigma_m**2 * np.outer(u, u)
-            usable[k] = True
+    nb_rows = np.full((n, 2), -1, dtype=int)
+    for k, c in enumerate(corners):
+        for side, nb in enumerate(view.neighbours(c.id)):
+            if nb is not None:
+                nb_rows[k, side] = row.get(nb, -1)
+    has = nb_rows >= 0
+    j = np.where(has, nb_rows, 0)
+    d = xy[j] - xy[:, None, :]
+    dir_rad = np.where(has, np.arctan2(d[..., 1], d[..., 0]), np.nan)
+    edge_len = np.where(has, np.hypot(d[..., 0], d[..., 1]), np.nan)
+    edge_real = has & point[j]
+    usable = real | stable
+    # An ending corner's edge direction, from its first neighbour along the chain: its
+    # covariance is made free along that edge.
+    for k in np.flatnonzero(~real & ~stable & has.any(axis=1)).tolist():
+        nb = nb_rows[k, 0] if has[k, 0] else nb_rows[k, 1]
+        e = xy[k] - xy[nb]
+        norm = float(np.hypot(*e))
+        if norm < 1e-6:
+            continue
+        u = e / norm
+        cov[k] = cov[k] + ending_along_sigma_m**2 * np.outer(u, u)
+        usable[k] = True
     table = CornerTable(
         ids, xy, cov, kind, width, wvar, edge_len, edge_real, real, point, dir_rad, nb_rows, usable
     )
