@@ -109,14 +109,22 @@ def estimate_displacement(
     D = T0.copy()
     info = prior_info
     vx, vy = v_xy[:, 0], v_xy[:, 1]
+    # The blocks' entries as flat arrays: W = Σ_p + R Σ_v Rᵀ and its inverse are written out
+    # entry by entry below (measurement_covs and _inv2's arithmetic, without the stacks).
+    va, vb, vd = v_cov[:, 0, 0], v_cov[:, 0, 1], v_cov[:, 1, 1]
+    p00, p01, p10, p11 = p_cov[:, 0, 0], p_cov[:, 0, 1], p_cov[:, 1, 0], p_cov[:, 1, 1]
     for _ in range(iterations):
         R = rot2(D[2])
         c, s = R[0, 0], R[1, 0]
         f = p_xy - (v_xy @ R.T + D[:2])
         # M = -[I | m] with m = R'(theta) v; the stacked sums written out (tiny blocks).
         mx, my = -s * vx - c * vy, c * vx - s * vy
-        Wi = _inv2(measurement_covs(p_cov, v_cov, R))
-        a, b, d = Wi[:, 0, 0], Wi[:, 0, 1], Wi[:, 1, 1]
+        w00 = p00 + (c * c * va - 2 * c * s * vb + s * s * vd)
+        w11 = p11 + (s * s * va + 2 * c * s * vb + c * c * vd)
+        off = c * s * (va - vd) + (c * c - s * s) * vb
+        w01, w10 = p01 + off, p10 + off
+        det = w00 * w11 - w01 * w10
+        a, b, d = w11 / det, -w01 / det, w00 / det
         Wm_x, Wm_y = a * mx + b * my, b * mx + d * my
         Wf_x, Wf_y = a * f[:, 0] + b * f[:, 1], b * f[:, 0] + d * f[:, 1]
         H = np.array(

@@ -217,70 +217,71 @@ def _solve_sparse(rows: _Rows, theta: np.ndarray, T: np.ndarray, cov_T: np.ndarr
     k, nl, nd = rows.k, len(rows.l_idx), len(rows.dist)
     with_D = bool(np.any(cov_T != 0))
     nx = 2 * k + (3 if with_D else 0)
+    # Triplets block by block, each block's entries in row-major order (the order a matrix
+    # assembled row by row would have).
     ri, ci, vals, rhs = [], [], [], []
     r = 0
+    pair = np.arange(2)
     # external rows of E: W_i N_i = W_i E_i
-    W = _inv_chol_blocks(rows.e_cov)
-    for j, i in enumerate(rows.e_idx):
-        for a in range(2):
-            ri += [r + a, r + a]
-            ci += [2 * i, 2 * i + 1]
-            vals += [W[j, a, 0], W[j, a, 1]]
-        rhs.extend(W[j] @ rows.e_xy[j])
-        r += 2
+    ne = len(rows.e_idx)
+    if ne:
+        W = _inv_chol_blocks(rows.e_cov)
+        e2 = 2 * np.asarray(rows.e_idx)
+        ri.append(np.repeat(r + np.arange(2 * ne), 2))
+        ci.append(np.tile(e2[:, None] + pair, (1, 2)).reshape(-1))
+        vals.append(W.reshape(-1))
+        rhs.append(np.matmul(W, rows.e_xy[:, :, None]).reshape(-1))
+        r += 2 * ne
     # external rows of L: W_i (Rᵀ N_i + G_i δD) = W_i (L_i + Rᵀ t)
-    R = rot2(T[2])
-    W = _inv_chol_blocks(rows.l_cov)
-    G = rows.G(theta, T) if nl else np.zeros((0, 2, 3))
-    for j, i in enumerate(rows.l_idx):
-        A = W[j] @ R.T
-        WG = W[j] @ G[j]
-        for a in range(2):
-            ri += [r + a, r + a]
-            ci += [2 * i, 2 * i + 1]
-            vals += [A[a, 0], A[a, 1]]
-            if with_D:
-                ri += [r + a] * 3
-                ci += [2 * k, 2 * k + 1, 2 * k + 2]
-                vals += list(WG[a])
-        rhs.extend(W[j] @ (rows.l_xy[j] + R.T @ T[:2]))
-        r += 2
+    if nl:
+        R = rot2(T[2])
+        W = _inv_chol_blocks(rows.l_cov)
+        A = np.matmul(W, R.T)  # (nl, 2, 2)
+        l2 = 2 * np.asarray(rows.l_idx)
+        cols = np.tile(l2[:, None] + pair, (1, 2)).reshape(nl, 2, 2)
+        if with_D:
+            WG = np.matmul(W, rows.G(theta, T))  # (nl, 2, 3)
+            A = np.concatenate([A, WG], axis=2)
+            cols = np.concatenate([cols, np.broadcast_to(2 * k + np.arange(3), (nl, 2, 3))], 2)
+        ri.append(np.repeat(r + np.arange(2 * nl), A.shape[2]))
+        ci.append(cols.reshape(-1))
+        vals.append(A.reshape(-1))
+        y = rows.l_xy + R.T @ T[:2]
+        rhs.append(np.matmul(W, y[:, :, None]).reshape(-1))
+        r += 2 * nl
     # internal rows: u·(N_b − N_a)/σ = d/σ
     if nd:
         u = rows.distance_units(theta)
         s = 1.0 / np.sqrt(rows.d_var)
-        for m in range(nd):
-            for c in range(2):
-                ri += [r + m, r + m]
-                ci += [2 * rows.d_a[m] + c, 2 * rows.d_b[m] + c]
-                vals += [-u[m, c] * s[m], u[m, c] * s[m]]
-        rhs.extend(rows.d_val * s)
+        ri.append(np.repeat(r + np.arange(nd), 4))
+        ends = np.stack([2 * rows.d_a, 2 * rows.d_b], axis=1)  # (nd, 2): a then b
+        ci.append((ends[:, None, :] + pair[None, :, None]).reshape(-1))  # c, then a/b
+        su = u * s[:, None]
+        vals.append(np.stack([-u * s[:, None], su], axis=2).reshape(-1))
+        rhs.append(rows.d_val * s)
         r += nd
     nw = len(rows.width)
     if nw:
         g, yw = rows.width_rows(theta)
         s = 1.0 / np.sqrt(rows.w_var)
-        for m in range(nw):
-            for j in range(3):
-                for c in range(2):
-                    ri.append(r + m)
-                    ci.append(2 * rows.w_abc[m, j] + c)
-                    vals.append(g[m, j, c] * s[m])
-        rhs.extend(yw * s)
+        ri.append(np.repeat(r + np.arange(nw), 6))
+        ci.append((2 * rows.w_abc[:, :, None] + pair).reshape(-1))
+        vals.append((g * s[:, None, None]).reshape(-1))
+        rhs.append(yw * s)
         r += nw
     # D's error: a zero-mean prior with cov(D)
     if with_D:
         WD = np.linalg.inv(np.linalg.cholesky(cov_T))
-        for a in range(3):
-            for b in range(3):
-                if WD[a, b] != 0:
-                    ri.append(r + a)
-                    ci.append(2 * k + b)
-                    vals.append(WD[a, b])
-        rhs.extend([0.0, 0.0, 0.0])
+        a, b = np.nonzero(WD != 0)
+        ri.append(r + a)
+        ci.append(2 * k + b)
+        vals.append(WD[a, b])
+        rhs.append(np.zeros(3))
         r += 3
+    ri, ci, vals = np.concatenate(ri), np.concatenate(ci), np.concatenate(vals)
+    rhs = np.concatenate(rhs) if rhs else np.zeros(0)
     A = sp.csr_matrix((vals, (ri, ci)), shape=(r, nx))
-    b = np.asarray(rhs)
+    b = rhs
     H = (A.T @ A).tocsc()
     lu = spla.splu(H)
     x = lu.solve(A.T @ b)
