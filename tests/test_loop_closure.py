@@ -78,3 +78,40 @@ def test_two_loops_that_agree_close_a_consistent_cycle_and_a_shifted_one_does_no
     # long chain between 3 and 18 has drifted: only the short chains enter.
     shifted = _loop(true, 17, 4, np.array([0.5, 0.0, 0.0]))
     assert cycle_d2(dmap, one, shifted) > 11.34
+
+
+class _Frames:
+    """Place frames and marginals, as much of a DiktiometricMap as the gate reads."""
+
+    def __init__(self, rng: np.random.Generator, n: int) -> None:
+        self.places = {k: None for k in range(n)}
+        self._T = {k: rng.normal(0, [5, 5, 2]) for k in range(n)}
+        self._cov = {}
+        for k in range(n):
+            A = rng.normal(0, 0.1, (3, 3))
+            self._cov[k] = A @ A.T + 1e-4 * np.eye(3)
+
+    def T_world_place(self, k: int) -> np.ndarray:
+        return self._T[k]
+
+    def cov_world_place(self, k: int) -> np.ndarray:
+        return self._cov[k]
+
+
+def test_the_batched_independent_gate_is_se2s_compose_of_the_inverse():
+    from diktiometric.map.loop_closure import LoopConfig, _gate_d2, _independent
+
+    rng = np.random.default_rng(4)
+    frames = _Frames(rng, 40)
+    config = LoopConfig(overlap_m=3.0, gate_chi2=1e9, skip_recent=3)
+    got = {c.place_id: c for c in _independent(frames, 39, config)}
+    assert sorted(got) == list(range(36))
+    for cid, cand in got.items():
+        T_Cw, cov_Cw = se2.inverse_cov(frames.T_world_place(cid), frames.cov_world_place(cid))
+        T_CQ, cov = se2.compose_cov(
+            T_Cw, cov_Cw, frames.T_world_place(39), frames.cov_world_place(39)
+        )
+        cov = config.chain_cov_scale * cov
+        np.testing.assert_allclose(cand.T_C_Q, T_CQ, atol=1e-12)
+        np.testing.assert_allclose(cand.cov, se2.symmetrise(cov), rtol=1e-12, atol=1e-15)
+        assert np.isclose(cand.d2, _gate_d2(T_CQ, cov, 3.0), rtol=1e-12)
