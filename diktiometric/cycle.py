@@ -240,7 +240,7 @@ class Cycle:
         """The map of places to the sink: each place's frame in the world frame (composed along
         the arcs from the first place's pose), its view, its arcs. Not derived for the
         do-nothing sink: composing every frame each keyframe grows with the map."""
-        if isinstance(self.sink, NullSink):
+        if type(self.sink) is NullSink:
             return
         places, arcs = map_drawings(self.map, self._T_world_first)
         self.sink.map(places, arcs, self.map.current_id)
