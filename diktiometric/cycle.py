@@ -228,6 +228,15 @@ class Cycle:
         self.n_cycles += 1
         return record
 
+    def resume(
+        self, n_cycles: int, odom_last_view: np.ndarray | None, T_world_first: np.ndarray | None
+    ) -> None:
+        """Continue a saved run: the cycles done, the odometry of the last view (the next odometric
+        increment starts there) and the first place's frame (for drawing)."""
+        self.n_cycles = int(n_cycles)
+        self._odom_last_view = None if odom_last_view is None else np.asarray(odom_last_view, float)
+        self._T_world_first = None if T_world_first is None else np.asarray(T_world_first, float)
+
     def finish(self) -> None:
         """After the last step: the grid and the map to the sink, and flush it."""
         if self.grid is not None and self.n_cycles:

@@ -14,6 +14,7 @@ from diktiometric.map.network import Arc
 from diktiometric.map.persistence import load_map, save_map
 from diktiometric.runners.simulate import observations_of
 from graph.network import IndeterminateSystemError, PlaceNetwork, read_g2o
+from sensors.errors import ConfigError
 from sensors.geometry import between, compose, transform_points
 from sensors.types import LaserScan, Observation
 from sensors.world import resolve_world
@@ -178,7 +179,22 @@ def test_a_saved_map_gives_the_same_derived_products(office_saved, tmp_path):
     np.testing.assert_array_equal(a.map.corners_world()[0], b.map.corners_world()[0])
     np.testing.assert_array_equal(a.poses_world(), b.poses_world())
     doc = json.loads((tmp_path / "again.json").read_text())
-    assert doc["format"] == "diktiometric-map" and doc["version"] == 1
+    assert doc["format"] == "diktiometric-map" and doc["version"] == 2
+
+
+def test_a_saved_map_continues_with_the_options_it_was_built_with(tmp_path):
+    obs = observations_of(resolve_world("corridor"), seed=0)[:12]
+    paper = _run(obs, MappingConfig.paper(), finish=False)
+    save_map(paper, tmp_path / "paper.json")
+    assert load_map(tmp_path / "paper.json").config == MappingConfig.paper()
+    assert load_map(tmp_path / "paper.json", MappingConfig.paper()).tracking is None
+    with pytest.raises(ConfigError, match="other options.*policy.max_place_extent_m"):
+        load_map(tmp_path / "paper.json", MappingConfig())
+    doc = json.loads((tmp_path / "paper.json").read_text())
+    doc["options"]["policy"]["max_place_width_m"] = 1.0
+    (tmp_path / "bad.json").write_text(json.dumps(doc))
+    with pytest.raises(ConfigError, match="options.policy.max_place_width_m: no such option"):
+        load_map(tmp_path / "bad.json")
 
 
 def test_corridor_is_a_chain_of_places_without_false_closure():

@@ -173,7 +173,9 @@ def test_bad_lines_are_counted_by_reason_without_file_and_line():
         ("{not json", "cannot read the map"),
         ('{"format": "something-else"}', "not a diktiometric-map file"),
         ('{"format": "diktiometric-map", "version": 99}', "version 99"),
-        ('{"format": "diktiometric-map", "version": 1, "places": []}', "malformed map"),
+        ('{"format": "diktiometric-map", "version": 1}', "version 1, this software reads 2"),
+        ('{"format": "diktiometric-map", "version": 2, "places": []}', "malformed options"),
+        ('{"format": "diktiometric-map", "version": 2, "options": {}}', "malformed map"),
     ],
 )
 def test_a_bad_map_file_is_one_clear_error(run_log, tmp_path, capsys, text, words):

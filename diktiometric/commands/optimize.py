@@ -26,9 +26,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--policy",
         choices=("ours", "paper"),
-        default="ours",
-        help="place policy: ours (bounded places, registered arcs) or the paper's "
-        "(new place on refusal only, odometric arcs)",
+        default=None,
+        help="place policy: ours (bounded places, tracked and registered arcs; the default) or "
+        "the paper's (new place on refusal only, odometric arcs); with --map, the saved map's "
+        "unless given (then it must be the saved map's)",
     )
     parser.add_argument(
         "--skip-bad-lines",
@@ -49,7 +50,9 @@ def run(args: argparse.Namespace) -> int:
     from sensors.logs.synthetic import parse_sigmas
 
     config = OptimizeConfig(
-        mapping=MappingConfig() if args.policy == "ours" else MappingConfig.paper(),
+        mapping=None
+        if args.policy is None
+        else (MappingConfig() if args.policy == "ours" else MappingConfig.paper()),
         synthetic_sigmas=None
         if args.synthetic_odometry is None
         else parse_sigmas(args.synthetic_odometry),
@@ -68,7 +71,8 @@ def run(args: argparse.Namespace) -> int:
         from viz.figures import plot_diktiometric_map
 
         places, arcs = result.mapper.map.drawings()
-        title = f"{s['log']} ({args.policy} policy)"
+        policy = "paper" if result.mapper.config == MappingConfig.paper() else "ours"
+        title = f"{s['log']} ({policy} policy)"
         if s["synthetic_odometry"]:
             title += ", synthetic odometry"
         plot_diktiometric_map(

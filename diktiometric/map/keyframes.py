@@ -62,12 +62,28 @@ class Keyframe:
 
 
 class KeyframeSelector:
-    """Decides online, one observation at a time, which scans are keyframes."""
+    """Decides online, one observation at a time, which scans are keyframes.
+
+    Its state is ``last`` (the last keyframe's observation, None before the first) and
+    ``skipped`` (the indices skipped since); :meth:`restore` puts a saved state back."""
 
     def __init__(self, config: KeyframeConfig = KeyframeConfig()) -> None:
         self.config = config
         self._last: Observation | None = None
         self._skipped: list[int] = []
+
+    @property
+    def last(self) -> Observation | None:
+        return self._last
+
+    @property
+    def skipped(self) -> tuple[int, ...]:
+        return tuple(self._skipped)
+
+    def restore(self, last: Observation | None, skipped: Iterable[int]) -> None:
+        """Continue from a saved state (``last`` needs only its index, stamp and odometry)."""
+        self._last = last
+        self._skipped = [int(i) for i in skipped]
 
     def offer(self, obs: Observation) -> Keyframe | None:
         """The keyframe ``obs`` makes, or None if it is skipped."""

@@ -44,7 +44,7 @@ from diktiometric.cycle import StepRecord as CycleRecord
 from diktiometric.lasmap.features import FeatureConfig
 from diktiometric.lasmap.matching import MatchConfig, match_views
 from diktiometric.lasmap.matching.scan_to_map import PlaceMap as PointMap
-from diktiometric.lasmap.matching.scan_to_map import ScanToMapConfig
+from diktiometric.lasmap.matching.scan_to_map import ScanToMapConfig, register_scan
 from diktiometric.lasmap.merging import merge_wls
 from diktiometric.lasmap.views import LocalView
 from diktiometric.map import se2
@@ -52,6 +52,7 @@ from diktiometric.map.keyframes import KeyframeConfig, KeyframeSelector
 from diktiometric.map.loop_closure import LoopConfig, close_loops
 from diktiometric.map.network import ARC_SOURCES, Arc, DiktiometricMap, Place, register_points
 from diktiometric.map.places import Located
+from diktiometric.map.tracking import TrackingConfig, TrackingMap, grow
 from diktiometric.sink import NullSink, Sink
 from graph.network import BatchSolution, IndeterminateSystemError
 from sensors.errors import ConfigError
@@ -115,10 +116,10 @@ class MappingConfig:
     loop_kernel: str = "cauchy"  # robust kernel of loop arcs in iSAM2
     loop_kernel_k: float = 3.0
     batch_method: str = "gnc"  # the offline solve at the end
-    # Not in the paper: a view located by its corners is registered once more, scan to place,
-    # started from the corners' D (corners give the basin, the scans the last centimetres:
-    # real corners are few and noisy).
-    refine_icp: bool = True
+    # Not in the paper: every keyframe is registered against a point map that outlives the
+    # places (diktiometric.map.tracking), and that fit is a merged view's D and an arc's
+    # displacement (real corners are few and noisy; a place's own cloud is too small to track).
+    tracking: TrackingConfig = TrackingConfig()
     # Linearisations of the weighted least squares merge: the paper takes one (D is fixed, so
     # further Gauss–Newton steps only re-linearise the internal relations, and cost as much).
     merge_iterations: int = 1
@@ -126,7 +127,7 @@ class MappingConfig:
     @classmethod
     def paper(cls) -> MappingConfig:
         """The paper's map: its place policy, odometric arcs, D from the corners alone."""
-        return cls(policy=PolicyConfig.paper(), refine_icp=False)
+        return cls(policy=PolicyConfig.paper(), tracking=TrackingConfig(enabled=False))
 
     def odometry_cov(self, delta: np.ndarray) -> np.ndarray:
         """Covariance of one odometric increment ``T_prev_next`` (additive, prev frame)."""
@@ -155,11 +156,27 @@ class MapStep:
 @dataclass
 class RobotState:
     """Where the robot is: its place and ``T_place_robot`` at the last keyframe, with its
-    covariance (additive form, place frame)."""
+    covariance (additive form, place frame), and the path driven in the place (m, for the
+    drift term of the arc that will leave it)."""
 
     place_id: int
     T_place_key: np.ndarray
     cov_place_key: np.ndarray
+    path_m: float = 0.0
+
+
+@dataclass(frozen=True)
+class Fit:
+    """A keyframe's registration against the tracking map: ``tracked`` (accepted and
+    converged) or why not; then its ``D`` = ``T_place_key`` and covariance ``C`` (additive,
+    floored), ``T_anchor_key`` and the registration's own tangent covariance."""
+
+    tracked: bool
+    reason: str = ""
+    D: np.ndarray | None = None
+    C: np.ndarray | None = None
+    T_anchor_key: np.ndarray | None = None
+    cov_tangent: np.ndarray | None = None
 
 
 @dataclass
@@ -198,6 +215,7 @@ class Mapper:
             place_map=self,
         )
         self.robot: RobotState | None = None
+        self.tracking: TrackingMap | None = None  # None: tracking off (or no keyframe yet)
         self.odom_key = np.zeros(3)  # odometry at the last keyframe
         self.trajectory = Trajectory()
         self.steps: list[MapStep] = []
@@ -261,8 +279,9 @@ class Mapper:
         return {p: compose(T_shift, self.map.T_world_place(p)) for p in self.map.places}
 
     def locate_and_merge(self, view: LocalView, odom_delta: np.ndarray) -> Located:
-        """Match the view in the current place; merge it, or open a new place with its arc and
-        seek loop closures (see the module docstring)."""
+        """Track the view against the tracking map, match its corners in the current place;
+        merge it, or open a new place with its arc and seek loop closures (see the module
+        docstring)."""
         pts = view.points_xy
         t0 = time.perf_counter()
         if self.robot is None:
@@ -272,39 +291,44 @@ class Mapper:
         T0, P0 = se2.compose_cov(r.T_place_key, r.cov_place_key, delta, cfg.odometry_cov(delta))
         P0 = se2.symmetrise(P0)
         place = self.map.places[r.place_id]
-        m = match_views(view, place.view, T0, P0, cfg.match)
+        fit = self._track(pts, place.id, T0)
+        doubt = fit is not None and not fit.tracked and cfg.tracking.new_place_on_doubt
+        prior = fit.D if fit is not None and fit.tracked else T0
+        m = match_views(view, place.view, prior, P0, cfg.match)
         match_ms = _ms(t0)
-        full = self._full(place, T0)
+        full = self._full(place, prior)
         t1 = time.perf_counter()
-        if m.matched and not full:
-            D, C = m.T_place_view, m.cov
-            if cfg.refine_icp:
-                reg = register_points(pts, place.cloud, D, cfg.registration, cfg.arc_floor, C)
-                if reg is not None:
-                    D, C = reg
+        if m.matched and not full and not doubt:
+            if fit is not None and fit.tracked:
+                D, C = fit.D, fit.C
+                self.tracking.add(fit.T_anchor_key, pts)
+            else:
+                D, C = m.T_place_view, m.cov
             merged = merge_wls(
                 place.view, view, m.pairs, D, C, solver="sparse", iterations=cfg.merge_iterations
             )
             place.view = merged.view
-            place.cloud.add(transform_points(D, pts))
+            grow(place.cloud, place.cloud_sizes, transform_points(D, pts))
             place.keyframes.append(view.index)
             place.view_poses.append(D.copy())
-            self.robot = RobotState(place.id, D, C)
+            path_m = r.path_m + float(np.hypot(*(D[:2] - r.T_place_key[:2])))
+            self.robot = RobotState(place.id, D, C, path_m)
             self.steps.append(MapStep(view.index, view.stamp_s, place.id, "merged"))
             return Located.merged_into(place.id, len(m.pairs), D, C, match_ms, _ms(t1))
-        reason = full if (m.matched and full) else m.reason
+        if doubt:
+            reason = f"tracking: {fit.reason}"
+        else:
+            reason = full if (m.matched and full) else m.reason
         self.refusals[_reason_class(reason)] = self.refusals.get(_reason_class(reason), 0) + 1
-        D, C, kind = self._arc_displacement(m, place, pts, T0, P0)
-        cloud = PointMap(cfg.point_cell_m)
-        cloud.add(pts)
-        if cfg.seed_radius_m > 0:
-            seed = place.cloud.within(D[:2], cfg.seed_radius_m)
-            cloud.add(transform_points(inverse(D), seed))
-        new = Place(len(self.map.places), view, cloud, [view.index], [np.zeros(3)])
+        D, C, kind = self._arc_displacement(m, place, pts, T0, P0, fit)
+        new = Place(len(self.map.places), view, PointMap(cfg.point_cell_m), [view.index])
+        new.view_poses.append(np.zeros(3))
+        grow(new.cloud, new.cloud_sizes, np.vstack([pts, self._seed(place, D, fit, doubt)]))
         self.map.add_place(new, compose(self.map.T_world_place(place.id), D))
         arc = Arc(place.id, new.id, D, C, kind)
         self.map.add_arc(arc)
-        self._update()
+        self._retrack(new.id, pts, fit, doubt)
+        self.update_network()
         loops = []
         if self.indeterminate is None and cfg.loop.enabled:
             loops = close_loops(
@@ -313,8 +337,8 @@ class Mapper:
             for loop in loops:
                 self.map.add_arc(loop)
             if loops:
-                self._update()
-        self.robot = RobotState(new.id, np.zeros(3), np.zeros((3, 3)))
+                self.update_network()
+        self.robot = RobotState(new.id, np.zeros(3), np.zeros((3, 3)), 0.0)
         self.steps.append(
             MapStep(view.index, view.stamp_s, new.id, "new_place", kind, reason, len(loops))
         )
@@ -323,14 +347,59 @@ class Mapper:
         )
 
     def _first(self, view: LocalView, pts: np.ndarray) -> Located:
-        cloud = PointMap(self.config.point_cell_m)
-        cloud.add(pts)
-        place = Place(0, view, cloud, [view.index], [np.zeros(3)])
+        place = Place(0, view, PointMap(self.config.point_cell_m), [view.index], [np.zeros(3)])
+        grow(place.cloud, place.cloud_sizes, pts)
         self.map.add_place(place, self.odom_key)  # the map's world frame: odometry's
-        self._update()
-        self.robot = RobotState(0, np.zeros(3), np.zeros((3, 3)))
+        if self.config.tracking.enabled:
+            self.tracking = TrackingMap.anchored(0, self.config.point_cell_m)
+            self.tracking.add(np.zeros(3), pts)
+        self.update_network()
+        self.robot = RobotState(0, np.zeros(3), np.zeros((3, 3)), 0.0)
         self.steps.append(MapStep(view.index, view.stamp_s, 0, "first"))
         return Located.opened(0, None, "", 0, None, None, 0.0, 0.0)
+
+    def _track(self, pts: np.ndarray, place_id: int, T_place_prior: np.ndarray) -> Fit | None:
+        """The keyframe registered against the tracking map from the odometric prediction
+        (None without a tracking map). Refused or unconverged, it is not tracked: a slip."""
+        if self.tracking is None:
+            return None
+        tr = self.tracking
+        res = register_scan(
+            pts, tr.cloud, tr.T_anchor_key(place_id, T_place_prior), self.config.registration
+        )
+        if not res.accepted or not res.converged:
+            return Fit(False, res.reason or "did not converge")
+        D = tr.T_place_key(place_id, res.T_place_scan)
+        # A right perturbation of T_anchor_key is one of T_place_key: the same tangent cov.
+        C = se2.symmetrise(se2.from_tangent(D, res.cov), self.config.arc_floor)
+        return Fit(True, "", D, C, res.T_place_scan, res.cov)
+
+    def _seed(self, place: Place, D: np.ndarray, fit: Fit | None, doubt: bool) -> np.ndarray:
+        """Points (new place's frame) a new place's cloud starts with besides its own view's:
+        the tracking map's (else the place it leaves) within ``seed_radius_m``; none after a
+        slip."""
+        r = self.config.seed_radius_m
+        if doubt or r <= 0:
+            return np.zeros((0, 2))
+        if fit is not None and fit.tracked:
+            T = fit.T_anchor_key
+            return transform_points(inverse(T), self.tracking.cloud.within(T[:2], r))
+        return transform_points(inverse(D), place.cloud.within(D[:2], r))
+
+    def _retrack(self, new_id: int, pts: np.ndarray, fit: Fit | None, doubt: bool) -> None:
+        """The tracking map after a new place: the place's frame recorded in it and the view
+        added, anchored anew when the place lies beyond its extent; fresh after a slip."""
+        tc = self.config.tracking
+        if fit is None:
+            return
+        if doubt or not fit.tracked:
+            self.tracking = TrackingMap.anchored(new_id, self.config.point_cell_m)
+            self.tracking.add(np.zeros(3), pts)
+            return
+        self.tracking.T_anchor_place[new_id] = fit.T_anchor_key
+        self.tracking.add(fit.T_anchor_key, pts)
+        if self.tracking.extent_m(new_id) > tc.extent_m:
+            self.tracking = self.tracking.reanchored(new_id, tc.seed_radius_m)
 
     def _full(self, place: Place, T_place_view: np.ndarray) -> str:
         """Why the policy closes ``place`` to a view predicted at ``T_place_view`` ('' if not)."""
@@ -343,11 +412,18 @@ class Mapper:
                 return f"place extent: view {d:.2f} m from the place frame"
         return ""
 
-    def _arc_displacement(self, m, place: Place, pts, T0, P0):
+    def _arc_displacement(self, m, place: Place, pts, T0, P0, fit: Fit | None):
         """``T_place_new``, its covariance and its source (see the module docstring)."""
         cfg = self.config
         if cfg.policy.arc_source == "odometry":
             return T0, P0, "odometry"
+        if fit is not None:
+            drift = cfg.tracking.drift_cov(self.robot.path_m)
+            if fit.tracked:
+                return fit.D, se2.from_tangent(fit.D, fit.cov_tangent + drift), "icp"
+            if m.matched:
+                return m.T_place_view, se2.symmetrise(m.cov, cfg.arc_floor), "corners"
+            return T0, P0 + drift, "odometry"
         if m.matched:
             return m.T_place_view, se2.symmetrise(m.cov, cfg.arc_floor), "corners"
         reg = register_points(pts, place.cloud, T0, cfg.registration, cfg.arc_floor, P0)
@@ -355,7 +431,8 @@ class Mapper:
             return reg[0], reg[1], "icp"
         return T0, P0, "odometry"
 
-    def _update(self) -> None:
+    def update_network(self) -> None:
+        """An iSAM2 update of the network (a failure is recorded in ``indeterminate``)."""
         if self.indeterminate is not None:
             return
         try:
@@ -427,6 +504,7 @@ __all__ = [
     "MappingConfig",
     "Mapper",
     "PolicyConfig",
+    "Fit",
     "MapStep",
     "RobotState",
     "Trajectory",

@@ -40,7 +40,8 @@ class Place:
 
     ``cloud`` holds the echoes (m, place frame) of its scans, one point per voxel, with their
     normals (``lasmap.matching.scan_to_map.PlaceMap``), for scan-to-place registration;
-    ``view_poses`` the ``T_place_view`` of each merged keyframe.
+    ``view_poses`` the ``T_place_view`` of each merged keyframe; ``cloud_sizes`` the cloud's
+    size after each batch of points (``diktiometric.map.tracking.grow``: how it is saved).
     """
 
     id: int
@@ -48,6 +49,7 @@ class Place:
     cloud: PointMap
     keyframes: list[int] = field(default_factory=list)
     view_poses: list[np.ndarray] = field(default_factory=list)
+    cloud_sizes: list[int] = field(default_factory=list)
 
     @property
     def points_place_xy(self) -> np.ndarray:

@@ -24,13 +24,13 @@ every arc) so mapping can continue, and keeps the stored frames as its estimate.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
 
 import numpy as np
 
-from diktiometric.lasmap.matching.scan_to_map import PlaceMap as PointMap
 from diktiometric.lasmap.views import (
     Chain,
     Corner,
@@ -42,13 +42,14 @@ from diktiometric.lasmap.views import (
 )
 from diktiometric.map.mapping import Mapper, MappingConfig, MapStep, RobotState, Trajectory
 from diktiometric.map.network import Arc, Place
+from diktiometric.map.tracking import TrackingMap, replay
 from diktiometric.results import write_json
 from diktiometric.sink import Sink
 from sensors.errors import ConfigError
 from sensors.types import Observation
 
 FORMAT_NAME = "diktiometric-map"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: the options, the tracking map, clouds as batches (no normals)
 
 
 def _f(x: float) -> float | None:
@@ -123,15 +124,73 @@ def view_from_dict(d: dict) -> LocalView:
     return LocalView(corners, chains, relations, int(d["index"]), _nan(d["stamp_s"]), points)
 
 
+def config_to_dict(config: MappingConfig) -> dict:
+    """The mapping options as plain JSON data (nested groups as objects)."""
+    return dataclasses.asdict(config)
+
+
+def config_from_dict(doc: dict, default=MappingConfig(), where: str = "options") -> MappingConfig:
+    """Options written by :func:`config_to_dict`; a group or setting the document lacks takes
+    ``default``'s value (a map saved before it existed), one this software lacks is an error."""
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{where}: expected an object, got {type(doc).__name__}")
+    names = {f.name for f in dataclasses.fields(default)}
+    unknown = sorted(set(doc) - names)
+    if unknown:
+        raise ConfigError(f"{where}.{unknown[0]}: no such option (have {', '.join(sorted(names))})")
+    changes = {}
+    for name, value in doc.items():
+        current = getattr(default, name)
+        if dataclasses.is_dataclass(current):
+            value = config_from_dict(value, current, f"{where}.{name}")
+        elif isinstance(current, tuple) and isinstance(value, list):
+            value = tuple(value)
+        changes[name] = value
+    return dataclasses.replace(default, **changes)
+
+
+def config_differences(a, b, where: str = "") -> list[str]:
+    """The dotted names of the options where ``a`` and ``b`` differ."""
+    out = []
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if dataclasses.is_dataclass(x) and dataclasses.is_dataclass(y):
+            out.extend(config_differences(x, y, f"{where}{f.name}."))
+        elif x != y:
+            out.append(f"{where}{f.name}")
+    return out
+
+
+def _tracking_to_dict(tr: TrackingMap | None) -> dict | None:
+    if tr is None:
+        return None
+    return {
+        "anchor_id": tr.anchor_id,
+        "points_xy": _a(tr.cloud.points_xy),
+        "sizes": list(tr.sizes),
+        "T_anchor_place": [[p, _a(T)] for p, T in tr.T_anchor_place.items()],
+    }
+
+
+def _tracking_from_dict(d: dict | None, cell_m: float) -> TrackingMap | None:
+    if d is None:
+        return None
+    sizes = [int(n) for n in d["sizes"]]
+    cloud = replay(cell_m, np.asarray(d["points_xy"], float).reshape(-1, 2), sizes)
+    frames = {int(p): np.asarray(T, float) for p, T in d["T_anchor_place"]}
+    return TrackingMap(int(d["anchor_id"]), cloud, sizes, frames)
+
+
 def map_to_dict(mapper: Mapper) -> dict:
     """The whole state of a map builder as plain JSON data."""
     dm = mapper.map
     r = mapper.robot
-    last = mapper.selector._last
+    last = mapper.selector.last
     t = mapper.trajectory
     return {
         "format": FORMAT_NAME,
         "version": FORMAT_VERSION,
+        "options": config_to_dict(mapper.config),
         "places": [
             {
                 "id": p.id,
@@ -139,7 +198,7 @@ def map_to_dict(mapper: Mapper) -> dict:
                 "keyframes": list(p.keyframes),
                 "view_poses": [_a(T) for T in p.view_poses],
                 "points_place_xy": _a(p.points_place_xy),
-                "normals_place_xy": _a(p.cloud.normals_xy),
+                "cloud_sizes": list(p.cloud_sizes),
                 "view": view_to_dict(p.view),
             }
             for p in dm.places.values()
@@ -162,13 +221,15 @@ def map_to_dict(mapper: Mapper) -> dict:
             "place_id": r.place_id,
             "T_place_key": _a(r.T_place_key),
             "cov_place_key": _a(r.cov_place_key),
+            "path_m": r.path_m,
             "odom_key": _a(mapper.odom_key),
         },
+        "tracking": _tracking_to_dict(mapper.tracking),
         "keyframes": {
             "last": None
             if last is None
             else {"index": last.index, "stamp_s": last.stamp_s, "odom": _a(last.odom_pose)},
-            "skipped": list(mapper.selector._skipped),
+            "skipped": list(mapper.selector.skipped),
         },
         "trajectory": {
             "indices": t.indices,
@@ -193,9 +254,11 @@ def save_map(mapper: Mapper, path: str | Path) -> Path:
 
 
 def load_map(
-    path: str | Path, config: MappingConfig = MappingConfig(), sink: Sink | None = None
+    path: str | Path, config: MappingConfig | None = None, sink: Sink | None = None
 ) -> Mapper:
-    """A map builder in the state ``save_map`` wrote, ready to take the next observations."""
+    """A map builder in the state ``save_map`` wrote, ready to take the next observations,
+    with the options it was built with. ``config``, if given, must equal them (continuing with
+    other options would not be the run it continues): a difference is an error naming it."""
     path = Path(path)
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
@@ -208,39 +271,36 @@ def load_map(
             f"{path}: map version {doc.get('version')!r}, this software reads {FORMAT_VERSION}"
         )
     try:
-        return _mapper_from_dict(doc, config, sink)
+        saved = config_from_dict(doc["options"])
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from exc
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ConfigError(f"{path}: malformed options ({type(exc).__name__}: {exc})") from exc
+    if config is not None and config != saved:
+        diff = config_differences(saved, config)
+        raise ConfigError(
+            f"{path}: the map was built with other options ({', '.join(diff)}); continue it "
+            "with the options it was saved with"
+        )
+    try:
+        return _mapper_from_dict(doc, saved, sink)
     except (KeyError, TypeError, ValueError) as exc:
         raise ConfigError(f"{path}: malformed map ({type(exc).__name__}: {exc})") from exc
-
-
-def _cloud(voxel_m: float, points_xy: np.ndarray, normals_xy: np.ndarray) -> PointMap:
-    """A place's point map as saved: the same points (one a voxel already, so ``add`` keeps
-    them all, in order) and the saved normals. A point's normal depends on the map as it was
-    when the point arrived, so recomputing them at once would move later registrations by a
-    millimetre or so; the normals are put back as they were (``PlaceMap`` has no public way)."""
-    cloud = PointMap(voxel_m)
-    cloud.add(points_xy)
-    if len(cloud.points_xy) != len(normals_xy):
-        raise ValueError(f"{len(points_xy)} points but {len(normals_xy)} normals")
-    cloud._n = normals_xy.copy()
-    return cloud
 
 
 def _mapper_from_dict(doc: dict, config: MappingConfig, sink: Sink | None) -> Mapper:
     m = Mapper(config, sink)
     frames = {}
     for d in doc["places"]:
-        cloud = _cloud(
-            config.point_cell_m,
-            np.asarray(d["points_place_xy"], float).reshape(-1, 2),
-            np.asarray(d["normals_place_xy"], float).reshape(-1, 2),
-        )
+        sizes = [int(n) for n in d["cloud_sizes"]]
+        points = np.asarray(d["points_place_xy"], float).reshape(-1, 2)
         place = Place(
             int(d["id"]),
             view_from_dict(d["view"]),
-            cloud,
+            replay(config.point_cell_m, points, sizes),
             [int(k) for k in d["keyframes"]],
             [np.asarray(T, float) for T in d["view_poses"]],
+            sizes,
         )
         frames[place.id] = np.asarray(d["T_world_place"], float)
         m.map.add_place(place, frames[place.id])
@@ -258,7 +318,7 @@ def _mapper_from_dict(doc: dict, config: MappingConfig, sink: Sink | None) -> Ma
         if d["rejected"]:
             m.map.rejected_loops.add(k)
     m.indeterminate = doc["indeterminate"]
-    m._update()
+    m.update_network()
     m.map.network.adopt(frames)
     r = doc["robot"]
     if r is not None:
@@ -266,15 +326,18 @@ def _mapper_from_dict(doc: dict, config: MappingConfig, sink: Sink | None) -> Ma
             int(r["place_id"]),
             np.asarray(r["T_place_key"], float),
             np.asarray(r["cov_place_key"], float),
+            float(r["path_m"]),
         )
         m.odom_key = np.asarray(r["odom_key"], float)
-        m.cycle._odom_last_view = m.odom_key.copy()
-        m.cycle.n_cycles = len(doc["steps"])
-        m.cycle._T_world_first = m.map.T_world_place(min(m.map.places))
+        m.cycle.resume(len(doc["steps"]), m.odom_key, m.map.T_world_place(min(m.map.places)))
+    m.tracking = _tracking_from_dict(doc["tracking"], config.point_cell_m)
     last = doc["keyframes"]["last"]
-    if last is not None:
-        m.selector._last = Observation(int(last["index"]), float(last["stamp_s"]), last["odom"])
-    m.selector._skipped = [int(i) for i in doc["keyframes"]["skipped"]]
+    m.selector.restore(
+        None
+        if last is None
+        else Observation(int(last["index"]), float(last["stamp_s"]), last["odom"]),
+        doc["keyframes"]["skipped"],
+    )
     t = doc["trajectory"]
     m.trajectory = Trajectory(
         [int(i) for i in t["indices"]],

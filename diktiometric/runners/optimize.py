@@ -42,6 +42,9 @@ FIGURE_NAME = "map.png"
 class OptimizeConfig:
     """What the runner does besides mapping.
 
+    ``mapping``: the map builder's options (None: the defaults, or, continuing a saved map,
+    the options it was built with; given with a saved map, they must be those).
+
     ``synthetic_sigmas``: replace the log's odometry by the increments of its reference poses
     through the motion model with these four sigmas, seeded (``sensors.logs.synthetic``; for
     corrected logs, which carry no raw odometry). ``lenient``: skip bad log
@@ -49,7 +52,7 @@ class OptimizeConfig:
     grid (None: when the log has no sonar, i.e. a real robot's log).
     """
 
-    mapping: MappingConfig = MappingConfig()
+    mapping: MappingConfig | None = None
     synthetic_sigmas: tuple[float, float, float, float] | None = None
     seed: int = 0
     lenient: bool = False
@@ -120,30 +123,30 @@ def optimize_log(
     run = open_log(log_path, lenient=config.lenient)
     observations = list(run.observations)
     read_s = time.perf_counter() - t_read
-    write_json(
-        out_dir / "config.json",
-        {
-            "log": str(log_path),
-            "reference": None if reference_path is None else str(reference_path),
-            "map": None if map_path is None else str(map_path),
-            **dataclasses.asdict(config),
-        },
-    )
     synthetic_note = None
     if config.synthetic_sigmas is not None:
         synth = synthetic_odometry(observations, config.synthetic_sigmas, config.seed)
         observations, synthetic_note = synth.observations, synth.provenance
     ref = _reference(observations, reference_path)
     if map_path is not None:
-        mapper = load_map(map_path, config.mapping, sink)
+        mapper = load_map(map_path, config.mapping, sink)  # its options: an error if not those
         first = mapper.first_stamp_s
         if observations and first is not None and observations[0].stamp_s == first:
             observations_new = observations[mapper.n_observations :]
         else:
             observations_new = observations
     else:
-        mapper = Mapper(config.mapping, sink)
+        mapper = Mapper(config.mapping or MappingConfig(), sink)
         observations_new = observations
+    write_json(
+        out_dir / "config.json",
+        {
+            "log": str(log_path),
+            "reference": None if reference_path is None else str(reference_path),
+            "map": None if map_path is None else str(map_path),
+            **dataclasses.asdict(dataclasses.replace(config, mapping=mapper.config)),
+        },
+    )
     bar = progress_bar(
         progress, len(observations_new), f"optimize {Path(log_path).name}", unit="obs"
     )
@@ -176,7 +179,7 @@ def optimize_log(
         "scans": n_scans,
         **mapper.summary(),
         "optimisation": {
-            "method": config.mapping.batch_method,
+            "method": mapper.config.batch_method,
             "status": "indeterminate" if mapper.indeterminate else "solved",
             "message": mapper.indeterminate,
             "error_initial": None if solution is None else solution.error_initial,
