@@ -1,4 +1,4 @@
-"""The registration experiment on tiny seeded scenes: chains, places, the small pose graph."""
+"""The registration experiment on tiny seeded scenes: chains, places, the pose graph."""
 
 import numpy as np
 import pytest
@@ -104,65 +104,3 @@ def test_overrides_and_bad_methods():
         with_overrides(ChainConfig(), **{"registration.hubr_m": 0.05})
     with pytest.raises(ConfigError, match="voxel_m: not a group"):
         with_overrides(ChainConfig(), **{"voxel_m.x": 1})
-
-
-@pytest.mark.parametrize("robust", [False, True])
-def test_the_small_pose_graph_agrees_with_gtsam(robust):
-    """optimise_places against gtsam's Levenberg–Marquardt on the same arcs (Cauchy c = 1 on
-    the loop arcs when robust)."""
-    import gtsam
-
-    rng = np.random.default_rng(8)
-    truth = [np.zeros(3)]
-    for _ in range(11):
-        truth.append(
-            compose(truth[-1], [rng.uniform(1, 2), rng.normal(0, 0.3), rng.normal(0, 0.6)])
-        )
-    truth = np.array(truth)
-    arcs = []
-    for i in range(11):
-        cov = np.diag(rng.uniform(0.01, 0.05, 3) ** 2)
-        z = between(truth[i], truth[i + 1]) + rng.normal(0, 0.05, 3)
-        arcs.append(Arc(i, i + 1, z, cov, "registration"))
-    for i, j in [(0, 6), (2, 9), (4, 11)]:
-        z = between(truth[i], truth[j]) + rng.normal(0, 0.03, 3)
-        # a loop arc gets the Cauchy kernel; as "registration" it stays Gaussian
-        kind = "loop" if robust else "registration"
-        arcs.append(Arc(i, j, z, np.diag([0.02, 0.02, 0.01]) ** 2, kind))
-    start = [np.zeros(3)]
-    for a in arcs[:11]:
-        start.append(compose(start[-1], a.T_source_target))
-    ours, _ = optimise_places(np.array(start), arcs, kernel_c=1.0, iterations=100)
-
-    graph = gtsam.NonlinearFactorGraph()
-    graph.add(
-        gtsam.PriorFactorPose2(0, gtsam.Pose2(0, 0, 0), gtsam.noiseModel.Isotropic.Sigma(3, 1e-6))
-    )
-    for a in arcs:
-        noise = gtsam.noiseModel.Gaussian.Covariance(a.cov)
-        if robust and a.kind == "loop":
-            noise = gtsam.noiseModel.Robust.Create(
-                gtsam.noiseModel.mEstimator.Cauchy.Create(1.0), noise
-            )
-        graph.add(
-            gtsam.BetweenFactorPose2(a.source, a.target, gtsam.Pose2(*a.T_source_target), noise)
-        )
-    values = gtsam.Values()
-    for i, T in enumerate(start):
-        values.insert(i, gtsam.Pose2(*T))
-    params = gtsam.LevenbergMarquardtParams()
-    params.setRelativeErrorTol(1e-12)
-    params.setAbsoluteErrorTol(1e-12)
-    params.setMaxIterations(200)
-    result = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
-    theirs = np.array(
-        [
-            [result.atPose2(i).x(), result.atPose2(i).y(), result.atPose2(i).theta()]
-            for i in range(12)
-        ]
-    )
-    # The same optimum up to the error's form: gtsam whitens Logmap(z⁻¹ T_s⁻¹ T_t), this solver
-    # the (x, y, θ) of z⁻¹ T_s⁻¹ T_t; with residuals of a few centimetres they differ by ~mm.
-    np.testing.assert_allclose(ours[:, :2], theirs[:, :2], atol=5e-3)
-    np.testing.assert_allclose(ours[:, 2], theirs[:, 2], atol=5e-4)
-    assert np.max(np.abs(ours[:, :2] - np.array(start)[:, :2])) > 0.05  # the loops moved it

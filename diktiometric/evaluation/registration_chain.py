@@ -20,10 +20,9 @@ Methods (``ChainConfig.method``), each kept runnable for a reproducible comparis
 With ``loop_closure`` a place that is left is registered against the older places whose
 centres lie within ``loop_gate_m`` of its own (current estimate; places fewer than
 ``loop_min_gap`` apart in the chain share seeded points and are skipped), and each accepted
-registration becomes a loop arc. The place frames are then optimised by a small SE(2) pose
-graph (Gauss–Newton with a Cauchy kernel on loop arcs, re-run after each accepted closure so
-the next gate sees a corrected map). That optimiser is this experiment's own, for measuring;
-the project's network of places lives in ``graph/network.py``.
+registration becomes a loop arc. The place frames are then optimised by a pose
+graph (``graph.network.PlaceNetwork``'s batch Levenberg–Marquardt with a Cauchy kernel on
+loop arcs, re-run after each accepted closure so the next gate sees a corrected map).
 
 Poses ``[x, y, theta]`` in metres and radians; the world frame is the first place's.
 """
@@ -37,8 +36,6 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, fields, replace
 
 import numpy as np
-import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 from diktiometric.evaluation.trajectory import TrajectoryErrors, trajectory_errors
 from diktiometric.lasmap.matching.scan_to_map import PlaceMap, ScanToMapConfig, register_scan
@@ -48,8 +45,9 @@ from diktiometric.map.keyframes import (
     poses_of_all_scans,
     select_keyframes,
 )
+from graph.network import PlaceNetwork
 from sensors.errors import ConfigError
-from sensors.geometry import between, compose, inverse, transform_points, wrap_angle
+from sensors.geometry import between, compose, inverse, transform_points
 from sensors.types import Observation
 
 log = logging.getLogger(__name__)
@@ -192,85 +190,27 @@ def _robot_points(obs: Observation) -> np.ndarray:
     return transform_points(scan.T_robot_sensor, scan.points_sensor_xy())
 
 
-# --- the pose graph of place frames (this experiment's own minimal solver) ------------------
+# --- the pose graph of place frames (graph.network's batch solve) ---------------------------
 
 
 def optimise_places(
-    T_world_place: np.ndarray, arcs: Sequence[Arc], kernel_c: float = 1.0, iterations: int = 20
+    T_world_place: np.ndarray, arcs: Sequence[Arc], kernel_c: float = 1.0
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Place frames minimising Σ ρ(|r|²) over the arcs (Gauss–Newton, sparse), the first place
-    held fixed; ``r = Log(T_st⁻¹ · T_s⁻¹ T_t)`` whitened by the arc's covariance, ρ Cauchy on
-    loop arcs (scale ``kernel_c``), quadratic on the others. Returns the poses and each arc's
-    final weight (1 for a non-loop arc)."""
+    """Place frames after a batch solve of the arcs (``graph.network.PlaceNetwork``,
+    Levenberg–Marquardt, the first place anchored, a Cauchy kernel of scale ``kernel_c`` on
+    loop arcs), started from ``T_world_place``. Returns the poses and each arc's inlier weight
+    (1 for a non-loop arc; for a loop arc, 1 when its residual is within χ²(3) 99 %, else 0)."""
     X = np.array(T_world_place, float).reshape(-1, 3)
-    n = len(X)
-    if n < 2 or not arcs:
+    if len(X) < 2 or not arcs:
         return X, np.ones(len(arcs))
-    src = np.array([a.source for a in arcs])
-    dst = np.array([a.target for a in arcs])
-    Z = np.array([a.T_source_target for a in arcs])
-    L = np.array([np.linalg.cholesky(np.linalg.inv(a.cov)).T for a in arcs])  # whitening
-    loop = np.array([a.kind == "loop" for a in arcs])
-    weights = np.ones(len(arcs))
-    for _ in range(iterations):
-        xi, xj = X[src], X[dst]
-        ci, si = np.cos(xi[:, 2]), np.sin(xi[:, 2])
-        dx, dy = xj[:, 0] - xi[:, 0], xj[:, 1] - xi[:, 1]
-        # predicted T_i_j in frame i, then its error against the measurement, in frame of z
-        px, py = ci * dx + si * dy, -si * dx + ci * dy
-        cz, sz = np.cos(Z[:, 2]), np.sin(Z[:, 2])
-        ex, ey = px - Z[:, 0], py - Z[:, 1]
-        e = np.column_stack(
-            [cz * ex + sz * ey, -sz * ex + cz * ey, wrap_angle(xj[:, 2] - xi[:, 2] - Z[:, 2])]
-        )
-        # Jacobians of e wrt xi and xj (3x3 each), with Rz^T applied to the translation rows
-        m = len(arcs)
-        Ji = np.zeros((m, 3, 3))
-        Jj = np.zeros((m, 3, 3))
-        Rt = np.zeros((m, 2, 2))
-        Rt[:, 0, 0], Rt[:, 0, 1], Rt[:, 1, 0], Rt[:, 1, 1] = cz, sz, -sz, cz
-        Ri = np.zeros((m, 2, 2))  # R_i^T
-        Ri[:, 0, 0], Ri[:, 0, 1], Ri[:, 1, 0], Ri[:, 1, 1] = ci, si, -si, ci
-        A = np.einsum("mab,mbc->mac", Rt, Ri)
-        Ji[:, :2, :2] = -A
-        dR = np.column_stack([-si * dx + ci * dy, -ci * dx - si * dy])  # d(px,py)/dθi
-        Ji[:, :2, 2] = np.einsum("mab,mb->ma", Rt, dR)
-        Ji[:, 2, 2] = -1.0
-        Jj[:, :2, :2] = A
-        Jj[:, 2, 2] = 1.0
-        r = np.einsum("mab,mb->ma", L, e)
-        s2 = np.sum(r**2, axis=1)
-        weights = np.where(loop, 1.0 / (1.0 + s2 / kernel_c**2), 1.0)
-        sw = np.sqrt(weights)[:, None, None]
-        Wi = sw * np.einsum("mab,mbc->mac", L, Ji)
-        Wj = sw * np.einsum("mab,mbc->mac", L, Jj)
-        rw = np.sqrt(weights)[:, None] * r
-        rows = np.repeat(np.arange(3 * m).reshape(m, 3), 3, axis=1).reshape(m, 3, 3)
-        ci_ = (3 * src)[:, None, None] + np.arange(3)[None, None, :]
-        cj_ = (3 * dst)[:, None, None] + np.arange(3)[None, None, :]
-        ci_ = np.broadcast_to(ci_, (m, 3, 3))
-        cj_ = np.broadcast_to(cj_, (m, 3, 3))
-        J = sp.csr_matrix(
-            (
-                np.concatenate([Wi.ravel(), Wj.ravel()]),
-                (
-                    np.concatenate([rows.ravel(), rows.ravel()]),
-                    np.concatenate([ci_.ravel(), cj_.ravel()]),
-                ),
-            ),
-            shape=(3 * m, 3 * n),
-        )[:, 3:]  # the first place is the gauge
-        H = (J.T @ J).tocsc()
-        g = J.T @ rw.ravel()
-        try:
-            step = -spla.spsolve(H, g)
-        except RuntimeError as exc:  # pragma: no cover - singular only if a place is unlinked
-            raise ConfigError(f"pose graph is indeterminate: {exc}") from exc
-        X[1:] += step.reshape(-1, 3)
-        X[:, 2] = wrap_angle(X[:, 2])
-        if np.max(np.abs(step)) < 1e-6:
-            break
-    return X, weights
+    net = PlaceNetwork(loop_kernel="cauchy", loop_kernel_k=kernel_c)
+    for p, T in enumerate(X):
+        net.add_place(p, T)
+    for a in arcs:
+        net.add_arc(a.source, a.target, a.T_source_target, a.cov, loop=a.kind == "loop")
+    sol = net.solve_batch("cauchy")  # IndeterminateSystemError if a place is unlinked
+    weights = np.array([sol.loop_weights.get(k, 1.0) for k in range(len(arcs))])
+    return np.array([sol.poses[p] for p in range(len(X))]), weights
 
 
 # --- the chains ----------------------------------------------------------------------------
