@@ -6,16 +6,23 @@ senses, models the local view and hands it to :meth:`Mapper.locate_and_merge` �
 of places is the cycle's map, not a second copy of its loop. One keyframe at a time:
 
 1. **Model** — the scan's local view (corners) and its echo points, robot frame.
-2. **Match** — self-location in the *current* place, with the odometric prediction of
-   ``T_place_view`` as the matcher's prior.
-3. **Merge** — matched, and the place policy lets the place grow: the view is merged into the
-   place's extended view (the paper's weighted least squares) and the robot is located in it.
-   Otherwise a **new place** opens at the view's frame, with an arc from the place it leaves:
-   its displacement from registering the view against that place — the corners if they
-   matched (the place was closed by a bound), else ICP of the scans started from odometry,
-   else odometry alone. The paper computes this arc from odometry alone; ``arc_source=
-   "odometry"`` keeps that.
-4. **Loop** — a new place's view is matched against older places the network's estimate and
+2. **Track** (ours, ``MappingConfig.tracking``) — the view's points registered against the
+   tracking map (``diktiometric.map.tracking``: the echoes of the keyframes of the last metres,
+   in the frame of a recent place) from the odometric prediction: the robot's pose in its
+   place, ``T_place_view``, to the centimetre. A fit refused or unconverged is a *doubt*.
+3. **Match** — the corners' self-location in the *current* place, with the tracked (else the
+   odometric) prediction of ``T_place_view`` as the matcher's prior.
+4. **Merge** — matched, tracked, and the place policy lets the place grow: the view is merged
+   into the place's extended view (the paper's weighted least squares) at the tracked D (the
+   corners' D without tracking). Otherwise a **new place** opens at the view's frame, with an
+   arc from the place it leaves holding the tracked D (source ``icp``; covariance the
+   registration's plus a drift term over the path driven in the place), or after a doubt the
+   corners' D if they matched, else odometry (and a fresh tracking map, so the slip is an arc
+   the loops can correct). Without tracking the arc is registered as the paper's view is
+   located: the corners if they matched (a bound closed the place), else ICP of the scan
+   against the place's points, else odometry. The paper computes this arc from odometry
+   alone; ``arc_source="odometry"`` (``MappingConfig.paper()``, no tracking) keeps that.
+5. **Loop** — a new place's view is matched against older places the network's estimate and
    marginals say may overlap (``diktiometric.map.loop_closure``); each match adds a robust loop
    arc. The network is updated (iSAM2) after every new place.
 
@@ -32,6 +39,7 @@ recorded as ``(place id, T_place_robot)``; skipped scans by odometry from their 
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import re
 import time
@@ -43,8 +51,8 @@ from diktiometric.cycle import Cycle, CycleConfig
 from diktiometric.cycle import StepRecord as CycleRecord
 from diktiometric.lasmap.features import FeatureConfig
 from diktiometric.lasmap.matching import MatchConfig, match_views
+from diktiometric.lasmap.matching.scan_to_map import ACCEPTED, ScanToMapConfig, register_scan
 from diktiometric.lasmap.matching.scan_to_map import PlaceMap as PointMap
-from diktiometric.lasmap.matching.scan_to_map import ScanToMapConfig, register_scan
 from diktiometric.lasmap.merging import merge_wls
 from diktiometric.lasmap.views import LocalView
 from diktiometric.map import se2
@@ -291,7 +299,7 @@ class Mapper:
         T0, P0 = se2.compose_cov(r.T_place_key, r.cov_place_key, delta, cfg.odometry_cov(delta))
         P0 = se2.symmetrise(P0)
         place = self.map.places[r.place_id]
-        fit = self._track(pts, place.id, T0)
+        fit = self._track(pts, place.id, T0, P0)
         doubt = fit is not None and not fit.tracked and cfg.tracking.new_place_on_doubt
         prior = fit.D if fit is not None and fit.tracked else T0
         m = match_views(view, place.view, prior, P0, cfg.match)
@@ -358,20 +366,34 @@ class Mapper:
         self.steps.append(MapStep(view.index, view.stamp_s, 0, "first"))
         return Located.opened(0, None, "", 0, None, None, 0.0, 0.0)
 
-    def _track(self, pts: np.ndarray, place_id: int, T_place_prior: np.ndarray) -> Fit | None:
+    def _track(self, pts: np.ndarray, place_id: int, T0: np.ndarray, P0: np.ndarray) -> Fit | None:
         """The keyframe registered against the tracking map from the odometric prediction
-        (None without a tracking map). Refused or unconverged, it is not tracked: a slip."""
+        ``T0`` (covariance ``P0``, place frame); None without a tracking map. Refused or
+        unconverged, it is not tracked: a slip. A fit refused only as degenerate (a corridor
+        fixes nothing along itself) is registered again with the prediction as a prior, which
+        holds the free direction; with ``degenerate_prior`` that fit is kept, its covariance
+        the scan's and the prediction's information together."""
         if self.tracking is None:
             return None
-        tr = self.tracking
-        res = register_scan(
-            pts, tr.cloud, tr.T_anchor_key(place_id, T_place_prior), self.config.registration
-        )
+        cfg, tr = self.config, self.tracking
+        reg = cfg.registration
+        T_ap = tr.T_anchor_place[place_id]
+        T0a, P0a = se2.compose_cov(T_ap, np.zeros((3, 3)), T0, P0)
+        info_a = np.linalg.inv(se2.symmetrise(P0a))
+        prior = info_a if cfg.tracking.odometry_prior else None
+        res = register_scan(pts, tr.cloud, T0a, reg, prior_information=prior)
+        if cfg.tracking.degenerate_prior and _only_degenerate(res, reg):
+            if prior is None:
+                res = register_scan(pts, tr.cloud, T0a, reg, prior_information=info_a)
+            if res.converged and _only_degenerate(res, reg):
+                info_t = np.linalg.inv(se2.to_tangent(res.T_place_scan, se2.symmetrise(P0a)))
+                cov_t = np.linalg.inv(_without_free_axis(np.linalg.inv(res.cov)) + info_t)
+                res = dataclasses.replace(res, status=ACCEPTED, cov=cov_t, reason="")
         if not res.accepted or not res.converged:
             return Fit(False, res.reason or "did not converge")
         D = tr.T_place_key(place_id, res.T_place_scan)
         # A right perturbation of T_anchor_key is one of T_place_key: the same tangent cov.
-        C = se2.symmetrise(se2.from_tangent(D, res.cov), self.config.arc_floor)
+        C = se2.symmetrise(se2.from_tangent(D, res.cov), cfg.arc_floor)
         return Fit(True, "", D, C, res.T_place_scan, res.cov)
 
     def _seed(self, place: Place, D: np.ndarray, fit: Fit | None, doubt: bool) -> np.ndarray:
@@ -486,6 +508,26 @@ class Mapper:
             "new_place_reasons": dict(sorted(self.refusals.items())),
             "indeterminate": self.indeterminate,
         }
+
+
+def _without_free_axis(info: np.ndarray) -> np.ndarray:
+    """A scan's information (3×3) without its weakest translation direction: what is left
+    there is the normals' noise, not a measurement, so the prediction alone must hold it."""
+    w, V = np.linalg.eigh(info[:2, :2])
+    u = np.array([V[0, 0], V[1, 0], 0.0])
+    P = np.eye(3) - np.outer(u, u)
+    return P @ info @ P
+
+
+def _only_degenerate(res, config: ScanToMapConfig) -> bool:
+    """Refused only because the scan does not fix one translation (inliers and RMSE good)."""
+    return (
+        not res.accepted
+        and res.cov is not None
+        and res.inlier_fraction >= config.min_inlier_fraction
+        and res.rmse_m <= config.max_rmse_m
+        and res.information_ratio < config.min_information_ratio
+    )
 
 
 def _ms(t0: float) -> float:

@@ -1,0 +1,85 @@
+"""The tracking map (diktiometric/map/tracking.py) and how the map builder uses it."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from diktiometric.lasmap.matching.scan_to_map import PlaceMap
+from diktiometric.map.mapping import Mapper, MappingConfig
+from diktiometric.map.tracking import TrackingConfig, grow, replay
+from diktiometric.runners.simulate import observations_of
+from sensors.errors import ConfigError
+from sensors.world import resolve_world
+
+
+def test_a_cloud_grown_batch_by_batch_replays_to_the_same_points_and_normals():
+    rng = np.random.default_rng(3)
+    cloud, sizes = PlaceMap(0.05), []
+    for k in range(6):  # overlapping arcs of a circle: later batches change earlier neighbourhoods
+        a = rng.uniform(0, 2 * np.pi, 200)
+        grow(cloud, sizes, np.column_stack([np.cos(a), np.sin(a)]) * (2 + 0.1 * k))
+    again = replay(0.05, cloud.points_xy, sizes)
+    np.testing.assert_array_equal(again.points_xy, cloud.points_xy)
+    np.testing.assert_array_equal(again.normals_xy, cloud.normals_xy)
+    # normals recomputed at once would differ: the batches are what keeps them
+    once = PlaceMap(0.05)
+    once.add(cloud.points_xy)
+    assert not np.array_equal(once.normals_xy, cloud.normals_xy)
+    with pytest.raises(ValueError, match="do not fit"):
+        replay(0.05, cloud.points_xy, [*sizes[:-1], len(cloud.points_xy) + 1])
+
+
+def test_bad_tracking_settings_are_errors():
+    with pytest.raises(ConfigError, match="extent_m"):
+        TrackingConfig(extent_m=0.0)
+    with pytest.raises(ConfigError, match="drift_xy_per_m"):
+        TrackingConfig(drift_xy_per_m=-0.01)
+    d = TrackingConfig().drift_cov(10.0)
+    np.testing.assert_allclose(np.sqrt(np.diag(d)), [0.11, 0.11, np.deg2rad(1.2)])
+
+
+def _run(observations, config=MappingConfig()) -> Mapper:
+    m = Mapper(config)
+    for o in observations:
+        m.process(o)
+    return m
+
+
+@pytest.fixture(scope="module")
+def corridor():
+    return observations_of(resolve_world("corridor"), seed=0)
+
+
+def test_tracked_arcs_and_a_tracking_map_that_moves_with_the_robot(corridor):
+    m = _run(corridor)
+    s = m.summary()
+    assert s["arcs"]["icp"] > s["arcs"]["odometry"] + s["arcs"]["corners"]
+    tr = m.tracking
+    assert tr is not None and tr.anchor_id > 0  # anchored anew as the robot went on
+    # the current place's frame is known in the tracking map, the robot within reach of it
+    T = tr.T_anchor_key(m.robot.place_id, m.robot.T_place_key)
+    assert np.hypot(*T[:2]) < TrackingConfig().extent_m + 2.0
+    paper = _run(corridor[:30], MappingConfig.paper())
+    assert paper.tracking is None and paper.summary()["arcs"]["icp"] == 0
+
+
+def test_a_slip_opens_a_place_by_odometry_and_a_fresh_tracking_map(corridor):
+    """A scan whose echoes are garbage cannot be tracked: that keyframe opens a new place, its
+    arc from odometry (or its corners), and tracking restarts from it alone."""
+    obs = list(corridor[:40])
+    k = 25
+    scan = obs[k].scan
+    rng = np.random.default_rng(0)
+    ranges = rng.uniform(0.3, 0.9 * scan.max_range_m, len(scan.angles_rad))
+    obs[k] = dataclasses.replace(obs[k], scan=dataclasses.replace(scan, ranges_m=ranges))
+    m = _run(obs[: k + 1])
+    s = m.summary()
+    assert s["new_place_reasons"].get("tracking", 0) >= 1
+    last = m.steps[-1]
+    assert last.action == "new_place" and last.reason.startswith("tracking:")
+    assert last.arc_kind in ("odometry", "corners")
+    assert m.tracking.anchor_id == last.place_id and len(m.tracking.sizes) == 1
+    assert m.map.places[last.place_id].cloud_sizes == [len(m.map.places[last.place_id].cloud)]
