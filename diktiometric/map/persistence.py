@@ -2,13 +2,15 @@
 
 Layout (``docs/mapping.md``)::
 
-    {"format": "diktiometric-map", "version": 1,
+    {"format": "diktiometric-map", "version": 2,
+     "options": {...MappingConfig, nested groups as objects...},
      "places": [{"id", "T_world_place", "keyframes", "view_poses", "points_place_xy",
-                 "normals_place_xy",
+                 "cloud_sizes",
                  "view": {"corners": [...], "chains": [...], "relations": [...], "index",
                           "stamp_s", "points_xy"}}],
      "arcs": [{"source", "target", "T_source_target", "cov", "kind", "loop", "rejected"}],
-     "robot": {"place_id", "T_place_key", "cov_place_key", "odom_key"} | null,
+     "robot": {"place_id", "T_place_key", "cov_place_key", "path_m", "odom_key"} | null,
+     "tracking": {"anchor_id", "points_xy", "sizes", "T_anchor_place"} | null,
      "keyframes": {"last": {"index", "stamp_s", "odom"} | null, "skipped": [...]},
      "trajectory": {"indices", "stamps_s", "place_ids", "T_place_robot", "keyframe"},
      "steps": [{"index", "stamp_s", "place_id", "action", "arc_kind", "reason",
@@ -19,7 +21,10 @@ Layout (``docs/mapping.md``)::
 Floats are written by ``repr`` (json's way) so they read back bit for bit; a NaN (the width of
 an ending corner) is written ``null``. Frames are stored as estimated, so a loaded map derives
 the same products without solving again; loading rebuilds the network (one iSAM2 update over
-every arc) so mapping can continue, and keeps the stored frames as its estimate.
+every arc) so mapping can continue, and keeps the stored frames as its estimate. A point cloud
+is stored as its points and its size after each batch (``diktiometric.map.tracking.grow``):
+replaying the batches gives the same normals. The map continues with the options it was saved
+with; other options given to :func:`load_map` are an error naming the ones that differ.
 """
 
 from __future__ import annotations
