@@ -184,3 +184,30 @@ def test_a_bad_map_file_is_one_clear_error(run_log, tmp_path, capsys, text, word
     code = main(["optimize", str(run_log), "--map", str(bad), "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err
     assert code == 1 and str(bad) in err and words in err
+
+
+def test_a_saved_map_continues_with_its_options_and_refuses_others(
+    optimized, run_log, tmp_path, capsys
+):
+    saved = optimized / "map.json"
+    code = main(
+        [
+            "optimize",
+            str(run_log),
+            "--map",
+            str(saved),
+            "--policy",
+            "paper",
+            "--no-figure",
+            "--out",
+            str(tmp_path / "p"),
+        ]
+    )
+    err = capsys.readouterr().err
+    assert code == 1 and str(saved) in err and "policy.arc_source" in err
+    code = main(
+        ["optimize", str(run_log), "--map", str(saved), "--no-figure", "--out", str(tmp_path / "o")]
+    )
+    assert code == 0
+    config = json.loads((tmp_path / "o" / "config.json").read_text())
+    assert config["mapping"] == json.loads(saved.read_text())["options"]
