@@ -368,11 +368,11 @@ class Mapper:
 
     def _track(self, pts: np.ndarray, place_id: int, T0: np.ndarray, P0: np.ndarray) -> Fit | None:
         """The keyframe registered against the tracking map from the odometric prediction
-        ``T0`` (covariance ``P0``, place frame); None without a tracking map. Refused or
-        unconverged, it is not tracked: a slip. A fit refused only as degenerate (a corridor
-        fixes nothing along itself) is registered again with the prediction as a prior, which
-        holds the free direction; with ``degenerate_prior`` that fit is kept, its covariance
-        the scan's and the prediction's information together."""
+        ``T0`` (covariance ``P0``, place frame), the prediction a Gaussian term of the fit
+        (``odometry_prior``); None without a tracking map. Refused or unconverged, it is not
+        tracked: a slip. With ``degenerate_prior`` a fit refused only as degenerate (a corridor
+        fixes nothing along itself) is kept, the prediction holding the free direction: its
+        covariance is the scan's information without that direction plus the prediction's."""
         if self.tracking is None:
             return None
         cfg, tr = self.config, self.tracking
@@ -513,7 +513,7 @@ class Mapper:
 def _without_free_axis(info: np.ndarray) -> np.ndarray:
     """A scan's information (3×3) without its weakest translation direction: what is left
     there is the normals' noise, not a measurement, so the prediction alone must hold it."""
-    w, V = np.linalg.eigh(info[:2, :2])
+    _, V = np.linalg.eigh(info[:2, :2])
     u = np.array([V[0, 0], V[1, 0], 0.0])
     P = np.eye(3) - np.outer(u, u)
     return P @ info @ P
