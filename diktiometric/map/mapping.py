@@ -39,7 +39,6 @@ recorded as ``(place id, T_place_robot)``; skipped scans by odometry from their 
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import re
 import time
@@ -51,8 +50,8 @@ from diktiometric.cycle import Cycle, CycleConfig
 from diktiometric.cycle import StepRecord as CycleRecord
 from diktiometric.lasmap.features import FeatureConfig
 from diktiometric.lasmap.matching import MatchConfig, match_views
-from diktiometric.lasmap.matching.scan_to_map import ACCEPTED, ScanToMapConfig, register_scan
 from diktiometric.lasmap.matching.scan_to_map import PlaceMap as PointMap
+from diktiometric.lasmap.matching.scan_to_map import ScanToMapConfig, register_scan
 from diktiometric.lasmap.merging import merge_wls
 from diktiometric.lasmap.views import LocalView
 from diktiometric.map import se2
@@ -177,7 +176,8 @@ class RobotState:
 class Fit:
     """A keyframe's registration against the tracking map: ``tracked`` (accepted and
     converged) or why not; then its ``D`` = ``T_place_key`` and covariance ``C`` (additive,
-    floored), ``T_anchor_key`` and the registration's own tangent covariance."""
+    floored), ``T_anchor_key`` and the registration's own tangent covariance; ``degenerate``:
+    the scan left one translation to the prediction."""
 
     tracked: bool
     reason: str = ""
@@ -185,6 +185,7 @@ class Fit:
     C: np.ndarray | None = None
     T_anchor_key: np.ndarray | None = None
     cov_tangent: np.ndarray | None = None
+    degenerate: bool = False  # tracked, one translation held by the prediction alone
 
 
 @dataclass
@@ -306,7 +307,8 @@ class Mapper:
         match_ms = _ms(t0)
         full = self._full(place, prior)
         t1 = time.perf_counter()
-        if m.matched and not full and not doubt:
+        partial = fit is not None and fit.degenerate
+        if m.matched and not full and not doubt and not partial:
             if fit is not None and fit.tracked:
                 D, C = fit.D, fit.C
                 self.tracking.add(fit.T_anchor_key, pts)
@@ -325,6 +327,8 @@ class Mapper:
             return Located.merged_into(place.id, len(m.pairs), D, C, match_ms, _ms(t1))
         if doubt:
             reason = f"tracking: {fit.reason}"
+        elif partial:
+            reason = f"degenerate fit: {fit.reason}"
         else:
             reason = full if (m.matched and full) else m.reason
         self.refusals[_reason_class(reason)] = self.refusals.get(_reason_class(reason), 0) + 1
@@ -388,13 +392,16 @@ class Mapper:
             if res.converged and _only_degenerate(res, reg):
                 info_t = np.linalg.inv(se2.to_tangent(res.T_place_scan, se2.symmetrise(P0a)))
                 cov_t = np.linalg.inv(_without_free_axis(np.linalg.inv(res.cov)) + info_t)
-                res = dataclasses.replace(res, status=ACCEPTED, cov=cov_t, reason="")
+                return self._fit(place_id, res.T_place_scan, cov_t, res.reason)
         if not res.accepted or not res.converged:
             return Fit(False, res.reason or "did not converge")
-        D = tr.T_place_key(place_id, res.T_place_scan)
+        return self._fit(place_id, res.T_place_scan, res.cov)
+
+    def _fit(self, place_id: int, T_anchor_key, cov_tangent, degenerate: str = "") -> Fit:
+        D = self.tracking.T_place_key(place_id, T_anchor_key)
         # A right perturbation of T_anchor_key is one of T_place_key: the same tangent cov.
-        C = se2.symmetrise(se2.from_tangent(D, res.cov), cfg.arc_floor)
-        return Fit(True, "", D, C, res.T_place_scan, res.cov)
+        C = se2.symmetrise(se2.from_tangent(D, cov_tangent), self.config.arc_floor)
+        return Fit(True, degenerate, D, C, T_anchor_key, cov_tangent, bool(degenerate))
 
     def _seed(self, place: Place, D: np.ndarray, fit: Fit | None, doubt: bool) -> np.ndarray:
         """Points (new place's frame) a new place's cloud starts with besides its own view's:

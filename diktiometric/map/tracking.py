@@ -47,7 +47,7 @@ class TrackingConfig:
     seed_radius_m: float = 8.0
     new_place_on_doubt: bool = True
     degenerate_prior: bool = True  # a corridor's fit kept, its free axis held by odometry
-    odometry_prior: bool = True  # the prediction as a Gaussian term of every fit
+    odometry_prior: bool = False  # the prediction as a Gaussian term of every fit
     drift_xy_m: float = 0.01
     drift_xy_per_m: float = 0.01
     drift_theta_rad: float = float(np.deg2rad(0.2))
