@@ -57,6 +57,9 @@ def test_tracked_arcs_and_a_tracking_map_that_moves_with_the_robot(corridor):
     m = _run(corridor)
     s = m.summary()
     assert s["arcs"]["icp"] > s["arcs"]["odometry"] + s["arcs"]["corners"]
+    # a corridor fixes nothing along itself: those fits place the view (odometry holding the
+    # axis) but merge no corners, they open places
+    assert s["new_place_reasons"].get("degenerate fit", 0) > 10
     tr = m.tracking
     assert tr is not None and tr.anchor_id > 0  # anchored anew as the robot went on
     # the current place's frame is known in the tracking map, the robot within reach of it
