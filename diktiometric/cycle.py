@@ -307,12 +307,13 @@ def map_drawings(
 
 def update_grid(grid: GridLike, obs: Observation, radius_m: float) -> None:
     """SONMAP: fuse an observation's sonar ring into ``grid`` at the true pose (simulation, or a
-    log's reference pose), else at the odometric pose, and clear the robot's footprint. The
-    grid frame is the world frame (the odometry frame without a reference)."""
+    log's reference pose), else at the odometric pose, with the laser scan taken there (a model
+    that fuses the two reads it), and clear the robot's footprint. The grid frame is the world
+    frame (the odometry frame without a reference)."""
     if obs.sonar is None:
         return
     T_grid_robot = obs.true_pose if obs.true_pose is not None else obs.odom_pose
-    grid.update_sonar(T_grid_robot, obs.sonar)
+    grid.update_sonar(T_grid_robot, obs.sonar, obs.scan)
     grid.clear_footprint(T_grid_robot, radius_m)
 
 

@@ -29,7 +29,7 @@ import numpy as np
 
 from diktiometric.lasmap.views import LocalView
 from sensors.geometry import compose
-from sensors.types import Observation, SonarRing
+from sensors.types import LaserScan, Observation, SonarRing
 
 LEVELS = ("TRACE", "DEBUG", "INFO", "WARN", "ERROR", "CRITICAL")
 ARC_KINDS = ("corners", "icp", "odometry", "loop")
@@ -242,7 +242,9 @@ class GridLike(Protocol):
 
     spec: object
 
-    def update_sonar(self, T_grid_robot: np.ndarray, ring: SonarRing) -> None: ...
+    def update_sonar(
+        self, T_grid_robot: np.ndarray, ring: SonarRing, scan: LaserScan | None = None
+    ) -> None: ...
 
     def clear_footprint(self, T_grid_robot: np.ndarray, radius_m: float) -> None: ...
 

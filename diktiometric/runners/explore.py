@@ -134,7 +134,9 @@ class ExploreConfig:
     # odometric arcs (diktiometric.map.places.PlaceMap). Measured on fig3's route, seed 1:
     # median pose error 0.011 m against 0.50 m.
     places: str = "ours"
-    sonar_model: SonarModel = field(default_factory=lambda: SonarModel(occlusion_logodds=None))
+    sonar_model: SonarModel = field(
+        default_factory=lambda: SonarModel(occlusion_logodds=None, explain_echoes=True)
+    )
 
     def __post_init__(self) -> None:
         if self.strategy not in STRATEGIES:

@@ -59,11 +59,12 @@ from diktiometric.sonmap.scoring import (
 from diktiometric.sonmap.sonar_model import (
     SonarModel,
     ring_evidence,
+    scan_points_xy,
     sonar_logodds_update,
     specular_miss_probability,
 )
 from sensors.errors import ConfigError, MapFormatError
-from sensors.types import SonarRing
+from sensors.types import LaserScan, SonarRing
 
 log = logging.getLogger(__name__)
 
@@ -102,13 +103,20 @@ class OccupancyGrid:
         self.echo_memory = np.zeros((3, spec.size)) if model.specular_memory else None
         self.n_updates = 0
 
-    def update_sonar(self, T_grid_robot: np.ndarray, ring: SonarRing) -> None:
+    def update_sonar(
+        self, T_grid_robot: np.ndarray, ring: SonarRing, scan: LaserScan | None = None
+    ) -> None:
         """Fuse one reading of the whole ring taken at ``T_grid_robot`` (grid frame).
 
-        The evidence of the ring's readings is summed, then the grid is clamped once.
+        The evidence of the ring's readings is summed, then the grid is clamped once. With
+        ``model.explain_echoes``, ``scan`` (the laser's turn at the same pose) narrows the
+        arcs of the echoes it explains; without a scan the model is the sonar's alone.
         """
+        laser_xy = None
+        if scan is not None and self.model.explain_echoes:
+            laser_xy = scan_points_xy(T_grid_robot, scan)
         flat, delta, arcs = ring_evidence(
-            self.spec, T_grid_robot, ring, self.model, self.logodds, self.echo_memory
+            self.spec, T_grid_robot, ring, self.model, self.logodds, self.echo_memory, laser_xy
         )
         self.n_updates += 1
         if flat.size == 0:
@@ -182,7 +190,8 @@ def build_grid(
     ``pose`` says which pose places each ring: ``"true"`` (the simulator's ``T_world_robot``)
     or ``"odom"`` (``T_odom_robot``); the grid's frame is that pose's frame. Observations
     without a sonar ring are skipped; with ``robot_radius_m`` the disk the robot swept from
-    each pose to the next is cleared (:meth:`OccupancyGrid.clear_swept`).
+    each pose to the next is cleared (:meth:`OccupancyGrid.clear_swept`). The observation's
+    laser scan goes with its ring (used by a model with ``explain_echoes``).
     """
     if pose not in ("true", "odom"):
         raise ConfigError(f"occupancy: pose must be 'true' or 'odom', got {pose!r}")
@@ -196,7 +205,7 @@ def build_grid(
             raise ConfigError(
                 f"occupancy: observation {obs.index} has no true pose (use pose='odom')"
             )
-        grid.update_sonar(T, obs.sonar)
+        grid.update_sonar(T, obs.sonar, obs.scan)
         if robot_radius_m:
             # The robot drove straight from its last pose to this one (rotate, then translate).
             grid.clear_swept(poses[-1] if poses else T, T, robot_radius_m)

@@ -33,6 +33,14 @@ beam it differs from ``phi / beta`` by under 2 %). Angular weight ``A = 1 - t**2
   reflected the sound away — glass at a steep angle does this). It clears only up to
   ``no_echo_clear_m``, with the weaker ``l_free_no_echo``, because a specular surface further
   away would otherwise be erased by every reading that slid off it.
+* **Explained echoes** (``explain_echoes``, off by default; the sonar and laser fused): with
+  the laser scan taken at the same pose, an echo at range ``R`` whose cone holds laser points
+  within ``explain_tolerance_m`` of ``R`` (from the transducer) is explained by a surface the
+  laser sees — a door jamb, a wall at the cone's edge: its occupied evidence goes only to the
+  arc cells within one cell of those points, not across the whole arc (the opening beside the
+  jamb, where the wide beam would put a phantom wall, keeps the free cones' evidence). An echo
+  no laser point explains — the laser passes through there: glass — keeps the whole arc, the
+  sonar being the only witness. The free cone is the same either way.
 * **Specular memory** (``specular_memory``, off by default): the grid remembers the
   directions its cells echoed from and a free cone spares a cell in proportion to the chance
   that a surface there, facing the way it echoed, would have reflected the reading away
@@ -58,7 +66,8 @@ import numpy as np
 from diktiometric.sonmap.gridspec import GridSpec
 from diktiometric.sonmap.sectors import sector_strips
 from sensors.errors import ConfigError
-from sensors.types import SonarRing
+from sensors.geometry import compose
+from sensors.types import LaserScan, SonarRing
 
 
 @dataclass(frozen=True)
@@ -78,6 +87,8 @@ class SonarModel:
     cone behind it, per slice of ``occlusion_bins`` per beam. ``specular_memory`` with
     ``incidence_limit_rad`` (radians from the normal beyond which a surface does not echo)
     spares cells whose echo directions say this reading would have slid off them.
+    ``explain_echoes`` narrows an arc to the cells near laser points at its range (metres of
+    ``explain_tolerance_m``: two combined range sigmas and the spacing of the sonar's rays).
     """
 
     l_occupied: float = 2.0
@@ -97,6 +108,8 @@ class SonarModel:
     arc_share: str = "elfes"
     arc_width: str = "cell"
     arc_refill: bool = False
+    explain_echoes: bool = False
+    explain_tolerance_m: float = 0.08
 
     @classmethod
     def elfes(cls) -> SonarModel:
@@ -164,6 +177,10 @@ class SonarModel:
             raise ConfigError(
                 f"sonar model: occlusion_bins must be >= 1, got {self.occlusion_bins}"
             )
+        if not self.explain_tolerance_m > 0:
+            raise ConfigError(
+                f"sonar model: explain_tolerance_m must be > 0, got {self.explain_tolerance_m}"
+            )
         if self.free_profile not in ("flat", "elfes"):
             raise ConfigError(
                 f"sonar model: free_profile must be 'flat' or 'elfes', got {self.free_profile!r}"
@@ -177,6 +194,7 @@ def sonar_logodds_update(
     model: SonarModel = SonarModel(),
     prior_logodds: np.ndarray | None = None,
     echo_memory: np.ndarray | None = None,
+    laser_xy: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The inverse-model evidence of one ring reading: ``(flat_cell_index, delta_logodds)``.
 
@@ -185,7 +203,10 @@ def sonar_logodds_update(
     gets the unconditioned share. With ``echo_memory`` (the grid's record of the directions
     its cells echoed from, see :class:`OccupancyGrid`) and ``model.specular_memory``, the free
     cone spares a cell in proportion to the chance that a surface there, facing the way it
-    echoed, would have reflected this reading away.
+    echoed, would have reflected this reading away. With ``laser_xy`` (the points of a laser
+    scan taken at the same pose, grid frame: :func:`scan_points_xy`) and
+    ``model.explain_echoes``, an echo the laser explains gives its arc's evidence only to the
+    cells near the laser's points.
 
     Only the cells of row strips covering each beam's sector are touched: one set of strips
     for the free cones, one for the occupied arcs (annular sectors), each evaluated for all
@@ -194,8 +215,21 @@ def sonar_logodds_update(
     ``T_grid_robot`` is the robot pose [x, y, theta] in the grid's frame. Flat index =
     ``row * cols + col``.
     """
-    flat, delta, _ = ring_evidence(spec, T_grid_robot, ring, model, prior_logodds, echo_memory)
+    flat, delta, _ = ring_evidence(
+        spec, T_grid_robot, ring, model, prior_logodds, echo_memory, laser_xy
+    )
     return flat, delta
+
+
+def scan_points_xy(T_grid_robot: np.ndarray, scan: LaserScan) -> np.ndarray:
+    """The echoes of a laser scan taken at ``T_grid_robot`` as points in the grid frame
+    ``(N, 2)`` (beams with no return left out)."""
+    T = compose(np.asarray(T_grid_robot, dtype=float), scan.T_robot_sensor)
+    ranges = np.asarray(scan.ranges_m, dtype=float)
+    echo = np.isfinite(ranges)
+    bearing = T[2] + np.asarray(scan.angles_rad, dtype=float)[echo]
+    r = ranges[echo]
+    return np.column_stack([T[0] + r * np.cos(bearing), T[1] + r * np.sin(bearing)])
 
 
 def _arc_halfwidth(model: SonarModel, range_sigma_m: float, resolution_m: float) -> float:
@@ -259,6 +293,7 @@ def ring_evidence(
     model: SonarModel,
     prior_logodds: np.ndarray | None,
     echo_memory: np.ndarray | None,
+    laser_xy: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, tuple | None]:
     """:func:`sonar_logodds_update` plus the arcs' echoes for the echo memory:
     ``(flat, delta, (arc_flat, arc_delta, cos2_dir, sin2_dir) or None)``.
@@ -275,7 +310,10 @@ def ring_evidence(
     if free is not None:
         out_flat.append(free[0])
         out_delta.append(free[1])
-    arc = _occupied_arcs(spec, beams, model, prior_logodds)
+    explained = None
+    if laser_xy is not None and model.explain_echoes:
+        explained = _explained_cells(spec, beams, np.asarray(laser_xy, dtype=float), model)
+    arc = _occupied_arcs(spec, beams, model, prior_logodds, explained)
     arcs = None
     if arc is not None:
         out_flat.append(arc[0])
@@ -472,12 +510,51 @@ def _spare_specular(
         delta[hit] *= 1.0 - miss
 
 
+def _explained_cells(
+    spec: GridSpec, beams: _Beams, laser_xy: np.ndarray, model: SonarModel
+) -> tuple[np.ndarray, np.ndarray]:
+    """Which echoes the laser explains and where: ``(explained (B,) bool, sorted keys
+    beam * cells + flat)`` of the cells within one cell (8-neighbourhood) of a laser point
+    inside the beam's cone whose distance from the transducer is within
+    ``explain_tolerance_m`` of the echo's range."""
+    none = np.zeros(beams.n, dtype=bool), np.zeros(0, dtype=np.int64)
+    if laser_xy.size == 0 or not np.any(beams.echo):
+        return none
+    dx = laser_xy[None, :, 0] - beams.apex_xy[:, 0, None]
+    dy = laser_xy[None, :, 1] - beams.apex_xy[:, 1, None]
+    along = dx * beams.ux[:, None] + dy * beams.uy[:, None]
+    across = dy * beams.ux[:, None] - dx * beams.uy[:, None]
+    rng = np.where(beams.echo, beams.ranges_m, -np.inf)
+    near = (
+        (along > 0)
+        & (np.abs(across) <= along * math.tan(beams.beta_rad))
+        & (np.abs(np.hypot(along, across) - rng[:, None]) <= model.explain_tolerance_m)
+    )
+    beam, point = np.nonzero(near)
+    if beam.size == 0:
+        return none
+    rows, cols = spec.cell_of(laser_xy[point])
+    step = np.arange(-1, 2)
+    rr = (rows[:, None] + np.repeat(step, 3)[None, :]).reshape(-1)
+    cc = (cols[:, None] + np.tile(step, 3)[None, :]).reshape(-1)
+    bb = np.repeat(beam, 9)
+    ok = spec.inside(rr, cc)
+    keys = bb[ok] * spec.size + rr[ok] * spec.shape[1] + cc[ok]
+    return near.any(axis=1), np.unique(keys)
+
+
 def _occupied_arcs(
-    spec: GridSpec, beams: _Beams, model: SonarModel, prior_logodds: np.ndarray | None
+    spec: GridSpec,
+    beams: _Beams,
+    model: SonarModel,
+    prior_logodds: np.ndarray | None,
+    explained: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, tuple | None] | None:
     """``(flat, delta, arcs for the echo memory or None)`` of the occupied arcs,
     ``|rho - R| <= eps``: spread over the beam's width and the range uncertainty, diluted with
-    the arc's width, shared by the cells' present state when the model conditions the arc."""
+    the arc's width, shared by the cells' present state when the model conditions the arc;
+    an echo the laser explains (``explained``: :func:`_explained_cells`) keeps only the arc's
+    cells near the laser's points."""
     echo, ranges, eps, beta = beams.echo, beams.ranges_m, beams.eps_m, beams.beta_rad
     if not np.any(echo):
         return None
@@ -501,6 +578,11 @@ def _occupied_arcs(
     safe_r = np.where(echo, ranges, 1.0)
     dilution = np.minimum(1.0, model.arc_reference_m / (2.0 * beta * safe_r))
     l_occ = np.where(echo, model.l_occupied * dilution, 0.0)
+    if explained is not None and explained[0].any():
+        beam_all = np.repeat(cells.sector, cells.n_cols)
+        by_laser = explained[0][beam_all]
+        keys = beam_all[by_laser] * spec.size + cells.flat[by_laser]
+        occ_w[np.flatnonzero(by_laser)[~_sorted_contains(explained[1], keys)]] = 0.0
     on = np.flatnonzero(occ_w)
     flat, occ_w = cells.flat[on], occ_w[on]
     beam_of = np.repeat(cells.sector, cells.n_cols)[on]
@@ -514,6 +596,14 @@ def _occupied_arcs(
         c2, s2 = _doubled_direction(beams.axis_rad[beam_of], cells.along[on], cells.across[on])
         arcs = (flat, delta, c2, s2)
     return flat, delta, arcs
+
+
+def _sorted_contains(sorted_keys: np.ndarray, keys: np.ndarray) -> np.ndarray:
+    """Whether each of ``keys`` is in ``sorted_keys`` (sorted, unique)."""
+    if sorted_keys.size == 0:
+        return np.zeros(keys.shape, dtype=bool)
+    at = np.minimum(np.searchsorted(sorted_keys, keys), sorted_keys.size - 1)
+    return sorted_keys[at] == keys
 
 
 def _shared_arc(
