@@ -59,7 +59,7 @@ from diktiometric.sonmap.scoring import (
 from diktiometric.sonmap.sonar_model import (
     SonarModel,
     ring_evidence,
-    scan_points_xy,
+    scan_points,
     sonar_logodds_update,
     specular_miss_probability,
 )
@@ -112,11 +112,11 @@ class OccupancyGrid:
         ``model.explain_echoes``, ``scan`` (the laser's turn at the same pose) narrows the
         arcs of the echoes it explains; without a scan the model is the sonar's alone.
         """
-        laser_xy = None
+        laser = None
         if scan is not None and self.model.explain_echoes:
-            laser_xy = scan_points_xy(T_grid_robot, scan)
+            laser = scan_points(T_grid_robot, scan)
         flat, delta, arcs = ring_evidence(
-            self.spec, T_grid_robot, ring, self.model, self.logodds, self.echo_memory, laser_xy
+            self.spec, T_grid_robot, ring, self.model, self.logodds, self.echo_memory, laser
         )
         self.n_updates += 1
         if flat.size == 0:

@@ -35,8 +35,9 @@ beam it differs from ``phi / beta`` by under 2 %). Angular weight ``A = 1 - t**2
   away would otherwise be erased by every reading that slid off it.
 * **Explained echoes** (``explain_echoes``, off by default; the sonar and laser fused): with
   the laser scan taken at the same pose, an echo at range ``R`` whose cone holds laser points
-  within ``explain_tolerance_m`` of ``R`` (from the transducer) is explained by a surface the
-  laser sees — a door jamb, a wall at the cone's edge: its occupied evidence goes only to the
+  within ``explain_tolerance_m`` of ``R`` (from the transducer), on a surface facing the
+  transducer closely enough to echo, is explained by a surface the laser sees — the wall
+  beside a door, a wall at the cone's edge: its occupied evidence goes only to the
   arc cells within one cell of those points, not across the whole arc (the opening beside the
   jamb, where the wide beam would put a phantom wall, keeps the free cones' evidence). An echo
   no laser point explains — the laser passes through there: glass — keeps the whole arc, the
@@ -87,8 +88,10 @@ class SonarModel:
     cone behind it, per slice of ``occlusion_bins`` per beam. ``specular_memory`` with
     ``incidence_limit_rad`` (radians from the normal beyond which a surface does not echo)
     spares cells whose echo directions say this reading would have slid off them.
-    ``explain_echoes`` narrows an arc to the cells near laser points at its range (metres of
-    ``explain_tolerance_m``: two combined range sigmas and the spacing of the sonar's rays).
+    ``explain_echoes`` narrows an arc to the cells near laser points at its range (within
+    ``explain_tolerance_m``: two combined range sigmas and the spacing of the sonar's rays)
+    on surfaces facing the transducer within ``explain_incidence_rad`` (the sonar's 30°
+    incidence limit plus 10° for the error of a normal fitted to five laser points).
     """
 
     l_occupied: float = 2.0
@@ -110,6 +113,7 @@ class SonarModel:
     arc_refill: bool = False
     explain_echoes: bool = False
     explain_tolerance_m: float = 0.08
+    explain_incidence_rad: float = math.radians(40.0)
 
     @classmethod
     def elfes(cls) -> SonarModel:
@@ -177,6 +181,11 @@ class SonarModel:
             raise ConfigError(
                 f"sonar model: occlusion_bins must be >= 1, got {self.occlusion_bins}"
             )
+        if not 0.0 < self.explain_incidence_rad <= math.pi / 2:
+            raise ConfigError(
+                "sonar model: explain_incidence_rad must lie in (0, pi/2], got "
+                f"{self.explain_incidence_rad}"
+            )
         if not self.explain_tolerance_m > 0:
             raise ConfigError(
                 f"sonar model: explain_tolerance_m must be > 0, got {self.explain_tolerance_m}"
@@ -194,7 +203,7 @@ def sonar_logodds_update(
     model: SonarModel = SonarModel(),
     prior_logodds: np.ndarray | None = None,
     echo_memory: np.ndarray | None = None,
-    laser_xy: np.ndarray | None = None,
+    laser: LaserPoints | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The inverse-model evidence of one ring reading: ``(flat_cell_index, delta_logodds)``.
 
@@ -203,10 +212,9 @@ def sonar_logodds_update(
     gets the unconditioned share. With ``echo_memory`` (the grid's record of the directions
     its cells echoed from, see :class:`OccupancyGrid`) and ``model.specular_memory``, the free
     cone spares a cell in proportion to the chance that a surface there, facing the way it
-    echoed, would have reflected this reading away. With ``laser_xy`` (the points of a laser
-    scan taken at the same pose, grid frame: :func:`scan_points_xy`) and
-    ``model.explain_echoes``, an echo the laser explains gives its arc's evidence only to the
-    cells near the laser's points.
+    echoed, would have reflected this reading away. With ``laser`` (a laser scan taken at
+    the same pose, :func:`scan_points`) and ``model.explain_echoes``, an echo the laser
+    explains gives its arc's evidence only to the cells near the laser's points.
 
     Only the cells of row strips covering each beam's sector are touched: one set of strips
     for the free cones, one for the occupied arcs (annular sectors), each evaluated for all
@@ -216,20 +224,54 @@ def sonar_logodds_update(
     ``row * cols + col``.
     """
     flat, delta, _ = ring_evidence(
-        spec, T_grid_robot, ring, model, prior_logodds, echo_memory, laser_xy
+        spec, T_grid_robot, ring, model, prior_logodds, echo_memory, laser
     )
     return flat, delta
 
 
-def scan_points_xy(T_grid_robot: np.ndarray, scan: LaserScan) -> np.ndarray:
-    """The echoes of a laser scan taken at ``T_grid_robot`` as points in the grid frame
-    ``(N, 2)`` (beams with no return left out)."""
+@dataclass(frozen=True, eq=False)
+class LaserPoints:
+    """The echoes of one laser scan in the grid frame: ``xy`` (N, 2) and the unit normal of
+    the surface at each ``normal_xy`` (N, 2; NaN where no neighbour lies close enough to
+    tell)."""
+
+    xy: np.ndarray
+    normal_xy: np.ndarray
+
+
+NORMAL_NEIGHBOURS = 2  # beams either side that fit a laser point's surface
+NORMAL_GAP = 3.0  # a neighbour farther than this many beam spacings is another surface
+
+
+def scan_points(T_grid_robot: np.ndarray, scan: LaserScan) -> LaserPoints:
+    """The echoes of a laser scan taken at ``T_grid_robot`` (grid frame), beams with no
+    return left out, with each surface's normal: the principal axis of the point and its
+    neighbours (``NORMAL_NEIGHBOURS`` beams either side, nearer than ``NORMAL_GAP`` times
+    the beam spacing at that range), turned by 90°."""
     T = compose(np.asarray(T_grid_robot, dtype=float), scan.T_robot_sensor)
     ranges = np.asarray(scan.ranges_m, dtype=float)
+    bearing = T[2] + np.asarray(scan.angles_rad, dtype=float)
     echo = np.isfinite(ranges)
-    bearing = T[2] + np.asarray(scan.angles_rad, dtype=float)[echo]
-    r = ranges[echo]
-    return np.column_stack([T[0] + r * np.cos(bearing), T[1] + r * np.sin(bearing)])
+    r = np.where(echo, ranges, np.nan)
+    xy = np.column_stack([T[0] + r * np.cos(bearing), T[1] + r * np.sin(bearing)])
+    spacing = float(np.median(np.abs(np.diff(scan.angles_rad)))) if ranges.size > 1 else 0.0
+    gap = NORMAL_GAP * np.maximum(r * spacing, 1e-3)
+    shifts = [k for k in range(-NORMAL_NEIGHBOURS, NORMAL_NEIGHBOURS + 1) if k]
+    nbr = np.stack([np.roll(xy, -k, axis=0) for k in shifts])  # (K, N, 2)
+    d = nbr - xy[None]
+    near = np.hypot(d[..., 0], d[..., 1]) <= gap[None]  # NaN compares False
+    w = near.astype(float)
+    n_pts = 1.0 + w.sum(axis=0)
+    mean = (np.nan_to_num(xy) + (np.nan_to_num(nbr) * w[..., None]).sum(axis=0)) / n_pts[:, None]
+    e0 = np.nan_to_num(xy) - mean
+    e = np.nan_to_num(nbr) - mean[None]
+    sxx = e0[:, 0] ** 2 + (w * e[..., 0] ** 2).sum(axis=0)
+    syy = e0[:, 1] ** 2 + (w * e[..., 1] ** 2).sum(axis=0)
+    sxy = e0[:, 0] * e0[:, 1] + (w * e[..., 0] * e[..., 1]).sum(axis=0)
+    along = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # the surface's direction
+    normal = np.column_stack([-np.sin(along), np.cos(along)])
+    normal[n_pts < 2] = np.nan
+    return LaserPoints(xy[echo], normal[echo])
 
 
 def _arc_halfwidth(model: SonarModel, range_sigma_m: float, resolution_m: float) -> float:
@@ -293,7 +335,7 @@ def ring_evidence(
     model: SonarModel,
     prior_logodds: np.ndarray | None,
     echo_memory: np.ndarray | None,
-    laser_xy: np.ndarray | None = None,
+    laser: LaserPoints | None = None,
 ) -> tuple[np.ndarray, np.ndarray, tuple | None]:
     """:func:`sonar_logodds_update` plus the arcs' echoes for the echo memory:
     ``(flat, delta, (arc_flat, arc_delta, cos2_dir, sin2_dir) or None)``.
@@ -311,8 +353,8 @@ def ring_evidence(
         out_flat.append(free[0])
         out_delta.append(free[1])
     explained = None
-    if laser_xy is not None and model.explain_echoes:
-        explained = _explained_cells(spec, beams, np.asarray(laser_xy, dtype=float), model)
+    if laser is not None and model.explain_echoes:
+        explained = _explained_cells(spec, beams, laser, model)
     arc = _occupied_arcs(spec, beams, model, prior_logodds, explained)
     arcs = None
     if arc is not None:
@@ -511,13 +553,16 @@ def _spare_specular(
 
 
 def _explained_cells(
-    spec: GridSpec, beams: _Beams, laser_xy: np.ndarray, model: SonarModel
+    spec: GridSpec, beams: _Beams, laser: LaserPoints, model: SonarModel
 ) -> tuple[np.ndarray, np.ndarray]:
     """Which echoes the laser explains and where: ``(explained (B,) bool, sorted keys
     beam * cells + flat)`` of the cells within one cell (8-neighbourhood) of a laser point
-    inside the beam's cone whose distance from the transducer is within
-    ``explain_tolerance_m`` of the echo's range."""
+    that could have echoed the reading: inside the beam's cone, its distance from the
+    transducer within ``explain_tolerance_m`` of the echo's range, and its surface facing
+    the transducer within ``explain_incidence_rad`` (a sonar hears no surface it meets
+    obliquely; a point whose normal is unknown may have)."""
     none = np.zeros(beams.n, dtype=bool), np.zeros(0, dtype=np.int64)
+    laser_xy = laser.xy
     if laser_xy.size == 0 or not np.any(beams.echo):
         return none
     dx = laser_xy[None, :, 0] - beams.apex_xy[:, 0, None]
@@ -525,10 +570,13 @@ def _explained_cells(
     along = dx * beams.ux[:, None] + dy * beams.uy[:, None]
     across = dy * beams.ux[:, None] - dx * beams.uy[:, None]
     rng = np.where(beams.echo, beams.ranges_m, -np.inf)
+    rho = np.hypot(along, across)
+    facing = np.abs(dx * laser.normal_xy[None, :, 0] + dy * laser.normal_xy[None, :, 1])
     near = (
         (along > 0)
         & (np.abs(across) <= along * math.tan(beams.beta_rad))
-        & (np.abs(np.hypot(along, across) - rng[:, None]) <= model.explain_tolerance_m)
+        & (np.abs(rho - rng[:, None]) <= model.explain_tolerance_m)
+        & ~(facing < rho * math.cos(model.explain_incidence_rad))  # NaN: unknown, kept
     )
     beam, point = np.nonzero(near)
     if beam.size == 0:
