@@ -24,14 +24,16 @@ from diktiometric.sonmap.occupancy import (
     obstacle_cell_stats,
     rasterise_world,
     read_map_server,
+    scan_points,
     sonar_logodds_update,
     write_map_server,
     write_png,
 )
+from diktiometric.sonmap.sonar_model import LaserPoints
 from diktiometric.sonmap.strategy import SonmapConfig, entropy_targets
 from sensors.errors import ConfigError
 from sensors.sonar import Sonar, SonarConfig
-from sensors.types import SonarRing
+from sensors.types import LaserScan, SonarRing
 from sensors.world import world_from_dict
 
 BETA = math.radians(12.5)
@@ -108,6 +110,61 @@ def test_a_far_arc_says_less_per_cell_than_a_near_one(spec):
     near.update_sonar(np.zeros(3), one_beam(1.0))
     far.update_sonar(np.zeros(3), one_beam(2.8))
     assert lo_at(far, 2.8, 0.0) < lo_at(near, 1.0, 0.0)
+
+
+def wall_points(xy: np.ndarray, normal_xy) -> LaserPoints:
+    """Laser points on one surface, all with the same normal."""
+    xy = np.asarray(xy, dtype=float)
+    return LaserPoints(xy, np.tile(np.asarray(normal_xy, dtype=float), (len(xy), 1)))
+
+
+def arc_evidence(spec, laser: LaserPoints | None, range_m: float = 2.0) -> OccupancyGrid:
+    g = fresh(spec, SonarModel(condition_arc=False, explain_echoes=True))
+    flat, delta = sonar_logodds_update(
+        spec, np.zeros(3), one_beam(range_m), g.model, g.logodds, laser=laser
+    )
+    np.add.at(g.logodds.reshape(-1), flat, delta)
+    return g
+
+
+def test_an_echo_the_laser_explains_keeps_only_the_arc_cells_near_its_points(spec):
+    """A wall segment at the echo's range, facing the transducer, at the cone's edge (the
+    wall beside a door): the arc across the opening gets nothing, the wall's cells their
+    usual share; the free cone is the same."""
+    jamb = np.column_stack([np.full(4, 2.0), np.linspace(0.30, 0.42, 4)])
+    alone, fused = arc_evidence(spec, None), arc_evidence(spec, wall_points(jamb, (-1.0, 0.0)))
+    assert lo_at(alone, 2.0, 0.0) > 0 and lo_at(fused, 2.0, 0.0) == 0  # the opening
+    assert lo_at(fused, 2.0, 0.35) == pytest.approx(lo_at(alone, 2.0, 0.35))  # the wall
+    assert lo_at(fused, 1.0, 0.0) == lo_at(alone, 1.0, 0.0) < 0
+
+
+def test_an_echo_the_laser_does_not_explain_keeps_its_whole_arc(spec):
+    """The laser sees through the echoing surface (glass: its points lie behind it), or sees
+    a surface at that range only at an angle the sonar could not hear it from: the sonar is
+    the only witness, its arc stays whole."""
+    alone = arc_evidence(spec, None)
+    behind = np.column_stack([np.full(5, 3.0), np.linspace(-0.4, 0.4, 5)])
+    oblique = np.column_stack([np.linspace(1.9, 2.05, 4), np.full(4, 0.40)])  # along the ray
+    for laser in (wall_points(behind, (-1.0, 0.0)), wall_points(oblique, (0.0, 1.0))):
+        assert np.array_equal(arc_evidence(spec, laser).logodds, alone.logodds)
+    unknown = arc_evidence(spec, wall_points([[2.0, 0.38]], (np.nan, np.nan)))
+    assert lo_at(unknown, 2.0, 0.0) == 0 < lo_at(unknown, 2.0, 0.38)  # no normal: may have
+
+
+def test_scan_points_fit_the_normal_of_the_surface():
+    """A straight wall 2 m ahead: every point on it, the normal along x; a lone point (no
+    neighbour near enough) has none."""
+    angles = np.radians(np.arange(-60.0, 61.0))
+    ranges = 2.0 / np.cos(angles)
+    ranges[0] = np.inf
+    ranges[60] = 1.0  # one point far in front of the wall: no neighbour
+    scan = LaserScan(angles, ranges, max_range_m=8.0)
+    pts = scan_points(np.array([1.0, -1.0, 0.0]), scan)
+    assert pts.xy.shape == (120, 2)
+    on_wall = np.isclose(pts.xy[:, 0], 3.0)
+    assert on_wall.sum() == 119
+    assert np.allclose(np.abs(pts.normal_xy[on_wall, 0]), 1.0, atol=1e-6)
+    assert np.isnan(pts.normal_xy[~on_wall]).all()
 
 
 def test_no_echo_clears_only_up_to_its_limit(spec):
@@ -280,6 +337,8 @@ def test_model_presets():
     assert SonarModel.preset("default") == SonarModel()
     assert SonarModel.preset("elfes").free_profile == "elfes"
     assert SonarModel.preset("bayes-arc").arc_share == "odds"
+    fused = SonarModel.preset("fused")
+    assert fused.explain_echoes and fused.occlusion_logodds is None
     first = SonarModel.preset("first-round")
     assert first.occlusion_logodds is None and first.arc_width == "first_round"
     with pytest.raises(ConfigError, match="preset"):
@@ -557,6 +616,39 @@ def test_fig3_right_hand_side_is_unreachable(fig3_grid, allow_unknown):
     xs, _ = grid.spec.centres_xy()
     reach = reachable_mask(cm, poses[0])
     assert not reach[:, xs > 10.0].any()
+    assert plan(cm, poses[0], (4.0, 8.0)).reachable  # room A, through its door
+
+
+def test_fused_grid_opens_a_door_the_sonar_alone_shuts_and_keeps_the_glass():
+    """Symmetric's 1 m door, approached from the west room (8 sensings): the sonar alone
+    puts its wide arcs across it and PP cannot plan into the east room even through unknown
+    cells; fused with the laser (SonarModel.fused) the door is open. Along fig3's route the
+    fused grid keeps the glass pane (at least 90 % of its cells at p >= 0.8; 92 % measured)
+    and the right-hand side cut off."""
+    from diktiometric.planner import PlannerConfig, build_costmap, plan, reachable_mask
+    from sensors.robot import SimRobot, drive_route
+    from sensors.world import resolve_world
+
+    sonar_alone, fused = SonarModel(occlusion_logodds=None), SonarModel.fused()
+    planner = PlannerConfig(robot_radius_m=0.30, allow_unknown=True)
+    world = resolve_world("symmetric")
+    robot = SimRobot(world, np.random.default_rng(1))
+    observations = [obs for obs, _ in drive_route(robot, np.array([[3.5, 3.0], [3.8, 2.0]]))]
+    passable = {}
+    for name, model in (("sonar", sonar_alone), ("fused", fused)):
+        grid, poses = build_grid(observations, GridSpec.for_world(world, 0.05), model)
+        cm = build_costmap(grid.probability(), grid.spec, planner)
+        passable[name] = plan(cm, poses[-1], (6.5, 2.0)).reachable
+    assert passable == {"sonar": False, "fused": True}
+
+    world = resolve_world("fig3")
+    robot = SimRobot(world, np.random.default_rng(1))
+    observations = [obs for obs, _ in drive_route(robot, world.route_xy)]
+    grid, poses = build_grid(observations, GridSpec.for_world(world, 0.05), fused)
+    assert obstacle_cell_stats(grid, world, "glass")["glass-partition"]["occupied_fraction"] >= 0.9
+    cm = build_costmap(grid.probability(), grid.spec, planner)
+    xs, _ = grid.spec.centres_xy()
+    assert not reachable_mask(cm, poses[0])[:, xs > 10.0].any()
     assert plan(cm, poses[0], (4.0, 8.0)).reachable  # room A, through its door
 
 

@@ -30,6 +30,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="the map of places: ours (registered arcs, loop closure) or the paper's "
         "(odometric arcs); default ours",
     )
+    parser.add_argument(
+        "--sonar-model",
+        choices=("fused", "sonar"),
+        default="fused",
+        help="SONMAP's grid: fused (echoes the laser explains narrowed to its points; default) "
+        "or sonar (the sonar's readings alone)",
+    )
     parser.add_argument("--out", required=True, help="results folder")
     parser.add_argument("--no-figures", action="store_true", help="skip fig3.png, coverage.png")
     add_live_arguments(parser)
@@ -43,6 +50,7 @@ def run(args: argparse.Namespace) -> int:
     from diktiometric.commands.simulate import close_live_sink, open_live_sink
     from diktiometric.cycle import CycleConfig
     from diktiometric.runners.explore import ExploreConfig, explore_run
+    from diktiometric.sonmap.sonar_model import SonarModel
     from sensors.errors import ConfigError
     from sensors.world import resolve_world
 
@@ -59,6 +67,9 @@ def run(args: argparse.Namespace) -> int:
         max_distance_m=args.max_distance,
         max_time_s=args.max_time,
         places=args.places,
+        sonar_model=SonarModel.fused()
+        if args.sonar_model == "fused"
+        else SonarModel(occlusion_logodds=None),
     )
     sink = open_live_sink(args, occupancy=True)
     try:

@@ -22,10 +22,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--model",
-        choices=("default", "elfes", "bayes-arc", "first-round"),
+        choices=("default", "elfes", "bayes-arc", "first-round", "fused"),
         default="default",
         help="sonar model: this project's (default), Elfes' as he wrote it, the default with "
-        "the arc shared by Bayes' rule, or the first round's (docs/occupancy.md)",
+        "the arc shared by Bayes' rule, the first round's, or fused with the laser as "
+        "exploration uses it (docs/occupancy.md)",
     )
     parser.add_argument(
         "--goal",

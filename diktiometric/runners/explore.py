@@ -108,10 +108,12 @@ class ExploreConfig:
     radius for PP's inflation; ``free_thresh`` is the p(occupied) under which PP counts a cell
     free (0.46: one sonar reading's free evidence, p 0.45 — map_server's 0.196 takes seven,
     and the robot could not leave its own disk). ``coverage_every``: cycles between two points
-    of the coverage curve. ``sonar_model``: the grid's inverse sonar model without occlusion
-    (the default model's occlusion keeps a cell once held occupied from being cleared by the
-    free cones behind it, so a door the wide beam first sees shut stays shut; measured on
-    fig3, seed 1: coverage 0.92 and the upper rooms never entered with it, 0.99 without)."""
+    of the coverage curve. ``sonar_model``: the grid's inverse sonar model,
+    :meth:`SonarModel.fused` (echoes the laser explains narrowed to its points: the wide beam
+    puts no phantom wall across a door; docs/explore.md) without occlusion (it keeps a cell
+    once held occupied from being cleared by the free cones behind it, so a door the wide
+    beam first sees shut stays shut); ``SonarModel(occlusion_logodds=None)`` is the sonar's
+    model alone."""
 
     strategy: str = "negotiated"
     seed: int = 1
@@ -134,9 +136,7 @@ class ExploreConfig:
     # odometric arcs (diktiometric.map.places.PlaceMap). Measured on fig3's route, seed 1:
     # median pose error 0.011 m against 0.50 m.
     places: str = "ours"
-    sonar_model: SonarModel = field(
-        default_factory=lambda: SonarModel(occlusion_logodds=None, explain_echoes=True)
-    )
+    sonar_model: SonarModel = field(default_factory=SonarModel.fused)
 
     def __post_init__(self) -> None:
         if self.strategy not in STRATEGIES:

@@ -240,6 +240,7 @@ __all__ = [
     "rasterise_segments",
     "rasterise_world",
     "read_map_server",
+    "scan_points",
     "sonar_logodds_update",
     "specular_miss_probability",
     "trinary_image",

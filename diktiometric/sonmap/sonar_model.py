@@ -54,7 +54,8 @@ evidence (+2.0) outweighs one free pass (-0.2) because a glass cell is seen at a
 incidence by few readings but swept by many oblique ones that slid off it.
 :meth:`SonarModel.elfes` is the model as Elfes wrote it (his radial profile, weaker occupied
 evidence) for comparison; :meth:`SonarModel.first_round` is this project's first model;
-:meth:`SonarModel.bayes_arc` shares the arc by odds (fewer false walls, fewer glass cells).
+:meth:`SonarModel.bayes_arc` shares the arc by odds (fewer false walls, fewer glass cells);
+:meth:`SonarModel.fused` explains echoes by the laser (what exploration uses).
 """
 
 from __future__ import annotations
@@ -137,13 +138,22 @@ class SonarModel:
         return cls(arc_share="odds", arc_refill=True)
 
     @classmethod
+    def fused(cls) -> SonarModel:
+        """The sonar and the laser fused, as exploration uses it: echoes the laser explains
+        narrowed to its points, and no occlusion (a cell once held occupied would stop the
+        free cones that open a door behind it)."""
+        return cls(occlusion_logodds=None, explain_echoes=True)
+
+    @classmethod
     def preset(cls, name: str) -> SonarModel:
-        """A model by name: ``default``, ``elfes``, ``bayes-arc``, ``first-round``."""
+        """A model by name: ``default``, ``elfes``, ``bayes-arc``, ``first-round``,
+        ``fused``."""
         presets = {
             "default": cls,
             "elfes": cls.elfes,
             "bayes-arc": cls.bayes_arc,
             "first-round": cls.first_round,
+            "fused": cls.fused,
         }
         if name not in presets:
             raise ConfigError(f"sonar model: unknown preset {name!r}, choose from {list(presets)}")
