@@ -86,9 +86,14 @@ def entropy_targets(
     T_grid_robot: np.ndarray,
     config: SonmapConfig = SonmapConfig(),
     planner: PlannerConfig = PlannerConfig(),
+    avoid_xy: np.ndarray | None = None,
+    avoid_m: float = 0.0,
 ) -> list[EntropyTarget]:
     """SONMAP's proposals: maxima of the smoothed entropy among reachable cells, best gain
-    first. Empty when the robot's cell is blocked or nothing uncertain is reachable."""
+    first, none within ``avoid_m`` of a point of ``avoid_xy`` (N, 2: targets tried before;
+    left out before the best ``max_targets`` are taken, so that ten tried maxima do not hide
+    the others). Empty when the robot's cell is blocked or nothing uncertain is
+    reachable."""
     from dataclasses import replace
 
     from scipy import ndimage
@@ -104,6 +109,12 @@ def entropy_targets(
     peaks = masked == ndimage.maximum_filter(masked, size=size, mode="constant", cval=-np.inf)
     peaks &= reach & (smooth >= config.min_entropy_bits)
     rows, cols = np.nonzero(peaks)
+    if avoid_xy is not None and len(avoid_xy) and rows.size:
+        centres = spec.centre_of(rows, cols)
+        avoid = np.asarray(avoid_xy, dtype=float).reshape(-1, 2)
+        d2 = ((centres[:, None, :] - avoid[None, :, :]) ** 2).sum(axis=2)
+        keep = d2.min(axis=1) > avoid_m**2
+        rows, cols = rows[keep], cols[keep]
     if rows.size == 0:
         return []
     gain = information_gain(grid.entropy_bits(), spec.resolution_m, config.gain_radius_m)
