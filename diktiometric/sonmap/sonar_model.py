@@ -653,11 +653,6 @@ def _occupied_arcs(
     if model.specular_memory:
         c2, s2 = _doubled_direction(beams.axis_rad[beam_of], cells.along[on], cells.across[on])
         arcs = (flat, delta, c2, s2)
-        if explained is not None and explained[0].any():
-            # A surface the laser sees needs no memory (the laser keeps it); the sonar is the
-            # only witness of one it does not (glass).
-            alone = ~explained[0][beam_of]
-            arcs = (flat[alone], delta[alone], c2[alone], s2[alone])
     return flat, delta, arcs
 
 
