@@ -403,3 +403,39 @@ def test_waypoints_along_a_path():
     w = waypoints_of(path, 0.5)
     assert np.allclose(w[:, 0], [0.5, 1.0, 1.5, 2.0])
     assert np.allclose(waypoints_of(path[:1], 0.5), path[:1])
+
+
+def test_sonmap_weighs_the_gain_by_the_travel_to_it():
+    """Two equal unknown pockets at the ends of a free hall, the robot near the west one:
+    weighed by the travel (SonmapConfig.travel_scale_m) the near pocket comes first and the far
+    one's preference falls by the ratio of the discounts; by gain alone (the paper's maxima)
+    the two are worth the same."""
+    from diktiometric.agents.knowledge import Knowledge
+    from diktiometric.agents.negotiation import NegotiationConfig
+    from diktiometric.agents.representation import SonmapAgent
+    from diktiometric.planner import PlannerConfig
+    from diktiometric.sonmap.occupancy import GridSpec, OccupancyGrid
+    from diktiometric.sonmap.strategy import SonmapConfig
+
+    spec = GridSpec((0.0, 0.0), 0.05, (80, 240))  # 12 m x 4 m
+    grid = OccupancyGrid(spec)
+    xs, _ = spec.centres_xy()
+    grid.logodds[:, (xs > 1.5) & (xs < 10.5)] = -3.0  # free between two unknown ends
+    planner = PlannerConfig(robot_radius_m=0.3, free_thresh=0.46)
+    prefs = {}
+    for scale in (5.0, None):
+        k = Knowledge.create(spec, grid, planner, frozenset({"SONMAP"}))
+        k.robot_xy = np.array([3.0, 2.0])
+        k.T_world_robot = np.array([3.0, 2.0, 0.0])
+        agent = SonmapAgent(k, NegotiationConfig(), SonmapConfig(travel_scale_m=scale))
+        props = agent.propose()
+        ends = [p for p in props if abs(p["target_xy"][1] - 2.0) < 0.6]
+        west = max((p for p in ends if p["target_xy"][0] < 6.0), key=lambda p: p["preference"])
+        east = max((p for p in ends if p["target_xy"][0] > 6.0), key=lambda p: p["preference"])
+        prefs[scale] = (west, east, props[0])
+    west, east, first = prefs[5.0]
+    assert first is west and west["preference"] == 1.0
+    d_w, d_e = (abs(p["target_xy"][0] - 3.0) for p in (west, east))
+    assert east["preference"] == pytest.approx((1 + d_w / 5.0) / (1 + d_e / 5.0), rel=0.05)
+    west, east, _ = prefs[None]
+    assert west["preference"] == pytest.approx(east["preference"], rel=0.05)

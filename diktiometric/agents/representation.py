@@ -351,17 +351,27 @@ class SonmapAgent(RepresentationAgent):
         )
         if not targets:
             return []
-        best = max(t.gain_bits for t in targets)
+        worth = [t.gain_bits * self._travel_discount(np.asarray(t.xy)) for t in targets]
+        best = max(worth)
+        order = sorted(range(len(targets)), key=lambda i: -worth[i])  # stable: ties by gain
         return [
             _proposal_body(
                 self.name,
-                t.xy,
-                t.gain_bits / best,
-                f"entropy {t.xy[0]:.2f},{t.xy[1]:.2f}",
-                f"entropy {t.entropy_bits:.2f} bit, gain {t.gain_bits:.0f} bit",
+                targets[i].xy,
+                worth[i] / best,
+                f"entropy {targets[i].xy[0]:.2f},{targets[i].xy[1]:.2f}",
+                f"entropy {targets[i].entropy_bits:.2f} bit, gain {targets[i].gain_bits:.0f} bit",
             )
-            for t in targets
+            for i in order
         ]
+
+    def _travel_discount(self, xy: np.ndarray) -> float:
+        """1 / (1 + d / travel_scale_m), d the straight line from the robot to ``xy`` (1
+        without a scale: the paper's maxima, by gain alone)."""
+        scale = self.config.travel_scale_m
+        if scale is None:
+            return 1.0
+        return 1.0 / (1.0 + float(np.hypot(*(xy - self.k.robot_xy))) / scale)
 
     def nothing_to_propose(self) -> str:
         return "reachable entropy low"
@@ -413,7 +423,7 @@ class SonmapAgent(RepresentationAgent):
             )
         gain, best = self._gain_map()
         (r,), (c,) = self.k.spec.cell_of(np.asarray(proposal.target_xy))
-        g = float(gain[r, c]) / best
+        g = float(gain[r, c]) / best * self._travel_discount(np.asarray(proposal.target_xy))
         return Review(
             proposal.proposal_id, self.name, float(np.clip(rev.consensus * (0.5 + 0.5 * g), 0, 1))
         )

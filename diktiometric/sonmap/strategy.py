@@ -38,15 +38,22 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class SonmapConfig:
+    """The entropy targets (see the module docstring); ``travel_scale_m``: SONMAP weighs a
+    target's information gain by ``1 / (1 + d / travel_scale_m)``, d the robot's straight-line
+    distance to it, in its proposals and reviews (None: by gain alone, as the paper's maxima)."""
+
     smooth_sigma_m: float = 0.3
     separation_m: float = 1.0
     min_entropy_bits: float = 0.3
     gain_radius_m: float = 1.5
     max_targets: int = 10
+    travel_scale_m: float | None = 5.0
 
     def __post_init__(self) -> None:
         if not (self.smooth_sigma_m >= 0 and self.separation_m > 0 and self.gain_radius_m > 0):
             raise ConfigError("sonmap: smooth_sigma_m >= 0, separation_m > 0, gain_radius_m > 0")
+        if self.travel_scale_m is not None and not self.travel_scale_m > 0:
+            raise ConfigError("sonmap: travel_scale_m must be > 0 (or None)")
         if self.max_targets < 0:
             raise ConfigError("sonmap: max_targets must be >= 0")
 
