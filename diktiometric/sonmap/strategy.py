@@ -47,7 +47,7 @@ class SonmapConfig:
     min_entropy_bits: float = 0.3
     gain_radius_m: float = 1.5
     max_targets: int = 10
-    travel_scale_m: float | None = 5.0
+    travel_scale_m: float | None = None
 
     def __post_init__(self) -> None:
         if not (self.smooth_sigma_m >= 0 and self.separation_m > 0 and self.gain_radius_m > 0):
