@@ -33,9 +33,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--sonar-model",
         choices=("fused", "sonar"),
-        default="sonar",
-        help="SONMAP's grid: sonar (the sonar's readings alone; default) or fused (echoes the "
-        "laser explains narrowed to their points: doors stay open; docs/explore.md)",
+        default="fused",
+        help="SONMAP's grid: fused (default: echoes the laser explains narrowed to their "
+        "points, so doors stay open) or sonar (the sonar's readings alone, the paper's "
+        "SONMAP; docs/explore.md)",
     )
     parser.add_argument("--out", required=True, help="results folder")
     parser.add_argument("--no-figures", action="store_true", help="skip fig3.png, coverage.png")

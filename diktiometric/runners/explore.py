@@ -106,11 +106,13 @@ class ExploreConfig:
     radius for PP's inflation; ``free_thresh`` is the p(occupied) under which PP counts a cell
     free (0.46: one sonar reading's free evidence, p 0.45 — map_server's 0.196 takes seven,
     and the robot could not leave its own disk). ``coverage_every``: cycles between two points
-    of the coverage curve. ``sonar_model``: the grid's inverse sonar model, the sonar's alone
-    without occlusion (it keeps a cell once held occupied from being cleared by the free cones
-    behind it, so a door the wide beam first sees shut stays shut); :meth:`SonarModel.fused`
-    narrows the echoes the laser explains to its points (no phantom wall across a door, but
-    more collisions with fig3's glass; docs/explore.md)."""
+    of the coverage curve. ``sonar_model``: the grid's inverse sonar model:
+    :meth:`SonarModel.fused` by default (the echoes the laser explains narrowed to its points,
+    so the wide beam puts no phantom wall across a door, while glass the laser does not see
+    keeps the sonar's whole arc), or the sonar's alone, the paper's SONMAP
+    (``SonarModel(occlusion_logodds=None)``; both without occlusion, which keeps a cell once
+    held occupied from being cleared by the free cones behind it). docs/explore.md compares
+    them on every built-in world."""
 
     strategy: str = "negotiated"
     seed: int = 1
@@ -133,7 +135,7 @@ class ExploreConfig:
     # odometric arcs (diktiometric.map.places.PlaceMap). Measured on fig3's route, seed 1:
     # median pose error 0.011 m against 0.50 m.
     places: str = "ours"
-    sonar_model: SonarModel = field(default_factory=lambda: SonarModel(occlusion_logodds=None))
+    sonar_model: SonarModel = field(default_factory=SonarModel.fused)
 
     def __post_init__(self) -> None:
         if self.strategy not in STRATEGIES:
