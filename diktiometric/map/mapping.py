@@ -63,7 +63,7 @@ from diktiometric.map.tracking import TrackingConfig, TrackingMap, grow
 from diktiometric.sink import NullSink, Sink
 from graph.network import BatchSolution, IndeterminateSystemError
 from sensors.errors import ConfigError
-from sensors.geometry import between, compose, inverse, transform_points
+from sensors.geometry import between, compose, inverse, transform_points, wrap_angle
 from sensors.odometry import OdometryConfig, motion_covariance
 from sensors.types import Observation
 
@@ -394,7 +394,10 @@ class Mapper:
                 cov_t = np.linalg.inv(_without_free_axis(np.linalg.inv(res.cov)) + info_t)
                 return self._fit(place_id, res.T_place_scan, cov_t, res.reason)
         if not res.accepted or not res.converged:
-            return Fit(False, res.reason or "did not converge")
+            found = _heading_search(pts, tr.cloud, T0a, float(P0a[2, 2]), reg, prior, cfg.tracking)
+            if found is None:
+                return Fit(False, res.reason or "did not converge")
+            res = found
         return self._fit(place_id, res.T_place_scan, res.cov)
 
     def _fit(self, place_id: int, T_anchor_key, cov_tangent, degenerate: str = "") -> Fit:
@@ -515,6 +518,31 @@ class Mapper:
             "new_place_reasons": dict(sorted(self.refusals.items())),
             "indeterminate": self.indeterminate,
         }
+
+
+def _heading_search(pts, cloud, T0a, var_theta, reg, prior, tc: TrackingConfig):
+    """The scan registered from headings ``search_step_rad`` apart within ``search_sigmas``
+    of the prediction's heading σ, on either side (a turn on the spot can leave odometry's
+    heading tens of degrees off, outside one fit's basin). The accepted fit, if every accepted
+    fit is the same pose; None if none is, or if two differ (an ambiguous place, e.g. a
+    symmetric room: a wrong fit merged into the tracking map would bend every later one)."""
+    half = min(tc.search_sigmas * float(np.sqrt(max(var_theta, 0.0))), np.pi)
+    n = int(half // tc.search_step_rad)
+    fits = []
+    for j in [k for i in range(1, n + 1) for k in (i, -i)]:
+        T = np.asarray(T0a, float).copy()
+        T[2] = wrap_angle(T[2] + j * tc.search_step_rad)
+        res = register_scan(pts, cloud, T, reg, prior_information=prior)
+        if res.accepted and res.converged:
+            fits.append(res)
+    if not fits:
+        return None
+    ref = fits[0].T_place_scan
+    for f in fits[1:]:
+        e = between(ref, f.T_place_scan)
+        if np.hypot(e[0], e[1]) > tc.search_agree_m or abs(e[2]) > tc.search_agree_rad:
+            return None
+    return max(fits, key=lambda f: (f.inlier_fraction, -f.rmse_m))
 
 
 def _without_free_axis(info: np.ndarray) -> np.ndarray:

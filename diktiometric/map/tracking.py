@@ -48,6 +48,13 @@ class TrackingConfig:
     new_place_on_doubt: bool = True
     degenerate_prior: bool = True  # a corridor's fit kept, its free axis held by odometry
     odometry_prior: bool = False  # the prediction as a Gaussian term of every fit
+    # A fit refused from the prediction is tried again from headings every ``search_step_rad``
+    # within ``search_sigmas`` of the prediction's heading σ (a turn's odometry can be tens of
+    # degrees off, past the registration's basin); kept only if every accepted fit is one pose.
+    search_sigmas: float = 3.0
+    search_step_rad: float = float(np.deg2rad(10.0))
+    search_agree_m: float = 0.05
+    search_agree_rad: float = float(np.deg2rad(2.0))
     drift_xy_m: float = 0.01
     drift_xy_per_m: float = 0.01
     drift_theta_rad: float = float(np.deg2rad(0.2))
@@ -58,6 +65,8 @@ class TrackingConfig:
             v = getattr(self, name)
             if not (v > 0 and math.isfinite(v)):
                 raise ConfigError(f"TrackingConfig.{name} must be positive and finite, got {v}")
+        if not (self.search_sigmas >= 0 and self.search_step_rad > 0):
+            raise ConfigError("TrackingConfig: search_sigmas must be >= 0 and search_step_rad > 0")
         for name in ("drift_xy_m", "drift_xy_per_m", "drift_theta_rad", "drift_theta_per_m"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"TrackingConfig.{name} must be >= 0")
