@@ -12,6 +12,7 @@ from diktiometric.map.mapping import Mapper, MappingConfig
 from diktiometric.map.tracking import TrackingConfig, grow, replay
 from diktiometric.runners.simulate import observations_of
 from sensors.errors import ConfigError
+from sensors.geometry import between, compose
 from sensors.world import resolve_world
 
 
@@ -86,3 +87,28 @@ def test_a_slip_opens_a_place_by_odometry_and_a_fresh_tracking_map(corridor):
     assert last.arc_kind in ("odometry", "corners")
     assert m.tracking.anchor_id == last.place_id and len(m.tracking.sizes) == 1
     assert m.map.places[last.place_id].cloud_sizes == [len(m.map.places[last.place_id].cloud)]
+
+
+def test_a_turn_whose_odometry_is_tens_of_degrees_off_is_still_tracked():
+    """Odometry's heading after a turn can be far past one fit's basin (the simulated robot's
+    first U-turn in the office, seed 1, was 74° off): the fit refused from the prediction is
+    found again from headings within 3σ of it, instead of a doubt whose odometric arc would
+    turn the whole map after it."""
+    obs = list(observations_of(resolve_world("office"), seed=0)[:38])
+    k = 37  # a 90° turn at the corridor's end
+    off = np.deg2rad(50.0)
+    delta = between(obs[k - 1].odom_pose, obs[k].odom_pose)
+    delta[2] += off
+    obs[k] = dataclasses.replace(obs[k], odom_pose=compose(obs[k - 1].odom_pose, delta))
+    m = _run(obs)
+    last = m.steps[-1]
+    assert not last.reason.startswith("tracking:"), last
+    # the turn itself is right (the corridor before it drifts along itself, not this step)
+    T_est = between(m.poses_world()[-2], m.poses_world()[-1])
+    T_true = between(obs[k - 1].true_pose, obs[k].true_pose)
+    e = between(T_true, T_est)
+    assert np.hypot(e[0], e[1]) < 0.02 and abs(e[2]) < np.deg2rad(1.0), e
+    # without the search the same keyframe is a doubt, placed by odometry
+    no_search = dataclasses.replace(MappingConfig().tracking, search_sigmas=0.0)
+    other = _run(obs, MappingConfig(tracking=no_search))
+    assert other.steps[-1].reason.startswith("tracking:")

@@ -523,9 +523,10 @@ class Mapper:
 def _heading_search(pts, cloud, T0a, var_theta, reg, prior, tc: TrackingConfig):
     """The scan registered from headings ``search_step_rad`` apart within ``search_sigmas``
     of the prediction's heading σ, on either side (a turn on the spot can leave odometry's
-    heading tens of degrees off, outside one fit's basin). The accepted fit, if every accepted
-    fit is the same pose; None if none is, or if two differ (an ambiguous place, e.g. a
-    symmetric room: a wrong fit merged into the tracking map would bend every later one)."""
+    heading tens of degrees off, outside one fit's basin). The accepted fit with the most
+    inliers; None if none is accepted, or if another pose is accepted with nearly as many (an
+    ambiguous place, e.g. a symmetric room: a wrong fit merged into the tracking map would
+    bend every later one)."""
     half = min(tc.search_sigmas * float(np.sqrt(max(var_theta, 0.0))), np.pi)
     n = int(half // tc.search_step_rad)
     fits = []
@@ -537,12 +538,13 @@ def _heading_search(pts, cloud, T0a, var_theta, reg, prior, tc: TrackingConfig):
             fits.append(res)
     if not fits:
         return None
-    ref = fits[0].T_place_scan
-    for f in fits[1:]:
-        e = between(ref, f.T_place_scan)
-        if np.hypot(e[0], e[1]) > tc.search_agree_m or abs(e[2]) > tc.search_agree_rad:
+    best = max(fits, key=lambda f: (f.inlier_fraction, -f.rmse_m))
+    for f in fits:
+        e = between(best.T_place_scan, f.T_place_scan)
+        other = np.hypot(e[0], e[1]) > tc.search_agree_m or abs(e[2]) > tc.search_agree_rad
+        if other and f.inlier_fraction > best.inlier_fraction - tc.search_margin:
             return None
-    return max(fits, key=lambda f: (f.inlier_fraction, -f.rmse_m))
+    return best
 
 
 def _without_free_axis(info: np.ndarray) -> np.ndarray:

@@ -50,11 +50,13 @@ class TrackingConfig:
     odometry_prior: bool = False  # the prediction as a Gaussian term of every fit
     # A fit refused from the prediction is tried again from headings every ``search_step_rad``
     # within ``search_sigmas`` of the prediction's heading σ (a turn's odometry can be tens of
-    # degrees off, past the registration's basin); kept only if every accepted fit is one pose.
+    # degrees off, past the registration's basin); the best accepted fit is kept only if every
+    # other accepted pose has an inlier fraction ``search_margin`` lower (else: ambiguous).
     search_sigmas: float = 3.0
     search_step_rad: float = float(np.deg2rad(10.0))
     search_agree_m: float = 0.05
     search_agree_rad: float = float(np.deg2rad(2.0))
+    search_margin: float = 0.2
     drift_xy_m: float = 0.01
     drift_xy_per_m: float = 0.01
     drift_theta_rad: float = float(np.deg2rad(0.2))
