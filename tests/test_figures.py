@@ -487,3 +487,15 @@ def test_coverage_figure_has_one_curve_per_label_and_the_target(tmp_path, captur
     assert target.get_color() == GOAL_LINE_COLOUR
     with pytest.raises(DiktiometricError, match="'bad'"):
         cov.plot_coverage(tmp_path / "bad.png", {"bad": (d, d[:-1])})
+
+
+def test_past_max_extents_no_place_outline_hides_the_map(tmp_path, captured):
+    import viz.figures.diktiometric_map as dm
+
+    n = dm.MAX_EXTENTS + 1
+    dm.plot_diktiometric_map(tmp_path / "many.png", _places(n), [])
+    labels = [ln.get_label() for ln in captured["diktiometric_map"][0].axes[0].lines]
+    assert "place extent" not in labels
+    dm.plot_diktiometric_map(tmp_path / "few.png", _places(n - 1), [])
+    labels = [ln.get_label() for ln in captured["diktiometric_map"][-1].axes[0].lines]
+    assert "place extent" in labels

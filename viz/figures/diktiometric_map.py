@@ -1,8 +1,9 @@
 """The diktiometric map as a figure, after the paper's Fig. 1 and Fig. 3.b: each place's frame,
 its extended view as polylines through its corners (corners by kind), the dashed outline of its
-extent, the arcs between place origins by where their displacement came from, loop closures
-(rejected ones grey and dotted); and the paper's Fig. 3: the world, the diktiometric map and
-the occupancy grid side by side (``map`` and ``explore`` commands).
+extent (every place's up to ``MAX_EXTENTS`` places, then the current place's only), the arcs
+between place origins by where their displacement came from, loop closures (rejected ones grey
+and dotted); and the paper's Fig. 3: the world, the diktiometric map and the occupancy grid
+side by side (``map`` and ``explore`` commands).
 
 Plain data in (``diktiometric.sink.PlaceDrawing``, ``ArcDrawing``, numpy arrays), a PNG out.
 """
@@ -47,6 +48,9 @@ from viz.style import (
 MAP_FIGSIZE_IN = (9.0, 7.0)
 FIG3_FIGSIZE_IN = (18.0, 6.0)
 ARC_WIDTH_PT = 1.6
+# A 360° view's corners span the whole room it was taken in, so past a dozen places their
+# outlines hide the map: then only the current place's is drawn.
+MAX_EXTENTS = 12
 FRAME_AXIS_FRACTION = 0.04  # a place frame's axes: this fraction of the map's larger side
 
 
@@ -103,11 +107,12 @@ def draw_diktiometric_map(
             label="trajectory",
             zorder=1,
         )
+    every_extent = len(places) <= MAX_EXTENTS
     for p in places:
         T = np.asarray(p.T_world_place, dtype=float)
-        outline = place_extent_place_xy(p.view)
+        current = p.place_id == current_place_id
+        outline = place_extent_place_xy(p.view) if (every_extent or current) else ()
         if len(outline):
-            current = p.place_id == current_place_id
             ax.plot(
                 *transform_points(T, outline).T,
                 "--",
