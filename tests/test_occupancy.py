@@ -531,6 +531,14 @@ def test_entropy_targets_lie_at_the_reachable_frontier():
         assert t.xy[0] < 4.0  # targets stand on known free, reachable cells
     best = targets[0]
     assert 3.0 < best.xy[0] < 4.0  # next to the unknown half, through the door
+    # The maxima tried before are left out before the best ten are taken: with the ten best
+    # tried, the others are still proposed.
+    few = SonmapConfig(max_targets=3)
+    top = entropy_targets(g, np.array([1.0, 2.0, 0.0]), few)
+    tried = np.array([t.xy for t in top])
+    rest = entropy_targets(g, np.array([1.0, 2.0, 0.0]), few, avoid_xy=tried, avoid_m=0.4)
+    assert len(rest) == 3
+    assert all(np.hypot(*(np.asarray(t.xy) - tried).T).min() > 0.4 for t in rest)
     # A robot boxed in by walls has no reachable target.
     boxed = OccupancyGrid(spec)
     boxed.logodds[:, :] = 3.0

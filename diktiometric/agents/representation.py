@@ -356,8 +356,14 @@ class SonmapAgent(RepresentationAgent):
         return self._gain[1], self._gain[2]
 
     def propose(self) -> list[dict]:
-        targets = entropy_targets(self.k.grid, self._T_standing(), self.config, self.k.planner)
-        targets = [t for t in targets if not _near_any(np.asarray(t.xy), self.tried, TABOO_M)]
+        targets = entropy_targets(
+            self.k.grid,
+            self._T_standing(),
+            self.config,
+            self.k.planner,
+            avoid_xy=np.array(self.tried).reshape(-1, 2),
+            avoid_m=TABOO_M,
+        )
         if not targets:
             return []
         worth = [t.gain_bits * self._travel_discount(np.asarray(t.xy)) for t in targets]

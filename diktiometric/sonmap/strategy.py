@@ -93,9 +93,14 @@ def entropy_targets(
     T_grid_robot: np.ndarray,
     config: SonmapConfig = SonmapConfig(),
     planner: PlannerConfig = PlannerConfig(),
+    avoid_xy: np.ndarray | None = None,
+    avoid_m: float = 0.0,
 ) -> list[EntropyTarget]:
     """SONMAP's proposals: maxima of the smoothed entropy among reachable cells, best gain
-    first. Empty when the robot's cell is blocked or nothing uncertain is reachable."""
+    first. The cells within ``avoid_m`` of a point of ``avoid_xy`` (N, 2: targets tried
+    before) are left out before the maxima are sought, so that a tried maximum gives way to
+    the next one beside it. Empty when the robot's cell is blocked or nothing uncertain is
+    reachable."""
     from dataclasses import replace
 
     from scipy import ndimage
@@ -106,6 +111,8 @@ def entropy_targets(
     if not reach.any():
         return []
     smooth = smoothed_entropy(grid, config.smooth_sigma_m)
+    if avoid_xy is not None and len(avoid_xy):
+        reach = reach & ~_near_points(spec, np.asarray(avoid_xy, dtype=float), avoid_m)
     masked = np.where(reach, smooth, -np.inf)
     size = max(int(round(config.separation_m / spec.resolution_m)) | 1, 3)
     peaks = masked == ndimage.maximum_filter(masked, size=size, mode="constant", cval=-np.inf)
@@ -121,6 +128,19 @@ def entropy_targets(
         EntropyTarget((float(x), float(y)), float(smooth[r, c]), float(gg))
         for (x, y), r, c, gg in zip(xy, rows[order], cols[order], g[order], strict=True)
     ]
+
+
+def _near_points(spec, points_xy: np.ndarray, radius_m: float) -> np.ndarray:
+    """The cells whose centre lies within ``radius_m`` of one of ``points_xy`` (N, 2)."""
+    out = np.zeros(spec.shape, dtype=bool)
+    xs, ys = spec.centres_xy()
+    for x, y in points_xy.reshape(-1, 2):
+        cols = np.flatnonzero(np.abs(xs - x) <= radius_m)
+        rows = np.flatnonzero(np.abs(ys - y) <= radius_m)
+        if cols.size and rows.size:
+            d2 = (ys[rows][:, None] - y) ** 2 + (xs[cols][None, :] - x) ** 2
+            out[np.ix_(rows, cols)] |= d2 <= radius_m**2
+    return out
 
 
 @dataclass(frozen=True)
