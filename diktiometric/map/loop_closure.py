@@ -98,7 +98,7 @@ def _gate_d2(T_C_Q: np.ndarray, cov: np.ndarray, overlap_m: float) -> float:
 def _independent(dmap: DiktiometricMap, new_id: int, config: LoopConfig) -> list[Candidate]:
     """The gate on the two frames' independent marginals (cached, cheap; it over-states the
     uncertainty of places sharing a chain of arcs, so it never hides a joint candidate).
-    Every older place at once: ``se2.inverse_cov`` then ``se2.compose_cov``, batched."""
+    Every older place at once."""
     ids = [cid for cid in dmap.places if cid < new_id - config.skip_recent]
     if not ids:
         return []
@@ -106,31 +106,8 @@ def _independent(dmap: DiktiometricMap, new_id: int, config: LoopConfig) -> list
     cov_wQ = np.asarray(dmap.cov_world_place(new_id), float)
     T_wC = np.array([dmap.T_world_place(c) for c in ids], float).reshape(-1, 3)
     cov_wC = np.array([dmap.cov_world_place(c) for c in ids], float).reshape(-1, 3, 3)
-    x, y, t = T_wC.T
-    c, s = np.cos(t), np.sin(t)
-    # T_C_w = inverse(T_w_C) and its Jacobian (se2.inverse_cov)
-    T_Cw = np.stack([-c * x - s * y, s * x - c * y, -t], axis=1)
-    J = np.zeros((len(ids), 3, 3))
-    J[:, 0] = np.stack([-c, -s, s * x - c * y], axis=1)
-    J[:, 1] = np.stack([s, -c, c * x + s * y], axis=1)
-    J[:, 2, 2] = -1.0
-    cov_Cw = J @ cov_wC @ J.transpose(0, 2, 1)
-    # T_C_Q = T_C_w T_w_Q and its covariance (se2.compose_cov), in the C_w angle -t
-    cb, sb = c, -s  # cos, sin of T_Cw's angle
-    dx, dy = T_wQ[0], T_wQ[1]
-    T_CQ = np.stack(
-        [T_Cw[:, 0] + cb * dx - sb * dy, T_Cw[:, 1] + sb * dx + cb * dy, -t + T_wQ[2]], axis=1
-    )
-    T_CQ[:, 2] = wrap_angle(T_CQ[:, 2])
-    F = np.zeros((len(ids), 3, 3))
-    F[:, 0, 0] = F[:, 1, 1] = F[:, 2, 2] = 1.0
-    F[:, 0, 2] = -sb * dx - cb * dy
-    F[:, 1, 2] = cb * dx - sb * dy
-    G = np.zeros((len(ids), 3, 3))
-    G[:, 0, 0] = G[:, 1, 1] = cb
-    G[:, 0, 1], G[:, 1, 0] = -sb, sb
-    G[:, 2, 2] = 1.0
-    cov = F @ cov_Cw @ F.transpose(0, 2, 1) + G @ cov_wQ @ G.transpose(0, 2, 1)
+    T_Cw, cov_Cw = se2.inverse_cov_many(T_wC, cov_wC)
+    T_CQ, cov = se2.compose_cov_many(T_Cw, cov_Cw, T_wQ, cov_wQ)
     cov = config.chain_cov_scale * cov
     out = []
     for k, cid in enumerate(ids):

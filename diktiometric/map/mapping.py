@@ -51,7 +51,11 @@ from diktiometric.cycle import StepRecord as CycleRecord
 from diktiometric.lasmap.features import FeatureConfig
 from diktiometric.lasmap.matching import MatchConfig, match_views
 from diktiometric.lasmap.matching.scan_to_map import PlaceMap as PointMap
-from diktiometric.lasmap.matching.scan_to_map import ScanToMapConfig, register_scan
+from diktiometric.lasmap.matching.scan_to_map import (
+    ScanToMapConfig,
+    register_scan,
+    without_free_axis,
+)
 from diktiometric.lasmap.merging import merge_wls
 from diktiometric.lasmap.views import LocalView
 from diktiometric.map import se2
@@ -391,7 +395,7 @@ class Mapper:
                 res = register_scan(pts, tr.cloud, T0a, reg, prior_information=info_a)
             if res.converged and _only_degenerate(res, reg):
                 info_t = np.linalg.inv(se2.to_tangent(res.T_place_scan, se2.symmetrise(P0a)))
-                cov_t = np.linalg.inv(_without_free_axis(np.linalg.inv(res.cov)) + info_t)
+                cov_t = np.linalg.inv(without_free_axis(np.linalg.inv(res.cov)) + info_t)
                 return self._fit(place_id, res.T_place_scan, cov_t, res.reason)
         if not res.accepted or not res.converged:
             found = _heading_search(pts, tr.cloud, T0a, float(P0a[2, 2]), reg, prior, cfg.tracking)
@@ -545,15 +549,6 @@ def _heading_search(pts, cloud, T0a, var_theta, reg, prior, tc: TrackingConfig):
         if other and f.inlier_fraction > best.inlier_fraction - tc.search_margin:
             return None
     return best
-
-
-def _without_free_axis(info: np.ndarray) -> np.ndarray:
-    """A scan's information (3×3) without its weakest translation direction: what is left
-    there is the normals' noise, not a measurement, so the prediction alone must hold it."""
-    _, V = np.linalg.eigh(info[:2, :2])
-    u = np.array([V[0, 0], V[1, 0], 0.0])
-    P = np.eye(3) - np.outer(u, u)
-    return P @ info @ P
 
 
 def _only_degenerate(res, config: ScanToMapConfig) -> bool:

@@ -404,17 +404,30 @@ def _solve3(H: np.ndarray, g: np.ndarray) -> tuple[float, float, float]:
     )
 
 
+def _free_axis(H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The eigenvalues of a 3×3 information's translation block, ascending, and the projector
+    ``I − u uᵀ`` off its weakest translation direction ``u`` (the angle untouched)."""
+    w, V = np.linalg.eigh(H[:2, :2])
+    u = np.array([V[0, 0], V[1, 0], 0.0])
+    return w, np.eye(3) - np.outer(u, u)
+
+
+def without_free_axis(information: np.ndarray) -> np.ndarray:
+    """A scan's information (3×3) without its weakest translation direction: what is left
+    there is the normals' noise, not a measurement, so a prior alone must hold it."""
+    _, P = _free_axis(information)
+    return P @ information @ P
+
+
 def _without_degenerate(
     H: np.ndarray, g: np.ndarray, min_ratio: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """H and g with the scan's information along a translation it does not fix removed (a
     corridor's axis), so the prior alone decides there: the normals' noise would otherwise
     lend that direction a spurious, confident pull."""
-    w, V = np.linalg.eigh(H[:2, :2])
+    w, P = _free_axis(H)
     if w[0] >= min_ratio * max(w[1], 1e-300):
         return H, g
-    u = np.array([V[0, 0], V[1, 0], 0.0])
-    P = np.eye(3) - np.outer(u, u)
     return P @ H @ P, P @ g
 
 
@@ -489,4 +502,5 @@ __all__ = [
     "ScanToMapResult",
     "normals_of",
     "register_scan",
+    "without_free_axis",
 ]
