@@ -22,6 +22,9 @@ def _default(o):
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
-def write_json(path: str | Path, doc: object) -> Path:
-    """Pretty JSON; NaN and infinity are refused (JSON has neither)."""
-    return write_text(path, json.dumps(doc, indent=2, default=_default, allow_nan=False) + "\n")
+def write_json(path: str | Path, doc: object, pretty: bool = True) -> Path:
+    """JSON, pretty unless ``pretty`` is False (one line: json's C encoder, ~5x faster on a
+    large document, e.g. a map of thousands of places); NaN and infinity are refused (JSON
+    has neither)."""
+    text = json.dumps(doc, indent=2 if pretty else None, default=_default, allow_nan=False)
+    return write_text(path, text + "\n")

@@ -37,9 +37,14 @@ class LaserModel:
 
 
 def update_laser(
-    grid: OccupancyGrid, T_grid_robot: np.ndarray, scan: LaserScan, model: LaserModel
+    grid: OccupancyGrid,
+    T_grid_robot: np.ndarray,
+    scan: LaserScan,
+    model: LaserModel,
+    scratch: np.ndarray | None = None,
 ) -> None:
-    """Fuse one scan taken at ``T_grid_robot`` (grid frame) into ``grid``."""
+    """Fuse one scan taken at ``T_grid_robot`` (grid frame) into ``grid``; ``scratch`` (one
+    int a cell, its contents overwritten) may be reused from scan to scan."""
     ok = scan.valid & (scan.ranges_m <= model.max_range_m)
     if not np.any(ok):
         return
@@ -54,9 +59,11 @@ def update_laser(
     local = np.column_stack([t * np.cos(a[beam]), t * np.sin(a[beam])])
     free_xy = transform_points(T_grid_sensor, local)
     hit_xy = transform_points(T_grid_sensor, np.column_stack([r * np.cos(a), r * np.sin(a)]))
-    free = _flat_cells(spec, free_xy)
-    hit = _flat_cells(spec, hit_xy)
-    free = np.setdiff1d(free, hit)
+    last = np.empty(grid.logodds.size, np.int64) if scratch is None else scratch
+    free = _flat_cells(spec, free_xy, last)
+    hit = _flat_cells(spec, hit_xy, last)
+    last[hit] = -1  # a hit cell is not also free
+    free = free[last[free] != -1]
     cells = grid.logodds.reshape(-1)
     cells[free] += model.l_free
     cells[hit] += model.l_occupied
@@ -65,10 +72,15 @@ def update_laser(
     grid.n_updates += 1
 
 
-def _flat_cells(spec: GridSpec, xy: np.ndarray) -> np.ndarray:
+def _flat_cells(spec: GridSpec, xy: np.ndarray, last: np.ndarray) -> np.ndarray:
+    """The distinct flat indices of the cells holding ``xy`` (inside the grid), each once:
+    ``last`` (one int a cell) records each cell's last position in this call, so no sort."""
     rows, cols = spec.cell_of(xy)
     inside = spec.inside(rows, cols)
-    return np.unique(rows[inside] * spec.shape[1] + cols[inside])
+    flat = rows[inside] * spec.shape[1] + cols[inside]
+    k = np.arange(len(flat))
+    last[flat] = k
+    return flat[last[flat] == k]
 
 
 def laser_grid(
@@ -94,6 +106,7 @@ def laser_grid(
             lo, hi = np.minimum(lo, pts.min(0)), np.maximum(hi, pts.max(0))
     spec = GridSpec.around((lo[0], lo[1], hi[0], hi[1]), resolution_m, margin_m=0.5)
     grid = OccupancyGrid(spec)
+    scratch = np.empty(grid.logodds.size, np.int64)
     for s, pose in zip(scans, T, strict=True):
-        update_laser(grid, pose, s, model)
+        update_laser(grid, pose, s, model, scratch)
     return grid

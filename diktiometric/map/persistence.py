@@ -255,7 +255,7 @@ def map_to_dict(mapper: Mapper) -> dict:
 
 def save_map(mapper: Mapper, path: str | Path) -> Path:
     """Write the map atomically (a temporary file, then a rename)."""
-    return write_json(path, map_to_dict(mapper))
+    return write_json(path, map_to_dict(mapper), pretty=False)  # millions of numbers
 
 
 def load_map(

@@ -70,6 +70,16 @@ def _map_span_m(places: Sequence[PlaceDrawing], extra_xy: list[np.ndarray]) -> f
     return float(max(np.ptp(xy[:, 0]), np.ptp(xy[:, 1]), 1.0))
 
 
+def _polylines(parts: list[np.ndarray]) -> np.ndarray:
+    """Polylines (each (K, 2)) as one array, a NaN row between two (matplotlib breaks a line
+    there)."""
+    gap = np.full((1, 2), np.nan)
+    out = [parts[0]]
+    for part in parts[1:]:
+        out += [gap, part]
+    return np.vstack(out)
+
+
 def _once(seen: set[str], label: str) -> str | None:
     """``label`` the first time it is asked for, None after: one legend entry per kind."""
     if label in seen:
@@ -108,6 +118,10 @@ def draw_diktiometric_map(
             zorder=1,
         )
     every_extent = len(places) <= MAX_EXTENTS
+    # Edges, corners and arcs of one look are drawn as one artist each (polylines split by
+    # NaN rows): thousands of artists make matplotlib re-scale the axes per artist.
+    edges: list[np.ndarray] = []
+    corners: dict[str, list[np.ndarray]] = {"convex": [], "concave": [], "ending": []}
     for p in places:
         T = np.asarray(p.T_world_place, dtype=float)
         current = p.place_id == current_place_id
@@ -122,33 +136,11 @@ def draw_diktiometric_map(
                 zorder=1.5,
             )
         parts = local_view_arrays([p.view])
-        for edge in parts.edges():
-            ax.plot(
-                *transform_points(T, edge).T,
-                "-",
-                color=EDGE_COLOUR,
-                lw=1.3,
-                label=_once(seen, "extended views"),
-                zorder=2,
-            )
-        xy = transform_points(T, parts.corners_xy) if len(parts.corners_xy) else np.zeros((0, 2))
-        for kind in ("convex", "concave"):
-            mask = parts.class_ids == CORNER_CLASS_IDS[kind]
-            if np.any(mask):
-                ax.scatter(
-                    *xy[mask].T, s=18, color=CORNER_COLOURS[kind], zorder=4, label=_once(seen, kind)
-                )
-        mask = parts.class_ids == CORNER_CLASS_IDS["ending"]
-        if np.any(mask):
-            ax.scatter(
-                *xy[mask].T,
-                s=40,
-                facecolors="none",
-                edgecolors=CORNER_COLOURS["ending"],
-                lw=1.0,
-                zorder=4,
-                label=_once(seen, "ending"),
-            )
+        edges.extend(transform_points(T, edge) for edge in parts.edges())
+        if len(parts.corners_xy):
+            xy = transform_points(T, parts.corners_xy)
+            for kind in corners:
+                corners[kind].append(xy[parts.class_ids == CORNER_CLASS_IDS[kind]])
         for (a, b), colour in zip(frame_axes_xy(T, axis_length_m), PLACE_AXIS_COLOURS, strict=True):
             ax.annotate(
                 "",
@@ -172,6 +164,31 @@ def draw_diktiometric_map(
             textcoords="offset points",
             zorder=5,
         )
+    if edges:
+        ax.plot(
+            *_polylines(edges).T,
+            "-",
+            color=EDGE_COLOUR,
+            lw=1.3,
+            label=_once(seen, "extended views"),
+            zorder=2,
+        )
+    for kind in ("convex", "concave"):
+        xy = np.vstack(corners[kind]) if corners[kind] else np.zeros((0, 2))
+        if len(xy):
+            ax.scatter(*xy.T, s=18, color=CORNER_COLOURS[kind], zorder=4, label=_once(seen, kind))
+    xy = np.vstack(corners["ending"]) if corners["ending"] else np.zeros((0, 2))
+    if len(xy):
+        ax.scatter(
+            *xy.T,
+            s=40,
+            facecolors="none",
+            edgecolors=CORNER_COLOURS["ending"],
+            lw=1.0,
+            zorder=4,
+            label=_once(seen, "ending"),
+        )
+    looks: dict[tuple[str, str, str], list[np.ndarray]] = {}  # (colour, style, label): arcs
     for arc in arcs:
         if arc.source_id not in origin_of or arc.target_id not in origin_of:
             continue  # an arc to a place not drawn (yet)
@@ -184,8 +201,10 @@ def draw_diktiometric_map(
         # sequential arcs straight; loop closures bowed, so that a closure along the chain of
         # places does not hide the arcs under it
         xy = bowed_arc_xy(a, b) if arc.kind == "loop" else np.array([a, b])
+        looks.setdefault((colour, style, label), []).append(xy)
+    for (colour, style, label), parts in looks.items():
         ax.plot(
-            *xy.T,
+            *_polylines(parts).T,
             style,
             color=colour,
             lw=ARC_WIDTH_PT,
