@@ -221,7 +221,10 @@ class PlaceNetwork:
         self._in_isam.update(self._guess.keys())
         self._new_factors = gtsam.NonlinearFactorGraph()
         self._new_values = gtsam.Values()
-        self._estimate = {p: _xyt(estimate.atPose2(place_key(p))) for p in self._in_isam}
+        # Every frame in one call (the network holds place frames only, in key order).
+        ids = sorted(self._in_isam)
+        xyt = gtsam.utilities.extractPose2(estimate)
+        self._estimate = dict(zip(ids, xyt, strict=True))
 
     def estimate(self, place_id: int) -> np.ndarray:
         """``T_world_place`` after the last update (the starting guess before it)."""

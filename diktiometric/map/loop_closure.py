@@ -95,6 +95,17 @@ def _gate_d2(T_C_Q: np.ndarray, cov: np.ndarray, overlap_m: float) -> float:
     return excess**2 / max(float(u @ cov[:2, :2] @ u), 1e-12)
 
 
+def _gate_d2_many(T_C_Q: np.ndarray, cov: np.ndarray, overlap_m: float) -> np.ndarray:
+    """:func:`_gate_d2` of many (N, 3) and (N, 3, 3) at once, to the last bits (a pre-filter:
+    the gate is decided by :func:`_gate_d2` on what passes with a margin)."""
+    dist = np.hypot(T_C_Q[:, 0], T_C_Q[:, 1])
+    excess = np.maximum(0.0, dist - overlap_m)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = T_C_Q[:, :2] / dist[:, None]
+    var = np.einsum("ni,nij,nj->n", u, cov[:, :2, :2], u)
+    return np.where(excess == 0.0, 0.0, excess**2 / np.maximum(var, 1e-12))
+
+
 def _independent(dmap: DiktiometricMap, new_id: int, config: LoopConfig) -> list[Candidate]:
     """The gate on the two frames' independent marginals (cached, cheap; it over-states the
     uncertainty of places sharing a chain of arcs, so it never hides a joint candidate).
@@ -110,8 +121,9 @@ def _independent(dmap: DiktiometricMap, new_id: int, config: LoopConfig) -> list
     T_CQ, cov = se2.compose_cov_many(T_Cw, cov_Cw, T_wQ, cov_wQ)
     cov = config.chain_cov_scale * cov
     out = []
-    for k, cid in enumerate(ids):
-        d2 = _gate_d2(T_CQ[k], cov[k], config.overlap_m)
+    for k in np.flatnonzero(_gate_d2_many(T_CQ, cov, config.overlap_m) <= config.gate_chi2 * 1.01):
+        cid = ids[k]
+        d2 = _gate_d2(T_CQ[k], cov[k], config.overlap_m)  # the exact gate, on the few left
         if d2 <= config.gate_chi2:
             out.append(Candidate(cid, d2, T_CQ[k], se2.symmetrise(cov[k])))
     return out
