@@ -230,6 +230,11 @@ class PlaceNetwork:
         """``T_world_place`` after the last update (the starting guess before it)."""
         return self._estimate[int(place_id)].copy()
 
+    def estimates_of(self, place_ids: list[int]) -> np.ndarray:
+        """(N, 3) ``T_world_place`` of ``place_ids`` after the last update, in one array."""
+        est = self._estimate
+        return np.array([est[p] for p in place_ids], float).reshape(-1, 3)
+
     def estimates(self) -> dict[int, np.ndarray]:
         return {p: T.copy() for p, T in self._estimate.items()}
 

@@ -115,8 +115,7 @@ def _independent(dmap: DiktiometricMap, new_id: int, config: LoopConfig) -> list
         return []
     T_wQ = np.asarray(dmap.T_world_place(new_id), float)
     cov_wQ = np.asarray(dmap.cov_world_place(new_id), float)
-    T_wC = np.array([dmap.T_world_place(c) for c in ids], float).reshape(-1, 3)
-    cov_wC = np.array([dmap.cov_world_place(c) for c in ids], float).reshape(-1, 3, 3)
+    T_wC, cov_wC = dmap.T_world_places(ids), dmap.cov_world_places(ids)
     T_Cw, cov_Cw = se2.inverse_cov_many(T_wC, cov_wC)
     T_CQ, cov = se2.compose_cov_many(T_Cw, cov_Cw, T_wQ, cov_wQ)
     cov = config.chain_cov_scale * cov

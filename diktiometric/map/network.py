@@ -166,6 +166,19 @@ class DiktiometricMap:
             self._cov_cache[place_id] = cov
         return cov
 
+    def T_world_places(self, place_ids: list[int]) -> np.ndarray:
+        """(N, 3) frames of many places (:meth:`T_world_place` of each)."""
+        return self.network.estimates_of(place_ids)
+
+    def cov_world_places(self, place_ids: list[int]) -> np.ndarray:
+        """(N, 3, 3) marginal covariances of many places (:meth:`cov_world_place` of each)."""
+        cached = self._cov_cache.get
+        covs = [cached(p) for p in place_ids]
+        for k, cov in enumerate(covs):
+            if cov is None:
+                covs[k] = self.cov_world_place(place_ids[k])
+        return np.array(covs, float).reshape(-1, 3, 3)
+
     def T_world(self, place_id: int, T_place_x: np.ndarray) -> np.ndarray:
         return compose(self.T_world_place(place_id), T_place_x)
 

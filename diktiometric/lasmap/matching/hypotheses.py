@@ -132,15 +132,14 @@ def corner_table(
     usable = real | stable
     # An ending corner's edge direction, from its first neighbour along the chain: its
     # covariance is made free along that edge.
-    for k in np.flatnonzero(~real & ~stable & has.any(axis=1)).tolist():
-        nb = nb_rows[k, 0] if has[k, 0] else nb_rows[k, 1]
-        e = xy[k] - xy[nb]
-        norm = float(np.hypot(*e))
-        if norm < 1e-6:
-            continue
-        u = e / norm
-        cov[k] = cov[k] + ending_along_sigma_m**2 * np.outer(u, u)
-        usable[k] = True
+    ends = np.flatnonzero(~real & ~stable & has.any(axis=1))
+    nb = np.where(has[ends, 0], nb_rows[ends, 0], nb_rows[ends, 1])
+    e = xy[ends] - xy[nb]
+    norm = np.hypot(e[:, 0], e[:, 1])
+    ends, e, norm = ends[norm >= 1e-6], e[norm >= 1e-6], norm[norm >= 1e-6]
+    u = e / norm[:, None]
+    cov[ends] = cov[ends] + ending_along_sigma_m**2 * (u[:, :, None] * u[:, None, :])
+    usable[ends] = True
     table = CornerTable(
         ids, xy, cov, kind, width, wvar, edge_len, edge_real, real, point, dir_rad, nb_rows, usable
     )
