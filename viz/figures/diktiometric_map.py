@@ -118,10 +118,11 @@ def draw_diktiometric_map(
             zorder=1,
         )
     every_extent = len(places) <= MAX_EXTENTS
-    # Edges, corners and arcs of one look are drawn as one artist each (polylines split by
-    # NaN rows): thousands of artists make matplotlib re-scale the axes per artist.
+    # Edges, corners, frame axes and arcs of one look are drawn as one artist each (polylines
+    # split by NaN rows): thousands of artists cost matplotlib seconds to lay out and draw.
     edges: list[np.ndarray] = []
     corners: dict[str, list[np.ndarray]] = {"convex": [], "concave": [], "ending": []}
+    frames: list[np.ndarray] = []  # each place's axes, (2, 2, 2)
     for p in places:
         T = np.asarray(p.T_world_place, dtype=float)
         current = p.place_id == current_place_id
@@ -141,21 +142,7 @@ def draw_diktiometric_map(
             xy = transform_points(T, parts.corners_xy)
             for kind in corners:
                 corners[kind].append(xy[parts.class_ids == CORNER_CLASS_IDS[kind]])
-        for (a, b), colour in zip(frame_axes_xy(T, axis_length_m), PLACE_AXIS_COLOURS, strict=True):
-            ax.annotate(
-                "",
-                xy=b,
-                xytext=a,
-                zorder=5,
-                arrowprops={
-                    "arrowstyle": "-|>",
-                    "color": colour,
-                    "lw": 1.2,
-                    "shrinkA": 0,
-                    "shrinkB": 0,
-                    "mutation_scale": 8,
-                },
-            )
+        frames.append(frame_axes_xy(T, axis_length_m))
         ax.annotate(
             f"P{p.place_id}",
             T[:2],
@@ -173,10 +160,7 @@ def draw_diktiometric_map(
             label=_once(seen, "extended views"),
             zorder=2,
         )
-    for kind in ("convex", "concave"):
-        xy = np.vstack(corners[kind]) if corners[kind] else np.zeros((0, 2))
-        if len(xy):
-            ax.scatter(*xy.T, s=18, color=CORNER_COLOURS[kind], zorder=4, label=_once(seen, kind))
+    # endings first: the real corners, fewer, stay visible on top
     xy = np.vstack(corners["ending"]) if corners["ending"] else np.zeros((0, 2))
     if len(xy):
         ax.scatter(
@@ -188,6 +172,27 @@ def draw_diktiometric_map(
             zorder=4,
             label=_once(seen, "ending"),
         )
+    for kind in ("convex", "concave"):
+        xy = np.vstack(corners[kind]) if corners[kind] else np.zeros((0, 2))
+        if len(xy):
+            ax.scatter(*xy.T, s=18, color=CORNER_COLOURS[kind], zorder=4, label=_once(seen, kind))
+    if frames:
+        axes_xy = np.stack(frames)  # (N, axis, from/to, xy)
+        for k, colour in enumerate(PLACE_AXIS_COLOURS):
+            a, d = axes_xy[:, k, 0], axes_xy[:, k, 1] - axes_xy[:, k, 0]
+            ax.quiver(
+                *a.T,
+                *d.T,
+                angles="xy",
+                scale_units="xy",
+                scale=1.0,
+                color=colour,
+                width=0.0025,
+                headwidth=4.0,
+                headlength=5.0,
+                headaxislength=4.5,
+                zorder=5,
+            )
     looks: dict[tuple[str, str, str], list[np.ndarray]] = {}  # (colour, style, label): arcs
     for arc in arcs:
         if arc.source_id not in origin_of or arc.target_id not in origin_of:
