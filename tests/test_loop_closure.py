@@ -97,6 +97,38 @@ class _Frames:
     def cov_world_place(self, k: int) -> np.ndarray:
         return self._cov[k]
 
+    def T_world_places(self, ids: list[int]) -> np.ndarray:
+        return np.array([self._T[k] for k in ids])
+
+    def cov_world_places(self, ids: list[int]) -> np.ndarray:
+        return np.array([self._cov[k] for k in ids])
+
+
+def test_the_gates_prefilter_keeps_exactly_what_the_per_place_gate_keeps():
+    from diktiometric.map.loop_closure import LoopConfig, _gate_d2, _gate_d2_many, _independent
+
+    rng = np.random.default_rng(7)
+    frames = _Frames(rng, 400)
+    config = LoopConfig(overlap_m=3.0, gate_chi2=9.0, skip_recent=3)
+    kept = {c.place_id: c.d2 for c in _independent(frames, 399, config)}
+    T_wQ, cov_wQ = frames.T_world_place(399), frames.cov_world_place(399)
+    exact = {}
+    for cid in range(396):
+        T_Cw, cov_Cw = se2.inverse_cov(frames.T_world_place(cid), frames.cov_world_place(cid))
+        T_CQ, cov = se2.compose_cov(T_Cw, cov_Cw, T_wQ, cov_wQ)
+        d2 = _gate_d2(T_CQ, config.chain_cov_scale * cov, config.overlap_m)
+        if d2 <= config.gate_chi2:
+            exact[cid] = d2
+    assert 0 < len(exact) < 396  # some places in, some out
+    assert kept.keys() == exact.keys()
+    for cid, d2 in kept.items():
+        assert np.isclose(d2, exact[cid], rtol=1e-12)
+    T = rng.normal(0, 5, (50, 3))
+    covs = np.array([A @ A.T for A in rng.normal(0, 0.3, (50, 3, 3))])
+    np.testing.assert_allclose(
+        _gate_d2_many(T, covs, 3.0), [_gate_d2(t, c, 3.0) for t, c in zip(T, covs)], rtol=1e-12
+    )
+
 
 def test_the_batched_independent_gate_is_se2s_compose_of_the_inverse():
     from diktiometric.map.loop_closure import LoopConfig, _gate_d2, _independent

@@ -66,6 +66,15 @@ def test_isam_marginals_match_a_batch_solve_after_many_updates():
     for p in (5, 19):
         batch = marginals.marginalCovariance(gtsam.symbol("p", p))
         np.testing.assert_allclose(net.marginal_cov(p), batch, rtol=1e-3, atol=1e-9)
+    # the frames read in one call are gtsam's, place by place, bit for bit
+    net.add_arc(0, 10, between(true[0], true[10]), COV, loop=True)
+    net.update()
+    estimate = net._isam.calculateEstimate()
+    ids = sorted(net.estimates())
+    for p in ids:
+        pose = estimate.atPose2(gtsam.symbol("p", p))
+        np.testing.assert_array_equal(net.estimate(p), [pose.x(), pose.y(), pose.theta()])
+    np.testing.assert_array_equal(net.estimates_of(ids), [net.estimate(p) for p in ids])
 
 
 def test_an_unconnected_place_is_an_indeterminate_system_not_a_crash():
@@ -258,5 +267,8 @@ def test_laser_grid_is_free_along_beams_and_occupied_at_echoes(tmp_path):
     rows, cols = grid.spec.cell_of(np.array([[1.0, 0.3], [2.0, 0.3], [-2.0, -1.0], [0.0, 1.99]]))
     assert p[rows[0], cols[0]] < 0.3  # inside the room: free
     assert p[rows[1], cols[1]] > 0.7 and p[rows[2], cols[2]] > 0.7  # on a wall: occupied
+    # each scan counts a cell once however many of its beams cross it, an echo's cell not as free
+    L = grid.logodds
+    assert np.isclose(L[rows[0], cols[0]], 5 * -0.4) and np.isclose(L[rows[1], cols[1]], 5 * 0.9)
     loaded = read_map_server(write_map_server(grid, tmp_path))
     assert loaded.occupancy().shape == grid.spec.shape
