@@ -125,9 +125,8 @@ def test_the_gates_prefilter_keeps_exactly_what_the_per_place_gate_keeps():
         assert np.isclose(d2, exact[cid], rtol=1e-12)
     T = rng.normal(0, 5, (50, 3))
     covs = np.array([A @ A.T for A in rng.normal(0, 0.3, (50, 3, 3))])
-    np.testing.assert_allclose(
-        _gate_d2_many(T, covs, 3.0), [_gate_d2(t, c, 3.0) for t, c in zip(T, covs)], rtol=1e-12
-    )
+    one_by_one = [_gate_d2(t, c, 3.0) for t, c in zip(T, covs, strict=True)]
+    np.testing.assert_allclose(_gate_d2_many(T, covs, 3.0), one_by_one, rtol=1e-12)
 
 
 def test_the_batched_independent_gate_is_se2s_compose_of_the_inverse():
