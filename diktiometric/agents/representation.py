@@ -21,7 +21,7 @@ import numpy as np
 
 from diktiometric.agents.blackboard import Entry
 from diktiometric.agents.frontier import FrontierConfig, frontier_targets
-from diktiometric.agents.knowledge import Knowledge
+from diktiometric.agents.knowledge import Knowledge, nearest_open
 from diktiometric.agents.negotiation import NegotiationConfig, Proposal, Review
 from diktiometric.agents.queues import Message
 from diktiometric.agents.scheduler import Agent
@@ -30,6 +30,7 @@ from diktiometric.planner import reachable_mask
 from diktiometric.sonmap.strategy import (
     SonmapConfig,
     SonmapReviewer,
+    confirmed_costmap,
     entropy_targets,
     information_gain,
 )
@@ -392,12 +393,23 @@ class SonmapAgent(RepresentationAgent):
         return "reachable entropy low"
 
     def _known_reach(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The cells the robot can reach through cells the grid knows free (what SONMAP's own
-        targets are drawn from), and for every cell the nearest of them (rows, cols)."""
+        """The cells SONMAP vouches for: those the robot can reach through cells the grid
+        knows free — with ``confirm_free_logodds``, its whole disk on cells whose free
+        evidence is confirmed (``confirmed_costmap``) — and for every cell the nearest of them
+        (rows, cols). Seeded from the nearest open cell within 0.6 m of the robot; where there
+        is none (the robot among unconfirmed cells), from the cells PP counts free."""
         if self._reach is None or self._reach[0] != self.k.version:
             from scipy import ndimage
 
-            reach = reachable_mask(self.k.grid_costmap(), self._T_standing()[:2])
+            reach = np.zeros(self.k.spec.shape, dtype=bool)
+            confirm = self.config.confirm_free_logodds
+            if confirm is not None:
+                cm = confirmed_costmap(self.k.grid, self.k.planner, confirm)
+                seed = nearest_open(cm, self.k.robot_xy, 0.6)
+                if seed is not None:
+                    reach = reachable_mask(cm, seed)
+            if not reach.any():
+                reach = reachable_mask(self.k.grid_costmap(), self._T_standing()[:2])
             if reach.any():
                 _, (ri, ci) = ndimage.distance_transform_edt(~reach, return_indices=True)
             else:

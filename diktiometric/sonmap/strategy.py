@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from diktiometric.planner import PlannerConfig, build_costmap, reachable_mask
+from diktiometric.planner import Costmap, PlannerConfig, build_costmap, reachable_mask
 from diktiometric.sonmap.occupancy import OccupancyGrid, entropy_bits
 from sensors.errors import ConfigError
 
@@ -40,7 +40,10 @@ log = logging.getLogger(__name__)
 class SonmapConfig:
     """The entropy targets (see the module docstring); ``travel_scale_m``: SONMAP weighs a
     target's information gain by ``1 / (1 + d / travel_scale_m)``, d the robot's straight-line
-    distance to it, in its proposals and reviews (None: by gain alone, as the paper's maxima)."""
+    distance to it, in its proposals and reviews (None: by gain alone, as the paper's maxima).
+    ``confirm_free_logodds``: SONMAP vouches for a target only when the robot's whole disk can
+    get there over cells at or under this log-odds (:func:`confirmed_reach`; None: over the
+    cells PP counts free, the rule before)."""
 
     smooth_sigma_m: float = 0.3
     separation_m: float = 1.0
@@ -48,6 +51,7 @@ class SonmapConfig:
     gain_radius_m: float = 1.5
     max_targets: int = 10
     travel_scale_m: float | None = None
+    confirm_free_logodds: float | None = -1.0
 
     def __post_init__(self) -> None:
         if not (self.smooth_sigma_m >= 0 and self.separation_m > 0 and self.gain_radius_m > 0):
@@ -56,6 +60,8 @@ class SonmapConfig:
             raise ConfigError("sonmap: travel_scale_m must be > 0 (or None)")
         if self.max_targets < 0:
             raise ConfigError("sonmap: max_targets must be >= 0")
+        if self.confirm_free_logodds is not None and not self.confirm_free_logodds < 0:
+            raise ConfigError("sonmap: confirm_free_logodds must be < 0 (or None)")
 
 
 @dataclass(frozen=True)
@@ -141,6 +147,25 @@ def _near_points(spec, points_xy: np.ndarray, radius_m: float) -> np.ndarray:
             d2 = (ys[rows][:, None] - y) ** 2 + (xs[cols][None, :] - x) ** 2
             out[np.ix_(rows, cols)] |= d2 <= radius_m**2
     return out
+
+
+def confirmed_costmap(
+    grid: OccupancyGrid, planner: PlannerConfig, confirm_free_logodds: float
+) -> Costmap:
+    """PP's costmap with every cell whose free evidence is not confirmed (log-odds above
+    ``confirm_free_logodds``) counted as an obstacle, so inflated by the robot's radius: the
+    robot's whole disk must stand on confirmed cells.
+
+    Why: the sonar's wide cone clears every cell up to the echo's range, also those where
+    some of its rays met glass at grazing incidence (no echo) — the cells behind a pane, the
+    pane itself near a corner — and a reading with no echo (glass met obliquely, or nearer
+    than the transducer's blanking distance) clears its first 0.8 m. Such cells hold one or
+    a few readings' free evidence; a cell the robot can go to has outweighed an echo's
+    (``l_occupied`` 2.0, the default threshold's size)."""
+    from dataclasses import replace
+
+    p = np.where(grid.logodds > confirm_free_logodds, 1.0, grid.probability())
+    return build_costmap(p, grid.spec, replace(planner, allow_unknown=False))
 
 
 @dataclass(frozen=True)
@@ -243,6 +268,7 @@ __all__ = [
     "SonmapConfig",
     "SonmapReview",
     "SonmapReviewer",
+    "confirmed_costmap",
     "entropy_bits",
     "entropy_targets",
     "information_gain",
