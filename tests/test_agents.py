@@ -538,3 +538,61 @@ def test_sonmap_weighs_the_gain_by_the_travel_to_it():
     assert east["preference"] == pytest.approx((1 + d_w / 5.0) / (1 + d_e / 5.0), rel=0.05)
     west, east, _ = prefs[None]
     assert west["preference"] == pytest.approx(east["preference"], rel=0.05)
+
+
+def _glass_room(beyond_logodds):
+    """A 6 m x 4 m grid: a room the robot has seen well (x < 3 m, log-odds -4), then a strip
+    swept at grazing incidence through a pane at x = 3 m — the pane's cells and those behind
+    it hold ``beyond_logodds`` (one reading's free evidence: -0.2) — then unknown from 5.5 m."""
+    from diktiometric.agents.knowledge import Knowledge
+    from diktiometric.planner import PlannerConfig
+    from diktiometric.sonmap.occupancy import GridSpec, OccupancyGrid
+
+    spec = GridSpec((0.0, 0.0), 0.05, (80, 120))
+    grid = OccupancyGrid(spec)
+    xs, _ = spec.centres_xy()
+    grid.logodds[:, xs < 3.0] = -4.0
+    grid.logodds[:, (xs >= 3.0) & (xs < 5.5)] = beyond_logodds
+    k = Knowledge.create(
+        spec, grid, PlannerConfig(robot_radius_m=0.3, free_thresh=0.46), frozenset({"SONMAP"})
+    )
+    k.robot_xy = np.array([1.5, 2.0])
+    k.T_world_robot = np.array([1.5, 2.0, 0.0])
+    return k
+
+
+def test_sonmap_vetoes_a_target_behind_cells_swept_free_at_grazing_incidence():
+    """Cells one grazing cone swept free (p 0.45, which PP counts free) do not let SONMAP
+    vouch for a target behind them: it vetoes it and suggests a cell of the room the robot's
+    whole disk can reach over confirmed cells; with the rule before (confirm_free_logodds
+    None) it accepted it. A target in the room, or behind cells whose free evidence outweighs
+    an echo's, is accepted."""
+    from diktiometric.agents.representation import SonmapAgent
+    from diktiometric.sonmap.strategy import SonmapConfig
+
+    behind = Proposal(1, "LASMAP", (4.5, 2.0), 0.9)
+    inside = Proposal(2, "LASMAP", (2.0, 2.0), 0.9)
+    k = _glass_room(-0.2)
+    review = SonmapAgent(k, NegotiationConfig()).review(behind)
+    assert review.veto == "not reachable through cells the occupancy grid knows free"
+    assert review.counter_xy is not None and review.counter_xy[0] < 3.0 - 0.3 + 1e-9
+    assert SonmapAgent(k, NegotiationConfig()).review(inside).veto is None
+    before = SonmapAgent(_glass_room(-0.2), NegotiationConfig(), SonmapConfig(confirm_free_logodds=None))
+    assert before.review(behind).veto is None
+    seen = SonmapAgent(_glass_room(-2.0), NegotiationConfig())
+    assert seen.review(behind).veto is None
+
+
+def test_a_contact_stays_an_obstacle_for_pp_when_the_sonar_clears_its_cells_again():
+    """MOVE stopped for an echo the grid held free: the contact stays blocked on PP's
+    costmap after later free cones (here: the cells set free again) clear the grid there."""
+    from diktiometric.agents.representation import SonmapAgent
+
+    k = _glass_room(-4.0)
+    SonmapAgent(k, NegotiationConfig()).on_contact(np.array([3.0, 2.0]))
+    (r,), (c,) = k.spec.cell_of(np.array([3.0, 2.0]))
+    assert k.grid.logodds[r, c] > 0
+    k.grid.logodds[:, :] = -4.0
+    k.version += 1
+    assert k.costmap().blocked[r, c]
+    assert not k.costmap().blocked[k.spec.cell_of(np.array([1.5, 2.0]))].any()

@@ -19,6 +19,8 @@ from diktiometric.lasmap.strategy import ChainMap, LasmapStrategyConfig
 from diktiometric.planner import Costmap, PlannerConfig, build_costmap
 from diktiometric.sonmap.occupancy import GridSpec, OccupancyGrid
 
+CONTACT_M = 0.1  # the obstacle a contact reveals: a disk of this radius at the contact point
+
 
 @dataclass
 class Knowledge:
@@ -31,6 +33,10 @@ class Knowledge:
     robot_xy: np.ndarray = field(default_factory=lambda: np.zeros(2))
     T_world_robot: np.ndarray = field(default_factory=lambda: np.zeros(3))
     version: int = 0  # bumped by every sensing cycle
+    # Where the robot met what its maps held free (a bumper, an echo MOVE stopped for): held
+    # occupied on PP's grid for good, since the free cones of later readings would clear
+    # them again (glass the sonar meets at grazing incidence).
+    contacts_xy: list = field(default_factory=list)
     _costmap: tuple[int, Costmap] | None = None
     _grid_costmap: tuple[int, Costmap] | None = None
 
@@ -45,9 +51,15 @@ class Knowledge:
     ) -> Knowledge:
         return cls(spec, grid, LaserLayer(spec), ChainMap(lasmap), planner, members)
 
+    def contact_cells(self) -> np.ndarray:
+        """The cells whose centre lies within ``CONTACT_M`` of a contact."""
+        return cells_near(self.spec, np.array(self.contacts_xy), CONTACT_M)
+
     def pp_probability(self) -> np.ndarray:
         if "SONMAP" in self.members:
             p = self.grid.probability()
+            if self.contacts_xy:
+                p = np.where(self.contact_cells(), 1.0, p)
             if "LASMAP" in self.members:
                 p = np.where(self.laser.occupied(), 1.0, p)
             return p
@@ -79,6 +91,19 @@ class Knowledge:
         return self._costmap[1]
 
 
+def cells_near(spec: GridSpec, points_xy: np.ndarray, radius_m: float) -> np.ndarray:
+    """The cells whose centre lies within ``radius_m`` of one of ``points_xy`` (N, 2)."""
+    out = np.zeros(spec.shape, dtype=bool)
+    xs, ys = spec.centres_xy()
+    for x, y in np.asarray(points_xy, dtype=float).reshape(-1, 2):
+        cols = np.flatnonzero(np.abs(xs - x) <= radius_m)
+        rows = np.flatnonzero(np.abs(ys - y) <= radius_m)
+        if cols.size and rows.size:
+            d2 = (ys[rows][:, None] - y) ** 2 + (xs[cols][None, :] - x) ** 2
+            out[np.ix_(rows, cols)] |= d2 <= radius_m**2
+    return out
+
+
 def nearest_open(costmap: Costmap, xy: np.ndarray, within_m: float) -> np.ndarray | None:
     """The centre of the open (unblocked) cell nearest to ``xy`` within ``within_m`` (``xy``
     itself when its cell is open; None when there is none or ``xy`` is outside)."""
@@ -101,4 +126,4 @@ def nearest_open(costmap: Costmap, xy: np.ndarray, within_m: float) -> np.ndarra
     return spec.centre_of(np.array([rr[best] + r0]), np.array([cc[best] + c0]))[0]
 
 
-__all__ = ["Knowledge", "nearest_open"]
+__all__ = ["CONTACT_M", "Knowledge", "cells_near", "nearest_open"]

@@ -21,7 +21,7 @@ import numpy as np
 
 from diktiometric.agents.blackboard import Entry
 from diktiometric.agents.frontier import FrontierConfig, frontier_targets
-from diktiometric.agents.knowledge import Knowledge, nearest_open
+from diktiometric.agents.knowledge import CONTACT_M, Knowledge, cells_near, nearest_open
 from diktiometric.agents.negotiation import NegotiationConfig, Proposal, Review
 from diktiometric.agents.queues import Message
 from diktiometric.agents.scheduler import Agent
@@ -38,9 +38,6 @@ from diktiometric.sonmap.strategy import (
 log = logging.getLogger(__name__)
 
 TABOO_M = 0.4  # a target within this of one tried before is not proposed again
-
-
-CONTACT_M = 0.1  # the obstacle a contact reveals: a disk of this radius at the contact point
 
 
 def _mark_disk(logodds: np.ndarray, spec, xy: np.ndarray, value: float) -> None:
@@ -131,6 +128,7 @@ class RepresentationAgent(Agent):
         """The robot touched an obstacle at ``xy``: the grid holds it occupied (a disk of
         ``CONTACT_M``) — what SONMAP and FRONTIER do; LASMAP marks its laser layer."""
         _mark_disk(self.k.grid.logodds, self.k.spec, xy, self.k.grid.model.clamp_logodds)
+        self.k.contacts_xy.append(np.asarray(xy, dtype=float)[:2].copy())
         self.k.version += 1  # PP's costmap is rebuilt
 
     # --- the strategy (subclasses) ---------------------------------------------------------
@@ -321,7 +319,7 @@ class SonmapAgent(RepresentationAgent):
         super().__init__(knowledge, negotiation)
         self.config = config
         self._gain: tuple[int, np.ndarray, float] | None = None
-        self._reach = None
+        self._reach: dict[bool, tuple] = {}
         self._review = None
 
     def attach(self, arch) -> None:
@@ -392,30 +390,41 @@ class SonmapAgent(RepresentationAgent):
     def nothing_to_propose(self) -> str:
         return "reachable entropy low"
 
-    def _known_reach(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _known_reach(self, own: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The cells SONMAP vouches for: those the robot can reach through cells the grid
-        knows free — with ``confirm_free_logodds``, its whole disk on cells whose free
-        evidence is confirmed (``confirmed_costmap``) — and for every cell the nearest of them
-        (rows, cols). Seeded from the nearest open cell within 0.6 m of the robot; where there
-        is none (the robot among unconfirmed cells), from the cells PP counts free."""
-        if self._reach is None or self._reach[0] != self.k.version:
+        knows free, and for every cell the nearest of them away from the targets tried before
+        (rows, cols: its suggestion for a vetoed target; a tried one would be given up
+        again). ``own`` (SONMAP's own targets, with ``confirm_free_logodds``): through cells
+        whose free evidence is confirmed (``confirmed_costmap``), seeded from the nearest
+        open cell within 0.6 m of the robot."""
+        key = (self.k.version, len(self.tried), own)
+        cached = self._reach.get(own)
+        if cached is None or cached[0] != key:
             from scipy import ndimage
 
-            reach = np.zeros(self.k.spec.shape, dtype=bool)
             confirm = self.config.confirm_free_logodds
-            if confirm is not None:
-                cm = confirmed_costmap(self.k.grid, self.k.planner, confirm)
+            reach = np.zeros(self.k.spec.shape, dtype=bool)
+            if own and confirm is not None:
+                # Round the robot its freshest readings and MOVE's echo stop answer for it.
+                near = cells_near(self.k.spec, self.k.robot_xy, 2.0)
+                cm = confirmed_costmap(
+                    self.k.grid, self.k.planner, confirm, self.k.contact_cells(), near
+                )
                 seed = nearest_open(cm, self.k.robot_xy, 0.6)
                 if seed is not None:
                     reach = reachable_mask(cm, seed)
-            if not reach.any():
+            else:
                 reach = reachable_mask(self.k.grid_costmap(), self._T_standing()[:2])
-            if reach.any():
-                _, (ri, ci) = ndimage.distance_transform_edt(~reach, return_indices=True)
+            offer = reach
+            if self.tried:
+                offer = reach & ~cells_near(self.k.spec, np.array(self.tried), TABOO_M)
+                offer = offer if offer.any() else reach
+            if offer.any():
+                _, (ri, ci) = ndimage.distance_transform_edt(~offer, return_indices=True)
             else:
                 ri = ci = np.zeros(reach.shape, dtype=np.int64)
-            self._reach = (self.k.version, reach, ri, ci)
-        return self._reach[1], self._reach[2], self._reach[3]
+            self._reach[own] = cached = (key, reach, ri, ci)
+        return cached[1], cached[2], cached[3]
 
     def _reviewer(self) -> SonmapReviewer:
         """The grid's reviewer, built once per state of the knowledge (every proposal of a
@@ -432,8 +441,12 @@ class SonmapAgent(RepresentationAgent):
             return Review(proposal.proposal_id, self.name, 0.0, rev.reason, rev.counter_xy)
         # review_proposal lets unknown cells pass (SONMAP objects to what it knows is in the
         # way); SONMAP also vetoes a target it cannot vouch for — not reachable through cells
-        # it knows free — and suggests the nearest one it can.
-        reach, ri, ci = self._known_reach()
+        # it knows free — and suggests the nearest one it can. Its own targets are the
+        # maxima of its uncertainty: where one reading's cone swept cells free at grazing
+        # incidence past glass, they look like a room just entered, so it vouches for them
+        # only through cells whose free evidence is confirmed.
+        own = proposal.proposer == self.name
+        reach, ri, ci = self._known_reach(own)
         spec = self.k.spec
         (r,), (c,) = spec.cell_of(target)
         if not reach[r, c]:
@@ -441,13 +454,10 @@ class SonmapAgent(RepresentationAgent):
             if reach.any():
                 x, y = spec.centre_of(np.array([ri[r, c]]), np.array([ci[r, c]]))[0]
                 counter = (float(x), float(y))
-            return Review(
-                proposal.proposal_id,
-                self.name,
-                0.0,
-                "not reachable through cells the occupancy grid knows free",
-                counter,
-            )
+            reason = "not reachable through cells the occupancy grid knows free"
+            if own and self.config.confirm_free_logodds is not None:
+                reason = "not reachable through cells whose free evidence is confirmed"
+            return Review(proposal.proposal_id, self.name, 0.0, reason, counter)
         gain, best = self._gain_map()
         (r,), (c,) = self.k.spec.cell_of(np.asarray(proposal.target_xy))
         g = float(gain[r, c]) / best * self._travel_discount(np.asarray(proposal.target_xy))
@@ -460,7 +470,7 @@ class SonmapAgent(RepresentationAgent):
         for s in suggestions:
             s = np.asarray(s, dtype=float)
             rev = self._reviewer().review(s)
-            reach, _, _ = self._known_reach()
+            reach, _, _ = self._known_reach(own=True)
             (r,), (c,) = self.k.spec.cell_of(s)
             if rev.accept and reach[r, c] and not _near_any(s, self.tried, TABOO_M):
                 return _proposal_body(

@@ -142,7 +142,7 @@ class SonarModel:
         """The sonar and the laser fused, as exploration uses it: echoes the laser explains
         narrowed to its points, and no occlusion (a cell once held occupied would stop the
         free cones that open a door behind it)."""
-        return cls(occlusion_logodds=None, explain_echoes=True)
+        return cls(occlusion_logodds=None, explain_echoes=True, specular_memory=True)
 
     @classmethod
     def preset(cls, name: str) -> SonarModel:

@@ -51,7 +51,7 @@ class SonmapConfig:
     gain_radius_m: float = 1.5
     max_targets: int = 10
     travel_scale_m: float | None = None
-    confirm_free_logodds: float | None = -1.0
+    confirm_free_logodds: float | None = -0.3
 
     def __post_init__(self) -> None:
         if not (self.smooth_sigma_m >= 0 and self.separation_m > 0 and self.gain_radius_m > 0):
@@ -150,21 +150,31 @@ def _near_points(spec, points_xy: np.ndarray, radius_m: float) -> np.ndarray:
 
 
 def confirmed_costmap(
-    grid: OccupancyGrid, planner: PlannerConfig, confirm_free_logodds: float
+    grid: OccupancyGrid,
+    planner: PlannerConfig,
+    confirm_free_logodds: float,
+    occupied: np.ndarray | None = None,
+    near: np.ndarray | None = None,
 ) -> Costmap:
-    """PP's costmap with every cell whose free evidence is not confirmed (log-odds above
-    ``confirm_free_logodds``) counted as an obstacle, so inflated by the robot's radius: the
-    robot's whole disk must stand on confirmed cells.
+    """PP's costmap with the cells whose free evidence is not confirmed (log-odds above
+    ``confirm_free_logodds``) blocked, as unknown ones (the robot's centre may not cross
+    them; an obstacle's inflation stays the grid's). ``occupied`` (bool, the grid's shape):
+    cells known occupied besides the grid's (where the robot met something), inflated;
+    ``near`` (bool): cells exempt from the confirmation (round the robot, where its readings
+    are the freshest and MOVE's echo stop watches).
 
     Why: the sonar's wide cone clears every cell up to the echo's range, also those where
-    some of its rays met glass at grazing incidence (no echo) — the cells behind a pane, the
-    pane itself near a corner — and a reading with no echo (glass met obliquely, or nearer
-    than the transducer's blanking distance) clears its first 0.8 m. Such cells hold one or
-    a few readings' free evidence; a cell the robot can go to has outweighed an echo's
-    (``l_occupied`` 2.0, the default threshold's size)."""
+    some of its rays met glass at grazing incidence (no echo) — the cells behind a pane, and
+    a pane the sonar has not yet heard from the front. Those hold a few readings' free
+    evidence (one: l_free -0.2); cells the robot has driven past, many."""
     from dataclasses import replace
 
-    p = np.where(grid.logodds > confirm_free_logodds, 1.0, grid.probability())
+    unconfirmed = grid.logodds > confirm_free_logodds
+    if near is not None:
+        unconfirmed &= ~near
+    p = np.where(unconfirmed, 0.5, grid.probability())
+    if occupied is not None:
+        p = np.where(occupied, 1.0, p)
     return build_costmap(p, grid.spec, replace(planner, allow_unknown=False))
 
 
