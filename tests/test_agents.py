@@ -541,9 +541,10 @@ def test_sonmap_weighs_the_gain_by_the_travel_to_it():
 
 
 def _glass_room(beyond_logodds):
-    """A 6 m x 4 m grid: a room the robot has seen well (x < 3 m, log-odds -4), then a strip
-    swept at grazing incidence through a pane at x = 3 m — the pane's cells and those behind
-    it hold ``beyond_logodds`` (one reading's free evidence: -0.2) — then unknown from 5.5 m."""
+    """A 6 m x 4 m grid: a room the robot (at x = 1.5 m) has seen well (x < 3 m, log-odds -4),
+    then a strip swept at grazing incidence through a pane at x = 3 m — the pane's cells and
+    those behind it hold ``beyond_logodds`` (one reading's free evidence: -0.2) — then
+    unknown from 5.5 m."""
     from diktiometric.agents.knowledge import Knowledge
     from diktiometric.planner import PlannerConfig
     from diktiometric.sonmap.occupancy import GridSpec, OccupancyGrid
@@ -561,26 +562,27 @@ def _glass_room(beyond_logodds):
     return k
 
 
-def test_sonmap_vetoes_a_target_behind_cells_swept_free_at_grazing_incidence():
-    """Cells one grazing cone swept free (p 0.45, which PP counts free) do not let SONMAP
-    vouch for a target behind them: it vetoes it and suggests a cell of the room the robot's
-    whole disk can reach over confirmed cells; with the rule before (confirm_free_logodds
-    None) it accepted it. A target in the room, or behind cells whose free evidence outweighs
-    an echo's, is accepted."""
+def test_sonmap_vetoes_its_own_target_behind_cells_swept_free_at_grazing_incidence():
+    """An entropy maximum 3 m away behind cells one grazing cone swept free (p 0.45, which PP
+    counts free): SONMAP does not vouch for its own target there — it vetoes it and suggests
+    the nearest cell within confirm_beyond_m (2 m) of the robot; with the rule before
+    (confirm_free_logodds None) it accepted it. Behind cells whose free evidence is confirmed
+    it is accepted; so is another agent's target there (SONMAP objects to others only for
+    what it knows)."""
     from diktiometric.agents.representation import SonmapAgent
     from diktiometric.sonmap.strategy import SonmapConfig
 
-    behind = Proposal(1, "LASMAP", (4.5, 2.0), 0.9)
-    inside = Proposal(2, "LASMAP", (2.0, 2.0), 0.9)
+    own = Proposal(1, "SONMAP", (4.5, 2.0), 0.9)
     k = _glass_room(-0.2)
-    review = SonmapAgent(k, NegotiationConfig()).review(behind)
-    assert review.veto == "not reachable through cells the occupancy grid knows free"
-    assert review.counter_xy is not None and review.counter_xy[0] < 3.0 - 0.3 + 1e-9
-    assert SonmapAgent(k, NegotiationConfig()).review(inside).veto is None
-    before = SonmapAgent(_glass_room(-0.2), NegotiationConfig(), SonmapConfig(confirm_free_logodds=None))
-    assert before.review(behind).veto is None
-    seen = SonmapAgent(_glass_room(-2.0), NegotiationConfig())
-    assert seen.review(behind).veto is None
+    review = SonmapAgent(k, NegotiationConfig()).review(own)
+    assert review.veto == "not reachable through cells whose free evidence is confirmed"
+    # the nearest cell it vouches for: within its trust radius of the robot (at x = 1.5 m)
+    assert review.counter_xy is not None and 3.0 < review.counter_xy[0] <= 1.5 + 2.0 + 1e-9
+    others = Proposal(2, "LASMAP", (4.5, 2.0), 0.9)
+    assert SonmapAgent(k, NegotiationConfig()).review(others).veto is None
+    before = SonmapAgent(k, NegotiationConfig(), SonmapConfig(confirm_free_logodds=None))
+    assert before.review(own).veto is None
+    assert SonmapAgent(_glass_room(-0.4), NegotiationConfig()).review(own).veto is None
 
 
 def test_a_contact_stays_an_obstacle_for_pp_when_the_sonar_clears_its_cells_again():

@@ -406,7 +406,7 @@ class SonmapAgent(RepresentationAgent):
             reach = np.zeros(self.k.spec.shape, dtype=bool)
             if own and confirm is not None:
                 # Round the robot its freshest readings and MOVE's echo stop answer for it.
-                near = cells_near(self.k.spec, self.k.robot_xy, 2.0)
+                near = cells_near(self.k.spec, self.k.robot_xy, self.config.confirm_beyond_m)
                 cm = confirmed_costmap(
                     self.k.grid, self.k.planner, confirm, self.k.contact_cells(), near
                 )

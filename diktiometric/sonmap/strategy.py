@@ -41,9 +41,10 @@ class SonmapConfig:
     """The entropy targets (see the module docstring); ``travel_scale_m``: SONMAP weighs a
     target's information gain by ``1 / (1 + d / travel_scale_m)``, d the robot's straight-line
     distance to it, in its proposals and reviews (None: by gain alone, as the paper's maxima).
-    ``confirm_free_logodds``: SONMAP vouches for a target only when the robot's whole disk can
-    get there over cells at or under this log-odds (:func:`confirmed_reach`; None: over the
-    cells PP counts free, the rule before)."""
+    ``confirm_free_logodds``: SONMAP vouches for its own targets only through cells whose
+    free evidence is at or under this log-odds (more than one reading's, l_free -0.2) beyond
+    ``confirm_beyond_m`` of the robot (:func:`confirmed_costmap`; None: through the cells PP
+    counts free, the rule before)."""
 
     smooth_sigma_m: float = 0.3
     separation_m: float = 1.0
@@ -52,6 +53,7 @@ class SonmapConfig:
     max_targets: int = 10
     travel_scale_m: float | None = None
     confirm_free_logodds: float | None = -0.3
+    confirm_beyond_m: float = 2.0
 
     def __post_init__(self) -> None:
         if not (self.smooth_sigma_m >= 0 and self.separation_m > 0 and self.gain_radius_m > 0):
@@ -62,6 +64,8 @@ class SonmapConfig:
             raise ConfigError("sonmap: max_targets must be >= 0")
         if self.confirm_free_logodds is not None and not self.confirm_free_logodds < 0:
             raise ConfigError("sonmap: confirm_free_logodds must be < 0 (or None)")
+        if not self.confirm_beyond_m >= 0:
+            raise ConfigError("sonmap: confirm_beyond_m must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -164,9 +168,10 @@ def confirmed_costmap(
     are the freshest and MOVE's echo stop watches).
 
     Why: the sonar's wide cone clears every cell up to the echo's range, also those where
-    some of its rays met glass at grazing incidence (no echo) — the cells behind a pane, and
-    a pane the sonar has not yet heard from the front. Those hold a few readings' free
-    evidence (one: l_free -0.2); cells the robot has driven past, many."""
+    some of its rays met glass at grazing incidence (no echo): the cells behind a pane the
+    sonar has not yet heard from the front. Far from the robot those often hold one reading's
+    free evidence (l_free -0.2) when they are SONMAP's entropy maxima; fig3's targets past
+    the partition had -0.16 to -0.22 at the moment of choosing."""
     from dataclasses import replace
 
     unconfirmed = grid.logodds > confirm_free_logodds
