@@ -21,7 +21,7 @@ import numpy as np
 
 from diktiometric.agents.blackboard import Entry
 from diktiometric.agents.frontier import FrontierConfig, frontier_targets
-from diktiometric.agents.knowledge import CONTACT_M, Knowledge, cells_near, nearest_open
+from diktiometric.agents.knowledge import CONTACT_M, Knowledge, cells_near
 from diktiometric.agents.negotiation import NegotiationConfig, Proposal, Review
 from diktiometric.agents.queues import Message
 from diktiometric.agents.scheduler import Agent
@@ -30,7 +30,6 @@ from diktiometric.planner import reachable_mask
 from diktiometric.sonmap.strategy import (
     SonmapConfig,
     SonmapReviewer,
-    confirmed_costmap,
     entropy_targets,
     information_gain,
 )
@@ -319,7 +318,7 @@ class SonmapAgent(RepresentationAgent):
         super().__init__(knowledge, negotiation)
         self.config = config
         self._gain: tuple[int, np.ndarray, float] | None = None
-        self._reach: dict[bool, tuple] = {}
+        self._reach = None
         self._review = None
 
     def attach(self, arch) -> None:
@@ -390,31 +389,16 @@ class SonmapAgent(RepresentationAgent):
     def nothing_to_propose(self) -> str:
         return "reachable entropy low"
 
-    def _known_reach(self, own: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The cells SONMAP vouches for: those the robot can reach through cells the grid
-        knows free, and for every cell the nearest of them away from the targets tried before
-        (rows, cols: its suggestion for a vetoed target; a tried one would be given up
-        again). ``own`` (SONMAP's own targets, with ``confirm_free_logodds``): through cells
-        whose free evidence is confirmed (``confirmed_costmap``), seeded from the nearest
-        open cell within 0.6 m of the robot."""
-        key = (self.k.version, len(self.tried), own)
-        cached = self._reach.get(own)
-        if cached is None or cached[0] != key:
+    def _known_reach(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The cells the robot can reach through cells the grid knows free (what SONMAP's own
+        targets are drawn from), and for every cell the nearest of them at least ``TABOO_M``
+        from the targets tried before (rows, cols: SONMAP's suggestion for a target it
+        cannot vouch for; a tried one would only be given up again)."""
+        key = (self.k.version, len(self.tried))
+        if self._reach is None or self._reach[0] != key:
             from scipy import ndimage
 
-            confirm = self.config.confirm_free_logodds
-            reach = np.zeros(self.k.spec.shape, dtype=bool)
-            if own and confirm is not None:
-                # Round the robot its freshest readings and MOVE's echo stop answer for it.
-                near = cells_near(self.k.spec, self.k.robot_xy, self.config.confirm_beyond_m)
-                cm = confirmed_costmap(
-                    self.k.grid, self.k.planner, confirm, self.k.contact_cells(), near
-                )
-                seed = nearest_open(cm, self.k.robot_xy, 0.6)
-                if seed is not None:
-                    reach = reachable_mask(cm, seed)
-            else:
-                reach = reachable_mask(self.k.grid_costmap(), self._T_standing()[:2])
+            reach = reachable_mask(self.k.grid_costmap(), self._T_standing()[:2])
             offer = reach
             if self.tried:
                 offer = reach & ~cells_near(self.k.spec, np.array(self.tried), TABOO_M)
@@ -423,8 +407,8 @@ class SonmapAgent(RepresentationAgent):
                 _, (ri, ci) = ndimage.distance_transform_edt(~offer, return_indices=True)
             else:
                 ri = ci = np.zeros(reach.shape, dtype=np.int64)
-            self._reach[own] = cached = (key, reach, ri, ci)
-        return cached[1], cached[2], cached[3]
+            self._reach = (key, reach, ri, ci)
+        return self._reach[1], self._reach[2], self._reach[3]
 
     def _reviewer(self) -> SonmapReviewer:
         """The grid's reviewer, built once per state of the knowledge (every proposal of a
@@ -441,12 +425,8 @@ class SonmapAgent(RepresentationAgent):
             return Review(proposal.proposal_id, self.name, 0.0, rev.reason, rev.counter_xy)
         # review_proposal lets unknown cells pass (SONMAP objects to what it knows is in the
         # way); SONMAP also vetoes a target it cannot vouch for — not reachable through cells
-        # it knows free — and suggests the nearest one it can. Its own targets are the
-        # maxima of its uncertainty: where one reading's cone swept cells free at grazing
-        # incidence past glass, they look like a room just entered, so it vouches for them
-        # only through cells whose free evidence is confirmed.
-        own = proposal.proposer == self.name
-        reach, ri, ci = self._known_reach(own)
+        # it knows free — and suggests the nearest one it can.
+        reach, ri, ci = self._known_reach()
         spec = self.k.spec
         (r,), (c,) = spec.cell_of(target)
         if not reach[r, c]:
@@ -454,10 +434,13 @@ class SonmapAgent(RepresentationAgent):
             if reach.any():
                 x, y = spec.centre_of(np.array([ri[r, c]]), np.array([ci[r, c]]))[0]
                 counter = (float(x), float(y))
-            reason = "not reachable through cells the occupancy grid knows free"
-            if own and self.config.confirm_free_logodds is not None:
-                reason = "not reachable through cells whose free evidence is confirmed"
-            return Review(proposal.proposal_id, self.name, 0.0, reason, counter)
+            return Review(
+                proposal.proposal_id,
+                self.name,
+                0.0,
+                "not reachable through cells the occupancy grid knows free",
+                counter,
+            )
         gain, best = self._gain_map()
         (r,), (c,) = self.k.spec.cell_of(np.asarray(proposal.target_xy))
         g = float(gain[r, c]) / best * self._travel_discount(np.asarray(proposal.target_xy))
@@ -470,7 +453,7 @@ class SonmapAgent(RepresentationAgent):
         for s in suggestions:
             s = np.asarray(s, dtype=float)
             rev = self._reviewer().review(s)
-            reach, _, _ = self._known_reach(own=True)
+            reach, _, _ = self._known_reach()
             (r,), (c,) = self.k.spec.cell_of(s)
             if rev.accept and reach[r, c] and not _near_any(s, self.tried, TABOO_M):
                 return _proposal_body(

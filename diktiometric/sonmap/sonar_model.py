@@ -45,8 +45,9 @@ beam it differs from ``phi / beta`` by under 2 %). Angular weight ``A = 1 - t**2
 * **Specular memory** (``specular_memory``, off by default): the grid remembers the
   directions its cells echoed from and a free cone spares a cell in proportion to the chance
   that a surface there, facing the way it echoed, would have reflected the reading away
-  (:func:`specular_miss_probability`). It keeps glass, but it keeps the smear of wide arcs just
-  as firmly (doors close; docs/occupancy.md has the figures), so it is an option.
+  (:func:`specular_miss_probability`). It keeps glass, but alone it keeps the smear of wide
+  arcs just as firmly (doors close; docs/occupancy.md has the figures); with the explained
+  echoes (the fused preset) the arcs across doors are narrowed first and doors stay open.
 
 The defaults were chosen on ``fig3`` (docs/occupancy.md has the sweep): with the flat profile
 the front of a wall is carved cleanly by the readings that pass in front of it, and occupied
@@ -140,8 +141,10 @@ class SonarModel:
     @classmethod
     def fused(cls) -> SonarModel:
         """The sonar and the laser fused, as exploration uses it: echoes the laser explains
-        narrowed to its points, and no occlusion (a cell once held occupied would stop the
-        free cones that open a door behind it)."""
+        narrowed to its points, no occlusion (a cell once held occupied would stop the
+        free cones that open a door behind it), and the specular memory: the cones of later
+        readings that cross a pane at grazing incidence do not erase what echoed face-on
+        (the arcs that would smear doors shut are the ones the laser narrows)."""
         return cls(occlusion_logodds=None, explain_echoes=True, specular_memory=True)
 
     @classmethod

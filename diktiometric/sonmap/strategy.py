@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from diktiometric.planner import Costmap, PlannerConfig, build_costmap, reachable_mask
+from diktiometric.planner import PlannerConfig, build_costmap, reachable_mask
 from diktiometric.sonmap.occupancy import OccupancyGrid, entropy_bits
 from sensors.errors import ConfigError
 
@@ -40,11 +40,7 @@ log = logging.getLogger(__name__)
 class SonmapConfig:
     """The entropy targets (see the module docstring); ``travel_scale_m``: SONMAP weighs a
     target's information gain by ``1 / (1 + d / travel_scale_m)``, d the robot's straight-line
-    distance to it, in its proposals and reviews (None: by gain alone, as the paper's maxima).
-    ``confirm_free_logodds``: SONMAP vouches for its own targets only through cells whose
-    free evidence is at or under this log-odds (more than one reading's, l_free -0.2) beyond
-    ``confirm_beyond_m`` of the robot (:func:`confirmed_costmap`; None: through the cells PP
-    counts free, the rule before)."""
+    distance to it, in its proposals and reviews (None: by gain alone, as the paper's maxima)."""
 
     smooth_sigma_m: float = 0.3
     separation_m: float = 1.0
@@ -52,8 +48,6 @@ class SonmapConfig:
     gain_radius_m: float = 1.5
     max_targets: int = 10
     travel_scale_m: float | None = None
-    confirm_free_logodds: float | None = -0.3
-    confirm_beyond_m: float = 2.0
 
     def __post_init__(self) -> None:
         if not (self.smooth_sigma_m >= 0 and self.separation_m > 0 and self.gain_radius_m > 0):
@@ -62,10 +56,6 @@ class SonmapConfig:
             raise ConfigError("sonmap: travel_scale_m must be > 0 (or None)")
         if self.max_targets < 0:
             raise ConfigError("sonmap: max_targets must be >= 0")
-        if self.confirm_free_logodds is not None and not self.confirm_free_logodds < 0:
-            raise ConfigError("sonmap: confirm_free_logodds must be < 0 (or None)")
-        if not self.confirm_beyond_m >= 0:
-            raise ConfigError("sonmap: confirm_beyond_m must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -151,36 +141,6 @@ def _near_points(spec, points_xy: np.ndarray, radius_m: float) -> np.ndarray:
             d2 = (ys[rows][:, None] - y) ** 2 + (xs[cols][None, :] - x) ** 2
             out[np.ix_(rows, cols)] |= d2 <= radius_m**2
     return out
-
-
-def confirmed_costmap(
-    grid: OccupancyGrid,
-    planner: PlannerConfig,
-    confirm_free_logodds: float,
-    occupied: np.ndarray | None = None,
-    near: np.ndarray | None = None,
-) -> Costmap:
-    """PP's costmap with the cells whose free evidence is not confirmed (log-odds above
-    ``confirm_free_logodds``) blocked, as unknown ones (the robot's centre may not cross
-    them; an obstacle's inflation stays the grid's). ``occupied`` (bool, the grid's shape):
-    cells known occupied besides the grid's (where the robot met something), inflated;
-    ``near`` (bool): cells exempt from the confirmation (round the robot, where its readings
-    are the freshest and MOVE's echo stop watches).
-
-    Why: the sonar's wide cone clears every cell up to the echo's range, also those where
-    some of its rays met glass at grazing incidence (no echo): the cells behind a pane the
-    sonar has not yet heard from the front. Far from the robot those often hold one reading's
-    free evidence (l_free -0.2) when they are SONMAP's entropy maxima; fig3's targets past
-    the partition had -0.16 to -0.22 at the moment of choosing."""
-    from dataclasses import replace
-
-    unconfirmed = grid.logodds > confirm_free_logodds
-    if near is not None:
-        unconfirmed &= ~near
-    p = np.where(unconfirmed, 0.5, grid.probability())
-    if occupied is not None:
-        p = np.where(occupied, 1.0, p)
-    return build_costmap(p, grid.spec, replace(planner, allow_unknown=False))
 
 
 @dataclass(frozen=True)
@@ -283,7 +243,6 @@ __all__ = [
     "SonmapConfig",
     "SonmapReview",
     "SonmapReviewer",
-    "confirmed_costmap",
     "entropy_bits",
     "entropy_targets",
     "information_gain",
