@@ -540,20 +540,15 @@ def test_sonmap_weighs_the_gain_by_the_travel_to_it():
     assert west["preference"] == pytest.approx(east["preference"], rel=0.05)
 
 
-def _glass_room(beyond_logodds):
-    """A 6 m x 4 m grid: a room the robot (at x = 1.5 m) has seen well (x < 3 m, log-odds -4),
-    then a strip swept at grazing incidence through a pane at x = 3 m — the pane's cells and
-    those behind it hold ``beyond_logodds`` (one reading's free evidence: -0.2) — then
-    unknown from 5.5 m."""
+def _free_room():
+    """A 6 m x 4 m grid the robot (at 1.5, 2.0) has seen free everywhere (log-odds -4)."""
     from diktiometric.agents.knowledge import Knowledge
     from diktiometric.planner import PlannerConfig
     from diktiometric.sonmap.occupancy import GridSpec, OccupancyGrid
 
     spec = GridSpec((0.0, 0.0), 0.05, (80, 120))
     grid = OccupancyGrid(spec)
-    xs, _ = spec.centres_xy()
-    grid.logodds[:, xs < 3.0] = -4.0
-    grid.logodds[:, (xs >= 3.0) & (xs < 5.5)] = beyond_logodds
+    grid.logodds[:, :] = -4.0
     k = Knowledge.create(
         spec, grid, PlannerConfig(robot_radius_m=0.3, free_thresh=0.46), frozenset({"SONMAP"})
     )
@@ -562,27 +557,25 @@ def _glass_room(beyond_logodds):
     return k
 
 
-def test_sonmap_vetoes_its_own_target_behind_cells_swept_free_at_grazing_incidence():
-    """An entropy maximum 3 m away behind cells one grazing cone swept free (p 0.45, which PP
-    counts free): SONMAP does not vouch for its own target there — it vetoes it and suggests
-    the nearest cell within confirm_beyond_m (2 m) of the robot; with the rule before
-    (confirm_free_logodds None) it accepted it. Behind cells whose free evidence is confirmed
-    it is accepted; so is another agent's target there (SONMAP objects to others only for
-    what it knows)."""
-    from diktiometric.agents.representation import SonmapAgent
-    from diktiometric.sonmap.strategy import SonmapConfig
+def test_sonmap_suggests_a_cell_away_from_the_targets_it_tried():
+    """A target behind a band the grid does not know (SONMAP cannot vouch for the way there):
+    SONMAP vetoes it and suggests the nearest cell it can vouch for; once a target was tried
+    there, the suggestion keeps 0.4 m away from it (a suggestion next to a tried target
+    would only be given up again)."""
+    from diktiometric.agents.representation import TABOO_M, SonmapAgent
 
-    own = Proposal(1, "SONMAP", (4.5, 2.0), 0.9)
-    k = _glass_room(-0.2)
-    review = SonmapAgent(k, NegotiationConfig()).review(own)
-    assert review.veto == "not reachable through cells whose free evidence is confirmed"
-    # the nearest cell it vouches for: within its trust radius of the robot (at x = 1.5 m)
-    assert review.counter_xy is not None and 3.0 < review.counter_xy[0] <= 1.5 + 2.0 + 1e-9
-    others = Proposal(2, "LASMAP", (4.5, 2.0), 0.9)
-    assert SonmapAgent(k, NegotiationConfig()).review(others).veto is None
-    before = SonmapAgent(k, NegotiationConfig(), SonmapConfig(confirm_free_logodds=None))
-    assert before.review(own).veto is None
-    assert SonmapAgent(_glass_room(-0.4), NegotiationConfig()).review(own).veto is None
+    k = _free_room()
+    xs, ys = k.spec.centres_xy()
+    k.grid.logodds[:, (xs > 3.9) & (xs < 4.1)] = 0.0  # unknown round x = 4 m
+    agent = SonmapAgent(k, NegotiationConfig())
+    beyond = Proposal(1, "LASMAP", (5.0, 2.0), 0.9)
+    first = agent.review(beyond)
+    assert first.veto == "not reachable through cells the occupancy grid knows free"
+    agent.tried.append(np.asarray(first.counter_xy))
+    second = agent.review(beyond)
+    assert second.veto == first.veto
+    assert np.hypot(*(np.subtract(second.counter_xy, first.counter_xy))) >= TABOO_M - 0.05
+    assert second.counter_xy[0] < 3.9
 
 
 def test_a_contact_stays_an_obstacle_for_pp_when_the_sonar_clears_its_cells_again():
@@ -590,7 +583,7 @@ def test_a_contact_stays_an_obstacle_for_pp_when_the_sonar_clears_its_cells_agai
     costmap after later free cones (here: the cells set free again) clear the grid there."""
     from diktiometric.agents.representation import SonmapAgent
 
-    k = _glass_room(-4.0)
+    k = _free_room()
     SonmapAgent(k, NegotiationConfig()).on_contact(np.array([3.0, 2.0]))
     (r,), (c,) = k.spec.cell_of(np.array([3.0, 2.0]))
     assert k.grid.logodds[r, c] > 0

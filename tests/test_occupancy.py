@@ -664,8 +664,11 @@ def test_fused_grid_opens_a_door_the_sonar_alone_shuts_and_keeps_the_glass():
 def test_fused_grid_keeps_a_pane_that_later_readings_cross_at_grazing_incidence():
     """fig3's partition near its lower corner, heard face-on from x = 9.3 m, then crossed at
     grazing incidence by the cones of readings taken 1-4 m north-west (their echoes from the
-    walls beyond): without the specular memory those cones erase the pane (the gap the robot
-    was sent through); the fused grid spares the cells that echoed and keeps it."""
+    walls beyond): without the specular memory those cones erase the pane, and a target
+    behind it is reachable through cells the grid knows free (SONMAP would vouch for it: the
+    gap the robot was sent towards); the fused grid spares the cells that echoed and keeps
+    the pane, and the target is cut off."""
+    from diktiometric.planner import PlannerConfig, build_costmap, reachable_mask
     from sensors.robot import SimRobot, drive_route
     from sensors.world import resolve_world
 
@@ -674,16 +677,20 @@ def test_fused_grid_keeps_a_pane_that_later_readings_cross_at_grazing_incidence(
     north_west = [[8.4, 3.2], [9.4, 3.6], [8.0, 4.4], [9.4, 4.6]]
     route = np.array([[9.3, 0.7], [9.3, 1.3]] + north_west * 3)
     observations = [obs for obs, _ in drive_route(robot, route)]
-    held = {}
+    held, behind = {}, {}
     for name, model in (
         ("fused", SonarModel.fused()),
         ("no memory", dataclasses.replace(SonarModel.fused(), specular_memory=False)),
     ):
-        grid, _ = build_grid(observations, GridSpec.for_world(world, 0.05), model)
+        grid, poses = build_grid(observations, GridSpec.for_world(world, 0.05), model)
         xs, ys = grid.spec.centres_xy()
         pane = grid.logodds[np.ix_((ys > 0.4) & (ys < 1.2), (xs > 9.95) & (xs < 10.05))]
         held[name] = float((pane.max(axis=1) > math.log(0.65 / 0.35)).mean())
+        cm = build_costmap(grid.probability(), grid.spec, PlannerConfig(0.3, free_thresh=0.46))
+        (r,), (c,) = grid.spec.cell_of(np.array([10.6, 0.8]))  # behind the pane
+        behind[name] = bool(reachable_mask(cm, poses[-1])[r, c])
     assert held["fused"] >= 0.9 and held["no memory"] <= 0.1
+    assert behind == {"fused": False, "no memory": True}
 
 
 # --- the command ---------------------------------------------------------------------------------
