@@ -125,7 +125,8 @@ class RepresentationAgent(Agent):
 
     def on_contact(self, xy: np.ndarray) -> None:
         """The robot touched an obstacle at ``xy``: the grid holds it occupied (a disk of
-        ``CONTACT_M``) — what SONMAP and FRONTIER do; LASMAP marks its laser layer."""
+        ``CONTACT_M``) and PP's grid keeps it so — what SONMAP and FRONTIER do; LASMAP marks
+        its laser layer."""
         _mark_disk(self.k.grid.logodds, self.k.spec, xy, self.k.grid.model.clamp_logodds)
         self.k.contacts_xy.append(np.asarray(xy, dtype=float)[:2].copy())
         self.k.version += 1  # PP's costmap is rebuilt
