@@ -538,3 +538,56 @@ def test_sonmap_weighs_the_gain_by_the_travel_to_it():
     assert east["preference"] == pytest.approx((1 + d_w / 5.0) / (1 + d_e / 5.0), rel=0.05)
     west, east, _ = prefs[None]
     assert west["preference"] == pytest.approx(east["preference"], rel=0.05)
+
+
+def _free_room():
+    """A 6 m x 4 m grid the robot (at 1.5, 2.0) has seen free everywhere (log-odds -4)."""
+    from diktiometric.agents.knowledge import Knowledge
+    from diktiometric.planner import PlannerConfig
+    from diktiometric.sonmap.occupancy import GridSpec, OccupancyGrid
+
+    spec = GridSpec((0.0, 0.0), 0.05, (80, 120))
+    grid = OccupancyGrid(spec)
+    grid.logodds[:, :] = -4.0
+    k = Knowledge.create(
+        spec, grid, PlannerConfig(robot_radius_m=0.3, free_thresh=0.46), frozenset({"SONMAP"})
+    )
+    k.robot_xy = np.array([1.5, 2.0])
+    k.T_world_robot = np.array([1.5, 2.0, 0.0])
+    return k
+
+
+def test_sonmap_suggests_a_cell_away_from_the_targets_it_tried():
+    """A target behind a band the grid does not know (SONMAP cannot vouch for the way there):
+    SONMAP vetoes it and suggests the nearest cell it can vouch for; once a target was tried
+    there, the suggestion keeps 0.4 m away from it (a suggestion next to a tried target
+    would only be given up again)."""
+    from diktiometric.agents.representation import TABOO_M, SonmapAgent
+
+    k = _free_room()
+    xs, ys = k.spec.centres_xy()
+    k.grid.logodds[:, (xs > 3.9) & (xs < 4.1)] = 0.0  # unknown round x = 4 m
+    agent = SonmapAgent(k, NegotiationConfig())
+    beyond = Proposal(1, "LASMAP", (5.0, 2.0), 0.9)
+    first = agent.review(beyond)
+    assert first.veto == "not reachable through cells the occupancy grid knows free"
+    agent.tried.append(np.asarray(first.counter_xy))
+    second = agent.review(beyond)
+    assert second.veto == first.veto
+    assert np.hypot(*(np.subtract(second.counter_xy, first.counter_xy))) >= TABOO_M - 0.05
+    assert second.counter_xy[0] < 3.9
+
+
+def test_a_contact_stays_an_obstacle_for_pp_when_the_sonar_clears_its_cells_again():
+    """MOVE stopped for an echo the grid held free: the contact stays blocked on PP's
+    costmap after later free cones (here: the cells set free again) clear the grid there."""
+    from diktiometric.agents.representation import SonmapAgent
+
+    k = _free_room()
+    SonmapAgent(k, NegotiationConfig()).on_contact(np.array([3.0, 2.0]))
+    (r,), (c,) = k.spec.cell_of(np.array([3.0, 2.0]))
+    assert k.grid.logodds[r, c] > 0
+    k.grid.logodds[:, :] = -4.0
+    k.version += 1
+    assert k.costmap().blocked[r, c]
+    assert not k.costmap().blocked[k.spec.cell_of(np.array([1.5, 2.0]))].any()

@@ -21,7 +21,7 @@ import numpy as np
 
 from diktiometric.agents.blackboard import Entry
 from diktiometric.agents.frontier import FrontierConfig, frontier_targets
-from diktiometric.agents.knowledge import Knowledge
+from diktiometric.agents.knowledge import CONTACT_M, Knowledge, cells_near
 from diktiometric.agents.negotiation import NegotiationConfig, Proposal, Review
 from diktiometric.agents.queues import Message
 from diktiometric.agents.scheduler import Agent
@@ -37,9 +37,6 @@ from diktiometric.sonmap.strategy import (
 log = logging.getLogger(__name__)
 
 TABOO_M = 0.4  # a target within this of one tried before is not proposed again
-
-
-CONTACT_M = 0.1  # the obstacle a contact reveals: a disk of this radius at the contact point
 
 
 def _mark_disk(logodds: np.ndarray, spec, xy: np.ndarray, value: float) -> None:
@@ -128,8 +125,10 @@ class RepresentationAgent(Agent):
 
     def on_contact(self, xy: np.ndarray) -> None:
         """The robot touched an obstacle at ``xy``: the grid holds it occupied (a disk of
-        ``CONTACT_M``) — what SONMAP and FRONTIER do; LASMAP marks its laser layer."""
+        ``CONTACT_M``) and PP's grid keeps it so — what SONMAP and FRONTIER do; LASMAP marks
+        its laser layer."""
         _mark_disk(self.k.grid.logodds, self.k.spec, xy, self.k.grid.model.clamp_logodds)
+        self.k.contacts_xy.append(np.asarray(xy, dtype=float)[:2].copy())
         self.k.version += 1  # PP's costmap is rebuilt
 
     # --- the strategy (subclasses) ---------------------------------------------------------
@@ -393,16 +392,23 @@ class SonmapAgent(RepresentationAgent):
 
     def _known_reach(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The cells the robot can reach through cells the grid knows free (what SONMAP's own
-        targets are drawn from), and for every cell the nearest of them (rows, cols)."""
-        if self._reach is None or self._reach[0] != self.k.version:
+        targets are drawn from), and for every cell the nearest of them at least ``TABOO_M``
+        from the targets tried before (rows, cols: SONMAP's suggestion for a target it
+        cannot vouch for; a tried one would only be given up again)."""
+        key = (self.k.version, len(self.tried))
+        if self._reach is None or self._reach[0] != key:
             from scipy import ndimage
 
             reach = reachable_mask(self.k.grid_costmap(), self._T_standing()[:2])
-            if reach.any():
-                _, (ri, ci) = ndimage.distance_transform_edt(~reach, return_indices=True)
+            offer = reach
+            if self.tried:
+                offer = reach & ~cells_near(self.k.spec, np.array(self.tried), TABOO_M)
+                offer = offer if offer.any() else reach
+            if offer.any():
+                _, (ri, ci) = ndimage.distance_transform_edt(~offer, return_indices=True)
             else:
                 ri = ci = np.zeros(reach.shape, dtype=np.int64)
-            self._reach = (self.k.version, reach, ri, ci)
+            self._reach = (key, reach, ri, ci)
         return self._reach[1], self._reach[2], self._reach[3]
 
     def _reviewer(self) -> SonmapReviewer:
