@@ -32,6 +32,7 @@ from diktiometric.sonmap.strategy import (
     SonmapReviewer,
     entropy_targets,
     information_gain,
+    reducible_entropy,
 )
 
 log = logging.getLogger(__name__)
@@ -309,10 +310,14 @@ class LasmapAgent(RepresentationAgent):
 
 
 class SonmapAgent(RepresentationAgent):
-    """SONMAP: proposes the maxima of the cell entropy (section 3, wrapping
+    """SONMAP: proposes the maxima of the cell entropy a visit can reduce (section 3, wrapping
     ``diktiometric.sonmap.strategy.entropy_targets``); reviews with
     ``review_proposal`` (veto: occupied, too near an obstacle, cut off), its consensus
-    weighted by the information gain at the target."""
+    weighted by the information gain at the target.
+
+    It counts, per cell, the sensings that brought the cell evidence (its log-odds moved);
+    a cell still unobserved after ``settle_readings`` of them is one the sonar cannot settle,
+    and is no reason to go anywhere."""
 
     name = "SONMAP"
 
@@ -322,6 +327,8 @@ class SonmapAgent(RepresentationAgent):
         self._gain: tuple[int, np.ndarray, float] | None = None
         self._reach = None
         self._review = None
+        self.readings = np.zeros(knowledge.spec.shape, dtype=np.int32)
+        self._last_logodds = knowledge.grid.logodds.copy()
 
     def attach(self, arch) -> None:
         super().attach(arch)
@@ -330,6 +337,8 @@ class SonmapAgent(RepresentationAgent):
     def on_change(self, entry: Entry) -> None:
         if entry.key == "sonar":
             grid = self.k.grid
+            self.readings += grid.logodds != self._last_logodds
+            self._last_logodds = grid.logodds.copy()
             self.write(
                 "grid",
                 {
@@ -348,12 +357,19 @@ class SonmapAgent(RepresentationAgent):
         return np.array([xy[0], xy[1], self.k.T_world_robot[2]])
 
     def _gain_map(self) -> tuple[np.ndarray, float]:
+        """The information gain of every cell: the entropy a visit can reduce within
+        ``gain_radius_m`` (as SONMAP's own targets are scored), and its maximum."""
         if self._gain is None or self._gain[0] != self.k.version:
-            g = information_gain(
-                self.k.grid.entropy_bits(), self.k.spec.resolution_m, self.config.gain_radius_m
-            )
+            reach, _, _ = self._known_reach()
+            h = reducible_entropy(self.k.grid, reach, self.config, self.k.planner, self.unsettled())
+            g = information_gain(h, self.k.spec.resolution_m, self.config.gain_radius_m)
             self._gain = (self.k.version, g, float(max(g.max(), 1e-9)))
         return self._gain[1], self._gain[2]
+
+    def unsettled(self) -> np.ndarray:
+        """The cells the sonar has had ``settle_readings`` sensings of that it has still not
+        observed (evidence within ±0.5 log-odds): a visit will not settle them."""
+        return ~self.k.grid.observed() & (self.readings >= self.config.settle_readings)
 
     def propose(self) -> list[dict]:
         targets = entropy_targets(
@@ -363,6 +379,7 @@ class SonmapAgent(RepresentationAgent):
             self.k.planner,
             avoid_xy=np.array(self.tried).reshape(-1, 2),
             avoid_m=TABOO_M,
+            unsettled=self.unsettled(),
         )
         if not targets:
             return []

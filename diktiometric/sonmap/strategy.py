@@ -1,9 +1,16 @@
 """SONMAP's exploration strategy (paper, section 3): go where the grid is most uncertain.
 
 "This uncertainty is computed using the cell entropy function. Future positions to be
-explored are the maxima of this entropy function over the map." Here:
+explored are the maxima of this entropy function over the map." Here the entropy is the part
+of it a visit can reduce:
 
-1. cell entropy ``H(p)`` in bits (:func:`diktiometric.sonmap.occupancy.entropy_bits`);
+1. cell entropy ``H(p)`` in bits (:func:`diktiometric.sonmap.occupancy.entropy_bits`), kept
+   only where a visit can reduce it (:func:`reducible_entropy`): on cells not yet observed
+   (evidence within ±0.5 log-odds), within ``sight_m`` of where the robot can stand through
+   cells not held occupied (not behind a wall, not inside its thickness, not outside the
+   grid), and not among the cells the sonar has had ``settle_readings`` sensings of without
+   observing them (``unsettled``: grazing incidence, conflicting echoes — another visit will
+   not settle them either);
 2. smoothed by a Gaussian of ``smooth_sigma_m`` (a single unknown cell is no place to go; a
    region of them is);
 3. restricted to the cells the robot's centre can reach (the planner's costmap with unknown
@@ -11,9 +18,10 @@ explored are the maxima of this entropy function over the map." Here:
 4. candidate targets are the local maxima of the smoothed entropy over windows of
    ``separation_m`` (one target per neighbourhood) whose value is at least
    ``min_entropy_bits``;
-5. each candidate is scored by its information gain: the entropy (bits) of the cells within
-   ``gain_radius_m`` of it, the most that sensing there could remove. Targets are returned
-   best first.
+5. each candidate is scored by its information gain: the reducible entropy (bits) of the
+   cells within ``gain_radius_m`` of it, the most that sensing there could remove; a candidate
+   whose gain is under ``min_gain_m2`` of unknown floor (``min_gain_m2 / resolution²`` bits)
+   is not worth the trip. Targets are returned best first.
 
 SONMAP also reviews the other agents' proposals (:func:`review_proposal`, section 4.2): it
 vetoes a target the grid says is occupied, too near an obstacle for the robot, or cut off (the
@@ -40,7 +48,14 @@ log = logging.getLogger(__name__)
 class SonmapConfig:
     """The entropy targets (see the module docstring); ``travel_scale_m``: SONMAP weighs a
     target's information gain by ``1 / (1 + d / travel_scale_m)``, d the robot's straight-line
-    distance to it, in its proposals and reviews (None: by gain alone, as the paper's maxima)."""
+    distance to it, in its proposals and reviews (None: by gain alone, as the paper's maxima).
+
+    ``sight_m`` (from where the robot can stand, through cells not held occupied) bounds the
+    cells a visit can sense (the sonar's 6 m reach, less its beams' fading past a few metres);
+    ``settle_readings``: sensings that would settle a cell given consistent evidence (the
+    grid's clamp over one free reading, 4 / 0.2); a cell still unobserved after them is one the
+    sonar cannot settle. ``min_gain_m2``: the least unobserved area in sight a target must
+    offer (a smaller pocket is not worth the trip)."""
 
     smooth_sigma_m: float = 0.3
     separation_m: float = 1.0
@@ -48,6 +63,9 @@ class SonmapConfig:
     gain_radius_m: float = 1.5
     max_targets: int = 10
     travel_scale_m: float | None = None
+    sight_m: float = 3.0
+    settle_readings: int = 20
+    min_gain_m2: float = 0.25
 
     def __post_init__(self) -> None:
         if not (self.smooth_sigma_m >= 0 and self.separation_m > 0 and self.gain_radius_m > 0):
@@ -56,6 +74,8 @@ class SonmapConfig:
             raise ConfigError("sonmap: travel_scale_m must be > 0 (or None)")
         if self.max_targets < 0:
             raise ConfigError("sonmap: max_targets must be >= 0")
+        if not (self.sight_m > 0 and self.settle_readings >= 1 and self.min_gain_m2 >= 0):
+            raise ConfigError("sonmap: sight_m > 0, settle_readings >= 1, min_gain_m2 >= 0")
 
 
 @dataclass(frozen=True)
@@ -69,13 +89,53 @@ class EntropyTarget:
 
 
 def smoothed_entropy(grid: OccupancyGrid, sigma_m: float) -> np.ndarray:
+    """The cell entropy smoothed (the whole grid's; outside it counts as unknown, 1 bit)."""
     from scipy import ndimage
 
     h = grid.entropy_bits()
     if sigma_m <= 0:
         return h
-    # Outside the grid counts as unknown (1 bit): the edge of the map is a frontier too.
     return ndimage.gaussian_filter(h, sigma_m / grid.spec.resolution_m, mode="constant", cval=1.0)
+
+
+def in_sight(
+    grid: OccupancyGrid,
+    stand: np.ndarray,
+    sight_m: float,
+    planner: PlannerConfig = PlannerConfig(),
+    unsettled: np.ndarray | None = None,
+) -> np.ndarray:
+    """The cells a sensing from one of the ``stand`` cells (a boolean mask: where the robot
+    can stand) can reach: within ``sight_m`` of them along 8-connected paths through cells
+    neither held occupied (p >= ``planner.occupied_thresh``) nor ``unsettled``, plus the first
+    such cell where a path stops (a wall's face is seen; what lies behind it is not)."""
+    from scipy import ndimage
+
+    through = grid.probability() < planner.occupied_thresh
+    if unsettled is not None:
+        through &= ~unsettled
+    steps = max(int(math.ceil(sight_m / grid.spec.resolution_m)), 1)
+    eight = np.ones((3, 3), dtype=bool)
+    seen = ndimage.binary_dilation(stand & through, eight, iterations=steps, mask=through)
+    return ndimage.binary_dilation(seen, eight) | stand
+
+
+def reducible_entropy(
+    grid: OccupancyGrid,
+    stand: np.ndarray,
+    config: SonmapConfig = SonmapConfig(),
+    planner: PlannerConfig = PlannerConfig(),
+    unsettled: np.ndarray | None = None,
+) -> np.ndarray:
+    """Cell entropy (bits) where a visit can reduce it: on the cells not yet observed
+    (``grid.observed()``: evidence beyond ±0.5 log-odds either way, what coverage counts as
+    known), in sight of where the robot can stand (:func:`in_sight`) and not ``unsettled``;
+    0 elsewhere."""
+    h = grid.entropy_bits()
+    keep = ~grid.observed() & in_sight(grid, stand, config.sight_m, planner, unsettled)
+    if unsettled is not None:
+        keep &= ~unsettled
+    return np.where(keep, h, 0.0)
 
 
 def information_gain(entropy: np.ndarray, resolution_m: float, radius_m: float) -> np.ndarray:
@@ -95,12 +155,14 @@ def entropy_targets(
     planner: PlannerConfig = PlannerConfig(),
     avoid_xy: np.ndarray | None = None,
     avoid_m: float = 0.0,
+    unsettled: np.ndarray | None = None,
 ) -> list[EntropyTarget]:
-    """SONMAP's proposals: maxima of the smoothed entropy among reachable cells, best gain
-    first. The cells within ``avoid_m`` of a point of ``avoid_xy`` (N, 2: targets tried
-    before) are left out before the maxima are sought, so that a tried maximum gives way to
-    the next one beside it. Empty when the robot's cell is blocked or nothing uncertain is
-    reachable."""
+    """SONMAP's proposals: maxima of the smoothed reducible entropy among reachable cells,
+    best gain first. ``unsettled``: the cells the sonar has had ``settle_readings`` sensings
+    of (None: none). The cells within ``avoid_m`` of a point of ``avoid_xy`` (N, 2: targets
+    tried before) are left out before the maxima are sought, so that a tried maximum gives way
+    to the next one beside it. Empty when the robot's cell is blocked or no entropy a visit
+    can reduce is reachable."""
     from dataclasses import replace
 
     from scipy import ndimage
@@ -110,7 +172,12 @@ def entropy_targets(
     reach = reachable_mask(costmap, np.asarray(T_grid_robot, dtype=float)[:2])
     if not reach.any():
         return []
-    smooth = smoothed_entropy(grid, config.smooth_sigma_m)
+    h = reducible_entropy(grid, reach, config, planner, unsettled)
+    smooth = h
+    if config.smooth_sigma_m > 0:
+        # Outside the grid nothing is sensed (the grid covers the world): 0 bits there.
+        sigma = config.smooth_sigma_m / spec.resolution_m
+        smooth = ndimage.gaussian_filter(h, sigma, mode="constant", cval=0.0)
     if avoid_xy is not None and len(avoid_xy):
         reach = reach & ~_near_points(spec, np.asarray(avoid_xy, dtype=float), avoid_m)
     masked = np.where(reach, smooth, -np.inf)
@@ -120,8 +187,10 @@ def entropy_targets(
     rows, cols = np.nonzero(peaks)
     if rows.size == 0:
         return []
-    gain = information_gain(grid.entropy_bits(), spec.resolution_m, config.gain_radius_m)
+    gain = information_gain(h, spec.resolution_m, config.gain_radius_m)
     g = gain[rows, cols]
+    worth = g >= config.min_gain_m2 / spec.resolution_m**2
+    rows, cols, g = rows[worth], cols[worth], g[worth]
     order = np.lexsort((cols, rows, -g))[: config.max_targets]  # deterministic ties
     xy = spec.centre_of(rows[order], cols[order])
     return [
@@ -245,6 +314,8 @@ __all__ = [
     "SonmapReviewer",
     "entropy_bits",
     "entropy_targets",
+    "in_sight",
     "information_gain",
+    "reducible_entropy",
     "review_proposal",
 ]
