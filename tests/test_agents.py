@@ -538,3 +538,50 @@ def test_sonmap_weighs_the_gain_by_the_travel_to_it():
     assert east["preference"] == pytest.approx((1 + d_w / 5.0) / (1 + d_e / 5.0), rel=0.05)
     west, east, _ = prefs[None]
     assert west["preference"] == pytest.approx(east["preference"], rel=0.05)
+
+
+def test_sonmap_proposes_only_entropy_a_visit_can_reduce():
+    """A free room walled on every side, unknown beyond its walls: the unknown behind a wall
+    is no target, and SONMAP has nothing to propose — until a door opens onto it. Cells the
+    sonar has had ``settle_readings`` sensings of without observing them are no target either."""
+    from diktiometric.agents.knowledge import Knowledge
+    from diktiometric.agents.representation import SonmapAgent
+    from diktiometric.planner import PlannerConfig
+    from diktiometric.sonmap.occupancy import GridSpec, OccupancyGrid
+    from diktiometric.sonmap.strategy import SonmapConfig, entropy_targets
+
+    spec = GridSpec((0.0, 0.0), 0.05, (80, 160))  # 8 m x 4 m
+    xs, ys = spec.centres_xy()
+    room = (xs[None, :] > 0.5) & (xs[None, :] < 5.0) & (ys[:, None] > 0.5) & (ys[:, None] < 3.5)
+    wall = (xs[None, :] > 0.3) & (xs[None, :] < 5.2) & (ys[:, None] > 0.3) & (ys[:, None] < 3.7)
+    wall &= ~room
+    planner = PlannerConfig(robot_radius_m=0.3, free_thresh=0.46)
+    T = np.array([2.0, 2.0, 0.0])
+
+    def agent_on(grid: OccupancyGrid) -> SonmapAgent:
+        k = Knowledge.create(spec, grid, planner, frozenset({"SONMAP"}))
+        k.robot_xy, k.T_world_robot = T[:2].copy(), T.copy()
+        return SonmapAgent(k, NegotiationConfig())
+
+    walled = OccupancyGrid(spec)  # unknown (0 log-odds) outside the walls
+    walled.logodds[room] = -3.0
+    walled.logodds[wall] = 3.0
+    assert entropy_targets(walled, T, planner=planner) == []
+    agent = agent_on(walled)
+    assert agent.propose() == []
+    assert agent.nothing_to_propose() == "reachable entropy low"
+
+    door = walled.logodds.copy()
+    doorway = (xs[None, :] > 4.9) & (xs[None, :] < 5.3) & (ys[:, None] > 1.4) & (ys[:, None] < 2.6)
+    door[doorway] = -3.0
+    opened = OccupancyGrid(spec)
+    opened.logodds = door
+    targets = entropy_targets(opened, T, planner=planner)
+    assert targets and all(t.xy[0] < 5.3 for t in targets)  # a known-free place to stand
+    assert max(t.xy[0] for t in targets) > 4.0  # at the door, towards the unknown
+    agent = agent_on(opened)
+    assert agent.propose()
+    # The unknown beyond the door sensed settle_readings times without being observed: the
+    # sonar cannot settle it, and it is no reason to go there.
+    agent.readings[~opened.observed()] = SonmapConfig().settle_readings
+    assert agent.propose() == []
