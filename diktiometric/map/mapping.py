@@ -397,10 +397,10 @@ class Mapper:
                 info_t = np.linalg.inv(se2.to_tangent(res.T_place_scan, se2.symmetrise(P0a)))
                 cov_t = np.linalg.inv(without_free_axis(np.linalg.inv(res.cov)) + info_t)
                 return self._fit(place_id, res.T_place_scan, cov_t, res.reason)
-        if not res.accepted or not res.converged:
-            found = _heading_search(pts, tr.cloud, T0a, float(P0a[2, 2]), reg, prior, cfg.tracking)
+        if not _agrees(res, T0a, P0a, cfg.tracking.agree_chi2):
+            found = _heading_search(pts, tr.cloud, T0a, P0a, reg, prior, cfg.tracking)
             if found is None:
-                return Fit(False, res.reason or "did not converge")
+                return Fit(False, res.reason or _disagreement(res))
             res = found
         return self._fit(place_id, res.T_place_scan, res.cov)
 
@@ -524,21 +524,42 @@ class Mapper:
         }
 
 
-def _heading_search(pts, cloud, T0a, var_theta, reg, prior, tc: TrackingConfig):
+def _agrees(res, T0a: np.ndarray, P0a: np.ndarray, chi2: float | None) -> bool:
+    """Accepted, converged, and (``chi2`` not None) its position where the prediction ``T0a``
+    (covariance ``P0a``, additive) allows: Mahalanobis d² of the translation under the sum of
+    the two covariances within ``chi2`` (2 dof). The heading is left out: a turn's odometry
+    can be tens of degrees off (the heading search is for that), while where the robot stands
+    it knows to centimetres. Along a corridor's repeating structure a fit can slide metres
+    from the prediction into a near-perfect alias (the office explored with seed 2: 2.1 m, d²
+    202, against at most 4.7 for the 327 other fits of its first 150 m)."""
+    if not (res.accepted and res.converged):
+        return False
+    if chi2 is None:
+        return True
+    C = se2.from_tangent(res.T_place_scan, res.cov)
+    e = np.asarray(res.T_place_scan[:2], float) - np.asarray(T0a[:2], float)
+    return float(e @ np.linalg.solve(P0a[:2, :2] + C[:2, :2], e)) <= chi2
+
+
+def _disagreement(res) -> str:
+    return "far from the prediction" if res.accepted and res.converged else "did not converge"
+
+
+def _heading_search(pts, cloud, T0a, P0a, reg, prior, tc: TrackingConfig):
     """The scan registered from headings ``search_step_rad`` apart within ``search_sigmas``
     of the prediction's heading σ, on either side (a turn on the spot can leave odometry's
     heading tens of degrees off, outside one fit's basin). The accepted fit with the most
-    inliers; None if none is accepted, or if another pose is accepted with nearly as many (an
-    ambiguous place, e.g. a symmetric room: a wrong fit merged into the tracking map would
-    bend every later one)."""
-    half = min(tc.search_sigmas * float(np.sqrt(max(var_theta, 0.0))), np.pi)
+    inliers among those where the prediction allows (:func:`_agrees`); None if there is none,
+    or if another pose is accepted with nearly as many (an ambiguous place, e.g. a symmetric
+    room: a wrong fit merged into the tracking map would bend every later one)."""
+    half = min(tc.search_sigmas * float(np.sqrt(max(float(P0a[2, 2]), 0.0))), np.pi)
     n = int(half // tc.search_step_rad)
     fits = []
     for j in [k for i in range(1, n + 1) for k in (i, -i)]:
         T = np.asarray(T0a, float).copy()
         T[2] = wrap_angle(T[2] + j * tc.search_step_rad)
         res = register_scan(pts, cloud, T, reg, prior_information=prior)
-        if res.accepted and res.converged:
+        if _agrees(res, T0a, P0a, tc.agree_chi2):
             fits.append(res)
     if not fits:
         return None

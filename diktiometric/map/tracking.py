@@ -57,6 +57,9 @@ class TrackingConfig:
     search_agree_m: float = 0.05
     search_agree_rad: float = float(np.deg2rad(2.0))
     search_margin: float = 0.2
+    # A fit is kept only if its position agrees with the prediction's: d² (2 dof) under the
+    # two covariances at most this (χ²(2) at 99.9 %; None: no check). See mapping._agrees.
+    agree_chi2: float | None = 13.82
     drift_xy_m: float = 0.01
     drift_xy_per_m: float = 0.01
     drift_theta_rad: float = float(np.deg2rad(0.2))
@@ -67,6 +70,8 @@ class TrackingConfig:
             v = getattr(self, name)
             if not (v > 0 and math.isfinite(v)):
                 raise ConfigError(f"TrackingConfig.{name} must be positive and finite, got {v}")
+        if self.agree_chi2 is not None and not self.agree_chi2 > 0:
+            raise ConfigError("TrackingConfig.agree_chi2 must be positive or None")
         if not (self.search_sigmas >= 0 and self.search_step_rad > 0):
             raise ConfigError("TrackingConfig: search_sigmas must be >= 0 and search_step_rad > 0")
         for name in ("drift_xy_m", "drift_xy_per_m", "drift_theta_rad", "drift_theta_per_m"):
