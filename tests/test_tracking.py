@@ -112,3 +112,27 @@ def test_a_turn_whose_odometry_is_tens_of_degrees_off_is_still_tracked():
     no_search = dataclasses.replace(MappingConfig().tracking, search_sigmas=0.0)
     other = _run(obs, MappingConfig(tracking=no_search))
     assert other.steps[-1].reason.startswith("tracking:")
+
+
+def test_a_fit_counts_only_where_the_prediction_allows_its_position():
+    """The tracking fit's agreement gate (mapping._agrees): a fit that slid 2 m from a
+    prediction sure to centimetres (a corridor's alias) is refused; one whose heading is far
+    from the prediction's but whose position agrees is kept (a turn's odometry can be tens of
+    degrees off); a refused fit never counts; without the gate any accepted fit does."""
+    from diktiometric.lasmap.matching.scan_to_map import ACCEPTED, REFUSED, ScanToMapResult
+    from diktiometric.map.mapping import _agrees
+
+    T0a = np.array([1.0, 2.0, 0.3])
+    P0a = np.diag([0.05**2, 0.05**2, np.deg2rad(10.0) ** 2])
+    cov = np.diag([0.01**2, 0.01**2, np.deg2rad(0.5) ** 2])
+
+    def fit(x, y, th, status=ACCEPTED):
+        return ScanToMapResult(status, np.array([x, y, th]), cov, 0.9, 0.01, 0.04, 5)
+
+    chi2 = TrackingConfig().agree_chi2
+    assert not _agrees(fit(3.0, 2.0, 0.3), T0a, P0a, chi2)  # 2 m along x
+    assert _agrees(fit(1.05, 2.03, 0.3 + np.deg2rad(30.0)), T0a, P0a, chi2)
+    assert not _agrees(fit(1.0, 2.0, 0.3, REFUSED), T0a, P0a, chi2)
+    assert _agrees(fit(3.0, 2.0, 0.3), T0a, P0a, None)
+    with pytest.raises(ConfigError):
+        TrackingConfig(agree_chi2=0.0)
