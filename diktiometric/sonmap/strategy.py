@@ -106,7 +106,8 @@ def in_sight(
     unsettled: np.ndarray | None = None,
 ) -> np.ndarray:
     """The cells a sensing from one of the ``stand`` cells (a boolean mask: where the robot
-    can stand) can reach: within ``sight_m`` of them along 8-connected paths through cells
+    can stand) can reach: within ``sight_m`` of them along 4-connected paths (a path crosses
+    cell faces: a wall drawn diagonally, cell corner to corner, stops it) through cells
     neither held occupied (p >= ``planner.occupied_thresh``) nor ``unsettled``, plus the first
     such cell where a path stops (a wall's face is seen; what lies behind it is not)."""
     from scipy import ndimage
@@ -115,9 +116,9 @@ def in_sight(
     if unsettled is not None:
         through &= ~unsettled
     steps = max(int(math.ceil(sight_m / grid.spec.resolution_m)), 1)
-    eight = np.ones((3, 3), dtype=bool)
-    seen = ndimage.binary_dilation(stand & through, eight, iterations=steps, mask=through)
-    return ndimage.binary_dilation(seen, eight) | stand
+    four = ndimage.generate_binary_structure(2, 1)
+    seen = ndimage.binary_dilation(stand & through, four, iterations=steps, mask=through)
+    return ndimage.binary_dilation(seen, four) | stand
 
 
 def reducible_entropy(
