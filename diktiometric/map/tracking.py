@@ -58,8 +58,8 @@ class TrackingConfig:
     search_agree_rad: float = float(np.deg2rad(2.0))
     search_margin: float = 0.2
     # A fit is kept only if its position agrees with the prediction's: d² (2 dof) under the
-    # two covariances at most this (χ²(2) at 99.9 %; None: no check). See mapping._agrees.
-    agree_chi2: float | None = 13.82
+    # two covariances at most this (χ²(2) at 99.99 %; None: no check). See mapping._agrees.
+    agree_chi2: float | None = 18.42
     drift_xy_m: float = 0.01
     drift_xy_per_m: float = 0.01
     drift_theta_rad: float = float(np.deg2rad(0.2))
