@@ -25,6 +25,7 @@ from diktiometric.map import exports
 from diktiometric.map.laser_grid import laser_grid
 from diktiometric.map.mapping import Mapper, MappingConfig
 from diktiometric.map.persistence import load_map, save_map
+from diktiometric.map.refine import RefineConfig, refine_mapped
 from diktiometric.results import write_json
 from diktiometric.runners.progress import progress_bar
 from diktiometric.sink import Sink, log_observation
@@ -58,6 +59,9 @@ class OptimizeConfig:
     lenient: bool = False
     grid: bool | None = None
     grid_resolution_m: float = 0.05
+    # After the network's solve, every keyframe registered again at the optimised estimate and
+    # the keyframe graph solved (diktiometric.map.refine); the trajectory is the refined one.
+    refine: RefineConfig = RefineConfig()
 
 
 @dataclass(frozen=True)
@@ -165,7 +169,12 @@ def optimize_log(
     if sink is not None:
         sink.flush()
     stamps = np.asarray(mapper.trajectory.stamps_s, float)
-    poses = mapper.poses_world()
+    poses = network_poses = mapper.poses_world()
+    refined = None
+    if config.refine.enabled and mapper.map.places and mapper.indeterminate is None:
+        refined_poses, refined = refine_mapped(mapper, observations, config.refine)
+        if refined_poses is not None:
+            poses = refined_poses
     t2 = time.perf_counter()
     products = _export(mapper, out_dir, observations, stamps, poses, config)
     export_s = time.perf_counter() - t2
@@ -193,10 +202,14 @@ def optimize_log(
         "skipped_lines": int(run.skipped),
         "bad_lines": bad_lines_by_reason(run.problems),
         "synthetic_odometry": synthetic_note,
+        "refinement": None
+        if refined is None
+        else (refined.summary() if not isinstance(refined, str) else {"skipped": refined}),
         "errors": None
         if ref is None
         else {
             "optimised": _errors(stamps, poses, ref),
+            "network": _errors(stamps, network_poses, ref) if refined is not None else None,
             "odometry": _errors(odom_stamps, odom, ref),
         },
         "products": products,

@@ -1,0 +1,326 @@
+"""Offline refinement of a logged run: every keyframe re-registered at the optimised estimate.
+
+The network of places fixes place frames from the arcs and loops the online mapping found;
+inside a place the views stay at their tracked D, and loops are only sought where the gates
+of a *new* place let them. Offline, with the whole run optimised, every keyframe can be looked
+at again from where it now stands:
+
+1. **Sequential**: each keyframe's scan registered against the points of the ``window``
+   keyframes before it, drawn in the frame of the one just before at the current estimate
+   (``lasmap.matching.scan_to_map``, from the estimate's relative pose);
+2. **Overlap**: each keyframe registered against a short stretch (``partner_half`` either
+   side) of every older keyframe within ``radius_m`` of it under the estimate and at least
+   ``min_gap`` keyframes back — not only the loops the online gates found. At most
+   ``max_partners`` stretches per keyframe, the nearest first, ``2 partner_half + 1``
+   keyframes apart so each is a different pass.
+3. A registration is kept only if it lands within ``gate_m`` / ``gate_rad`` of the estimate
+   (the optimised map is locally right: a fit farther away is an alias). One the scans leave
+   free along one translation (a corridor, information ratio under
+   ``min_information_ratio``) keeps its information without that axis: it still holds the
+   heading and the lateral position.
+4. A pose graph over the keyframes: the odometric increment between consecutive keyframes
+   (the mapping's odometry model, known inliers) and every kept registration as a
+   ``BetweenFactorPose2`` (covariance scaled by ``cov_scale``, floored), solved by graduated
+   non-convexity (``graph.network.PlaceNetwork`` with the keyframes as its nodes; the
+   registrations are GNC's outlier candidates). Then again from the new estimate
+   (``iterations``).
+
+A recorded observation that is not a keyframe follows its keyframe rigidly: its pose is moved
+by the same correction. Poses ``[x, y, theta]`` (metres, radians); covariances of registered
+pairs in gtsam's tangent form, the odometry's in the additive form converted by
+``diktiometric.map.se2``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from diktiometric.lasmap.matching.scan_to_map import PlaceMap as PointMap
+from diktiometric.lasmap.matching.scan_to_map import (
+    ScanToMapConfig,
+    register_scan,
+    without_free_axis,
+)
+from diktiometric.map import se2
+from graph.network import PlaceNetwork
+from sensors.errors import ConfigError
+from sensors.geometry import between, compose, inverse, transform_points, wrap_angle
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """The refinement's settings (metres, radians)."""
+
+    enabled: bool = True
+    iterations: int = 2
+    window: int = 3  # keyframes before one whose points its sequential fit is registered on
+    radius_m: float = 3.0  # older keyframes this close under the estimate are tried
+    min_gap: int = 10  # ... when at least this many keyframes back (nearer: the window's)
+    max_partners: int = 2
+    partner_half: int = 2  # a partner's stretch: its keyframes this many either side
+    gate_m: float = 0.3  # a fit farther than this from the estimate is refused
+    gate_rad: float = float(np.deg2rad(5.0))
+    # Registration: the mapping's loop settings but a corridor's fit kept (axis removed).
+    registration: ScanToMapConfig = ScanToMapConfig(
+        gates_m=(0.5, 0.25, 0.1),
+        min_inlier_fraction=0.5,
+        max_rmse_m=0.05,
+        min_information_ratio=0.0,
+    )
+    min_information_ratio: float = 0.02  # under this the weakest translation is dropped
+    free_axis_sigma_m: float = 10.0  # what a dropped axis keeps, so the factor is full rank
+    # A fit's covariance assumes independent residuals; neighbouring ones are not (variance
+    # scale), and no fit is trusted beyond the floor.
+    cov_scale: float = 5.0
+    floor_sigmas: tuple[float, float, float] = (0.01, 0.01, float(np.deg2rad(0.25)))
+    point_cell_m: float = 0.05
+
+    def __post_init__(self) -> None:
+        if self.iterations < 1 or self.window < 1 or self.max_partners < 0:
+            raise ConfigError("RefineConfig: iterations and window >= 1, max_partners >= 0")
+        if self.partner_half < 0 or self.min_gap <= self.window:
+            raise ConfigError("RefineConfig: partner_half >= 0 and min_gap > window")
+        if not (self.radius_m > 0 and self.gate_m > 0 and self.gate_rad > 0):
+            raise ConfigError("RefineConfig: radius_m, gate_m and gate_rad must be positive")
+        if not self.cov_scale >= 1.0:
+            raise ConfigError("RefineConfig: cov_scale must be >= 1")
+
+
+@dataclass(frozen=True)
+class Pair:
+    """A kept registration: keyframe ``target`` (position in the keyframe list) in the frame of
+    keyframe ``source``, ``T_source_target`` with its tangent covariance; ``kind`` is
+    ``sequential`` or ``overlap``; ``degenerate``: its free axis was dropped."""
+
+    source: int
+    target: int
+    T_source_target: np.ndarray
+    cov: np.ndarray
+    kind: str
+    degenerate: bool
+
+
+@dataclass
+class RefineResult:
+    """Refined ``T_world_key`` of every keyframe (in the order given), what each round added
+    and kept, and the time spent (wall and CPU seconds)."""
+
+    poses: np.ndarray
+    pairs: list[Pair] = field(repr=False)
+    rejected: set[int] = field(repr=False)  # indices in ``pairs`` GNC gave weight < 0.5
+    rounds: list[dict] = field(default_factory=list)
+    wall_s: float = 0.0
+    cpu_s: float = 0.0
+
+    def summary(self) -> dict:
+        def count(kind: str, degenerate: bool | None = None, rejected: bool | None = None):
+            return sum(
+                1
+                for k, p in enumerate(self.pairs)
+                if p.kind == kind
+                and (degenerate is None or p.degenerate == degenerate)
+                and (rejected is None or (k in self.rejected) == rejected)
+            )
+
+        return {
+            "keyframes": len(self.poses),
+            "sequential": count("sequential"),
+            "sequential_degenerate": count("sequential", degenerate=True),
+            "overlap": count("overlap"),
+            "overlap_degenerate": count("overlap", degenerate=True),
+            "rejected_sequential": count("sequential", rejected=True),
+            "rejected_overlap": count("overlap", rejected=True),
+            "rounds": self.rounds,
+            "wall_time_s": round(self.wall_s, 3),
+            "cpu_time_s": round(self.cpu_s, 3),
+        }
+
+
+def refine(
+    T_world_key: np.ndarray,
+    points_key: list[np.ndarray],
+    odom_key: np.ndarray,
+    odometry_cov,
+    config: RefineConfig = RefineConfig(),
+) -> RefineResult:
+    """Refine keyframe poses (see the module docstring).
+
+    ``T_world_key`` (N, 3): the optimised estimate; ``points_key``: each keyframe's echo points
+    (robot frame); ``odom_key`` (N, 3): its odometric pose; ``odometry_cov(delta)``: the 3×3
+    covariance (additive form) of an odometric increment ``T_prev_next``.
+    """
+    t0, c0 = time.perf_counter(), time.process_time()
+    poses = np.asarray(T_world_key, float).reshape(-1, 3).copy()
+    odom = np.asarray(odom_key, float).reshape(-1, 3)
+    if len(points_key) != len(poses) or len(odom) != len(poses):
+        raise ConfigError("refine: one pose, one scan and one odometric pose a keyframe")
+    pairs: list[Pair] = []
+    rejected: set[int] = set()
+    rounds = []
+    for _ in range(config.iterations):
+        if len(poses) < 2:
+            break
+        tried = {"sequential": 0, "overlap": 0}
+        pairs = _sequential(poses, points_key, config, tried) + _overlaps(
+            poses, points_key, config, tried
+        )
+        poses, rejected, error = _solve(poses, odom, pairs, odometry_cov)
+        rounds.append(
+            {
+                "tried": tried,
+                "kept": {k: sum(1 for p in pairs if p.kind == k) for k in tried},
+                "rejected": len(rejected),
+                "error_initial": error[0],
+                "error_final": error[1],
+            }
+        )
+    return RefineResult(
+        poses,
+        pairs,
+        rejected,
+        rounds,
+        time.perf_counter() - t0,
+        time.process_time() - c0,
+    )
+
+
+def _cloud(poses, points_key, members, frame: int, cell_m: float) -> PointMap:
+    """The points of keyframes ``members`` in the frame of keyframe ``frame``."""
+    cloud = PointMap(cell_m)
+    T_frame_world = inverse(poses[frame])
+    for k in members:
+        cloud.add(transform_points(compose(T_frame_world, poses[k]), points_key[k]))
+    return cloud
+
+
+def _register(poses, points_key, i: int, frame: int, cloud, kind: str, c: RefineConfig):
+    """Keyframe ``i`` registered on ``cloud`` (frame of keyframe ``frame``) from the estimate;
+    the kept pair or None."""
+    T_pred = between(poses[frame], poses[i])
+    res = register_scan(points_key[i], cloud, T_pred, c.registration)
+    if not res.accepted or not res.converged or res.cov is None:
+        return None
+    e = between(T_pred, res.T_place_scan)
+    if np.hypot(e[0], e[1]) > c.gate_m or abs(wrap_angle(e[2])) > c.gate_rad:
+        return None
+    info = np.linalg.inv(res.cov * c.cov_scale)
+    degenerate = res.information_ratio < c.min_information_ratio
+    if degenerate:
+        kept = without_free_axis(info)
+        w, V = np.linalg.eigh(info[:2, :2])
+        u = np.array([V[0, 0], V[1, 0], 0.0])
+        info = kept + np.outer(u, u) / c.free_axis_sigma_m**2
+    cov = np.linalg.inv(info)
+    floor = np.square(np.asarray(c.floor_sigmas, float))
+    cov = 0.5 * (cov + cov.T) + np.diag(floor)
+    return Pair(frame, i, res.T_place_scan, cov, kind, bool(degenerate))
+
+
+def _sequential(poses, points_key, c: RefineConfig, tried: dict) -> list[Pair]:
+    out = []
+    for i in range(1, len(poses)):
+        members = range(max(0, i - c.window), i)
+        cloud = _cloud(poses, points_key, members, i - 1, c.point_cell_m)
+        tried["sequential"] += 1
+        p = _register(poses, points_key, i, i - 1, cloud, "sequential", c)
+        if p is not None:
+            out.append(p)
+    return out
+
+
+def _overlaps(poses, points_key, c: RefineConfig, tried: dict) -> list[Pair]:
+    """Each keyframe against up to ``max_partners`` older stretches within ``radius_m``."""
+    if c.max_partners == 0 or len(poses) <= c.min_gap:
+        return []
+    n = len(poses)
+    tree = cKDTree(poses[:, :2])
+    out = []
+    for i in range(c.min_gap, n):
+        near = [j for j in tree.query_ball_point(poses[i, :2], c.radius_m) if j <= i - c.min_gap]
+        if not near:
+            continue
+        near.sort(key=lambda j: (np.hypot(*(poses[j, :2] - poses[i, :2])), j))
+        chosen: list[int] = []
+        for j in near:
+            if all(abs(j - k) > 2 * c.partner_half for k in chosen):
+                chosen.append(j)
+            if len(chosen) == c.max_partners:
+                break
+        for j in chosen:
+            lo, hi = max(0, j - c.partner_half), min(i - c.min_gap, j + c.partner_half)
+            cloud = _cloud(poses, points_key, range(lo, hi + 1), j, c.point_cell_m)
+            tried["overlap"] += 1
+            p = _register(poses, points_key, i, j, cloud, "overlap", c)
+            if p is not None:
+                out.append(p)
+    return out
+
+
+def _solve(poses, odom, pairs: list[Pair], odometry_cov):
+    """The keyframe pose graph solved by GNC: new poses, the rejected pairs' indices, and the
+    graph's error before and after."""
+    net = PlaceNetwork()
+    for k, T in enumerate(poses):
+        net.add_place(k, T)
+    for k in range(1, len(poses)):
+        delta = between(odom[k - 1], odom[k])
+        cov = se2.to_tangent(delta, se2.symmetrise(odometry_cov(delta)))
+        net.add_arc(k - 1, k, delta, cov)
+    first_pair = len(net.arcs)
+    for p in pairs:
+        net.add_arc(p.source, p.target, p.T_source_target, p.cov, loop=True)
+    sol = net.solve_batch("gnc")
+    new = np.array([sol.poses[k] for k in range(len(poses))])
+    rejected = {k - first_pair for k, w in sol.loop_weights.items() if w < 0.5}
+    return new, rejected, (round(sol.error_initial, 3), round(sol.error_final, 3))
+
+
+def follow_keyframes(
+    T_world_robot: np.ndarray, keyframe: list[bool], T_world_key_new: np.ndarray
+) -> np.ndarray:
+    """Every recorded pose moved with its keyframe: a keyframe takes its refined pose, an
+    observation after it the same correction ``T_new T_old⁻¹`` applied on the left of its own
+    pose relative to that keyframe (``T_world_key_new`` in keyframe order)."""
+    old = np.asarray(T_world_robot, float).reshape(-1, 3)
+    out = old.copy()
+    k = -1
+    T_key_old = T_key_new = None
+    for n, is_key in enumerate(keyframe):
+        if is_key:
+            k += 1
+            T_key_old, T_key_new = old[n], T_world_key_new[k]
+            out[n] = T_key_new
+        elif T_key_old is not None:
+            out[n] = compose(T_key_new, between(T_key_old, old[n]))
+    if k + 1 != len(T_world_key_new):
+        raise ConfigError(f"follow_keyframes: {k + 1} keyframes, {len(T_world_key_new)} poses")
+    return out
+
+
+def refine_mapped(mapper, observations, config: RefineConfig = RefineConfig()):
+    """Refine a mapped run: its keyframes' scans (their local views' echo points, robot frame)
+    from ``observations``, their poses from ``mapper`` after its offline solve. Returns every
+    recorded observation's refined ``T_world_robot`` and the :class:`RefineResult`, or
+    ``(None, reason)`` when it cannot run (a keyframe whose scan is not in ``observations``:
+    a map continued from another log)."""
+    from diktiometric.lasmap.features import extract_local_view
+
+    traj = mapper.trajectory
+    by_index = {o.index: o for o in observations if o.scan is not None}
+    keys = [i for i, k in zip(traj.indices, traj.keyframe, strict=True) if k]
+    missing = [i for i in keys if i not in by_index]
+    if missing:
+        return None, f"{len(missing)} keyframe scan(s) not in this log (first index {missing[0]})"
+    poses_all = mapper.poses_world()
+    at_key = np.flatnonzero(np.asarray(traj.keyframe, bool))
+    features = mapper.config.features
+    points = [
+        extract_local_view(by_index[i].scan, features, index=i).points_xy for i in keys
+    ]
+    odom = np.array([by_index[i].odom_pose for i in keys], float).reshape(-1, 3)
+    result = refine(poses_all[at_key], points, odom, mapper.config.odometry_cov, config)
+    return follow_keyframes(poses_all, traj.keyframe, result.poses), result
