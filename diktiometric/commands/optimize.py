@@ -36,6 +36,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="skip bad log lines (counted by reason in summary.json) instead of stopping",
     )
+    parser.add_argument(
+        "--refine",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="after the network's solve, register every keyframe again at the optimised "
+        "estimate, against its predecessors and every older keyframe it overlaps, and solve "
+        "the keyframe graph (diktiometric.map.refine; the trajectory is the refined one); "
+        "default: on, off with --policy paper",
+    )
     parser.add_argument("--no-figure", action="store_true", help="do not draw map.png")
     parser.add_argument("--out", required=True, help="results folder")
     add_live_arguments(parser)
@@ -46,6 +55,7 @@ def run(args: argparse.Namespace) -> int:
 
     from diktiometric.commands.simulate import close_live_sink, open_live_sink
     from diktiometric.map.mapping import MappingConfig
+    from diktiometric.map.refine import RefineConfig
     from diktiometric.runners.optimize import FIGURE_NAME, OptimizeConfig, optimize_log
     from sensors.logs.synthetic import parse_sigmas
 
@@ -58,6 +68,7 @@ def run(args: argparse.Namespace) -> int:
         else parse_sigmas(args.synthetic_odometry),
         seed=args.seed,
         lenient=args.skip_bad_lines,
+        refine=RefineConfig(enabled=args.policy != "paper" if args.refine is None else args.refine),
     )
     sink = open_live_sink(args, occupancy=False)
     try:
@@ -88,6 +99,15 @@ def run(args: argparse.Namespace) -> int:
         f"{s['loop_closures']} loop closures ({s['rejected_loop_closures']} rejected); "
         f"{s['scans_per_s']} scans/s"
     )
+    r = s["refinement"]
+    if r and "skipped" in r:
+        print(f"refinement skipped: {r['skipped']}")
+    elif r:
+        print(
+            f"refinement: {r['sequential']} sequential and {r['overlap']} overlap pairs "
+            f"({r['rejected_sequential'] + r['rejected_overlap']} rejected), "
+            f"{r['cpu_time_s']:.1f} CPU-s"
+        )
     if s["optimisation"]["status"] != "solved":
         print(f"optimize: warning: {s['optimisation']['message']}")
     if s["skipped_lines"]:

@@ -14,10 +14,10 @@ at again from where it now stands:
    ``max_partners`` stretches per keyframe, the nearest first, ``2 partner_half + 1``
    keyframes apart so each is a different pass.
 3. A registration is kept only if it lands within ``gate_m`` / ``gate_rad`` of the estimate
-   (the optimised map is locally right: a fit farther away is an alias). One the scans leave
-   free along one translation (a corridor, information ratio under
-   ``min_information_ratio``) keeps its information without that axis: it still holds the
-   heading and the lateral position.
+   (the optimised map is locally right: a fit farther away is an alias). A corridor's fit is
+   kept with the scan's own information: weak along the corridor, so the odometry and the
+   other pairs hold that direction (dropping it outright was worse, measured in
+   docs/mapping.md).
 4. A pose graph over the keyframes: the odometric increment between consecutive keyframes
    (the mapping's odometry model, known inliers) and every kept registration as a
    ``BetweenFactorPose2`` (covariance scaled by ``cov_scale``, floored), solved by graduated
@@ -39,16 +39,17 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
+from diktiometric.lasmap.features import extract_local_view
 from diktiometric.lasmap.matching.scan_to_map import PlaceMap as PointMap
-from diktiometric.lasmap.matching.scan_to_map import (
-    ScanToMapConfig,
-    register_scan,
-    without_free_axis,
-)
+from diktiometric.lasmap.matching.scan_to_map import ScanToMapConfig, register_scan
 from diktiometric.map import se2
 from graph.network import PlaceNetwork
 from sensors.errors import ConfigError
 from sensors.geometry import between, compose, inverse, transform_points, wrap_angle
+
+# A fit with a smaller information ratio is counted as a corridor's (the mapping's tracking
+# fit calls it degenerate: ScanToMapConfig.min_information_ratio).
+CORRIDOR_RATIO = ScanToMapConfig().min_information_ratio
 
 
 @dataclass(frozen=True)
@@ -62,17 +63,15 @@ class RefineConfig:
     min_gap: int = 10  # ... when at least this many keyframes back (nearer: the window's)
     max_partners: int = 2
     partner_half: int = 2  # a partner's stretch: its keyframes this many either side
-    gate_m: float = 0.3  # a fit farther than this from the estimate is refused
-    gate_rad: float = float(np.deg2rad(5.0))
-    # Registration: the mapping's loop settings but a corridor's fit kept (axis removed).
+    gate_m: float = 1.0  # a fit farther than this from the estimate is refused
+    gate_rad: float = float(np.deg2rad(10.0))
+    # Registration: the mapping's loop settings, a corridor's fit kept.
     registration: ScanToMapConfig = ScanToMapConfig(
-        gates_m=(0.5, 0.25, 0.1),
+        gates_m=(1.0, 0.5, 0.25, 0.1),
         min_inlier_fraction=0.5,
         max_rmse_m=0.05,
         min_information_ratio=0.0,
     )
-    min_information_ratio: float = 0.02  # under this the weakest translation is dropped
-    free_axis_sigma_m: float = 10.0  # what a dropped axis keeps, so the factor is full rank
     # A fit's covariance assumes independent residuals; neighbouring ones are not (variance
     # scale), and no fit is trusted beyond the floor.
     cov_scale: float = 5.0
@@ -94,14 +93,15 @@ class RefineConfig:
 class Pair:
     """A kept registration: keyframe ``target`` (position in the keyframe list) in the frame of
     keyframe ``source``, ``T_source_target`` with its tangent covariance; ``kind`` is
-    ``sequential`` or ``overlap``; ``degenerate``: its free axis was dropped."""
+    ``sequential`` or ``overlap``; ``information_ratio``: the fit's smallest over largest
+    translational information (a corridor's is near 0)."""
 
     source: int
     target: int
     T_source_target: np.ndarray
     cov: np.ndarray
     kind: str
-    degenerate: bool
+    information_ratio: float
 
 
 @dataclass
@@ -115,25 +115,29 @@ class RefineResult:
     rounds: list[dict] = field(default_factory=list)
     wall_s: float = 0.0
     cpu_s: float = 0.0
+    # Kept overlap pairs between keyframes of two places no arc of the network joins: the
+    # links the online loop closure did not find (filled by refine_mapped).
+    new_links: int | None = None
 
     def summary(self) -> dict:
-        def count(kind: str, degenerate: bool | None = None, rejected: bool | None = None):
+        def count(kind: str, corridor: bool | None = None, rejected: bool | None = None):
             return sum(
                 1
                 for k, p in enumerate(self.pairs)
                 if p.kind == kind
-                and (degenerate is None or p.degenerate == degenerate)
+                and (corridor is None or (p.information_ratio < CORRIDOR_RATIO) == corridor)
                 and (rejected is None or (k in self.rejected) == rejected)
             )
 
         return {
             "keyframes": len(self.poses),
             "sequential": count("sequential"),
-            "sequential_degenerate": count("sequential", degenerate=True),
+            "sequential_corridor": count("sequential", corridor=True),
             "overlap": count("overlap"),
-            "overlap_degenerate": count("overlap", degenerate=True),
+            "overlap_corridor": count("overlap", corridor=True),
             "rejected_sequential": count("sequential", rejected=True),
             "rejected_overlap": count("overlap", rejected=True),
+            "overlap_between_unjoined_places": self.new_links,
             "rounds": self.rounds,
             "wall_time_s": round(self.wall_s, 3),
             "cpu_time_s": round(self.cpu_s, 3),
@@ -207,17 +211,9 @@ def _register(poses, points_key, i: int, frame: int, cloud, kind: str, c: Refine
     e = between(T_pred, res.T_place_scan)
     if np.hypot(e[0], e[1]) > c.gate_m or abs(wrap_angle(e[2])) > c.gate_rad:
         return None
-    info = np.linalg.inv(res.cov * c.cov_scale)
-    degenerate = res.information_ratio < c.min_information_ratio
-    if degenerate:
-        kept = without_free_axis(info)
-        w, V = np.linalg.eigh(info[:2, :2])
-        u = np.array([V[0, 0], V[1, 0], 0.0])
-        info = kept + np.outer(u, u) / c.free_axis_sigma_m**2
-    cov = np.linalg.inv(info)
     floor = np.square(np.asarray(c.floor_sigmas, float))
-    cov = 0.5 * (cov + cov.T) + np.diag(floor)
-    return Pair(frame, i, res.T_place_scan, cov, kind, bool(degenerate))
+    cov = se2.symmetrise(res.cov * c.cov_scale, floor)
+    return Pair(frame, i, res.T_place_scan, cov, kind, float(res.information_ratio))
 
 
 def _sequential(poses, points_key, c: RefineConfig, tried: dict) -> list[Pair]:
@@ -307,8 +303,6 @@ def refine_mapped(mapper, observations, config: RefineConfig = RefineConfig()):
     recorded observation's refined ``T_world_robot`` and the :class:`RefineResult`, or
     ``(None, reason)`` when it cannot run (a keyframe whose scan is not in ``observations``:
     a map continued from another log)."""
-    from diktiometric.lasmap.features import extract_local_view
-
     traj = mapper.trajectory
     by_index = {o.index: o for o in observations if o.scan is not None}
     keys = [i for i, k in zip(traj.indices, traj.keyframe, strict=True) if k]
@@ -318,9 +312,17 @@ def refine_mapped(mapper, observations, config: RefineConfig = RefineConfig()):
     poses_all = mapper.poses_world()
     at_key = np.flatnonzero(np.asarray(traj.keyframe, bool))
     features = mapper.config.features
-    points = [
-        extract_local_view(by_index[i].scan, features, index=i).points_xy for i in keys
-    ]
+    points = [extract_local_view(by_index[i].scan, features, index=i).points_xy for i in keys]
     odom = np.array([by_index[i].odom_pose for i in keys], float).reshape(-1, 3)
     result = refine(poses_all[at_key], points, odom, mapper.config.odometry_cov, config)
+    place_of = [traj.place_ids[n] for n in at_key]
+    joined = {frozenset((a.source, a.target)) for a in mapper.map.arcs}
+    result.new_links = sum(
+        1
+        for k, p in enumerate(result.pairs)
+        if p.kind == "overlap"
+        and k not in result.rejected
+        and place_of[p.source] != place_of[p.target]
+        and frozenset((place_of[p.source], place_of[p.target])) not in joined
+    )
     return follow_keyframes(poses_all, traj.keyframe, result.poses), result

@@ -7,6 +7,11 @@ The folder holds ``config.json``, ``summary.json`` (keys in ``docs/mapping.md``)
 ``odometry.tum``, ``corners.ply``, ``polylines.ply`` and, for a log without sonar (a real
 robot's), a laser occupancy grid ``map.yaml`` + ``map.pgm``. The whole-map figure is drawn by
 the command from the result (the runner never imports viz).
+
+After the network's offline solve the keyframes are refined (``diktiometric.map.refine``,
+``OptimizeConfig.refine``): the trajectory, its errors, ``trajectory.tum`` and the grid are the
+refined ones; ``map.json`` and ``network.g2o`` hold the network of places as it was solved,
+and ``errors.network`` its trajectory's errors.
 """
 
 from __future__ import annotations
@@ -170,11 +175,13 @@ def optimize_log(
         sink.flush()
     stamps = np.asarray(mapper.trajectory.stamps_s, float)
     poses = network_poses = mapper.poses_world()
-    refined = None
+    refinement = None
     if config.refine.enabled and mapper.map.places and mapper.indeterminate is None:
         refined_poses, refined = refine_mapped(mapper, observations, config.refine)
-        if refined_poses is not None:
-            poses = refined_poses
+        if refined_poses is None:
+            refinement = {"skipped": refined}
+        else:
+            poses, refinement = refined_poses, refined.summary()
     t2 = time.perf_counter()
     products = _export(mapper, out_dir, observations, stamps, poses, config)
     export_s = time.perf_counter() - t2
@@ -202,14 +209,12 @@ def optimize_log(
         "skipped_lines": int(run.skipped),
         "bad_lines": bad_lines_by_reason(run.problems),
         "synthetic_odometry": synthetic_note,
-        "refinement": None
-        if refined is None
-        else (refined.summary() if not isinstance(refined, str) else {"skipped": refined}),
+        "refinement": refinement,
         "errors": None
         if ref is None
         else {
             "optimised": _errors(stamps, poses, ref),
-            "network": _errors(stamps, network_poses, ref) if refined is not None else None,
+            "network": None if poses is network_poses else _errors(stamps, network_poses, ref),
             "odometry": _errors(odom_stamps, odom, ref),
         },
         "products": products,
