@@ -63,11 +63,13 @@ class RefineConfig:
     min_gap: int = 10  # ... when at least this many keyframes back (nearer: the window's)
     max_partners: int = 2
     partner_half: int = 2  # a partner's stretch: its keyframes this many either side
-    gate_m: float = 1.0  # a fit farther than this from the estimate is refused
-    gate_rad: float = float(np.deg2rad(10.0))
+    # A fit farther than this from the estimate is refused. Wider (1 m, 10°, registration
+    # gates from 1 m) halved aces' ATE but let aliased fits bend intel-raw (docs/mapping.md).
+    gate_m: float = 0.3
+    gate_rad: float = float(np.deg2rad(5.0))
     # Registration: the mapping's loop settings, a corridor's fit kept.
     registration: ScanToMapConfig = ScanToMapConfig(
-        gates_m=(1.0, 0.5, 0.25, 0.1),
+        gates_m=(0.5, 0.25, 0.1),
         min_inlier_fraction=0.5,
         max_rmse_m=0.05,
         min_information_ratio=0.0,
