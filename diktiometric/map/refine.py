@@ -19,11 +19,13 @@ at again from where it now stands:
    other pairs hold that direction (dropping it outright was worse, measured in
    docs/mapping.md).
 4. A pose graph over the keyframes: the odometric increment between consecutive keyframes
-   (the mapping's odometry model, known inliers) and every kept registration as a
-   ``BetweenFactorPose2`` (covariance scaled by ``cov_scale``, floored), solved by graduated
-   non-convexity (``graph.network.PlaceNetwork`` with the keyframes as its nodes; the
-   registrations are GNC's outlier candidates). Then again from the new estimate
-   (``iterations``).
+   (the mapping's odometry model, known inliers), the network's kept loop arcs between the
+   keyframes that opened their places (without them a closure the tight gate of step 3 does
+   not find again would be lost, and the map would spring back towards its open shape), and
+   every kept registration as a ``BetweenFactorPose2`` (covariance scaled by ``cov_scale``,
+   floored), solved by graduated non-convexity (``graph.network.PlaceNetwork`` with the
+   keyframes as its nodes; loops and registrations are GNC's outlier candidates). Then again
+   from the new estimate (``iterations``).
 
 A recorded observation that is not a keyframe follows its keyframe rigidly: its pose is moved
 by the same correction. Poses ``[x, y, theta]`` (metres, radians); covariances of registered
@@ -152,12 +154,14 @@ def refine(
     odom_key: np.ndarray,
     odometry_cov,
     config: RefineConfig = RefineConfig(),
+    loops: list[Pair] = (),
 ) -> RefineResult:
     """Refine keyframe poses (see the module docstring).
 
     ``T_world_key`` (N, 3): the optimised estimate; ``points_key``: each keyframe's echo points
     (robot frame); ``odom_key`` (N, 3): its odometric pose; ``odometry_cov(delta)``: the 3×3
-    covariance (additive form) of an odometric increment ``T_prev_next``.
+    covariance (additive form) of an odometric increment ``T_prev_next``; ``loops``: the
+    network's loop arcs between keyframes, in every round's graph (GNC's candidates too).
     """
     t0, c0 = time.perf_counter(), time.process_time()
     poses = np.asarray(T_world_key, float).reshape(-1, 3).copy()
@@ -174,7 +178,7 @@ def refine(
         pairs = _sequential(poses, points_key, config, tried) + _overlaps(
             poses, points_key, config, tried
         )
-        poses, rejected, error = _solve(poses, odom, pairs, odometry_cov)
+        poses, rejected, error = _solve(poses, odom, pairs, odometry_cov, list(loops))
         rounds.append(
             {
                 "tried": tried,
@@ -258,7 +262,7 @@ def _overlaps(poses, points_key, c: RefineConfig, tried: dict) -> list[Pair]:
     return out
 
 
-def _solve(poses, odom, pairs: list[Pair], odometry_cov):
+def _solve(poses, odom, pairs: list[Pair], odometry_cov, loops: list[Pair]):
     """The keyframe pose graph solved by GNC: new poses, the rejected pairs' indices, and the
     graph's error before and after."""
     net = PlaceNetwork()
@@ -268,6 +272,8 @@ def _solve(poses, odom, pairs: list[Pair], odometry_cov):
         delta = between(odom[k - 1], odom[k])
         cov = se2.to_tangent(delta, se2.symmetrise(odometry_cov(delta)))
         net.add_arc(k - 1, k, delta, cov)
+    for p in loops:
+        net.add_arc(p.source, p.target, p.T_source_target, p.cov, loop=p.kind == "loop")
     first_pair = len(net.arcs)
     for p in pairs:
         net.add_arc(p.source, p.target, p.T_source_target, p.cov, loop=True)
@@ -316,8 +322,9 @@ def refine_mapped(mapper, observations, config: RefineConfig = RefineConfig()):
     features = mapper.config.features
     points = [extract_local_view(by_index[i].scan, features, index=i).points_xy for i in keys]
     odom = np.array([by_index[i].odom_pose for i in keys], float).reshape(-1, 3)
-    result = refine(poses_all[at_key], points, odom, mapper.config.odometry_cov, config)
     place_of = [traj.place_ids[n] for n in at_key]
+    loops = _network_loops(mapper, keys)
+    result = refine(poses_all[at_key], points, odom, mapper.config.odometry_cov, config, loops)
     joined = {frozenset((a.source, a.target)) for a in mapper.map.arcs}
     result.new_links = sum(
         1
@@ -328,3 +335,19 @@ def refine_mapped(mapper, observations, config: RefineConfig = RefineConfig()):
         and frozenset((place_of[p.source], place_of[p.target])) not in joined
     )
     return follow_keyframes(poses_all, traj.keyframe, result.poses), result
+
+
+def _network_loops(mapper, keys: list[int]) -> list[Pair]:
+    """The network's kept loop arcs as pairs between the keyframes that opened their places (a
+    place's frame is its first view's), so the closures the online gates verified stay in the
+    keyframe graph."""
+    position = {i: k for k, i in enumerate(keys)}
+    opened = {p.id: position[p.keyframes[0]] for p in mapper.map.places.values()}
+    out = []
+    for k, a in enumerate(mapper.map.arcs):
+        if k not in mapper.map.rejected_loops:
+            cov = se2.to_tangent(a.T_source_target, a.cov)
+            s, t = opened[a.source], opened[a.target]
+            kind = "loop" if a.loop else "arc"
+            out.append(Pair(s, t, np.asarray(a.T_source_target, float), cov, kind, 1.0))
+    return out
