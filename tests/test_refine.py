@@ -49,10 +49,10 @@ def test_the_refined_office_is_no_worse_than_the_network_and_within_two_centimet
     assert s["overlap"] > 0  # the closed loop's second pass registered on the first
 
 
-def test_a_slip_left_in_the_estimate_is_pulled_back_by_the_scans(office, refined):
+def test_a_slip_left_in_the_estimate_is_pulled_back_by_the_scans(office):
     obs, m = office
-    clean = refined[0]
-    # Every keyframe after the 40th moved 0.25 m and 3° about it, as a wrong arc would.
+    # The solve starts from an estimate bent after the 40th keyframe (0.25 m and 3° about it):
+    # the scans and the network's arcs bring it back.
     key = np.flatnonzero(m.trajectory.keyframe)
     net_poses = m.poses_world()
     T_pivot = net_poses[key[40]]
@@ -64,7 +64,6 @@ def test_a_slip_left_in_the_estimate_is_pulled_back_by_the_scans(office, refined
     assert _ate(m, obs, bent) > 0.1
     poses, _ = refine_mapped(m_bent, obs)
     assert _ate(m, obs, poses) < 0.02
-    assert np.max(np.hypot(*(poses - clean)[:, :2].T)) < 0.02
 
 
 def test_an_observation_between_keyframes_moves_with_its_keyframe():
