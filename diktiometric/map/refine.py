@@ -79,6 +79,9 @@ class RefineConfig:
     # A fit's covariance assumes independent residuals; neighbouring ones are not (variance
     # scale), and no fit is trusted beyond the floor.
     cov_scale: float = 5.0
+    # The network's arcs in the keyframe graph, their covariances scaled as the loop closure
+    # judges them (LoopConfig.chain_cov_scale: registered arcs are optimistic on real scans).
+    network_cov_scale: float = 5.0
     floor_sigmas: tuple[float, float, float] = (0.01, 0.01, float(np.deg2rad(0.25)))
     point_cell_m: float = 0.05
 
@@ -89,16 +92,17 @@ class RefineConfig:
             raise ConfigError("RefineConfig: partner_half >= 0 and min_gap > window")
         if not (self.radius_m > 0 and self.gate_m > 0 and self.gate_rad > 0):
             raise ConfigError("RefineConfig: radius_m, gate_m and gate_rad must be positive")
-        if not self.cov_scale >= 1.0:
-            raise ConfigError("RefineConfig: cov_scale must be >= 1")
+        if not (self.cov_scale >= 1.0 and self.network_cov_scale >= 1.0):
+            raise ConfigError("RefineConfig: cov_scale and network_cov_scale must be >= 1")
 
 
 @dataclass(frozen=True)
 class Pair:
     """A kept registration: keyframe ``target`` (position in the keyframe list) in the frame of
     keyframe ``source``, ``T_source_target`` with its tangent covariance; ``kind`` is
-    ``sequential`` or ``overlap``; ``information_ratio``: the fit's smallest over largest
-    translational information (a corridor's is near 0)."""
+    ``sequential`` or ``overlap`` (for the network's arcs ``arc`` or ``loop``);
+    ``information_ratio``: the fit's smallest over largest translational information (a
+    corridor's is near 0)."""
 
     source: int
     target: int
@@ -154,14 +158,15 @@ def refine(
     odom_key: np.ndarray,
     odometry_cov,
     config: RefineConfig = RefineConfig(),
-    loops: list[Pair] = (),
+    network: list[Pair] = (),
 ) -> RefineResult:
     """Refine keyframe poses (see the module docstring).
 
     ``T_world_key`` (N, 3): the optimised estimate; ``points_key``: each keyframe's echo points
     (robot frame); ``odom_key`` (N, 3): its odometric pose; ``odometry_cov(delta)``: the 3×3
-    covariance (additive form) of an odometric increment ``T_prev_next``; ``loops``: the
-    network's loop arcs between keyframes, in every round's graph (GNC's candidates too).
+    covariance (additive form) of an odometric increment ``T_prev_next``; ``network``: the
+    network's arcs between keyframes (kind ``arc``: known inliers; ``loop``: GNC candidates),
+    in every round's graph.
     """
     t0, c0 = time.perf_counter(), time.process_time()
     poses = np.asarray(T_world_key, float).reshape(-1, 3).copy()
@@ -178,7 +183,7 @@ def refine(
         pairs = _sequential(poses, points_key, config, tried) + _overlaps(
             poses, points_key, config, tried
         )
-        poses, rejected, error = _solve(poses, odom, pairs, odometry_cov, list(loops))
+        poses, rejected, error = _solve(poses, odom, pairs, odometry_cov, list(network))
         rounds.append(
             {
                 "tried": tried,
@@ -262,7 +267,7 @@ def _overlaps(poses, points_key, c: RefineConfig, tried: dict) -> list[Pair]:
     return out
 
 
-def _solve(poses, odom, pairs: list[Pair], odometry_cov, loops: list[Pair]):
+def _solve(poses, odom, pairs: list[Pair], odometry_cov, network: list[Pair]):
     """The keyframe pose graph solved by GNC: new poses, the rejected pairs' indices, and the
     graph's error before and after."""
     net = PlaceNetwork()
@@ -272,7 +277,7 @@ def _solve(poses, odom, pairs: list[Pair], odometry_cov, loops: list[Pair]):
         delta = between(odom[k - 1], odom[k])
         cov = se2.to_tangent(delta, se2.symmetrise(odometry_cov(delta)))
         net.add_arc(k - 1, k, delta, cov)
-    for p in loops:
+    for p in network:
         net.add_arc(p.source, p.target, p.T_source_target, p.cov, loop=p.kind == "loop")
     first_pair = len(net.arcs)
     for p in pairs:
@@ -323,8 +328,8 @@ def refine_mapped(mapper, observations, config: RefineConfig = RefineConfig()):
     points = [extract_local_view(by_index[i].scan, features, index=i).points_xy for i in keys]
     odom = np.array([by_index[i].odom_pose for i in keys], float).reshape(-1, 3)
     place_of = [traj.place_ids[n] for n in at_key]
-    loops = _network_loops(mapper, keys)
-    result = refine(poses_all[at_key], points, odom, mapper.config.odometry_cov, config, loops)
+    network = _network_arcs(mapper, keys, config.network_cov_scale)
+    result = refine(poses_all[at_key], points, odom, mapper.config.odometry_cov, config, network)
     joined = {frozenset((a.source, a.target)) for a in mapper.map.arcs}
     result.new_links = sum(
         1
@@ -337,16 +342,17 @@ def refine_mapped(mapper, observations, config: RefineConfig = RefineConfig()):
     return follow_keyframes(poses_all, traj.keyframe, result.poses), result
 
 
-def _network_loops(mapper, keys: list[int]) -> list[Pair]:
-    """The network's kept loop arcs as pairs between the keyframes that opened their places (a
-    place's frame is its first view's), so the closures the online gates verified stay in the
-    keyframe graph."""
+def _network_arcs(mapper, keys: list[int], cov_scale: float) -> list[Pair]:
+    """The network's arcs (sequential, and loops the robust solve kept) as pairs between the
+    keyframes that opened their places (a place's frame is its first view's), covariances
+    scaled by ``cov_scale``: the refinement adds to the network's closures, never drops one
+    its own tight gate does not find again."""
     position = {i: k for k, i in enumerate(keys)}
     opened = {p.id: position[p.keyframes[0]] for p in mapper.map.places.values()}
     out = []
     for k, a in enumerate(mapper.map.arcs):
         if k not in mapper.map.rejected_loops:
-            cov = se2.to_tangent(a.T_source_target, a.cov)
+            cov = se2.to_tangent(a.T_source_target, a.cov) * cov_scale
             s, t = opened[a.source], opened[a.target]
             kind = "loop" if a.loop else "arc"
             out.append(Pair(s, t, np.asarray(a.T_source_target, float), cov, kind, 1.0))
