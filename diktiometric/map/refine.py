@@ -79,9 +79,10 @@ class RefineConfig:
     # A fit's covariance assumes independent residuals; neighbouring ones are not (variance
     # scale), and no fit is trusted beyond the floor.
     cov_scale: float = 5.0
-    # The network's arcs in the keyframe graph, their covariances scaled as the loop closure
-    # judges them (LoopConfig.chain_cov_scale: registered arcs are optimistic on real scans).
-    network_cov_scale: float = 5.0
+    # The network's arcs in the keyframe graph, their covariances scaled (variance). 5, as the
+    # loop closure judges them, did better on intel but worse on aces seed 1 and the office
+    # (docs/mapping.md).
+    network_cov_scale: float = 1.0
     floor_sigmas: tuple[float, float, float] = (0.01, 0.01, float(np.deg2rad(0.25)))
     point_cell_m: float = 0.05
 
@@ -284,7 +285,7 @@ def _solve(poses, odom, pairs: list[Pair], odometry_cov, network: list[Pair]):
         net.add_arc(p.source, p.target, p.T_source_target, p.cov, loop=True)
     sol = net.solve_batch("gnc")
     new = np.array([sol.poses[k] for k in range(len(poses))])
-    rejected = {k - first_pair for k, w in sol.loop_weights.items() if w < 0.5}
+    rejected = {k - first_pair for k, w in sol.loop_weights.items() if w < 0.5 and k >= first_pair}
     return new, rejected, (round(sol.error_initial, 3), round(sol.error_final, 3))
 
 
