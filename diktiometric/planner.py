@@ -391,6 +391,28 @@ def _plan_dijkstra(costmap: Costmap, start: tuple, goal: tuple) -> PlanResult:
     return PlanResult(True, "ok", path_xy, length, float(dist[t]), expanded)
 
 
+def nearest_open(costmap: Costmap, xy: np.ndarray, within_m: float) -> np.ndarray | None:
+    """The centre of the open (unblocked) cell nearest to ``xy`` within ``within_m`` (``xy``
+    itself when its cell is open; None when there is none or ``xy`` is outside)."""
+    spec = costmap.spec
+    (r,), (c,) = spec.cell_of(np.asarray(xy, dtype=float)[:2])
+    if not spec.inside(np.array([r]), np.array([c]))[0]:
+        return None
+    if not costmap.blocked[r, c]:
+        return np.asarray(xy, dtype=float)[:2].copy()
+    k = int(np.ceil(within_m / spec.resolution_m))
+    r0, r1 = max(r - k, 0), min(r + k + 1, spec.shape[0])
+    c0, c1 = max(c - k, 0), min(c + k + 1, spec.shape[1])
+    rr, cc = np.nonzero(~costmap.blocked[r0:r1, c0:c1])
+    if rr.size == 0:
+        return None
+    d2 = (rr + r0 - r) ** 2 + (cc + c0 - c) ** 2
+    best = np.lexsort((cc, rr, d2))[0]
+    if d2[best] * spec.resolution_m**2 > within_m**2:
+        return None
+    return spec.centre_of(np.array([rr[best] + r0]), np.array([cc[best] + c0]))[0]
+
+
 def reachable_mask(costmap: Costmap, start_xy: np.ndarray) -> np.ndarray:
     """Cells the robot's centre can reach from ``start_xy`` through unblocked cells. Empty if
     the start is blocked or outside. 4-connectivity is exactly what :func:`plan` can reach: it

@@ -16,7 +16,7 @@ import numpy as np
 
 from diktiometric.agents.laser_layer import LaserLayer
 from diktiometric.lasmap.strategy import ChainMap, LasmapStrategyConfig
-from diktiometric.planner import Costmap, PlannerConfig, build_costmap
+from diktiometric.planner import Costmap, PlannerConfig, build_costmap, nearest_open
 from diktiometric.sonmap.occupancy import GridSpec, OccupancyGrid
 
 CONTACT_M = 0.1  # the obstacle a contact reveals: a disk of this radius at the contact point
@@ -102,28 +102,6 @@ def cells_near(spec: GridSpec, points_xy: np.ndarray, radius_m: float) -> np.nda
             d2 = (ys[rows][:, None] - y) ** 2 + (xs[cols][None, :] - x) ** 2
             out[np.ix_(rows, cols)] |= d2 <= radius_m**2
     return out
-
-
-def nearest_open(costmap: Costmap, xy: np.ndarray, within_m: float) -> np.ndarray | None:
-    """The centre of the open (unblocked) cell nearest to ``xy`` within ``within_m`` (``xy``
-    itself when its cell is open; None when there is none or ``xy`` is outside)."""
-    spec = costmap.spec
-    (r,), (c,) = spec.cell_of(np.asarray(xy, dtype=float)[:2])
-    if not spec.inside(np.array([r]), np.array([c]))[0]:
-        return None
-    if not costmap.blocked[r, c]:
-        return np.asarray(xy, dtype=float)[:2].copy()
-    k = int(np.ceil(within_m / spec.resolution_m))
-    r0, r1 = max(r - k, 0), min(r + k + 1, spec.shape[0])
-    c0, c1 = max(c - k, 0), min(c + k + 1, spec.shape[1])
-    rr, cc = np.nonzero(~costmap.blocked[r0:r1, c0:c1])
-    if rr.size == 0:
-        return None
-    d2 = (rr + r0 - r) ** 2 + (cc + c0 - c) ** 2
-    best = np.lexsort((cc, rr, d2))[0]
-    if d2[best] * spec.resolution_m**2 > within_m**2:
-        return None
-    return spec.centre_of(np.array([rr[best] + r0]), np.array([cc[best] + c0]))[0]
 
 
 __all__ = ["CONTACT_M", "Knowledge", "cells_near", "nearest_open"]

@@ -13,8 +13,14 @@ of it a visit can reduce:
    not settle them either);
 2. smoothed by a Gaussian of ``smooth_sigma_m`` (a single unknown cell is no place to go; a
    region of them is);
-3. restricted to the cells the robot's centre can reach (the planner's costmap with unknown
-   cells *not* allowed, 4-connected from the robot: a target is a known-free place to stand);
+3. restricted to the cells the robot's centre can reach through cells the sonar has
+   *observed* free (:func:`stand_mask`: the planner's costmap with unknown cells not allowed
+   and a cell free only below ``-stand_logodds``, 4-connected from the robot). A target is a
+   known-free place to stand: a cell the planner passes as free (p under its
+   ``free_thresh``) but whose evidence is within the observed bound is a cell the
+   entropy above still counts as unobserved — the fading far end of a sonar cone, a pane not
+   yet heard, a gap not yet sensed — and a target there is given up once the sonar hears what
+   stands in it;
 4. candidate targets are the local maxima of the smoothed entropy over windows of
    ``separation_m`` (one target per neighbourhood) whose value is at least
    ``min_entropy_bits``;
@@ -37,7 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from diktiometric.planner import PlannerConfig, build_costmap, reachable_mask
+from diktiometric.planner import PlannerConfig, build_costmap, nearest_open, reachable_mask
 from diktiometric.sonmap.occupancy import OccupancyGrid, entropy_bits
 from sensors.errors import ConfigError
 
@@ -55,7 +61,9 @@ class SonmapConfig:
     ``settle_readings``: sensings that would settle a cell given consistent evidence (the
     grid's clamp over one free reading, 4 / 0.2); a cell still unobserved after them is one the
     sonar cannot settle. ``min_gain_m2``: the least unobserved area in sight a target must
-    offer (a smaller pocket is not worth the trip)."""
+    offer (a smaller pocket is not worth the trip). ``stand_logodds``: a target stands on, and
+    is reached through, cells of evidence below ``-stand_logodds`` (the grid's observed bound,
+    what coverage counts as known: the same cells the entropy counts as observed)."""
 
     smooth_sigma_m: float = 0.3
     separation_m: float = 1.0
@@ -66,6 +74,7 @@ class SonmapConfig:
     sight_m: float = 3.0
     settle_readings: int = 20
     min_gain_m2: float = 0.25
+    stand_logodds: float = 0.5
 
     def __post_init__(self) -> None:
         if not (self.smooth_sigma_m >= 0 and self.separation_m > 0 and self.gain_radius_m > 0):
@@ -76,6 +85,8 @@ class SonmapConfig:
             raise ConfigError("sonmap: max_targets must be >= 0")
         if not (self.sight_m > 0 and self.settle_readings >= 1 and self.min_gain_m2 >= 0):
             raise ConfigError("sonmap: sight_m > 0, settle_readings >= 1, min_gain_m2 >= 0")
+        if not self.stand_logodds >= 0:
+            raise ConfigError("sonmap: stand_logodds must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -149,6 +160,30 @@ def information_gain(entropy: np.ndarray, resolution_m: float, radius_m: float) 
     return signal.fftconvolve(entropy, disk, mode="same")
 
 
+def stand_mask(
+    grid: OccupancyGrid,
+    T_grid_robot: np.ndarray,
+    config: SonmapConfig = SonmapConfig(),
+    planner: PlannerConfig = PlannerConfig(),
+    escape_m: float = 0.6,
+) -> np.ndarray:
+    """The cells SONMAP's targets may stand on: those the robot's centre reaches from
+    ``T_grid_robot`` through cells the grid has observed free (p under the planner's
+    ``free_thresh`` and evidence below ``-config.stand_logodds``), clear of the planner's
+    inflation round occupied cells. The robot's own cell may be only weakly free (a wall seen
+    nearer than the inflation, a fading cone): the search starts from the nearest such cell
+    within ``escape_m``. Empty when there is none."""
+    from dataclasses import replace
+
+    free_p = min(planner.free_thresh, 1.0 / (1.0 + math.exp(config.stand_logodds)))
+    strict = replace(planner, allow_unknown=False, free_thresh=free_p)
+    costmap = build_costmap(grid.probability(), grid.spec, strict)
+    start = nearest_open(costmap, np.asarray(T_grid_robot, dtype=float)[:2], escape_m)
+    if start is None:
+        return np.zeros(grid.spec.shape, dtype=bool)
+    return reachable_mask(costmap, start)
+
+
 def entropy_targets(
     grid: OccupancyGrid,
     T_grid_robot: np.ndarray,
@@ -158,19 +193,16 @@ def entropy_targets(
     avoid_m: float = 0.0,
     unsettled: np.ndarray | None = None,
 ) -> list[EntropyTarget]:
-    """SONMAP's proposals: maxima of the smoothed reducible entropy among reachable cells,
-    best gain first. ``unsettled``: the cells the sonar has had ``settle_readings`` sensings
-    of (None: none). The cells within ``avoid_m`` of a point of ``avoid_xy`` (N, 2: targets
-    tried before) are left out before the maxima are sought, so that a tried maximum gives way
-    to the next one beside it. Empty when the robot's cell is blocked or no entropy a visit
-    can reduce is reachable."""
-    from dataclasses import replace
-
+    """SONMAP's proposals: maxima of the smoothed reducible entropy among the cells it may
+    stand on (:func:`stand_mask`), best gain first. ``unsettled``: the cells the sonar has had
+    ``settle_readings`` sensings of (None: none). The cells within ``avoid_m`` of a point of
+    ``avoid_xy`` (N, 2: targets tried before) are left out before the maxima are sought, so
+    that a tried maximum gives way to the next one beside it. Empty when the robot has no cell
+    to stand on or no entropy a visit can reduce is reachable."""
     from scipy import ndimage
 
     spec = grid.spec
-    costmap = build_costmap(grid.probability(), spec, replace(planner, allow_unknown=False))
-    reach = reachable_mask(costmap, np.asarray(T_grid_robot, dtype=float)[:2])
+    reach = stand_mask(grid, T_grid_robot, config, planner)
     if not reach.any():
         return []
     h = reducible_entropy(grid, reach, config, planner, unsettled)
@@ -319,4 +351,5 @@ __all__ = [
     "information_gain",
     "reducible_entropy",
     "review_proposal",
+    "stand_mask",
 ]
