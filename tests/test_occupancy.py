@@ -817,3 +817,32 @@ def test_the_split_modules_and_the_old_import_path_hold_the_same_objects():
     assert report.summarise.__module__ == "diktiometric.sonmap.report"
     for name in occupancy.__all__:
         assert hasattr(occupancy, name), name
+
+
+def test_entropy_targets_stand_on_cells_observed_free():
+    # A known-free room, then a tongue of weakly free cells (the fading far end of a sonar
+    # cone: under the planner's free_thresh, within the observed bound) reaching into the
+    # unknown. The planner would pass the tongue; SONMAP's targets stay on observed free cells.
+    from diktiometric.planner import PlannerConfig
+    from diktiometric.sonmap.strategy import stand_mask
+
+    spec = GridSpec((0.0, 0.0), 0.05, (80, 160))  # 8 m x 4 m
+    xs, ys = spec.centres_xy()
+    planner = PlannerConfig(robot_radius_m=0.3, free_thresh=0.46)
+    g = OccupancyGrid(spec)
+    g.logodds[:, xs < 3.0] = -2.0
+    tongue = (xs[None, :] >= 3.0) & (xs[None, :] < 6.0) & (np.abs(ys[:, None] - 2.0) < 0.6)
+    g.logodds[tongue] = -0.3  # p = 0.43 < 0.46, but |log-odds| <= 0.5: not observed
+    T = np.array([1.0, 2.0, 0.0])
+    stand = stand_mask(g, T, SonmapConfig(), planner)
+    assert stand[40, 20] and not (stand & tongue).any()
+    targets = entropy_targets(g, T, planner=planner)
+    assert targets and all(t.xy[0] < 3.0 for t in targets)
+    # With the bound at the planner's own free_thresh the tongue is a place to stand again.
+    loose = SonmapConfig(stand_logodds=0.1)
+    assert (stand_mask(g, T, loose, planner) & tongue).any()
+    assert max(t.xy[0] for t in entropy_targets(g, T, loose, planner)) > 3.0
+    # The robot on a weakly free cell stands on the nearest observed free one (within 0.6 m).
+    assert stand_mask(g, np.array([3.2, 2.0, 0.0]), SonmapConfig(), planner)[40, 20]
+    with pytest.raises(ConfigError):
+        SonmapConfig(stand_logodds=-1.0)
