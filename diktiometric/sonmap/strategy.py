@@ -20,7 +20,8 @@ of it a visit can reduce:
    ``free_thresh``) but whose evidence is within the observed bound is a cell the
    entropy above still counts as unobserved — the fading far end of a sonar cone, a pane not
    yet heard, a gap not yet sensed — and a target there is given up once the sonar hears what
-   stands in it;
+   stands in it. Only when the observed free cells offer no target (the run's start: the
+   sonar has settled nothing beyond the robot's own disk) are the planner's free cells used;
 4. candidate targets are the local maxima of the smoothed entropy over windows of
    ``separation_m`` (one target per neighbourhood) whose value is at least
    ``min_entropy_bits``;
@@ -39,7 +40,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -173,8 +174,6 @@ def stand_mask(
     inflation round occupied cells. The robot's own cell may be only weakly free (a wall seen
     nearer than the inflation, a fading cone): the search starts from the nearest such cell
     within ``escape_m``. Empty when there is none."""
-    from dataclasses import replace
-
     free_p = min(planner.free_thresh, 1.0 / (1.0 + math.exp(config.stand_logodds)))
     strict = replace(planner, allow_unknown=False, free_thresh=free_p)
     costmap = build_costmap(grid.probability(), grid.spec, strict)
@@ -194,15 +193,35 @@ def entropy_targets(
     unsettled: np.ndarray | None = None,
 ) -> list[EntropyTarget]:
     """SONMAP's proposals: maxima of the smoothed reducible entropy among the cells it may
-    stand on (:func:`stand_mask`), best gain first. ``unsettled``: the cells the sonar has had
+    stand on (:func:`stand_mask`; when those offer none, the planner's free cells), best gain
+    first. ``unsettled``: the cells the sonar has had
     ``settle_readings`` sensings of (None: none). The cells within ``avoid_m`` of a point of
     ``avoid_xy`` (N, 2: targets tried before) are left out before the maxima are sought, so
     that a tried maximum gives way to the next one beside it. Empty when the robot has no cell
     to stand on or no entropy a visit can reduce is reachable."""
+    # Observed free cells first; only when they offer no target (the run's start, the sonar
+    # having settled nothing beyond the robot's own disk) the planner's free cells.
+    for bound in (config.stand_logodds, 0.0):
+        reach = stand_mask(grid, T_grid_robot, replace(config, stand_logodds=bound), planner)
+        targets = _targets_on(reach, grid, config, planner, avoid_xy, avoid_m, unsettled)
+        if targets or bound == 0.0:
+            return targets
+    return []
+
+
+def _targets_on(
+    reach: np.ndarray,
+    grid: OccupancyGrid,
+    config: SonmapConfig,
+    planner: PlannerConfig,
+    avoid_xy: np.ndarray | None,
+    avoid_m: float,
+    unsettled: np.ndarray | None,
+) -> list[EntropyTarget]:
+    """The maxima of :func:`entropy_targets` among the ``reach`` cells."""
     from scipy import ndimage
 
     spec = grid.spec
-    reach = stand_mask(grid, T_grid_robot, config, planner)
     if not reach.any():
         return []
     h = reducible_entropy(grid, reach, config, planner, unsettled)
@@ -272,8 +291,6 @@ class SonmapReviewer:
         T_grid_robot: np.ndarray,
         planner: PlannerConfig = PlannerConfig(),
     ) -> None:
-        from dataclasses import replace
-
         self.grid = grid
         self.planner = planner
         self.spec = grid.spec
