@@ -26,13 +26,13 @@ from diktiometric.agents.negotiation import NegotiationConfig, Proposal, Review
 from diktiometric.agents.queues import Message
 from diktiometric.agents.scheduler import Agent
 from diktiometric.lasmap.strategy import nearness, viewpoints
-from diktiometric.planner import reachable_mask
 from diktiometric.sonmap.strategy import (
     SonmapConfig,
     SonmapReviewer,
     entropy_targets,
     information_gain,
     reducible_entropy,
+    stand_mask,
 )
 
 log = logging.getLogger(__name__)
@@ -408,15 +408,16 @@ class SonmapAgent(RepresentationAgent):
         return "reachable entropy low"
 
     def _known_reach(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The cells the robot can reach through cells the grid knows free (what SONMAP's own
-        targets are drawn from), and for every cell the nearest of them at least ``TABOO_M``
-        from the targets tried before (rows, cols: SONMAP's suggestion for a target it
-        cannot vouch for; a tried one would only be given up again)."""
+        """The cells the robot can reach through cells the grid has observed free
+        (``stand_mask``: what SONMAP's own targets are drawn from), and for every cell the
+        nearest of them at least ``TABOO_M`` from the targets tried before (rows, cols:
+        SONMAP's suggestion for a target it cannot vouch for; a tried one would only be given
+        up again)."""
         key = (self.k.version, len(self.tried))
         if self._reach is None or self._reach[0] != key:
             from scipy import ndimage
 
-            reach = reachable_mask(self.k.grid_costmap(), self._T_standing()[:2])
+            reach = stand_mask(self.k.grid, self._T_standing(), self.config, self.k.planner)
             offer = reach
             if self.tried:
                 offer = reach & ~cells_near(self.k.spec, np.array(self.tried), TABOO_M)
