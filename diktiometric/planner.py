@@ -391,19 +391,23 @@ def _plan_dijkstra(costmap: Costmap, start: tuple, goal: tuple) -> PlanResult:
     return PlanResult(True, "ok", path_xy, length, float(dist[t]), expanded)
 
 
-def nearest_open(costmap: Costmap, xy: np.ndarray, within_m: float) -> np.ndarray | None:
+def nearest_open(
+    costmap: Costmap, xy: np.ndarray, within_m: float, among: np.ndarray | None = None
+) -> np.ndarray | None:
     """The centre of the open (unblocked) cell nearest to ``xy`` within ``within_m`` (``xy``
-    itself when its cell is open; None when there is none or ``xy`` is outside)."""
+    itself when its cell is open; None when there is none or ``xy`` is outside). ``among``: a
+    boolean mask the cell must also lie in (e.g. the cells reachable from the robot)."""
     spec = costmap.spec
     (r,), (c,) = spec.cell_of(np.asarray(xy, dtype=float)[:2])
     if not spec.inside(np.array([r]), np.array([c]))[0]:
         return None
-    if not costmap.blocked[r, c]:
+    open_ = ~costmap.blocked if among is None else ~costmap.blocked & among
+    if open_[r, c]:
         return np.asarray(xy, dtype=float)[:2].copy()
     k = int(np.ceil(within_m / spec.resolution_m))
     r0, r1 = max(r - k, 0), min(r + k + 1, spec.shape[0])
     c0, c1 = max(c - k, 0), min(c + k + 1, spec.shape[1])
-    rr, cc = np.nonzero(~costmap.blocked[r0:r1, c0:c1])
+    rr, cc = np.nonzero(open_[r0:r1, c0:c1])
     if rr.size == 0:
         return None
     d2 = (rr + r0 - r) ** 2 + (cc + c0 - c) ** 2

@@ -638,3 +638,22 @@ def test_sonmap_proposes_only_entropy_a_visit_can_reduce():
     # sonar cannot settle it, and it is no reason to go there.
     agent.readings[~opened.observed()] = SonmapConfig().settle_readings
     assert agent.propose() == []
+
+
+def test_pp_moves_a_blocked_goal_to_an_open_cell_it_can_reach():
+    """A goal on the face of a closed case: the nearest open cell is inside the case, an island
+    PP cannot plan into; PP takes the nearest open cell the robot can reach instead."""
+    from diktiometric.agents.control import PlannerAgent
+
+    k = _free_room()
+    xs, ys = k.spec.centres_xy()
+    X, Y = xs[None, :], ys[:, None]
+    outer = (np.abs(X - 4.0) < 0.55) & (np.abs(Y - 2.0) < 0.55)
+    inner = (np.abs(X - 4.0) < 0.45) & (np.abs(Y - 2.0) < 0.45)
+    k.grid.logodds[outer & ~inner] = 4.0  # the case's faces, 0.1 m thick
+    pp = PlannerAgent(k)
+    goal = np.array([4.0, 2.4])  # on the case's upper face, inside its inflation
+    assert pp.plan_to(goal)["reachable"] is False
+    got = pp.plan_to(goal, tolerance_m=0.6)
+    assert got["reachable"]
+    assert got["goal_xy"][1] > 2.55  # above the case, not on the island inside it

@@ -37,7 +37,7 @@ from diktiometric.agents.knowledge import Knowledge, nearest_open
 from diktiometric.agents.negotiation import Negotiation, NegotiationConfig, Proposal, Review
 from diktiometric.agents.queues import BROADCAST, Message
 from diktiometric.agents.scheduler import Agent
-from diktiometric.planner import plan
+from diktiometric.planner import plan, reachable_mask
 from sensors.geometry import wrap_angle
 
 log = logging.getLogger(__name__)
@@ -353,7 +353,9 @@ class PlannerAgent(Agent):
             return {"reachable": False, "reason": "start blocked", "path_xy": np.zeros((0, 2))}
         goal = np.asarray(goal_xy, dtype=float)[:2]
         if tolerance_m > 0:
-            open_goal = nearest_open(cm, goal, tolerance_m)
+            # The nearest open cell the robot can get to: an open island beside the goal (the
+            # inside of a case whose pane the sonar has just heard) would only fail the plan.
+            open_goal = nearest_open(cm, goal, tolerance_m, among=reachable_mask(cm, start))
             goal = goal if open_goal is None else open_goal
         res = plan(cm, start, goal)
         if not res.reachable:
