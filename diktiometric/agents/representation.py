@@ -29,10 +29,9 @@ from diktiometric.lasmap.strategy import nearness, viewpoints
 from diktiometric.sonmap.strategy import (
     SonmapConfig,
     SonmapReviewer,
-    entropy_targets,
+    choose_stand,
     information_gain,
     reducible_entropy,
-    stand_mask,
 )
 
 log = logging.getLogger(__name__)
@@ -325,6 +324,7 @@ class SonmapAgent(RepresentationAgent):
         self.config = config
         self._gain: tuple[int, np.ndarray, float] | None = None
         self._reach = None
+        self._stood = None
         self._review = None
         self.readings = np.zeros(knowledge.spec.shape, dtype=np.int32)
         self._last_logodds = knowledge.grid.logodds.copy()
@@ -370,16 +370,26 @@ class SonmapAgent(RepresentationAgent):
         observed (evidence within ±0.5 log-odds): a visit will not settle them."""
         return ~self.k.grid.observed() & (self.readings >= self.config.settle_readings)
 
+    def _stand(self, fresh: bool = False) -> tuple[np.ndarray, list]:
+        """Where SONMAP stands and its entropy targets there (``choose_stand``: the cells it
+        has observed free, else the planner's free cells), once per state of the knowledge
+        and of the targets tried (``fresh``: computed anew, as every call for proposals)."""
+        key = (self.k.version, len(self.tried))
+        if fresh or self._stood is None or self._stood[0] != key:
+            stand, targets = choose_stand(
+                self.k.grid,
+                self._T_standing(),
+                self.config,
+                self.k.planner,
+                avoid_xy=np.array(self.tried).reshape(-1, 2),
+                avoid_m=TABOO_M,
+                unsettled=self.unsettled(),
+            )
+            self._stood, self._reach = (key, stand, targets), None
+        return self._stood[1], self._stood[2]
+
     def propose(self) -> list[dict]:
-        targets = entropy_targets(
-            self.k.grid,
-            self._T_standing(),
-            self.config,
-            self.k.planner,
-            avoid_xy=np.array(self.tried).reshape(-1, 2),
-            avoid_m=TABOO_M,
-            unsettled=self.unsettled(),
-        )
+        targets = self._stand(fresh=True)[1]
         if not targets:
             return []
         worth = [t.gain_bits * self._travel_discount(np.asarray(t.xy)) for t in targets]
@@ -408,16 +418,15 @@ class SonmapAgent(RepresentationAgent):
         return "reachable entropy low"
 
     def _known_reach(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The cells the robot can reach through cells the grid has observed free
-        (``stand_mask``: what SONMAP's own targets are drawn from), and for every cell the
-        nearest of them at least ``TABOO_M`` from the targets tried before (rows, cols:
-        SONMAP's suggestion for a target it cannot vouch for; a tried one would only be given
-        up again)."""
+        """The cells SONMAP stands on (``_stand``: what its own targets are drawn from), and
+        for every cell the nearest of them at least ``TABOO_M`` from the targets tried before
+        (rows, cols: SONMAP's suggestion for a target it cannot vouch for; a tried one would
+        only be given up again)."""
         key = (self.k.version, len(self.tried))
         if self._reach is None or self._reach[0] != key:
             from scipy import ndimage
 
-            reach = stand_mask(self.k.grid, self._T_standing(), self.config, self.k.planner)
+            reach = self._stand()[0]
             offer = reach
             if self.tried:
                 offer = reach & ~cells_near(self.k.spec, np.array(self.tried), TABOO_M)

@@ -199,14 +199,28 @@ def entropy_targets(
     ``avoid_xy`` (N, 2: targets tried before) are left out before the maxima are sought, so
     that a tried maximum gives way to the next one beside it. Empty when the robot has no cell
     to stand on or no entropy a visit can reduce is reachable."""
-    # Observed free cells first; only when they offer no target (the run's start, the sonar
-    # having settled nothing beyond the robot's own disk) the planner's free cells.
+    return choose_stand(grid, T_grid_robot, config, planner, avoid_xy, avoid_m, unsettled)[1]
+
+
+def choose_stand(
+    grid: OccupancyGrid,
+    T_grid_robot: np.ndarray,
+    config: SonmapConfig = SonmapConfig(),
+    planner: PlannerConfig = PlannerConfig(),
+    avoid_xy: np.ndarray | None = None,
+    avoid_m: float = 0.0,
+    unsettled: np.ndarray | None = None,
+) -> tuple[np.ndarray, list[EntropyTarget]]:
+    """The cells SONMAP stands on and its targets there (see :func:`entropy_targets`): the
+    observed free cells (:func:`stand_mask`) first; only when they offer no target (the run's
+    start, the sonar having settled nothing beyond the robot's own disk) the planner's free
+    cells."""
     for bound in (config.stand_logodds, 0.0):
         reach = stand_mask(grid, T_grid_robot, replace(config, stand_logodds=bound), planner)
         targets = _targets_on(reach, grid, config, planner, avoid_xy, avoid_m, unsettled)
         if targets or bound == 0.0:
-            return targets
-    return []
+            return reach, targets
+    raise AssertionError("unreachable: the last bound returns")
 
 
 def _targets_on(
@@ -362,6 +376,7 @@ __all__ = [
     "SonmapConfig",
     "SonmapReview",
     "SonmapReviewer",
+    "choose_stand",
     "entropy_bits",
     "entropy_targets",
     "in_sight",
