@@ -844,5 +844,21 @@ def test_entropy_targets_stand_on_cells_observed_free():
     assert max(t.xy[0] for t in entropy_targets(g, T, loose, planner)) > 3.0
     # The robot on a weakly free cell stands on the nearest observed free one (within 0.6 m).
     assert stand_mask(g, np.array([3.2, 2.0, 0.0]), SonmapConfig(), planner)[40, 20]
+    # The run's start: nothing settled beyond the robot's own disk, no target there; the
+    # planner's free cells serve until the sonar has settled some.
+    from diktiometric.sonmap.strategy import choose_stand
+
+    start = OccupancyGrid(spec)
+    start.logodds[:, :] = -0.3
+    near = (xs[None, :] - 1.0) ** 2 + (ys[:, None] - 2.0) ** 2 <= 0.35**2
+    start.logodds[near] = -2.0
+    strict = stand_mask(start, T, SonmapConfig(), planner)
+    assert strict.any() and not (strict & ~near).any()
+    stand, targets = choose_stand(start, T, SonmapConfig(), planner)
+    assert stand.sum() == strict.sum()  # targets within the disk first ...
+    tried = np.array([T[:2]])  # ... tried: only the planner's cells are left
+    stand, targets = choose_stand(start, T, SonmapConfig(), planner, tried, 0.5)
+    assert targets and stand.sum() > 10 * near.sum()
+    assert all(np.hypot(t.xy[0] - 1.0, t.xy[1] - 2.0) > 0.5 for t in targets)
     with pytest.raises(ConfigError):
         SonmapConfig(stand_logodds=-1.0)
