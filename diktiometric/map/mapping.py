@@ -384,25 +384,18 @@ class Mapper:
         if self.tracking is None:
             return None
         cfg, tr = self.config, self.tracking
-        reg = cfg.registration
         T_ap = tr.T_anchor_place[place_id]
         T0a, P0a = se2.compose_cov(T_ap, np.zeros((3, 3)), T0, P0)
-        info_a = np.linalg.inv(se2.symmetrise(P0a))
-        prior = info_a if cfg.tracking.odometry_prior else None
-        res = register_scan(pts, tr.cloud, T0a, reg, prior_information=prior)
-        if cfg.tracking.degenerate_prior and _only_degenerate(res, reg):
-            if prior is None:
-                res = register_scan(pts, tr.cloud, T0a, reg, prior_information=info_a)
-            if res.converged and _only_degenerate(res, reg):
-                info_t = np.linalg.inv(se2.to_tangent(res.T_place_scan, se2.symmetrise(P0a)))
-                cov_t = np.linalg.inv(without_free_axis(np.linalg.inv(res.cov)) + info_t)
-                return self._fit(place_id, res.T_place_scan, cov_t, res.reason)
-        if not _agrees(res, T0a, P0a, cfg.tracking.agree_chi2):
-            found = _heading_search(pts, tr.cloud, T0a, P0a, reg, prior, cfg.tracking)
+        P0a = se2.symmetrise(P0a)
+        fit = _register(pts, tr.cloud, T0a, P0a, cfg.registration, cfg.tracking)
+        if fit.degenerate:
+            return self._fit(place_id, fit.T_place_scan, fit.cov_tangent, fit.degenerate)
+        if not _agrees(fit, T0a, P0a, cfg.tracking.agree_chi2):
+            found = _heading_search(pts, tr.cloud, T0a, P0a, cfg.registration, cfg.tracking)
             if found is None:
-                return Fit(False, res.reason or _disagreement(res))
-            res = found
-        return self._fit(place_id, res.T_place_scan, res.cov)
+                return Fit(False, fit.res.reason or _disagreement(fit.res))
+            fit = found
+        return self._fit(place_id, fit.T_place_scan, fit.cov_tangent, fit.degenerate)
 
     def _fit(self, place_id: int, T_anchor_key, cov_tangent, degenerate: str = "") -> Fit:
         D = self.tracking.T_place_key(place_id, T_anchor_key)
@@ -524,20 +517,56 @@ class Mapper:
         }
 
 
-def _agrees(res, T0a: np.ndarray, P0a: np.ndarray, chi2: float | None) -> bool:
-    """Accepted, converged, and (``chi2`` not None) its position where the prediction ``T0a``
-    (covariance ``P0a``, additive) allows: Mahalanobis d² of the translation under the sum of
-    the two covariances within ``chi2`` (2 dof). The heading is left out: a turn's odometry
-    can be tens of degrees off (the heading search is for that), while where the robot stands
-    it knows to centimetres. Along a corridor's repeating structure a fit can slide metres
-    from the prediction into a near-perfect alias (the office explored with seed 2: 2.1 m, d²
-    202, against at most 4.7 for the 327 other fits of its first 150 m)."""
-    if not (res.accepted and res.converged):
+@dataclass(frozen=True)
+class _Registered:
+    """One registration against the tracking map: the result, its tangent covariance (with the
+    prediction's information along a direction the scan leaves free) and, if it left one,
+    why (``degenerate``); ``ok``: usable (accepted, or refused only as degenerate; converged)."""
+
+    res: object  # ScanToMapResult
+    cov_tangent: np.ndarray | None
+    degenerate: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return self.res.converged and (self.res.accepted or bool(self.degenerate))
+
+    @property
+    def T_place_scan(self) -> np.ndarray:
+        return self.res.T_place_scan
+
+
+def _register(pts, cloud, T0a, P0a, reg: ScanToMapConfig, tc: TrackingConfig) -> _Registered:
+    """The scan registered from the prediction ``T0a`` (covariance ``P0a``), the prediction a
+    Gaussian term with ``odometry_prior``; refused only as degenerate, again with the
+    prediction holding the free direction (``degenerate_prior``)."""
+    info_a = np.linalg.inv(P0a)
+    prior = info_a if tc.odometry_prior else None
+    res = register_scan(pts, cloud, T0a, reg, prior_information=prior)
+    if tc.degenerate_prior and _only_degenerate(res, reg):
+        if prior is None:
+            res = register_scan(pts, cloud, T0a, reg, prior_information=info_a)
+        if res.converged and _only_degenerate(res, reg):
+            info_t = np.linalg.inv(se2.to_tangent(res.T_place_scan, P0a))
+            cov_t = np.linalg.inv(without_free_axis(np.linalg.inv(res.cov)) + info_t)
+            return _Registered(res, cov_t, res.reason)
+    return _Registered(res, res.cov)
+
+
+def _agrees(fit: _Registered, T0a: np.ndarray, P0a: np.ndarray, chi2: float | None) -> bool:
+    """Usable (:attr:`_Registered.ok`) and (``chi2`` not None) its position where the
+    prediction ``T0a`` (covariance ``P0a``, additive) allows: Mahalanobis d² of the translation
+    under the sum of the two covariances within ``chi2`` (2 dof). The heading is left out: a
+    turn's odometry can be tens of degrees off (the heading search is for that), while where the
+    robot stands it knows to centimetres. Along a corridor's repeating structure a fit can slide
+    metres from the prediction into a near-perfect alias (the office explored with seed 2:
+    2.1 m, d² 202, against at most 4.7 for the 327 other fits of its first 150 m)."""
+    if not fit.ok:
         return False
     if chi2 is None:
         return True
-    C = se2.from_tangent(res.T_place_scan, res.cov)
-    e = np.asarray(res.T_place_scan[:2], float) - np.asarray(T0a[:2], float)
+    C = se2.from_tangent(fit.T_place_scan, fit.cov_tangent)
+    e = np.asarray(fit.T_place_scan[:2], float) - np.asarray(T0a[:2], float)
     return float(e @ np.linalg.solve(P0a[:2, :2] + C[:2, :2], e)) <= chi2
 
 
@@ -545,29 +574,41 @@ def _disagreement(res) -> str:
     return "far from the prediction" if res.accepted and res.converged else "did not converge"
 
 
-def _heading_search(pts, cloud, T0a, P0a, reg, prior, tc: TrackingConfig):
+def _position_only(P: np.ndarray, sigma_theta_rad: float = 1e3) -> np.ndarray:
+    """``P`` with its heading made uninformative (its position block kept, no correlation):
+    the prior of a fit started away from the predicted heading, which is in doubt."""
+    out = np.zeros((3, 3))
+    out[:2, :2] = P[:2, :2]
+    out[2, 2] = sigma_theta_rad**2
+    return out
+
+
+def _heading_search(pts, cloud, T0a, P0a, reg, tc: TrackingConfig) -> _Registered | None:
     """The scan registered from headings ``search_step_rad`` apart within ``search_sigmas``
     of the prediction's heading σ, on either side (a turn on the spot can leave odometry's
-    heading tens of degrees off, outside one fit's basin). The accepted fit with the most
-    inliers among those where the prediction allows (:func:`_agrees`); None if there is none,
-    or if another pose is accepted with nearly as many (an ambiguous place, e.g. a symmetric
-    room: a wrong fit merged into the tracking map would bend every later one)."""
+    heading tens of degrees off, outside one fit's basin), the prediction's position alone held
+    as its prior (its heading is what is in doubt): a corridor's fit, degenerate along it, is
+    usable here as from the prediction. The usable fit with the most inliers among those where
+    the prediction allows (:func:`_agrees`); None if there is none, or if another pose is
+    usable with nearly as many (an ambiguous place, e.g. a symmetric room: a wrong fit merged
+    into the tracking map would bend every later one)."""
     half = min(tc.search_sigmas * float(np.sqrt(max(float(P0a[2, 2]), 0.0))), np.pi)
     n = int(half // tc.search_step_rad)
+    P_pos = _position_only(P0a)
     fits = []
     for j in [k for i in range(1, n + 1) for k in (i, -i)]:
         T = np.asarray(T0a, float).copy()
         T[2] = wrap_angle(T[2] + j * tc.search_step_rad)
-        res = register_scan(pts, cloud, T, reg, prior_information=prior)
-        if _agrees(res, T0a, P0a, tc.agree_chi2):
-            fits.append(res)
+        fit = _register(pts, cloud, T, P_pos, reg, tc)
+        if _agrees(fit, T0a, P0a, tc.agree_chi2):
+            fits.append(fit)
     if not fits:
         return None
-    best = max(fits, key=lambda f: (f.inlier_fraction, -f.rmse_m))
+    best = max(fits, key=lambda f: (f.res.inlier_fraction, -f.res.rmse_m))
     for f in fits:
         e = between(best.T_place_scan, f.T_place_scan)
         other = np.hypot(e[0], e[1]) > tc.search_agree_m or abs(e[2]) > tc.search_agree_rad
-        if other and f.inlier_fraction > best.inlier_fraction - tc.search_margin:
+        if other and f.res.inlier_fraction > best.res.inlier_fraction - tc.search_margin:
             return None
     return best
 

@@ -52,6 +52,11 @@ class ScanToMapConfig:
     coarse_stride: int = 1  # coarser gates use every n-th scan point
     converged_m: float = 5e-4  # a stage ends when the step is below this ...
     converged_rad: float = 5e-4  # ... and this
+    # ... or when a step undoes the last one (to within those) and is under these: the nearest
+    # neighbours flip back and forth between two sets, a fixed point of the fit, ended at the
+    # midpoint. (Corridor, seed 2: ±0.86 mm for ever, with 100 % inliers at 8 mm RMSE.)
+    cycle_m: float = 5e-3
+    cycle_rad: float = 5e-3
     huber_m: float = 0.03  # residuals beyond this get weight huber / |r|
     min_inlier_fraction: float = 0.4  # scan points with a partner within the finest gate
     max_rmse_m: float = 0.06  # inlier point-to-line RMSE
@@ -337,6 +342,7 @@ def _gauss_newton(
     stage = 0
     last = None  # the finest stage's correspondences, for the verdict
     converged = False
+    last_step = (math.inf, math.inf, math.inf)
     budget = np.cumsum([c.coarse_iterations] * (len(c.gates_m) - 1) + [c.max_iterations])
     while iterations < budget[-1]:
         gate = c.gates_m[stage]
@@ -374,9 +380,12 @@ def _gauss_newton(
             H, g = _without_degenerate(H, g, c.min_information_ratio)
             H, g = k * H + Lp, k * g + Lp @ e
         dx, dy, dth = _solve3(H, g)
+        converged = abs(dx) + abs(dy) < c.converged_m and abs(dth) < c.converged_rad
+        if not converged and _cycles((dx, dy, dth), last_step, c):
+            dx, dy, dth, converged = dx / 2.0, dy / 2.0, dth / 2.0, True
+        last_step = (dx, dy, dth)
         tx, ty = tx - dx, ty - dy
         th = (th - dth + math.pi) % (2.0 * math.pi) - math.pi
-        converged = abs(dx) + abs(dy) < c.converged_m and abs(dth) < c.converged_rad
         if stage == len(c.gates_m) - 1:
             last = (idx < n_map, G, rx, ry, r)
             if converged:
@@ -385,6 +394,14 @@ def _gauss_newton(
             stage += 1
     T = np.array([tx, ty, th])
     return replace(_verdict(src, last, T, c, iterations, searched), converged=converged)
+
+
+def _cycles(step, last_step, c: ScanToMapConfig) -> bool:
+    """Whether ``step`` undoes ``last_step`` (their sum within the convergence thresholds) and
+    is under the cycle's bounds: the fit oscillates between two poses."""
+    (dx, dy, dth), (px, py, pth) = step, last_step
+    back = abs(dx + px) + abs(dy + py) < c.converged_m and abs(dth + pth) < c.converged_rad
+    return back and abs(dx) + abs(dy) < c.cycle_m and abs(dth) < c.cycle_rad
 
 
 def _solve3(H: np.ndarray, g: np.ndarray) -> tuple[float, float, float]:
