@@ -274,14 +274,17 @@ def close_loops(
     match: MatchConfig,
     registration: ScanToMapConfig,
     cov_floor: np.ndarray,
+    exclude: frozenset[int] = frozenset(),
 ) -> list[Arc]:
-    """Try the candidates of the new place; the loop arcs found (``new`` → candidate, and a
-    partner loop of an older place that confirmed one), not yet added to the map."""
+    """Try the candidates of the new place (but those in ``exclude``); the loop arcs found
+    (``new`` → candidate, and a partner loop of an older place that confirmed one), not yet
+    added to the map."""
     if not config.enabled or config.max_closures == 0:
         return []
     found: list[Arc] = []
     closed = 0
-    for cand in candidates(dmap, new.id, config):
+    among = None if not exclude else set(dmap.places) - exclude
+    for cand in candidates(dmap, new.id, config, among=among):
         loop = _attempt(dmap, new, cand, config, match, registration, cov_floor)
         if loop is None:
             continue

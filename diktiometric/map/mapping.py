@@ -348,7 +348,13 @@ class Mapper:
         loops = []
         if self.indeterminate is None and cfg.loop.enabled:
             loops = close_loops(
-                self.map, new, cfg.loop, cfg.match, cfg.loop_registration, cfg.arc_floor
+                self.map,
+                new,
+                cfg.loop,
+                cfg.match,
+                cfg.loop_registration,
+                cfg.arc_floor,
+                exclude=self._related(new.id),
             )
             for loop in loops:
                 self.map.add_arc(loop)
@@ -429,6 +435,16 @@ class Mapper:
         self.tracking.add(fit.T_anchor_key, pts)
         if self.tracking.extent_m(new_id) > tc.extent_m:
             self.tracking = self.tracking.reanchored(new_id, tc.seed_radius_m)
+
+    def _related(self, place_id: int) -> frozenset[int]:
+        """The other places whose frames the tracking map holds with ``place_id``'s (none
+        with ``loops_within_map``): their relation is the map's, not a loop's to close."""
+        tr = self.tracking
+        if self.config.tracking.loops_within_map or tr is None:
+            return frozenset()
+        if place_id not in tr.T_anchor_place:
+            return frozenset()
+        return frozenset(tr.T_anchor_place) - {place_id}
 
     def _full(self, place: Place, T_place_view: np.ndarray) -> str:
         """Why the policy closes ``place`` to a view predicted at ``T_place_view`` ('' if not)."""
