@@ -136,3 +136,72 @@ def test_a_fit_counts_only_where_the_prediction_allows_its_position():
     assert _agrees(fit(3.0, 2.0, 0.3), T0a, P0a, None)
     with pytest.raises(ConfigError):
         TrackingConfig(agree_chi2=0.0)
+
+
+def test_a_corridor_fit_far_from_the_predicted_heading_is_found_by_the_search(corridor):
+    """In a corridor every fit is degenerate (nothing fixes the axis): the heading search keeps
+    such a fit too, the prediction's position holding the axis, so a turn whose odometry is
+    50° off (the corridor explored with seed 3: a 135° turn measured as 76°) is tracked, not a
+    doubt whose odometric arc would turn the rest of the map."""
+    obs = list(corridor[:31])
+    k = 30  # mid-corridor: the fit from the true heading is degenerate
+    delta = between(obs[k - 1].odom_pose, obs[k].odom_pose)
+    delta[2] += np.deg2rad(50.0)
+    obs[k] = dataclasses.replace(obs[k], odom_pose=compose(obs[k - 1].odom_pose, delta))
+    m = _run(obs)
+    last = m.steps[-1]
+    assert last.reason.startswith("degenerate fit"), last
+    T_est = between(m.poses_world()[-2], m.poses_world()[-1])
+    T_true = between(obs[k - 1].true_pose, obs[k].true_pose)
+    e = between(T_true, T_est)
+    assert np.hypot(e[0], e[1]) < 0.03 and abs(e[2]) < np.deg2rad(0.5), e
+
+
+def test_a_fit_flipping_between_two_poses_has_converged(corridor, monkeypatch):
+    """Gauss–Newton against the tracking map can end in a cycle, nearest neighbours flipping
+    between two sets and the pose between two points a millimetre apart (the corridor explored
+    with seed 2: a fit with 100 % inliers at 8 mm RMSE refused as unconverged, the odometry's
+    5.8° left in the map): that fixed point has converged, at the cycle's midpoint."""
+    from diktiometric.lasmap.matching import scan_to_map
+    from diktiometric.map import mapping
+
+    pairs = []
+
+    def both(scan, cloud, T, config, prior_information=None):
+        res = scan_to_map.register_scan(scan, cloud, T, config, prior_information)
+        endless = dataclasses.replace(config, cycle_m=0.0, cycle_rad=0.0)
+        pairs.append((res, scan_to_map.register_scan(scan, cloud, T, endless, prior_information)))
+        return res
+
+    m = _run(corridor[:16])
+    monkeypatch.setattr(mapping, "register_scan", both)
+    m.process(corridor[16])  # its first fit cycles (found by running the fixture)
+    res, endless = pairs[0]
+    cfg = mapping.MappingConfig().registration
+    budget = cfg.coarse_iterations * (len(cfg.gates_m) - 1) + cfg.max_iterations
+    assert not endless.converged and endless.iterations == budget
+    assert res.converged and res.iterations < budget
+    e = between(endless.T_place_scan, res.T_place_scan)
+    assert np.hypot(e[0], e[1]) < cfg.cycle_m and abs(e[2]) < cfg.cycle_rad
+    assert res.inlier_fraction > 0.9 and res.rmse_m < 0.02
+
+
+def test_no_loop_between_two_places_of_one_tracking_map():
+    """Two places of one tracking map are related by fits against the same points; a corners
+    loop between them measures that again, less precisely, and pulls the chain towards its
+    error. Without such loops the simulated figure-3 route stays within a centimetre and 0.1°
+    of the truth; with them (``loops_within_map``) it is off by twice that."""
+    obs = list(observations_of(resolve_world("fig3"), seed=0))
+
+    def worst(config):
+        m = _run(obs, config)
+        P, T = m.poses_world(), [o.true_pose for o in obs]
+        pairs = zip(T, P, strict=True)
+        e = np.array([between(between(T[0], t), between(P[0], p)) for t, p in pairs])
+        return float(np.max(np.hypot(e[:, 0], e[:, 1]))), float(np.max(np.abs(e[:, 2])))
+
+    xy_m, th_rad = worst(MappingConfig())
+    assert xy_m < 0.01 and th_rad < np.deg2rad(0.12), (xy_m, np.rad2deg(th_rad))
+    within = dataclasses.replace(MappingConfig().tracking, loops_within_map=True)
+    xy_within_m, th_within_rad = worst(MappingConfig(tracking=within))
+    assert xy_within_m > 1.5 * xy_m and th_within_rad > 1.5 * th_rad
