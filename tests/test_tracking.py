@@ -120,20 +120,24 @@ def test_a_fit_counts_only_where_the_prediction_allows_its_position():
     from the prediction's but whose position agrees is kept (a turn's odometry can be tens of
     degrees off); a refused fit never counts; without the gate any accepted fit does."""
     from diktiometric.lasmap.matching.scan_to_map import ACCEPTED, REFUSED, ScanToMapResult
-    from diktiometric.map.mapping import _agrees
+    from diktiometric.map.mapping import _agrees, _Registered
 
     T0a = np.array([1.0, 2.0, 0.3])
     P0a = np.diag([0.05**2, 0.05**2, np.deg2rad(10.0) ** 2])
     cov = np.diag([0.01**2, 0.01**2, np.deg2rad(0.5) ** 2])
 
     def fit(x, y, th, status=ACCEPTED):
-        return ScanToMapResult(status, np.array([x, y, th]), cov, 0.9, 0.01, 0.04, 5)
+        res = ScanToMapResult(status, np.array([x, y, th]), cov, 0.9, 0.01, 0.04, 5)
+        return _Registered(res, cov)
 
     chi2 = TrackingConfig().agree_chi2
     assert not _agrees(fit(3.0, 2.0, 0.3), T0a, P0a, chi2)  # 2 m along x
     assert _agrees(fit(1.05, 2.03, 0.3 + np.deg2rad(30.0)), T0a, P0a, chi2)
     assert not _agrees(fit(1.0, 2.0, 0.3, REFUSED), T0a, P0a, chi2)
     assert _agrees(fit(3.0, 2.0, 0.3), T0a, P0a, None)
+    # refused only as degenerate (a corridor), its free axis held by the prediction: it counts
+    res = ScanToMapResult(REFUSED, np.array([1.02, 2.0, 0.3]), cov, 0.9, 0.01, 0.001, 5)
+    assert _agrees(_Registered(res, cov, "degenerate: ..."), T0a, P0a, chi2)
     with pytest.raises(ConfigError):
         TrackingConfig(agree_chi2=0.0)
 
@@ -186,11 +190,12 @@ def test_a_fit_flipping_between_two_poses_has_converged(corridor, monkeypatch):
     assert res.inlier_fraction > 0.9 and res.rmse_m < 0.02
 
 
-def test_no_loop_between_two_places_of_one_tracking_map():
+def test_no_corners_loop_between_two_places_of_one_tracking_map():
     """Two places of one tracking map are related by fits against the same points; a corners
     loop between them measures that again, less precisely, and pulls the chain towards its
-    error. Without such loops the simulated figure-3 route stays within a centimetre and 0.1°
-    of the truth; with them (``loops_within_map``) it is off by twice that."""
+    error: such loops are sought by scan registration alone. The simulated figure-3 route then
+    stays within 12 mm and 0.18° of the truth; with corners loops there
+    (``corner_loops_within_map``) it is off by 16 mm and 0.20°."""
     obs = list(observations_of(resolve_world("fig3"), seed=0))
 
     def worst(config):
@@ -201,7 +206,7 @@ def test_no_loop_between_two_places_of_one_tracking_map():
         return float(np.max(np.hypot(e[:, 0], e[:, 1]))), float(np.max(np.abs(e[:, 2])))
 
     xy_m, th_rad = worst(MappingConfig())
-    assert xy_m < 0.01 and th_rad < np.deg2rad(0.12), (xy_m, np.rad2deg(th_rad))
-    within = dataclasses.replace(MappingConfig().tracking, loops_within_map=True)
+    assert xy_m < 0.012 and th_rad < np.deg2rad(0.18), (xy_m, np.rad2deg(th_rad))
+    within = dataclasses.replace(MappingConfig().tracking, corner_loops_within_map=True)
     xy_within_m, th_within_rad = worst(MappingConfig(tracking=within))
-    assert xy_within_m > 1.5 * xy_m and th_within_rad > 1.5 * th_rad
+    assert xy_within_m > 1.4 * xy_m and th_within_rad > th_rad

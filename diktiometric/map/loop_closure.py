@@ -192,12 +192,14 @@ def _attempt(
     match: MatchConfig,
     registration: ScanToMapConfig,
     cov_floor: np.ndarray,
+    corners: bool = True,
 ) -> Loop | None:
-    """Register ``place``'s view in the candidate: corners first, scans where they refuse;
-    None if both refuse or the result is not where the prediction says."""
+    """Register ``place``'s view in the candidate: corners first (unless not ``corners``),
+    scans where they refuse; None if both refuse or the result is not where the prediction
+    says."""
     target = dmap.places[cand.place_id]
-    m = match_views(place.view, target.view, cand.T_C_Q, cand.cov, match)
-    if m.matched:
+    m = match_views(place.view, target.view, cand.T_C_Q, cand.cov, match) if corners else None
+    if m is not None and m.matched:
         D, C, kind = m.T_place_view, se2.symmetrise(m.cov, cov_floor), "corners"
     else:
         sigma = float(np.sqrt(np.max(np.linalg.eigvalsh(cand.cov[:2, :2]))))
@@ -274,18 +276,18 @@ def close_loops(
     match: MatchConfig,
     registration: ScanToMapConfig,
     cov_floor: np.ndarray,
-    exclude: frozenset[int] = frozenset(),
+    scans_only: frozenset[int] = frozenset(),
 ) -> list[Arc]:
-    """Try the candidates of the new place (but those in ``exclude``); the loop arcs found
-    (``new`` → candidate, and a partner loop of an older place that confirmed one), not yet
-    added to the map."""
+    """Try the candidates of the new place (those in ``scans_only`` by scan registration
+    alone, not corners); the loop arcs found (``new`` → candidate, and a partner loop of an
+    older place that confirmed one), not yet added to the map."""
     if not config.enabled or config.max_closures == 0:
         return []
     found: list[Arc] = []
     closed = 0
-    among = None if not exclude else set(dmap.places) - exclude
-    for cand in candidates(dmap, new.id, config, among=among):
-        loop = _attempt(dmap, new, cand, config, match, registration, cov_floor)
+    for cand in candidates(dmap, new.id, config):
+        corners = cand.place_id not in scans_only
+        loop = _attempt(dmap, new, cand, config, match, registration, cov_floor, corners)
         if loop is None:
             continue
         if config.pair_window > 0:

@@ -354,7 +354,7 @@ class Mapper:
                 cfg.match,
                 cfg.loop_registration,
                 cfg.arc_floor,
-                exclude=self._related(new.id),
+                scans_only=self._related(new.id),
             )
             for loop in loops:
                 self.map.add_arc(loop)
@@ -438,9 +438,10 @@ class Mapper:
 
     def _related(self, place_id: int) -> frozenset[int]:
         """The other places whose frames the tracking map holds with ``place_id``'s (none
-        with ``loops_within_map``): their relation is the map's, not a loop's to close."""
+        with ``corner_loops_within_map``): fits against the same points relate them, so a loop
+        to them is sought by scans alone, not by the corners' coarser match."""
         tr = self.tracking
-        if self.config.tracking.loops_within_map or tr is None:
+        if self.config.tracking.corner_loops_within_map or tr is None:
             return frozenset()
         if place_id not in tr.T_anchor_place:
             return frozenset()

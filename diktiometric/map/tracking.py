@@ -60,12 +60,12 @@ class TrackingConfig:
     # A fit is kept only if its position agrees with the prediction's: d² (2 dof) under the
     # two covariances at most this (χ²(2) at 99.99 %; None: no check). See mapping._agrees.
     agree_chi2: float | None = 18.42
-    # Two places of one tracking map are related by fits against the same points: a loop
-    # between them would measure again, from the same scans and less precisely (corners),
-    # what their arcs hold, and pull the chain towards its error (the corridor explored with
-    # seed 1: a corners loop 0.19° off turned the whole map 0.13°, 5 cm at 25 m). False: no
-    # such loop is sought; True: they are (as loops anywhere else).
-    loops_within_map: bool = False
+    # Two places of one tracking map are related by fits against the same points: a corners
+    # loop between them would measure that again, from the same scans and less precisely, and
+    # pull the chain towards its error (the corridor explored with seed 1: a corners loop 0.19°
+    # off turned the whole map 0.13°, 5 cm at 25 m). False: such a loop is sought by scan
+    # registration alone; True: by corners first, as anywhere else.
+    corner_loops_within_map: bool = False
     drift_xy_m: float = 0.01
     drift_xy_per_m: float = 0.01
     drift_theta_rad: float = float(np.deg2rad(0.2))
