@@ -23,8 +23,9 @@ of places is the cycle's map, not a second copy of its loop. One keyframe at a t
    against the place's points, else odometry. The paper computes this arc from odometry
    alone; ``arc_source="odometry"`` (``MappingConfig.paper()``, no tracking) keeps that.
 5. **Loop** — a new place's view is matched against older places the network's estimate and
-   marginals say may overlap (``diktiometric.map.loop_closure``); each match adds a robust loop
-   arc. The network is updated (iSAM2) after every new place.
+   marginals say may overlap (``diktiometric.map.loop_closure``; by scans alone, not corners,
+   for a place of the same tracking map); each match adds a robust loop arc. The network is
+   updated (iSAM2) after every new place.
 
 The place policy (paper: a new place only when the view cannot self-locate) gains two bounds
 in :class:`PolicyConfig`: a place's **extent** (a view predicted farther than
