@@ -11,7 +11,9 @@ scan points given in the scan's (robot's) frame, from a prior (the odometry):
    normal), coarse to fine over the correspondence gates, Huber-weighted; the prior can enter
    as a Gaussian term (``prior_information``) so a direction the geometry leaves free (a
    corridor's axis) is held by the odometry instead of drifting (the scan's information along
-   such a direction is removed first: what is left there is the normals' noise);
+   such a direction is removed first: what is left there is the normals' noise); a stage
+   ends when the step is small, or when it undoes the last one (a cycle: the nearest
+   neighbours flipping between two sets), at the midpoint;
 3. a verdict: refused when too few scan points find a partner, the inlier residual is too
    high, or the geometry alone cannot fix the pose (smallest over largest eigenvalue of the
    translational information, as in :mod:`~diktiometric.lasmap.matching.icp`).
