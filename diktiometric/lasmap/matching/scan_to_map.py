@@ -383,17 +383,19 @@ def _gauss_newton(
             H, g = k * H + Lp, k * g + Lp @ e
         dx, dy, dth = _solve3(H, g)
         converged = abs(dx) + abs(dy) < c.converged_m and abs(dth) < c.converged_rad
-        if not converged and _cycles((dx, dy, dth), last_step, c):
+        finest = stage == len(c.gates_m) - 1
+        if finest and not converged and _cycles((dx, dy, dth), last_step, c):
             dx, dy, dth, converged = dx / 2.0, dy / 2.0, dth / 2.0, True
         last_step = (dx, dy, dth)
         tx, ty = tx - dx, ty - dy
         th = (th - dth + math.pi) % (2.0 * math.pi) - math.pi
-        if stage == len(c.gates_m) - 1:
+        if finest:
             last = (idx < n_map, G, rx, ry, r)
             if converged:
                 break
         elif converged or iterations >= budget[stage]:
             stage += 1
+            last_step = (math.inf, math.inf, math.inf)  # a cycle is one stage's
     T = np.array([tx, ty, th])
     return replace(_verdict(src, last, T, c, iterations, searched), converged=converged)
 
