@@ -12,8 +12,8 @@ scan points given in the scan's (robot's) frame, from a prior (the odometry):
    as a Gaussian term (``prior_information``) so a direction the geometry leaves free (a
    corridor's axis) is held by the odometry instead of drifting (the scan's information along
    such a direction is removed first: what is left there is the normals' noise); a stage
-   ends when the step is small, or when it undoes the last one (a cycle: the nearest
-   neighbours flipping between two sets), at the midpoint;
+   ends when the step is small, the finest also when a step undoes the last one (a cycle:
+   the nearest neighbours flipping between two sets), at the midpoint;
 3. a verdict: refused when too few scan points find a partner, the inlier residual is too
    high, or the geometry alone cannot fix the pose (smallest over largest eigenvalue of the
    translational information, as in :mod:`~diktiometric.lasmap.matching.icp`).
@@ -54,7 +54,7 @@ class ScanToMapConfig:
     coarse_stride: int = 1  # coarser gates use every n-th scan point
     converged_m: float = 5e-4  # a stage ends when the step is below this ...
     converged_rad: float = 5e-4  # ... and this
-    # ... or when a step undoes the last one (to within those) and is under these: the nearest
+    # ... and the finest when a step undoes the last one (to within those), under these: the nearest
     # neighbours flip back and forth between two sets, a fixed point of the fit, ended at the
     # midpoint. (Corridor, seed 2: ±0.86 mm for ever, with 100 % inliers at 8 mm RMSE.)
     cycle_m: float = 5e-3
