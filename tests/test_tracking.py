@@ -195,7 +195,7 @@ def test_no_corners_loop_between_two_places_of_one_tracking_map():
     loop between them measures that again, less precisely, and pulls the chain towards its
     error: such loops are sought by scan registration alone. The simulated figure-3 route then
     stays within 12 mm and 0.18° of the truth; with corners loops there
-    (``corner_loops_within_map``) it is off by 16 mm and 0.20°."""
+    (``corner_loops_within_map``) it is off by 16 mm and 0.21°."""
     obs = list(observations_of(resolve_world("fig3"), seed=0))
 
     def worst(config):
