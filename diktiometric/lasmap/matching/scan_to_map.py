@@ -11,7 +11,9 @@ scan points given in the scan's (robot's) frame, from a prior (the odometry):
    normal), coarse to fine over the correspondence gates, Huber-weighted; the prior can enter
    as a Gaussian term (``prior_information``) so a direction the geometry leaves free (a
    corridor's axis) is held by the odometry instead of drifting (the scan's information along
-   such a direction is removed first: what is left there is the normals' noise);
+   such a direction is removed first: what is left there is the normals' noise); a stage
+   ends when the step is small, the finest also when a step undoes the last one (a cycle:
+   the nearest neighbours flipping between two sets), at the midpoint;
 3. a verdict: refused when too few scan points find a partner, the inlier residual is too
    high, or the geometry alone cannot fix the pose (smallest over largest eigenvalue of the
    translational information, as in :mod:`~diktiometric.lasmap.matching.icp`).
@@ -52,6 +54,11 @@ class ScanToMapConfig:
     coarse_stride: int = 1  # coarser gates use every n-th scan point
     converged_m: float = 5e-4  # a stage ends when the step is below this ...
     converged_rad: float = 5e-4  # ... and this
+    # ... and the finest when a step undoes the last one (to within those), under these: the nearest
+    # neighbours flip back and forth between two sets, a fixed point of the fit, ended at the
+    # midpoint. (Corridor, seed 2: ±0.86 mm for ever, with 100 % inliers at 8 mm RMSE.)
+    cycle_m: float = 5e-3
+    cycle_rad: float = 5e-3
     huber_m: float = 0.03  # residuals beyond this get weight huber / |r|
     min_inlier_fraction: float = 0.4  # scan points with a partner within the finest gate
     max_rmse_m: float = 0.06  # inlier point-to-line RMSE
@@ -337,6 +344,7 @@ def _gauss_newton(
     stage = 0
     last = None  # the finest stage's correspondences, for the verdict
     converged = False
+    last_step = (math.inf, math.inf, math.inf)
     budget = np.cumsum([c.coarse_iterations] * (len(c.gates_m) - 1) + [c.max_iterations])
     while iterations < budget[-1]:
         gate = c.gates_m[stage]
@@ -374,17 +382,30 @@ def _gauss_newton(
             H, g = _without_degenerate(H, g, c.min_information_ratio)
             H, g = k * H + Lp, k * g + Lp @ e
         dx, dy, dth = _solve3(H, g)
+        converged = abs(dx) + abs(dy) < c.converged_m and abs(dth) < c.converged_rad
+        finest = stage == len(c.gates_m) - 1
+        if finest and not converged and _cycles((dx, dy, dth), last_step, c):
+            dx, dy, dth, converged = dx / 2.0, dy / 2.0, dth / 2.0, True
+        last_step = (dx, dy, dth)
         tx, ty = tx - dx, ty - dy
         th = (th - dth + math.pi) % (2.0 * math.pi) - math.pi
-        converged = abs(dx) + abs(dy) < c.converged_m and abs(dth) < c.converged_rad
-        if stage == len(c.gates_m) - 1:
+        if finest:
             last = (idx < n_map, G, rx, ry, r)
             if converged:
                 break
         elif converged or iterations >= budget[stage]:
             stage += 1
+            last_step = (math.inf, math.inf, math.inf)  # a cycle is one stage's
     T = np.array([tx, ty, th])
     return replace(_verdict(src, last, T, c, iterations, searched), converged=converged)
+
+
+def _cycles(step, last_step, c: ScanToMapConfig) -> bool:
+    """Whether ``step`` undoes ``last_step`` (their sum within the convergence thresholds) and
+    is under the cycle's bounds: the fit oscillates between two poses."""
+    (dx, dy, dth), (px, py, pth) = step, last_step
+    back = abs(dx + px) + abs(dy + py) < c.converged_m and abs(dth + pth) < c.converged_rad
+    return back and abs(dx) + abs(dy) < c.cycle_m and abs(dth) < c.cycle_rad
 
 
 def _solve3(H: np.ndarray, g: np.ndarray) -> tuple[float, float, float]:
