@@ -53,7 +53,7 @@ class Knowledge:
 
     def contact_cells(self) -> np.ndarray:
         """The cells whose centre lies within ``CONTACT_M`` of a contact."""
-        return cells_near(self.spec, np.array(self.contacts_xy), CONTACT_M)
+        return self.spec.cells_near(np.array(self.contacts_xy), CONTACT_M)
 
     def pp_probability(self) -> np.ndarray:
         if "SONMAP" in self.members:
@@ -91,17 +91,4 @@ class Knowledge:
         return self._costmap[1]
 
 
-def cells_near(spec: GridSpec, points_xy: np.ndarray, radius_m: float) -> np.ndarray:
-    """The cells whose centre lies within ``radius_m`` of one of ``points_xy`` (N, 2)."""
-    out = np.zeros(spec.shape, dtype=bool)
-    xs, ys = spec.centres_xy()
-    for x, y in np.asarray(points_xy, dtype=float).reshape(-1, 2):
-        cols = np.flatnonzero(np.abs(xs - x) <= radius_m)
-        rows = np.flatnonzero(np.abs(ys - y) <= radius_m)
-        if cols.size and rows.size:
-            d2 = (ys[rows][:, None] - y) ** 2 + (xs[cols][None, :] - x) ** 2
-            out[np.ix_(rows, cols)] |= d2 <= radius_m**2
-    return out
-
-
-__all__ = ["CONTACT_M", "Knowledge", "cells_near", "nearest_open"]
+__all__ = ["CONTACT_M", "Knowledge", "nearest_open"]

@@ -21,7 +21,7 @@ import numpy as np
 
 from diktiometric.agents.blackboard import Entry
 from diktiometric.agents.frontier import FrontierConfig, frontier_targets
-from diktiometric.agents.knowledge import CONTACT_M, Knowledge, cells_near
+from diktiometric.agents.knowledge import CONTACT_M, Knowledge
 from diktiometric.agents.negotiation import NegotiationConfig, Proposal, Review
 from diktiometric.agents.queues import Message
 from diktiometric.agents.scheduler import Agent
@@ -429,7 +429,7 @@ class SonmapAgent(RepresentationAgent):
             reach = self._stand()[0]
             offer = reach
             if self.tried:
-                offer = reach & ~cells_near(self.k.spec, np.array(self.tried), TABOO_M)
+                offer = reach & ~self.k.spec.cells_near(np.array(self.tried), TABOO_M)
                 offer = offer if offer.any() else reach
             if offer.any():
                 _, (ri, ci) = ndimage.distance_transform_edt(~offer, return_indices=True)

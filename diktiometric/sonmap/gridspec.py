@@ -98,6 +98,18 @@ class GridSpec:
         ys = self.origin_xy[1] + (np.arange(self.shape[0]) + 0.5) * r
         return xs, ys
 
+    def cells_near(self, points_xy: np.ndarray, radius_m: float) -> np.ndarray:
+        """The cells whose centre lies within ``radius_m`` of one of ``points_xy`` (N, 2)."""
+        out = np.zeros(self.shape, dtype=bool)
+        xs, ys = self.centres_xy()
+        for x, y in np.asarray(points_xy, dtype=float).reshape(-1, 2):
+            cols = np.flatnonzero(np.abs(xs - x) <= radius_m)
+            rows = np.flatnonzero(np.abs(ys - y) <= radius_m)
+            if cols.size and rows.size:
+                d2 = (ys[rows][:, None] - y) ** 2 + (xs[cols][None, :] - x) ** 2
+                out[np.ix_(rows, cols)] |= d2 <= radius_m**2
+        return out
+
     def extent_xy(self) -> tuple[float, float, float, float]:
         """(xmin, xmax, ymin, ymax) of the grid, for plotting."""
         x0, y0 = self.origin_xy

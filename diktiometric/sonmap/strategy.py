@@ -245,7 +245,7 @@ def _targets_on(
         sigma = config.smooth_sigma_m / spec.resolution_m
         smooth = ndimage.gaussian_filter(h, sigma, mode="constant", cval=0.0)
     if avoid_xy is not None and len(avoid_xy):
-        reach = reach & ~_near_points(spec, np.asarray(avoid_xy, dtype=float), avoid_m)
+        reach = reach & ~spec.cells_near(avoid_xy, avoid_m)
     masked = np.where(reach, smooth, -np.inf)
     size = max(int(round(config.separation_m / spec.resolution_m)) | 1, 3)
     peaks = masked == ndimage.maximum_filter(masked, size=size, mode="constant", cval=-np.inf)
@@ -263,19 +263,6 @@ def _targets_on(
         EntropyTarget((float(x), float(y)), float(smooth[r, c]), float(gg))
         for (x, y), r, c, gg in zip(xy, rows[order], cols[order], g[order], strict=True)
     ]
-
-
-def _near_points(spec, points_xy: np.ndarray, radius_m: float) -> np.ndarray:
-    """The cells whose centre lies within ``radius_m`` of one of ``points_xy`` (N, 2)."""
-    out = np.zeros(spec.shape, dtype=bool)
-    xs, ys = spec.centres_xy()
-    for x, y in points_xy.reshape(-1, 2):
-        cols = np.flatnonzero(np.abs(xs - x) <= radius_m)
-        rows = np.flatnonzero(np.abs(ys - y) <= radius_m)
-        if cols.size and rows.size:
-            d2 = (ys[rows][:, None] - y) ** 2 + (xs[cols][None, :] - x) ** 2
-            out[np.ix_(rows, cols)] |= d2 <= radius_m**2
-    return out
 
 
 @dataclass(frozen=True)
