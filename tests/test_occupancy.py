@@ -822,7 +822,8 @@ def test_the_split_modules_and_the_old_import_path_hold_the_same_objects():
 def test_entropy_targets_stand_on_cells_observed_free():
     # A known-free room, then a tongue of weakly free cells (the fading far end of a sonar
     # cone: under the planner's free_thresh, within the observed bound) reaching into the
-    # unknown. The planner would pass the tongue; SONMAP's targets stay on observed free cells.
+    # unknown. The planner would pass the tongue; with the observed bound (stand_logodds 0.5,
+    # not the default) SONMAP's targets stay on observed free cells.
     from diktiometric.planner import PlannerConfig
     from diktiometric.sonmap.strategy import stand_mask
 
@@ -834,16 +835,17 @@ def test_entropy_targets_stand_on_cells_observed_free():
     tongue = (xs[None, :] >= 3.0) & (xs[None, :] < 6.0) & (np.abs(ys[:, None] - 2.0) < 0.6)
     g.logodds[tongue] = -0.3  # p = 0.43 < 0.46, but |log-odds| <= 0.5: not observed
     T = np.array([1.0, 2.0, 0.0])
-    stand = stand_mask(g, T, SonmapConfig(), planner)
+    observed = SonmapConfig(stand_logodds=0.5)
+    stand = stand_mask(g, T, observed, planner)
     assert stand[40, 20] and not (stand & tongue).any()
-    targets = entropy_targets(g, T, planner=planner)
+    targets = entropy_targets(g, T, observed, planner)
     assert targets and all(t.xy[0] < 3.0 for t in targets)
     # With the bound at the planner's own free_thresh the tongue is a place to stand again.
     loose = SonmapConfig(stand_logodds=0.1)
     assert (stand_mask(g, T, loose, planner) & tongue).any()
     assert max(t.xy[0] for t in entropy_targets(g, T, loose, planner)) > 3.0
     # The robot on a weakly free cell stands on the nearest observed free one (within 0.6 m).
-    assert stand_mask(g, np.array([3.2, 2.0, 0.0]), SonmapConfig(), planner)[40, 20]
+    assert stand_mask(g, np.array([3.2, 2.0, 0.0]), observed, planner)[40, 20]
     # The run's start: nothing settled beyond the robot's own disk, no target there; the
     # planner's free cells serve until the sonar has settled some.
     from diktiometric.sonmap.strategy import choose_stand
@@ -852,12 +854,12 @@ def test_entropy_targets_stand_on_cells_observed_free():
     start.logodds[:, :] = -0.3
     near = (xs[None, :] - 1.0) ** 2 + (ys[:, None] - 2.0) ** 2 <= 0.35**2
     start.logodds[near] = -2.0
-    strict = stand_mask(start, T, SonmapConfig(), planner)
+    strict = stand_mask(start, T, observed, planner)
     assert strict.any() and not (strict & ~near).any()
-    stand, targets = choose_stand(start, T, SonmapConfig(), planner)
+    stand, targets = choose_stand(start, T, observed, planner)
     assert stand.sum() == strict.sum()  # targets within the disk first ...
     tried = np.array([T[:2]])  # ... tried: only the planner's cells are left
-    stand, targets = choose_stand(start, T, SonmapConfig(), planner, tried, 0.5)
+    stand, targets = choose_stand(start, T, observed, planner, tried, 0.5)
     assert targets and stand.sum() > 10 * near.sum()
     assert all(np.hypot(t.xy[0] - 1.0, t.xy[1] - 2.0) > 0.5 for t in targets)
     with pytest.raises(ConfigError):

@@ -21,7 +21,12 @@ of it a visit can reduce:
    entropy above still counts as unobserved — the fading far end of a sonar cone, a pane not
    yet heard, a gap not yet sensed — and a target there is given up once the sonar hears what
    stands in it. Only when the observed free cells offer no target (the run's start: the
-   sonar has settled nothing beyond the robot's own disk) are the planner's free cells used;
+   sonar has settled nothing beyond the robot's own disk) are the planner's free cells used.
+   By default ``stand_logodds`` is 0: the planner's free cells throughout. The observed bound
+   (0.5) takes the targets off such cells (symmetric: no target left unreached) but holds
+   SONMAP back from the edge of what it has settled: on the office one seed of three ran to
+   its distance budget at coverage 0.93, and the corridor's single pass left a map at wall
+   coverage 0.55 (docs/explore.md, "SONMAP's targets on observed free cells");
 4. candidate targets are the local maxima of the smoothed entropy over windows of
    ``separation_m`` (one target per neighbourhood) whose value is at least
    ``min_entropy_bits``;
@@ -64,7 +69,8 @@ class SonmapConfig:
     sonar cannot settle. ``min_gain_m2``: the least unobserved area in sight a target must
     offer (a smaller pocket is not worth the trip). ``stand_logodds``: a target stands on, and
     is reached through, cells of evidence below ``-stand_logodds`` (the grid's observed bound,
-    what coverage counts as known: the same cells the entropy counts as observed)."""
+    what coverage counts as known: the same cells the entropy counts as observed; 0, the
+    default: the planner's free cells)."""
 
     smooth_sigma_m: float = 0.3
     separation_m: float = 1.0
@@ -75,7 +81,7 @@ class SonmapConfig:
     sight_m: float = 3.0
     settle_readings: int = 20
     min_gain_m2: float = 0.25
-    stand_logodds: float = 0.5
+    stand_logodds: float = 0.0
 
     def __post_init__(self) -> None:
         if not (self.smooth_sigma_m >= 0 and self.separation_m > 0 and self.gain_radius_m > 0):
