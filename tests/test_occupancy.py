@@ -856,10 +856,10 @@ def test_entropy_targets_stand_on_cells_observed_free():
     start.logodds[near] = -2.0
     strict = stand_mask(start, T, observed, planner)
     assert strict.any() and not (strict & ~near).any()
-    stand, targets = choose_stand(start, T, observed, planner)
+    stand, targets, _ = choose_stand(start, T, observed, planner)
     assert stand.sum() == strict.sum()  # targets within the disk first ...
     tried = np.array([T[:2]])  # ... tried: only the planner's cells are left
-    stand, targets = choose_stand(start, T, observed, planner, tried, 0.5)
+    stand, targets, _ = choose_stand(start, T, observed, planner, tried, 0.5)
     assert targets and stand.sum() > 10 * near.sum()
     assert all(np.hypot(t.xy[0] - 1.0, t.xy[1] - 2.0) > 0.5 for t in targets)
     with pytest.raises(ConfigError):

@@ -26,13 +26,7 @@ from diktiometric.agents.negotiation import NegotiationConfig, Proposal, Review
 from diktiometric.agents.queues import Message
 from diktiometric.agents.scheduler import Agent
 from diktiometric.lasmap.strategy import nearness, viewpoints
-from diktiometric.sonmap.strategy import (
-    SonmapConfig,
-    SonmapReviewer,
-    choose_stand,
-    information_gain,
-    reducible_entropy,
-)
+from diktiometric.sonmap.strategy import SonmapConfig, SonmapReviewer, choose_stand
 
 log = logging.getLogger(__name__)
 
@@ -322,7 +316,6 @@ class SonmapAgent(RepresentationAgent):
     def __init__(self, knowledge, negotiation, config: SonmapConfig = SonmapConfig()):
         super().__init__(knowledge, negotiation)
         self.config = config
-        self._gain: tuple[int, np.ndarray, float] | None = None
         self._reach = None
         self._stood = None
         self._review = None
@@ -357,13 +350,10 @@ class SonmapAgent(RepresentationAgent):
 
     def _gain_map(self) -> tuple[np.ndarray, float]:
         """The information gain of every cell: the entropy a visit can reduce within
-        ``gain_radius_m`` (as SONMAP's own targets are scored), and its maximum."""
-        if self._gain is None or self._gain[0] != self.k.version:
-            reach, _, _ = self._known_reach()
-            h = reducible_entropy(self.k.grid, reach, self.config, self.k.planner, self.unsettled())
-            g = information_gain(h, self.k.spec.resolution_m, self.config.gain_radius_m)
-            self._gain = (self.k.version, g, float(max(g.max(), 1e-9)))
-        return self._gain[1], self._gain[2]
+        ``gain_radius_m`` (as SONMAP's own targets are scored, from the same cells), and its
+        maximum."""
+        self._stand()
+        return self._stood[1].gain, self._stood[2]
 
     def unsettled(self) -> np.ndarray:
         """The cells the sonar has had ``settle_readings`` sensings of that it has still not
@@ -376,7 +366,7 @@ class SonmapAgent(RepresentationAgent):
         and of the targets tried (``fresh``: computed anew, as every call for proposals)."""
         key = (self.k.version, len(self.tried))
         if fresh or self._stood is None or self._stood[0] != key:
-            stand, targets = choose_stand(
+            stand = choose_stand(
                 self.k.grid,
                 self._T_standing(),
                 self.config,
@@ -385,8 +375,9 @@ class SonmapAgent(RepresentationAgent):
                 avoid_m=TABOO_M,
                 unsettled=self.unsettled(),
             )
-            self._stood, self._reach = (key, stand, targets), None
-        return self._stood[1], self._stood[2]
+            self._stood = (key, stand, float(max(stand.gain.max(), 1e-9)))
+            self._reach = None
+        return self._stood[1].reach, self._stood[1].targets
 
     def propose(self) -> list[dict]:
         targets = self._stand(fresh=True)[1]

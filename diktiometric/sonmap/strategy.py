@@ -46,6 +46,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -205,7 +206,17 @@ def entropy_targets(
     ``avoid_xy`` (N, 2: targets tried before) are left out before the maxima are sought, so
     that a tried maximum gives way to the next one beside it. Empty when the robot has no cell
     to stand on or no entropy a visit can reduce is reachable."""
-    return choose_stand(grid, T_grid_robot, config, planner, avoid_xy, avoid_m, unsettled)[1]
+    return choose_stand(grid, T_grid_robot, config, planner, avoid_xy, avoid_m, unsettled).targets
+
+
+class Stand(NamedTuple):
+    """Where SONMAP may stand and what it would go for there: ``reach`` (a boolean mask of the
+    cells), ``targets`` (best gain first) and ``gain`` (every cell's information gain in bits:
+    the reducible entropy within ``gain_radius_m``, what targets and reviews are scored by)."""
+
+    reach: np.ndarray
+    targets: list[EntropyTarget]
+    gain: np.ndarray
 
 
 def choose_stand(
@@ -216,20 +227,20 @@ def choose_stand(
     avoid_xy: np.ndarray | None = None,
     avoid_m: float = 0.0,
     unsettled: np.ndarray | None = None,
-) -> tuple[np.ndarray, list[EntropyTarget]]:
+) -> Stand:
     """The cells SONMAP stands on and its targets there (see :func:`entropy_targets`): the
     observed free cells (:func:`stand_mask`) first; only when they offer no target (the run's
     start, the sonar having settled nothing beyond the robot's own disk) the planner's free
     cells."""
-    for bound in (config.stand_logodds, 0.0):
-        reach = stand_mask(grid, T_grid_robot, replace(config, stand_logodds=bound), planner)
-        targets = _targets_on(reach, grid, config, planner, avoid_xy, avoid_m, unsettled)
-        if targets or bound == 0.0:
-            return reach, targets
-    raise AssertionError("unreachable: the last bound returns")
+    rest = (grid, config, planner, avoid_xy, avoid_m, unsettled)
+    stand = _stand_on(stand_mask(grid, T_grid_robot, config, planner), *rest)
+    if stand.targets or config.stand_logodds == 0.0:
+        return stand
+    loose = replace(config, stand_logodds=0.0)
+    return _stand_on(stand_mask(grid, T_grid_robot, loose, planner), *rest)
 
 
-def _targets_on(
+def _stand_on(
     reach: np.ndarray,
     grid: OccupancyGrid,
     config: SonmapConfig,
@@ -237,38 +248,38 @@ def _targets_on(
     avoid_xy: np.ndarray | None,
     avoid_m: float,
     unsettled: np.ndarray | None,
-) -> list[EntropyTarget]:
-    """The maxima of :func:`entropy_targets` among the ``reach`` cells."""
+) -> Stand:
+    """The maxima of :func:`entropy_targets` among the ``reach`` cells, and the gain map."""
     from scipy import ndimage
 
     spec = grid.spec
     if not reach.any():
-        return []
+        return Stand(reach, [], np.zeros(spec.shape))
     h = reducible_entropy(grid, reach, config, planner, unsettled)
+    gain = information_gain(h, spec.resolution_m, config.gain_radius_m)
     smooth = h
     if config.smooth_sigma_m > 0:
         # Outside the grid nothing is sensed (the grid covers the world): 0 bits there.
         sigma = config.smooth_sigma_m / spec.resolution_m
         smooth = ndimage.gaussian_filter(h, sigma, mode="constant", cval=0.0)
+    allowed = reach
     if avoid_xy is not None and len(avoid_xy):
-        reach = reach & ~spec.cells_near(avoid_xy, avoid_m)
-    masked = np.where(reach, smooth, -np.inf)
+        allowed = reach & ~spec.cells_near(avoid_xy, avoid_m)
+    masked = np.where(allowed, smooth, -np.inf)
     size = max(int(round(config.separation_m / spec.resolution_m)) | 1, 3)
     peaks = masked == ndimage.maximum_filter(masked, size=size, mode="constant", cval=-np.inf)
-    peaks &= reach & (smooth >= config.min_entropy_bits)
+    peaks &= allowed & (smooth >= config.min_entropy_bits)
     rows, cols = np.nonzero(peaks)
-    if rows.size == 0:
-        return []
-    gain = information_gain(h, spec.resolution_m, config.gain_radius_m)
     g = gain[rows, cols]
     worth = g >= config.min_gain_m2 / spec.resolution_m**2
     rows, cols, g = rows[worth], cols[worth], g[worth]
     order = np.lexsort((cols, rows, -g))[: config.max_targets]  # deterministic ties
     xy = spec.centre_of(rows[order], cols[order])
-    return [
+    targets = [
         EntropyTarget((float(x), float(y)), float(smooth[r, c]), float(gg))
         for (x, y), r, c, gg in zip(xy, rows[order], cols[order], g[order], strict=True)
     ]
+    return Stand(reach, targets, gain)
 
 
 @dataclass(frozen=True)
@@ -369,6 +380,7 @@ __all__ = [
     "SonmapConfig",
     "SonmapReview",
     "SonmapReviewer",
+    "Stand",
     "choose_stand",
     "entropy_bits",
     "entropy_targets",
