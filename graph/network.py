@@ -258,19 +258,27 @@ class PlaceNetwork:
         if not targets:
             return []
         joint = self._isam.jointMarginalCovariance([place_key(p) for p in keys])
-        T_ws = _pose(self._estimate[source])
-        ks = place_key(source)
-        S_ss = np.asarray(joint.at(ks, ks))
+        return [_relative(joint, source, t, self._estimate) for t in keys[1:]]
+
+    def relative_batch(
+        self, pairs: list[tuple[int, int]], poses: dict[int, np.ndarray]
+    ) -> list[tuple[np.ndarray, np.ndarray]]:
+        """As :meth:`relative` for each ``(source, target)`` of ``pairs``, from the whole
+        network solved in batch rather than from iSAM2: the Gaussian graph of every arc
+        (loops too: give only the arcs to trust) linearised at ``poses`` (a solution), its
+        joint marginals through ``gtsam.Marginals`` (one elimination, then two frames a
+        pair)."""
+        self._check_determined()
+        graph, _ = self._graph(robust_loops=False)
+        values = self._values({p: poses[p] for p in self._guess})
+        try:
+            marginals = gtsam.Marginals(graph, values)
+        except RuntimeError as exc:
+            raise IndeterminateSystemError(f"indeterminate network: {exc}") from exc
         out = []
-        for t in keys[1:]:
-            kt = place_key(t)
-            rel = T_ws.between(_pose(self._estimate[t]))
-            # T_st perturbed: exp(-Ad(T_ts) ξ_s) · exp(ξ_t), so J = [-Ad(T_ts), I].
-            A = -np.asarray(rel.inverse().AdjointMap())
-            S_st = np.asarray(joint.at(ks, kt))
-            S_tt = np.asarray(joint.at(kt, kt))
-            cov = A @ S_ss @ A.T + A @ S_st + S_st.T @ A.T + S_tt
-            out.append((_xyt(rel), 0.5 * (cov + cov.T)))
+        for s, t in pairs:
+            joint = marginals.jointMarginalCovariance([place_key(s), place_key(t)])
+            out.append(_relative(joint, s, t, poses))
         return out
 
     # -- offline batch solve -------------------------------------------------------------
@@ -379,6 +387,19 @@ class PlaceNetwork:
         gtsam.writeG2o(graph, values, str(tmp))
         tmp.replace(path)
         return path
+
+
+def _relative(joint, source: int, target: int, poses) -> tuple[np.ndarray, np.ndarray]:
+    """``T_source_target`` of ``poses`` and its covariance from a joint marginal of the two."""
+    ks, kt = place_key(source), place_key(target)
+    rel = _pose(poses[source]).between(_pose(poses[target]))
+    # T_st perturbed: exp(-Ad(T_ts) ξ_s) · exp(ξ_t), so J = [-Ad(T_ts), I].
+    A = -np.asarray(rel.inverse().AdjointMap())
+    S_ss = np.asarray(joint.at(ks, ks))
+    S_st = np.asarray(joint.at(ks, kt))
+    S_tt = np.asarray(joint.at(kt, kt))
+    cov = A @ S_ss @ A.T + A @ S_st + S_st.T @ A.T + S_tt
+    return _xyt(rel), 0.5 * (cov + cov.T)
 
 
 def read_g2o(path: str | Path) -> tuple[dict[int, np.ndarray], list[NetworkArc]]:

@@ -7,8 +7,9 @@ import pytest
 
 from diktiometric.evaluation.trajectory import trajectory_errors
 from diktiometric.map.mapping import Mapper
-from diktiometric.map.refine import follow_keyframes, refine_mapped
+from diktiometric.map.refine import RefineConfig, follow_keyframes, refine_mapped, within_gate
 from diktiometric.runners.simulate import observations_of
+from graph.network import PlaceNetwork
 from sensors.geometry import between, compose
 from sensors.world import resolve_world
 
@@ -72,6 +73,43 @@ def test_an_observation_between_keyframes_moves_with_its_keyframe():
     out = follow_keyframes(old, [True, True, False, True], new_keys)
     np.testing.assert_allclose(out[[0, 1, 3]], new_keys)
     np.testing.assert_allclose(between(out[1], out[2]), between(old[1], old[2]), atol=1e-12)
+
+
+def _chain(n: int, closed: bool) -> tuple[PlaceNetwork, dict]:
+    """Keyframes 1 m apart along a straight corridor (odometric σ 5 cm, 1° a step), the last
+    joined to the first by a tight fit when ``closed``."""
+    net, poses = PlaceNetwork(), {}
+    odom_cov = np.diag([0.05**2, 0.05**2, np.deg2rad(1.0) ** 2])
+    for k in range(n):
+        poses[k] = np.array([float(k), 0.0, 0.0])
+        net.add_place(k, poses[k])
+        if k:
+            net.add_arc(k - 1, k, between(poses[k - 1], poses[k]), odom_cov)
+    if closed:
+        tight = np.diag([0.01**2, 0.01**2, np.deg2rad(0.25) ** 2])
+        net.add_arc(0, n - 1, between(poses[0], poses[n - 1]), tight, loop=True)
+    return net, poses
+
+
+def test_the_gate_widens_with_the_networks_uncertainty_between_the_two_keyframes():
+    fit_cov = np.diag([0.01**2, 0.01**2, np.deg2rad(0.25) ** 2])
+    c = RefineConfig()
+    covs = {}
+    for closed in (False, True):
+        net, poses = _chain(20, closed)
+        [(rel, cov)] = net.relative_batch([(0, 19)], poses)
+        np.testing.assert_allclose(rel, [19.0, 0.0, 0.0], atol=1e-9)
+        covs[closed] = cov
+    # 19 odometric steps: metres of σ across the chain; a tight fit between its ends: ~1 cm.
+    assert np.sqrt(covs[False][1, 1]) > 0.5 and np.sqrt(covs[True][1, 1]) < 0.015
+    off = np.array([0.0, 0.4, np.deg2rad(2.0)])  # a fit 0.4 m / 2° off the estimate
+    assert within_gate(off, fit_cov, covs[False], c)  # the open corridor may be that far off
+    assert not within_gate(off, fit_cov, covs[True], c)  # tied ends cannot: an alias
+    assert not within_gate(off, fit_cov, None, c)  # the fixed gate: 0.3 m whatever the network
+    assert within_gate(off / 4, fit_cov, None, c)
+    # Never beyond the cap, however uncertain.
+    assert not within_gate(np.array([0.0, 1.2, 0.0]), fit_cov, covs[False], c)
+    assert not within_gate(np.array([0.0, 0.0, np.deg2rad(12.0)]), fit_cov, 100 * covs[False], c)
 
 
 class _Posed:

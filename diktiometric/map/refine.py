@@ -13,11 +13,21 @@ at again from where it now stands:
    ``min_gap`` keyframes back — not only the loops the online gates found. At most
    ``max_partners`` stretches per keyframe, the nearest first, ``2 partner_half + 1``
    keyframes apart so each is a different pass.
-3. A registration is kept only if it lands within ``gate_m`` / ``gate_rad`` of the estimate
-   (the optimised map is locally right: a fit farther away is an alias). A corridor's fit is
-   kept with the scan's own information: weak along the corridor, so the odometry and the
-   other pairs hold that direction (dropping it outright was worse, measured in
-   docs/mapping.md).
+3. A registration is kept only if it agrees with the estimate as far as the estimate is
+   known (``gate="marginal"``): the fit's offset from the estimated ``T_source_target``,
+   under the joint marginal of the two keyframes (the keyframe graph solved in batch,
+   ``graph.network.PlaceNetwork.relative_batch``, scaled by ``marginal_cov_scale``) plus the
+   fit's own covariance, within χ²(3) ``gate_chi2``, and never beyond ``max_gate_m`` /
+   ``max_gate_rad``. Two keyframes a long corridor apart, joined only by far loops, get a
+   wide gate; two that many fits already tie, a tight one (an alias lands outside it). The
+   sequential fits are gated under the graph of the odometry, the network's arcs and the
+   previous round's kept pairs; the overlaps under that graph with this round's sequential
+   fits in place of the previous ones, so the gates shrink as the rounds converge. Where a
+   gate reaches past the registration's first correspondence gate the fit starts from
+   ``wide_gates_m``. ``gate="fixed"``: within ``gate_m`` / ``gate_rad`` of the estimate
+   whatever its uncertainty. A corridor's fit is kept with the scan's own information: weak
+   along the corridor, so the odometry and the other pairs hold that direction (dropping it
+   outright was worse, measured in docs/mapping.md).
 4. A pose graph over the keyframes: the odometric increment between consecutive keyframes
    (the mapping's odometry model, known inliers), the network's kept loop arcs between the
    keyframes that opened their places (without them a closure the tight gate of step 3 does
@@ -36,7 +46,7 @@ pairs in gtsam's tangent form, the odometry's in the additive form converted by
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -65,8 +75,17 @@ class RefineConfig:
     min_gap: int = 10  # ... when at least this many keyframes back (nearer: the window's)
     max_partners: int = 2
     partner_half: int = 2  # a partner's stretch: its keyframes this many either side
-    # A fit farther than this from the estimate is refused. Wider (1 m, 10°, registration
-    # gates from 1 m) halved aces' ATE but let aliased fits bend intel-raw (docs/mapping.md).
+    # "marginal": the fit's Mahalanobis distance from the estimate under the two keyframes'
+    # joint marginal (scaled, as the loop closure's chain_cov_scale) plus the fit's
+    # covariance, within gate_chi2 (χ²(3) 99.9 %), never beyond max_gate_m / max_gate_rad.
+    # "fixed": within gate_m / gate_rad of the estimate. Fixed gates 1 m / 10° halved aces'
+    # ATE but let aliased fits bend intel-raw (docs/mapping.md).
+    gate: str = "marginal"
+    gate_chi2: float = 16.27
+    marginal_cov_scale: float = 5.0
+    max_gate_m: float = 1.0
+    max_gate_rad: float = float(np.deg2rad(10.0))
+    wide_gates_m: tuple[float, ...] = (1.0, 0.5, 0.25, 0.1)
     gate_m: float = 0.3
     gate_rad: float = float(np.deg2rad(5.0))
     # Registration: the mapping's loop settings, a corridor's fit kept.
@@ -95,6 +114,12 @@ class RefineConfig:
             raise ConfigError("RefineConfig: radius_m, gate_m and gate_rad must be positive")
         if not (self.cov_scale >= 1.0 and self.network_cov_scale >= 1.0):
             raise ConfigError("RefineConfig: cov_scale and network_cov_scale must be >= 1")
+        if self.gate not in ("marginal", "fixed"):
+            raise ConfigError(f"RefineConfig.gate must be marginal or fixed, got {self.gate!r}")
+        if not (self.gate_chi2 > 0 and self.max_gate_m > 0 and self.max_gate_rad > 0):
+            raise ConfigError("RefineConfig: gate_chi2, max_gate_m, max_gate_rad must be > 0")
+        if self.marginal_cov_scale <= 0:
+            raise ConfigError("RefineConfig.marginal_cov_scale must be positive")
 
 
 @dataclass(frozen=True)
@@ -174,6 +199,7 @@ def refine(
     odom = np.asarray(odom_key, float).reshape(-1, 3)
     if len(points_key) != len(poses) or len(odom) != len(poses):
         raise ConfigError("refine: one pose, one scan and one odometric pose a keyframe")
+    network = list(network)
     pairs: list[Pair] = []
     rejected: set[int] = set()
     rounds = []
@@ -181,10 +207,20 @@ def refine(
         if len(poses) < 2:
             break
         tried = {"sequential": 0, "overlap": 0}
-        pairs = _sequential(poses, points_key, config, tried) + _overlaps(
-            poses, points_key, config, tried
-        )
-        poses, rejected, error = _solve(poses, odom, pairs, odometry_cov, list(network))
+        held = [p for k, p in enumerate(pairs) if k not in rejected]
+        c0_marginals = time.process_time()
+        seq_queries = [(i - 1, i) for i in range(1, len(poses))]
+        seq_covs = _marginals(poses, odom, held, odometry_cov, network, seq_queries, config)
+        marginal_s = time.process_time() - c0_marginals
+        seq = _sequential(poses, points_key, config, tried, seq_covs)
+        c0_marginals = time.process_time()
+        ovl_queries = _overlap_partners(poses, config)
+        given = seq + [p for p in held if p.kind == "overlap"]
+        ovl_covs = _marginals(poses, odom, given, odometry_cov, network, ovl_queries, config)
+        marginal_s += time.process_time() - c0_marginals
+        ovl = _overlaps(poses, points_key, config, tried, ovl_queries, ovl_covs)
+        pairs = seq + ovl
+        poses, rejected, error = _solve(poses, odom, pairs, odometry_cov, network)
         rounds.append(
             {
                 "tried": tried,
@@ -192,6 +228,7 @@ def refine(
                 "rejected": len(rejected),
                 "error_initial": error[0],
                 "error_final": error[1],
+                "marginals_cpu_s": round(marginal_s, 3),
             }
         )
     return RefineResult(
@@ -213,35 +250,98 @@ def _cloud(poses, points_key, members, frame: int, cell_m: float) -> PointMap:
     return cloud
 
 
-def _register(poses, points_key, i: int, frame: int, cloud, kind: str, c: RefineConfig):
+def within_gate(
+    e: np.ndarray, cov_fit: np.ndarray, cov_relative: np.ndarray | None, c: RefineConfig
+) -> bool:
+    """Whether a fit ``e`` = ``T_pred⁻¹ T_fit`` off the estimate is kept: under the fixed gate
+    (``cov_relative`` None), within ``gate_m`` / ``gate_rad``; else within ``max_gate_m`` /
+    ``max_gate_rad`` and χ²(3) ``gate_chi2`` under the scaled joint marginal of the relative
+    pose plus the fit's covariance (see the module docstring)."""
+    e = np.array([e[0], e[1], wrap_angle(e[2])], float)
+    if cov_relative is None:
+        return bool(np.hypot(e[0], e[1]) <= c.gate_m and abs(e[2]) <= c.gate_rad)
+    if np.hypot(e[0], e[1]) > c.max_gate_m or abs(e[2]) > c.max_gate_rad:
+        return False
+    S = c.marginal_cov_scale * np.asarray(cov_relative, float) + np.asarray(cov_fit, float)
+    return bool(e @ np.linalg.solve(S, e) <= c.gate_chi2)
+
+
+def _reach_m(cov_relative: np.ndarray | None, c: RefineConfig) -> float:
+    """How far from the estimate the gate lets a fit land (metres, the widest direction)."""
+    if cov_relative is None:
+        return c.gate_m
+    var_xy = float(np.linalg.eigvalsh(np.asarray(cov_relative, float)[:2, :2])[-1])
+    return min(c.max_gate_m, float(np.sqrt(c.gate_chi2 * c.marginal_cov_scale * var_xy)))
+
+
+def _register(
+    poses,
+    points_key,
+    i: int,
+    frame: int,
+    cloud,
+    kind: str,
+    c: RefineConfig,
+    cov_relative: np.ndarray | None = None,
+):
     """Keyframe ``i`` registered on ``cloud`` (frame of keyframe ``frame``) from the estimate;
-    the kept pair or None."""
+    the kept pair or None. ``cov_relative``: the joint marginal's covariance of the estimated
+    ``T_frame_i`` (None under the fixed gate)."""
     T_pred = between(poses[frame], poses[i])
-    res = register_scan(points_key[i], cloud, T_pred, c.registration)
+    registration = c.registration
+    if _reach_m(cov_relative, c) > registration.gates_m[0]:
+        registration = replace(registration, gates_m=c.wide_gates_m)
+    res = register_scan(points_key[i], cloud, T_pred, registration)
     if not res.accepted or not res.converged or res.cov is None:
-        return None
-    e = between(T_pred, res.T_place_scan)
-    if np.hypot(e[0], e[1]) > c.gate_m or abs(wrap_angle(e[2])) > c.gate_rad:
         return None
     floor = np.square(np.asarray(c.floor_sigmas, float))
     cov = se2.symmetrise(res.cov * c.cov_scale, floor)
+    if not within_gate(between(T_pred, res.T_place_scan), cov, cov_relative, c):
+        return None
     return Pair(frame, i, res.T_place_scan, cov, kind, float(res.information_ratio))
 
 
-def _sequential(poses, points_key, c: RefineConfig, tried: dict) -> list[Pair]:
+def _marginals(poses, odom, given: list[Pair], odometry_cov, network, queries, c: RefineConfig):
+    """The gate's relative covariance of each ``(source, target)`` of ``queries`` in the
+    keyframe graph of the odometry, the network's arcs and ``given`` pairs (None each under the
+    fixed gate)."""
+    if c.gate == "fixed" or not queries:
+        return [None] * len(queries)
+    net, _ = _keyframe_graph(poses, odom, given, odometry_cov, network)
+    return [cov for _, cov in net.relative_batch(queries, dict(enumerate(poses)))]
+
+
+def _sequential(poses, points_key, c: RefineConfig, tried: dict, covs) -> list[Pair]:
+    """Each keyframe against the ``window`` before it (``covs``: the gate's relative
+    covariance of each ``(i - 1, i)``)."""
     out = []
-    for i in range(1, len(poses)):
+    for i, cov_relative in zip(range(1, len(poses)), covs, strict=True):
         members = range(max(0, i - c.window), i)
         cloud = _cloud(poses, points_key, members, i - 1, c.point_cell_m)
         tried["sequential"] += 1
-        p = _register(poses, points_key, i, i - 1, cloud, "sequential", c)
+        p = _register(poses, points_key, i, i - 1, cloud, "sequential", c, cov_relative)
         if p is not None:
             out.append(p)
     return out
 
 
-def _overlaps(poses, points_key, c: RefineConfig, tried: dict) -> list[Pair]:
-    """Each keyframe against up to ``max_partners`` older stretches within ``radius_m``."""
+def _overlaps(poses, points_key, c: RefineConfig, tried: dict, queries, covs) -> list[Pair]:
+    """Each keyframe ``i`` registered on the stretch round its partner ``j``, for each
+    ``(j, i)`` of ``queries`` (``covs``: the gate's relative covariances)."""
+    out = []
+    for (j, i), cov_relative in zip(queries, covs, strict=True):
+        lo, hi = max(0, j - c.partner_half), min(i - c.min_gap, j + c.partner_half)
+        cloud = _cloud(poses, points_key, range(lo, hi + 1), j, c.point_cell_m)
+        tried["overlap"] += 1
+        p = _register(poses, points_key, i, j, cloud, "overlap", c, cov_relative)
+        if p is not None:
+            out.append(p)
+    return out
+
+
+def _overlap_partners(poses, c: RefineConfig) -> list[tuple[int, int]]:
+    """``(partner, keyframe)`` pairs: each keyframe's up to ``max_partners`` nearest older
+    stretches within ``radius_m``."""
     if c.max_partners == 0 or len(poses) <= c.min_gap:
         return []
     n = len(poses)
@@ -258,19 +358,23 @@ def _overlaps(poses, points_key, c: RefineConfig, tried: dict) -> list[Pair]:
                 chosen.append(j)
             if len(chosen) == c.max_partners:
                 break
-        for j in chosen:
-            lo, hi = max(0, j - c.partner_half), min(i - c.min_gap, j + c.partner_half)
-            cloud = _cloud(poses, points_key, range(lo, hi + 1), j, c.point_cell_m)
-            tried["overlap"] += 1
-            p = _register(poses, points_key, i, j, cloud, "overlap", c)
-            if p is not None:
-                out.append(p)
+        out.extend((j, i) for j in chosen)
     return out
 
 
 def _solve(poses, odom, pairs: list[Pair], odometry_cov, network: list[Pair]):
     """The keyframe pose graph solved by GNC: new poses, the rejected pairs' indices, and the
     graph's error before and after."""
+    net, first_pair = _keyframe_graph(poses, odom, pairs, odometry_cov, network)
+    sol = net.solve_batch("gnc")
+    new = np.array([sol.poses[k] for k in range(len(poses))])
+    rejected = {k - first_pair for k, w in sol.loop_weights.items() if w < 0.5 and k >= first_pair}
+    return new, rejected, (round(sol.error_initial, 3), round(sol.error_final, 3))
+
+
+def _keyframe_graph(poses, odom, pairs: list[Pair], odometry_cov, network: list[Pair]):
+    """The keyframe pose graph (odometry, the network's arcs, ``pairs``) and the index of its
+    first pair's arc."""
     net = PlaceNetwork()
     for k, T in enumerate(poses):
         net.add_place(k, T)
@@ -283,10 +387,7 @@ def _solve(poses, odom, pairs: list[Pair], odometry_cov, network: list[Pair]):
     first_pair = len(net.arcs)
     for p in pairs:
         net.add_arc(p.source, p.target, p.T_source_target, p.cov, loop=True)
-    sol = net.solve_batch("gnc")
-    new = np.array([sol.poses[k] for k in range(len(poses))])
-    rejected = {k - first_pair for k, w in sol.loop_weights.items() if w < 0.5 and k >= first_pair}
-    return new, rejected, (round(sol.error_initial, 3), round(sol.error_final, 3))
+    return net, first_pair
 
 
 def follow_keyframes(
