@@ -22,12 +22,12 @@ at again from where it now stands:
    wide gate; two that many fits already tie, a tight one (an alias lands outside it). The
    sequential fits are gated under the graph of the odometry, the network's arcs and the
    previous round's kept pairs; the overlaps under that graph with this round's sequential
-   fits in place of the previous ones, so the gates shrink as the rounds converge. Where a
-   gate reaches past the registration's first correspondence gate the fit starts from
-   ``wide_gates_m``. ``gate="fixed"``: within ``gate_m`` / ``gate_rad`` of the estimate
-   whatever its uncertainty. A corridor's fit is kept with the scan's own information: weak
-   along the corridor, so the odometry and the other pairs hold that direction (dropping it
-   outright was worse, measured in docs/mapping.md).
+   fits in place of the previous ones, so the gates shrink as the rounds converge (the fit
+   itself starts from the estimate with the registration's own correspondence gates: from
+   1 m, measured, it did worse on aces). ``gate="fixed"``: within ``gate_m`` / ``gate_rad``
+   of the estimate whatever its uncertainty. A corridor's fit is kept with the scan's own
+   information: weak along the corridor, so the odometry and the other pairs hold that
+   direction (dropping it outright was worse, measured in docs/mapping.md).
 4. A pose graph over the keyframes: the odometric increment between consecutive keyframes
    (the mapping's odometry model, known inliers), the network's kept loop arcs between the
    keyframes that opened their places (without them a closure the tight gate of step 3 does
@@ -46,7 +46,7 @@ pairs in gtsam's tangent form, the odometry's in the additive form converted by
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -85,7 +85,6 @@ class RefineConfig:
     marginal_cov_scale: float = 5.0
     max_gate_m: float = 1.0
     max_gate_rad: float = float(np.deg2rad(10.0))
-    wide_gates_m: tuple[float, ...] = (1.0, 0.5, 0.25, 0.1)
     gate_m: float = 0.3
     gate_rad: float = float(np.deg2rad(5.0))
     # Registration: the mapping's loop settings, a corridor's fit kept.
@@ -266,14 +265,6 @@ def within_gate(
     return bool(e @ np.linalg.solve(S, e) <= c.gate_chi2)
 
 
-def _reach_m(cov_relative: np.ndarray | None, c: RefineConfig) -> float:
-    """How far from the estimate the gate lets a fit land (metres, the widest direction)."""
-    if cov_relative is None:
-        return c.gate_m
-    var_xy = float(np.linalg.eigvalsh(np.asarray(cov_relative, float)[:2, :2])[-1])
-    return min(c.max_gate_m, float(np.sqrt(c.gate_chi2 * c.marginal_cov_scale * var_xy)))
-
-
 def _register(
     poses,
     points_key,
@@ -288,10 +279,7 @@ def _register(
     the kept pair or None. ``cov_relative``: the joint marginal's covariance of the estimated
     ``T_frame_i`` (None under the fixed gate)."""
     T_pred = between(poses[frame], poses[i])
-    registration = c.registration
-    if _reach_m(cov_relative, c) > registration.gates_m[0]:
-        registration = replace(registration, gates_m=c.wide_gates_m)
-    res = register_scan(points_key[i], cloud, T_pred, registration)
+    res = register_scan(points_key[i], cloud, T_pred, c.registration)
     if not res.accepted or not res.converged or res.cov is None:
         return None
     floor = np.square(np.asarray(c.floor_sigmas, float))
