@@ -264,10 +264,9 @@ class PlaceNetwork:
         self, pairs: list[tuple[int, int]], poses: dict[int, np.ndarray]
     ) -> list[tuple[np.ndarray, np.ndarray]]:
         """As :meth:`relative` for each ``(source, target)`` of ``pairs``, from the whole
-        network solved in batch rather than from iSAM2: the Gaussian graph of every arc
-        (loops too: give only the arcs to trust) linearised at ``poses`` (a solution), its
-        joint marginals through ``gtsam.Marginals`` (one elimination, then two frames a
-        pair)."""
+        network in batch rather than from iSAM2: the Gaussian graph of every arc (loops too:
+        give only the arcs to trust) linearised at ``poses``, its joint marginals through
+        ``gtsam.Marginals`` (one elimination, then the two frames of each pair)."""
         self._check_determined()
         graph, _ = self._graph(robust_loops=False)
         values = self._values({p: poses[p] for p in self._guess})

@@ -77,6 +77,24 @@ def test_isam_marginals_match_a_batch_solve_after_many_updates():
     np.testing.assert_array_equal(net.estimates_of(ids), [net.estimate(p) for p in ids])
 
 
+def test_batch_relative_marginals_match_isam2s():
+    true, net = _square(np.random.default_rng(2), loop_kernel="gauss")
+    net.add_arc(19, 0, between(true[19], true[0]), COV, loop=True)
+    net.update()
+    for _ in range(3):  # relinearise iSAM2 at the batch solution's point
+        net._isam.update()
+    pairs = [(3, 4), (2, 12), (19, 0)]
+    batch = net.relative_batch(pairs, net.estimates())
+    for (s, t), (rel, cov) in zip(pairs, batch, strict=True):
+        [(rel_isam, cov_isam)] = net.relative(s, [t])
+        np.testing.assert_allclose(rel, rel_isam, atol=1e-12)
+        np.testing.assert_allclose(cov, cov_isam, rtol=1e-3, atol=1e-10)
+    # Two frames across the square share its drift: their relative σ is below the
+    # independent marginals' composed.
+    (_, cov_far) = batch[1]
+    assert np.trace(cov_far) < np.trace(net.marginal_cov(2) + net.marginal_cov(12))
+
+
 def test_an_unconnected_place_is_an_indeterminate_system_not_a_crash():
     _, net = _square(np.random.default_rng(2), n=5)
     net.add_place(99, np.zeros(3))

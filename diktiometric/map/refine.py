@@ -13,21 +13,21 @@ at again from where it now stands:
    ``min_gap`` keyframes back — not only the loops the online gates found. At most
    ``max_partners`` stretches per keyframe, the nearest first, ``2 partner_half + 1``
    keyframes apart so each is a different pass.
-3. A registration is kept only if it agrees with the estimate as far as the estimate is
-   known (``gate="marginal"``): the fit's offset from the estimated ``T_source_target``,
-   under the joint marginal of the two keyframes (the keyframe graph solved in batch,
+3. A registration is kept only if it agrees with the estimate as far as the estimate is known
+   (``gate="marginal"``): the fit's offset from the estimated ``T_source_target``, under the
+   joint marginal of the two keyframes (the keyframe graph linearised at the estimate,
    ``graph.network.PlaceNetwork.relative_batch``, scaled by ``marginal_cov_scale``) plus the
    fit's own covariance, within χ²(3) ``gate_chi2``, and never beyond ``max_gate_m`` /
-   ``max_gate_rad``. Two keyframes a long corridor apart, joined only by far loops, get a
-   wide gate; two that many fits already tie, a tight one (an alias lands outside it). The
+   ``max_gate_rad``. Two keyframes a long corridor apart, joined only by far loops, get a wide
+   gate; two that many fits already tie, a tight one (an alias lands outside it). The
    sequential fits are gated under the graph of the odometry, the network's arcs and the
-   previous round's kept pairs; the overlaps under that graph with this round's sequential
-   fits in place of the previous ones, so the gates shrink as the rounds converge (the fit
-   itself starts from the estimate with the registration's own correspondence gates: from
-   1 m, measured, it did worse on aces). ``gate="fixed"``: within ``gate_m`` / ``gate_rad``
-   of the estimate whatever its uncertainty. A corridor's fit is kept with the scan's own
-   information: weak along the corridor, so the odometry and the other pairs hold that
-   direction (dropping it outright was worse, measured in docs/mapping.md).
+   previous round's kept pairs; the overlaps under that graph with this round's sequential fits
+   in place of the previous ones, so the gates shrink as the rounds converge (the fit itself
+   starts from the estimate with the registration's own correspondence gates: from 1 m,
+   measured, it did worse on aces). ``gate="fixed"``: within ``gate_m`` / ``gate_rad`` of the
+   estimate whatever its uncertainty. A corridor's fit is kept with the scan's own information:
+   weak along the corridor, so the odometry and the other pairs hold that direction (dropping
+   it outright was worse, measured in docs/mapping.md).
 4. A pose graph over the keyframes: the odometric increment between consecutive keyframes
    (the mapping's odometry model, known inliers), the network's kept loop arcs between the
    keyframes that opened their places (without them a closure the tight gate of step 3 does
