@@ -164,23 +164,38 @@ class PlanResult:
 
 
 def build_costmap(
-    probability: np.ndarray, spec: GridSpec, config: PlannerConfig = PlannerConfig()
+    probability: np.ndarray,
+    spec: GridSpec,
+    config: PlannerConfig = PlannerConfig(),
+    reuse: bool = True,
 ) -> Costmap:
-    """Classify, inflate and price the grid for :func:`plan`."""
-    from scipy import ndimage
+    """Classify, inflate and price the grid for :func:`plan`.
 
+    ``reuse``: a costmap built before from a grid of the same content (same spec and config)
+    is returned again, and the distance transform of an occupied mask seen before is reused
+    (one negotiation round builds several costmaps of one grid: SONMAP's stand, its reviews,
+    PP's knowledge); False builds anew, as after a grid update. A costmap's arrays are
+    read-only: it may be shared."""
     p = np.asarray(probability, dtype=float)
     if p.shape != spec.shape:
         raise ConfigError(f"planner: probability shape {p.shape} is not the grid's {spec.shape}")
+    if not reuse:
+        return _build_costmap(p, spec, config, reuse)
+    return _recall(_RECENT_COSTMAPS, p, (spec, config), lambda: _build_costmap(p, spec, config))
+
+
+def _build_costmap(
+    p: np.ndarray, spec: GridSpec, config: PlannerConfig, reuse: bool = True
+) -> Costmap:
     occupied = p >= config.occupied_thresh
     unknown = ~occupied & (p > config.free_thresh)
     res = spec.resolution_m
-    if occupied.any():
-        # Distance from each cell centre to the nearest occupied cell's edge (half a cell
-        # nearer than its centre), metres.
-        dist = ndimage.distance_transform_edt(~occupied, sampling=res) - res / 2
-    else:
+    if not occupied.any():
         dist = np.full(p.shape, np.inf)
+    elif reuse:
+        dist = _recall(_RECENT_DISTANCES, occupied, res, lambda: _obstacle_distance(occupied, res))
+    else:
+        dist = _obstacle_distance(occupied, res)
     blocked = occupied | (dist < config.robot_radius_m)
     clearance = dist - config.robot_radius_m
     factor = np.ones(p.shape)
@@ -191,7 +206,37 @@ def build_costmap(
         factor += np.where(unknown, config.unknown_cost, 0.0)
     else:
         blocked = blocked | unknown
+    for a in (blocked, factor, occupied, unknown):
+        a.flags.writeable = False
     return Costmap(spec, blocked, factor, occupied, unknown, config)
+
+
+def _obstacle_distance(occupied: np.ndarray, res: float) -> np.ndarray:
+    """Distance from each cell centre to the nearest occupied cell's edge (half a cell nearer
+    than its centre), metres."""
+    from scipy import ndimage
+
+    dist = ndimage.distance_transform_edt(~occupied, sampling=res) - res / 2
+    dist.flags.writeable = False
+    return dist
+
+
+# The last few costmaps and distance transforms built, found again by their input's content.
+RECENT = 4
+_RECENT_COSTMAPS: list = []
+_RECENT_DISTANCES: list = []
+
+
+def _recall(recent: list, array: np.ndarray, key, build):
+    """``build()``'s result for an input equal to ``array`` (and ``key``) among the ``recent``
+    entries, else built and remembered (the newest first, ``RECENT`` kept)."""
+    for entry in recent:
+        if entry[1] == key and entry[0].shape == array.shape and np.array_equal(entry[0], array):
+            return entry[2]
+    value = build()
+    recent.insert(0, (array.copy(), key, value))
+    del recent[RECENT:]
+    return value
 
 
 def _octile(rows: np.ndarray, cols: np.ndarray, goal_r: int, goal_c: int) -> np.ndarray:
