@@ -116,25 +116,27 @@ class Costmap:
 
             rows_n, cols_n = self.spec.shape
             n = rows_n * cols_n
-            w = cols_n + 2  # the open cells on a grid padded by one blocked cell
-            open_pad = np.zeros((rows_n + 2, w), dtype=bool)
+            open_pad = np.zeros((rows_n + 2, cols_n + 2), dtype=bool)  # padded by blocked
             open_pad[1:-1, 1:-1] = ~self.blocked
-            open_pad = open_pad.ravel()
-            cells = np.flatnonzero(~self.blocked.ravel())  # the rows that have edges
-            pad = cells + (cells // cols_n) * 2 + w + 1
-            ok = np.empty((len(cells), len(SORTED_STEPS)), dtype=bool)
+
+            def shifted(dr: int, dc: int) -> np.ndarray:
+                return open_pad[1 + dr : rows_n + 1 + dr, 1 + dc : cols_n + 1 + dc]
+
+            # ok[k]: the step SORTED_STEPS[k] is allowed from each cell (one contiguous plane
+            # a step); transposed to cell by cell, its flat nonzeros run in CSR's order.
+            ok = np.empty((len(SORTED_STEPS), rows_n, cols_n), dtype=bool)
             for k, (dr, dc) in enumerate(SORTED_STEPS):
-                ok[:, k] = open_pad[pad + dr * w + dc]
+                np.logical_and(shifted(0, 0), shifted(dr, dc), out=ok[k])
                 if dr and dc:
-                    ok[:, k] &= open_pad[pad + dr * w] & open_pad[pad + dc]
+                    ok[k] &= shifted(dr, 0)
+                    ok[k] &= shifted(0, dc)
+            edge = np.flatnonzero(ok.reshape(len(SORTED_STEPS), n).T)
+            src, k = np.divmod(edge, len(SORTED_STEPS))
             offset = np.array([dr * cols_n + dc for dr, dc in SORTED_STEPS])
             step_m = self.spec.resolution_m * np.hypot(*np.array(SORTED_STEPS, dtype=float).T)
-            row, k = np.nonzero(ok)
-            src = cells[row]
             dst = src + offset[k]
-            counts = np.zeros(n, dtype=np.int64)
-            counts[cells] = np.count_nonzero(ok, axis=1)
-            indptr = np.concatenate([[0], np.cumsum(counts)])
+            indptr = np.zeros(n + 1, dtype=np.int64)
+            np.cumsum(np.bincount(src, minlength=n), out=indptr[1:])
             graph = csr_matrix((step_m[k] * self.factor.ravel()[dst], dst, indptr), shape=(n, n))
             graph.has_sorted_indices = True
             self._search_lists["graph"] = graph
@@ -379,21 +381,6 @@ def _plan_astar_compiled(costmap: Costmap, start: tuple, goal: tuple) -> PlanRes
 
     spec = costmap.spec
     rows_n, cols_n = spec.shape
-    graph = costmap.graph()
-    lists = costmap._search_lists
-    src = lists["graph_src"]  # the row of every edge
-    flat = np.arange(rows_n * cols_n)
-    dr = np.abs(flat // cols_n - goal[0])
-    dc = np.abs(flat % cols_n - goal[1])
-    h = (
-        (1.0 - TIE_MIX) * (np.maximum(dr, dc) + (math.sqrt(2.0) - 1.0) * np.minimum(dr, dc))
-        + TIE_MIX * np.sqrt(dr * dr + dc * dc)
-    ) * spec.resolution_m
-    # Reduced weights; rounding may leave -1e-16 where the heuristic is exact, and scipy reads
-    # an explicit zero as no edge, so the floor is a tiny positive weight (1e-12 m).
-    reduced = graph.data - h[src] + h[graph.indices]
-    np.maximum(reduced, 1e-12, out=reduced)
-    rgraph = csr_matrix((reduced, graph.indices, graph.indptr), shape=graph.shape)
     s = int(start[0]) * cols_n + int(start[1])
     t = int(goal[0]) * cols_n + int(goal[1])
     labels = costmap.labels()
@@ -402,6 +389,19 @@ def _plan_astar_compiled(costmap: Costmap, start: tuple, goal: tuple) -> PlanRes
         # the start's whole component and stop.
         size = int(np.count_nonzero(labels == labels[start]))
         return PlanResult(False, "goal unreachable", np.zeros((0, 2)), math.inf, math.inf, size)
+    graph = costmap.graph()
+    src = costmap._search_lists["graph_src"]  # the row of every edge
+    dr = np.abs(np.arange(rows_n) - goal[0])[:, None]
+    dc = np.abs(np.arange(cols_n) - goal[1])[None, :]
+    h = (
+        (1.0 - TIE_MIX) * (np.maximum(dr, dc) + (math.sqrt(2.0) - 1.0) * np.minimum(dr, dc))
+        + TIE_MIX * np.sqrt(dr * dr + dc * dc)
+    ).ravel() * spec.resolution_m
+    # Reduced weights; rounding may leave -1e-16 where the heuristic is exact, and scipy reads
+    # an explicit zero as no edge, so the floor is a tiny positive weight (1e-12 m).
+    reduced = graph.data - h[src] + h[graph.indices]
+    np.maximum(reduced, 1e-12, out=reduced)
+    rgraph = csr_matrix((reduced, graph.indices, graph.indptr), shape=graph.shape)
     limit = LIMIT_START_CELLS * spec.resolution_m
     expanded = 0
     while True:
