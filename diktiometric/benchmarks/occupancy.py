@@ -122,12 +122,14 @@ def run(repeats: int = 200) -> dict:
     }
     # A new costmap with the padded lists A* reads (what a replan after a grid update pays).
     figures["costmap_200x200_for_astar"] = time_ms(
-        lambda: build_costmap(cluttered, pspec, config).graph(), plan_repeats, warmup=1
+        lambda: build_costmap(cluttered, pspec, config, reuse=False).graph(), plan_repeats, warmup=1
     )
     figures["costmap_200x200_for_astar_python"] = time_ms(
-        lambda: build_costmap(cluttered, pspec, config).search_lists(), plan_repeats, warmup=1
+        lambda: build_costmap(cluttered, pspec, config, reuse=False).search_lists(),
+        plan_repeats,
+        warmup=1,
     )
     figures["costmap_200x200_for_dijkstra"] = time_ms(
-        lambda: build_costmap(cluttered, pspec, config).graph(), plan_repeats, warmup=1
+        lambda: build_costmap(cluttered, pspec, config, reuse=False).graph(), plan_repeats, warmup=1
     )
     return figures
