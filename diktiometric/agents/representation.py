@@ -408,26 +408,32 @@ class SonmapAgent(RepresentationAgent):
     def nothing_to_propose(self) -> str:
         return "reachable entropy low"
 
-    def _known_reach(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The cells SONMAP stands on (``_stand``: what its own targets are drawn from), and
-        for every cell the nearest of them at least ``TABOO_M`` from the targets tried before
-        (rows, cols: SONMAP's suggestion for a target it cannot vouch for; a tried one would
-        only be given up again)."""
+    def _known_reach(self) -> np.ndarray:
+        """The cells SONMAP stands on (``_stand``: what its own targets are drawn from)."""
+        return self._stand()[0]
+
+    def _suggestion(self, r: int, c: int) -> tuple[float, float] | None:
+        """The cell SONMAP stands on nearest to cell (r, c), at least ``TABOO_M`` from the
+        targets tried before (its suggestion for a target it cannot vouch for; a tried one
+        would only be given up again); None when it stands nowhere. The distance transform
+        behind it is built once per state of the knowledge and of the targets tried, when a
+        review first needs it."""
+        reach = self._known_reach()
+        if not reach.any():
+            return None
         key = (self.k.version, len(self.tried))
         if self._reach is None or self._reach[0] != key:
             from scipy import ndimage
 
-            reach = self._stand()[0]
             offer = reach
             if self.tried:
                 offer = reach & ~self.k.spec.cells_near(np.array(self.tried), TABOO_M)
                 offer = offer if offer.any() else reach
-            if offer.any():
-                _, (ri, ci) = ndimage.distance_transform_edt(~offer, return_indices=True)
-            else:
-                ri = ci = np.zeros(reach.shape, dtype=np.int64)
-            self._reach = (key, reach, ri, ci)
-        return self._reach[1], self._reach[2], self._reach[3]
+            _, (ri, ci) = ndimage.distance_transform_edt(~offer, return_indices=True)
+            self._reach = (key, ri, ci)
+        _, ri, ci = self._reach
+        x, y = self.k.spec.centre_of(np.array([ri[r, c]]), np.array([ci[r, c]]))[0]
+        return (float(x), float(y))
 
     def _reviewer(self) -> SonmapReviewer:
         """The grid's reviewer, built once per state of the knowledge (every proposal of a
@@ -445,20 +451,15 @@ class SonmapAgent(RepresentationAgent):
         # review_proposal lets unknown cells pass (SONMAP objects to what it knows is in the
         # way); SONMAP also vetoes a target it cannot vouch for — not reachable through cells
         # it knows free — and suggests the nearest one it can.
-        reach, ri, ci = self._known_reach()
-        spec = self.k.spec
-        (r,), (c,) = spec.cell_of(target)
+        reach = self._known_reach()
+        (r,), (c,) = self.k.spec.cell_of(target)
         if not reach[r, c]:
-            counter = None
-            if reach.any():
-                x, y = spec.centre_of(np.array([ri[r, c]]), np.array([ci[r, c]]))[0]
-                counter = (float(x), float(y))
             return Review(
                 proposal.proposal_id,
                 self.name,
                 0.0,
                 "not reachable through cells the occupancy grid knows free",
-                counter,
+                self._suggestion(r, c),
             )
         gain, best = self._gain_map()
         (r,), (c,) = self.k.spec.cell_of(np.asarray(proposal.target_xy))
@@ -472,7 +473,7 @@ class SonmapAgent(RepresentationAgent):
         for s in suggestions:
             s = np.asarray(s, dtype=float)
             rev = self._reviewer().review(s)
-            reach, _, _ = self._known_reach()
+            reach = self._known_reach()
             (r,), (c,) = self.k.spec.cell_of(s)
             if rev.accept and reach[r, c] and not _near_any(s, self.tried, TABOO_M):
                 return _proposal_body(
