@@ -43,6 +43,7 @@ reachable cell as its counter-proposal.
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from dataclasses import dataclass, replace
@@ -159,13 +160,35 @@ def reducible_entropy(
 
 
 def information_gain(entropy: np.ndarray, resolution_m: float, radius_m: float) -> np.ndarray:
-    """Sum of cell entropy (bits) within ``radius_m`` of every cell (a disk convolution)."""
-    from scipy import signal
+    """Sum of cell entropy (bits) within ``radius_m`` of every cell (a disk convolution).
+
+    The convolution is ``scipy.signal.fftconvolve(entropy, disk, mode="same")`` step by step
+    (the same transforms, the same result), with the disk's transform kept between calls."""
+    from scipy import fft
 
     k = int(math.ceil(radius_m / resolution_m))
+    full = [n + 2 * k for n in entropy.shape]  # the full convolution's shape
+    fshape = tuple(fft.next_fast_len(n, True) for n in full)
+    spectrum = fft.rfftn(entropy, fshape, axes=[0, 1]) * _disk_spectrum(
+        k, resolution_m, radius_m, fshape
+    )
+    ret = fft.irfftn(spectrum, fshape, axes=[0, 1])
+    return ret[k : k + entropy.shape[0], k : k + entropy.shape[1]].copy()
+
+
+@functools.lru_cache(maxsize=8)
+def _disk_spectrum(
+    k: int, resolution_m: float, radius_m: float, fshape: tuple[int, int]
+) -> np.ndarray:
+    """The transform (``fshape``) of the disk of ``radius_m`` on cells of ``resolution_m``
+    (``2k + 1`` cells a side)."""
+    from scipy import fft
+
     yy, xx = np.mgrid[-k : k + 1, -k : k + 1]
     disk = ((xx * xx + yy * yy) * resolution_m**2 <= radius_m**2).astype(float)
-    return signal.fftconvolve(entropy, disk, mode="same")
+    spectrum = fft.rfftn(disk, fshape, axes=[0, 1])
+    spectrum.flags.writeable = False
+    return spectrum
 
 
 def stand_mask(
