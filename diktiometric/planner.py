@@ -107,40 +107,12 @@ class Costmap:
 
     def graph(self):
         """The same moves as a scipy CSR matrix over unpadded flat cells (row * cols + col),
-        weighted by step length times the target cell's factor; built on first use.
-
-        Built as CSR directly: each row's steps in increasing column (``SORTED_STEPS``), the
-        canonical order a conversion from coordinates would sort them into."""
+        weighted by step length times the target cell's factor (:func:`_moves_csr`); built on
+        first use."""
         if "graph" not in self._search_lists:
-            from scipy.sparse import csr_matrix
-
-            rows_n, cols_n = self.spec.shape
-            n = rows_n * cols_n
-            open_pad = np.zeros((rows_n + 2, cols_n + 2), dtype=bool)  # padded by blocked
-            open_pad[1:-1, 1:-1] = ~self.blocked
-
-            def shifted(dr: int, dc: int) -> np.ndarray:
-                return open_pad[1 + dr : rows_n + 1 + dr, 1 + dc : cols_n + 1 + dc]
-
-            # ok[k]: the step SORTED_STEPS[k] is allowed from each cell (one contiguous plane
-            # a step); transposed to cell by cell, its flat nonzeros run in CSR's order.
-            ok = np.empty((len(SORTED_STEPS), rows_n, cols_n), dtype=bool)
-            for k, (dr, dc) in enumerate(SORTED_STEPS):
-                np.logical_and(shifted(0, 0), shifted(dr, dc), out=ok[k])
-                if dr and dc:
-                    ok[k] &= shifted(dr, 0)
-                    ok[k] &= shifted(0, dc)
-            edge = np.flatnonzero(ok.reshape(len(SORTED_STEPS), n).T)
-            src, k = np.divmod(edge, len(SORTED_STEPS))
-            offset = np.array([dr * cols_n + dc for dr, dc in SORTED_STEPS])
-            step_m = self.spec.resolution_m * np.hypot(*np.array(SORTED_STEPS, dtype=float).T)
-            dst = src + offset[k]
-            indptr = np.zeros(n + 1, dtype=np.int64)
-            np.cumsum(np.bincount(src, minlength=n), out=indptr[1:])
-            graph = csr_matrix((step_m[k] * self.factor.ravel()[dst], dst, indptr), shape=(n, n))
-            graph.has_sorted_indices = True
-            self._search_lists["graph"] = graph
-            self._search_lists["graph_src"] = src
+            self._search_lists["graph"] = _moves_csr(
+                self.blocked, self.factor, self.spec.resolution_m
+            )[0]
         return self._search_lists["graph"]
 
 
@@ -148,6 +120,43 @@ class Costmap:
 STEPS = ((0, 1), (0, -1), (1, 0), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
 # The same steps in increasing flat offset (d_row * cols + d_col): a CSR row's column order.
 SORTED_STEPS = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
+
+
+def _moves_csr(blocked: np.ndarray, factor: np.ndarray, resolution_m: float):
+    """The moves between the unblocked cells of ``blocked`` (cells beyond it count as
+    blocked) as a scipy CSR matrix over its flat cells, weighted by step length times the
+    target cell's ``factor``, and the row of every edge.
+
+    Built as CSR directly: each row's steps in increasing column (``SORTED_STEPS``), the
+    canonical order a conversion from coordinates would sort them into."""
+    from scipy.sparse import csr_matrix
+
+    rows_n, cols_n = blocked.shape
+    n = rows_n * cols_n
+    open_pad = np.zeros((rows_n + 2, cols_n + 2), dtype=bool)  # padded by blocked cells
+    open_pad[1:-1, 1:-1] = ~blocked
+
+    def shifted(dr: int, dc: int) -> np.ndarray:
+        return open_pad[1 + dr : rows_n + 1 + dr, 1 + dc : cols_n + 1 + dc]
+
+    # ok[k]: the step SORTED_STEPS[k] is allowed from each cell (one contiguous plane a
+    # step); transposed to cell by cell, its flat nonzeros run in CSR's order.
+    ok = np.empty((len(SORTED_STEPS), rows_n, cols_n), dtype=bool)
+    for k, (dr, dc) in enumerate(SORTED_STEPS):
+        np.logical_and(shifted(0, 0), shifted(dr, dc), out=ok[k])
+        if dr and dc:
+            ok[k] &= shifted(dr, 0)
+            ok[k] &= shifted(0, dc)
+    edge = np.flatnonzero(ok.reshape(len(SORTED_STEPS), n).T)
+    src, k = np.divmod(edge, len(SORTED_STEPS))
+    offset = np.array([dr * cols_n + dc for dr, dc in SORTED_STEPS])
+    step_m = resolution_m * np.hypot(*np.array(SORTED_STEPS, dtype=float).T)
+    dst = src + offset[k]
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(src, minlength=n), out=indptr[1:])
+    graph = csr_matrix((step_m[k] * np.ravel(factor)[dst], dst, indptr), shape=(n, n))
+    graph.has_sorted_indices = True
+    return graph, src
 
 
 @dataclass(frozen=True)
@@ -361,6 +370,9 @@ def _path_result(costmap: Costmap, cells: np.ndarray, expanded: int) -> PlanResu
 TIE_MIX = 0.01
 LIMIT_START_CELLS = 0.5
 LIMIT_GROWTH = 2.0
+# The search runs on a window of the grid round start and goal, this many cells beyond them
+# at first, doubled whenever the search reaches the window's edge.
+WINDOW_MARGIN_CELLS = 16
 
 
 def _plan_astar_compiled(costmap: Costmap, start: tuple, goal: tuple) -> PlanResult:
@@ -371,49 +383,106 @@ def _plan_astar_compiled(costmap: Costmap, start: tuple, goal: tuple) -> PlanRes
     triangle inequality), the reduced weight ``w(u, v) - h(u) + h(v)`` is never negative and
     a path's reduced cost is its cost minus ``h(start)``: Dijkstra on it closes cells in
     increasing ``g + h``, which is A*'s order. scipy's Dijkstra cannot stop at a goal, only at
-    a distance ``limit``: the search runs with a limit that starts at a tenth of ``h(start)``
-    (plus two cells) and doubles until the goal is within it, so it closes at most the cells
-    of A* with ``f`` up to twice the goal's reduced cost (geometric rounds: at most about
-    twice A*'s work). ``expanded`` counts the cells reached over all rounds.
+    a distance ``limit``: the search runs with a limit that starts at half a cell and doubles
+    until the goal is within it, so it closes at most the cells of A* with ``f`` up to twice
+    the goal's reduced cost (geometric rounds: at most about twice A*'s work). ``expanded``
+    counts the cells reached over all rounds.
+
+    Each round searches a window of the grid (:class:`_Window`) and is run again on a window
+    twice as wide whenever it reaches the window's edge: a search that stays inside makes the
+    same moves in the same order as on the whole grid (the window's cells are numbered in the
+    grid's order, and every cell it reached has all its neighbours inside), so the path and
+    ``expanded`` are the whole grid's, for a fraction of the cells.
     """
-    from scipy.sparse import csr_matrix
     from scipy.sparse.csgraph import dijkstra
 
     spec = costmap.spec
-    rows_n, cols_n = spec.shape
-    s = int(start[0]) * cols_n + int(start[1])
-    t = int(goal[0]) * cols_n + int(goal[1])
     labels = costmap.labels()
     if labels[start] != labels[goal]:
         # Not connected (4-connectivity is exactly what the moves reach): a search would close
         # the start's whole component and stop.
         size = int(np.count_nonzero(labels == labels[start]))
         return PlanResult(False, "goal unreachable", np.zeros((0, 2)), math.inf, math.inf, size)
-    graph = costmap.graph()
-    src = costmap._search_lists["graph_src"]  # the row of every edge
-    dr = np.abs(np.arange(rows_n) - goal[0])[:, None]
-    dc = np.abs(np.arange(cols_n) - goal[1])[None, :]
-    h = (
-        (1.0 - TIE_MIX) * (np.maximum(dr, dc) + (math.sqrt(2.0) - 1.0) * np.minimum(dr, dc))
-        + TIE_MIX * np.sqrt(dr * dr + dc * dc)
-    ).ravel() * spec.resolution_m
-    # Reduced weights; rounding may leave -1e-16 where the heuristic is exact, and scipy reads
-    # an explicit zero as no edge, so the floor is a tiny positive weight (1e-12 m).
-    reduced = graph.data - h[src] + h[graph.indices]
-    np.maximum(reduced, 1e-12, out=reduced)
-    rgraph = csr_matrix((reduced, graph.indices, graph.indptr), shape=graph.shape)
+    margin = WINDOW_MARGIN_CELLS
+    window = _Window(costmap, start, goal, margin)
     limit = LIMIT_START_CELLS * spec.resolution_m
     expanded = 0
     while True:
-        dist, pred = dijkstra(rgraph, indices=s, return_predecessors=True, limit=limit)
-        expanded += int(np.isfinite(dist).sum())
-        if np.isfinite(dist[t]):
+        dist, pred = dijkstra(
+            window.graph, indices=window.start, return_predecessors=True, limit=limit
+        )
+        reached = np.isfinite(dist)
+        if window.at_edge(reached):
+            margin *= 2
+            window = _Window(costmap, start, goal, margin)
+            continue
+        expanded += int(reached.sum())
+        if reached[window.goal]:
             break
         limit *= LIMIT_GROWTH
-    cells = [t]
-    while cells[-1] != s:
+    cells = [window.goal]
+    while cells[-1] != window.start:
         cells.append(int(pred[cells[-1]]))
-    return _path_result(costmap, np.asarray(cells[::-1]), expanded)
+    return _path_result(costmap, window.to_grid(np.asarray(cells[::-1])), expanded)
+
+
+class _Window:
+    """The moves of the cells of ``costmap`` within ``margin`` cells of the box round start
+    and goal (cells beyond count as blocked), weighted by the compiled A*'s reduced costs.
+
+    Its cells are numbered row by row as the grid's are, so scipy's Dijkstra meets them in the
+    same order (ties included); :meth:`at_edge` tells whether a search reached its edge, where
+    moves out of the window are missing."""
+
+    def __init__(self, costmap: Costmap, start: tuple, goal: tuple, margin: int) -> None:
+        from scipy.sparse import csr_matrix
+
+        rows_n, cols_n = costmap.spec.shape
+        self.r0 = max(min(start[0], goal[0]) - margin, 0)
+        self.c0 = max(min(start[1], goal[1]) - margin, 0)
+        self.r1 = min(max(start[0], goal[0]) + margin + 1, rows_n)
+        self.c1 = min(max(start[1], goal[1]) + margin + 1, cols_n)
+        self.inner = (self.r0 > 0, self.r1 < rows_n, self.c0 > 0, self.c1 < cols_n)
+        self.grid_cols = cols_n
+        self.shape = (self.r1 - self.r0, self.c1 - self.c0)
+        box = (slice(self.r0, self.r1), slice(self.c0, self.c1))
+        graph, src = _moves_csr(
+            costmap.blocked[box], costmap.factor[box], costmap.spec.resolution_m
+        )
+        # The heuristic (metres) on the window's cells, from their rows and columns in the grid.
+        dr = np.abs(np.arange(self.r0, self.r1) - goal[0])[:, None]
+        dc = np.abs(np.arange(self.c0, self.c1) - goal[1])[None, :]
+        h = (
+            (1.0 - TIE_MIX) * (np.maximum(dr, dc) + (math.sqrt(2.0) - 1.0) * np.minimum(dr, dc))
+            + TIE_MIX * np.sqrt(dr * dr + dc * dc)
+        ).ravel() * costmap.spec.resolution_m
+        # Reduced weights; rounding may leave -1e-16 where the heuristic is exact, and scipy
+        # reads an explicit zero as no edge, so the floor is a tiny positive weight (1e-12 m).
+        reduced = graph.data - h[src] + h[graph.indices]
+        np.maximum(reduced, 1e-12, out=reduced)
+        self.graph = csr_matrix((reduced, graph.indices, graph.indptr), shape=graph.shape)
+        self.start = self._local(start)
+        self.goal = self._local(goal)
+
+    def _local(self, cell: tuple) -> int:
+        return (int(cell[0]) - self.r0) * self.shape[1] + (int(cell[1]) - self.c0)
+
+    def to_grid(self, local: np.ndarray) -> np.ndarray:
+        """Window cells as the grid's flat cells (row * cols + col)."""
+        rows, cols = np.divmod(local, self.shape[1])
+        return (rows + self.r0) * self.grid_cols + cols + self.c0
+
+    def at_edge(self, reached: np.ndarray) -> bool:
+        """Whether ``reached`` (per window cell) holds a cell on an edge of the window that
+        lies inside the grid."""
+        r = reached.reshape(self.shape)
+        top, bottom, left, right = self.inner
+        return bool(
+            (top and r[0].any())
+            or (bottom and r[-1].any())
+            or (left and r[:, 0].any())
+            or (right and r[:, -1].any())
+        )
 
 
 def _plan_dijkstra(costmap: Costmap, start: tuple, goal: tuple) -> PlanResult:

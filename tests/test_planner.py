@@ -258,3 +258,34 @@ def test_compiled_astar_closes_fewer_cells_than_dijkstra_in_open_space():
     assert a.cost == pytest.approx(d.cost, rel=1e-12)
     assert d.expanded == 80 * 80
     assert a.expanded < 0.1 * d.expanded
+
+
+@pytest.mark.parametrize("margin", [2, 16])
+def test_compiled_astar_on_windows_is_the_whole_grids_search(monkeypatch, margin):
+    """The compiled A* searches a window round start and goal, widened when the search reaches
+    its edge: the path, cost and cells reached are those of the search on the whole grid,
+    detours beyond the first window included (a wall whose gap lies far off the line)."""
+    import diktiometric.planner as planner
+
+    rng = np.random.default_rng(11)
+    prob, spec = empty(rows=90, cols=120)
+    prob[rng.random(spec.shape) < 0.06] = 0.95
+    wall_x(prob, spec, 3.0, gap=(3.8, 4.3))
+    cm = build_costmap(prob, spec, PlannerConfig(robot_radius_m=0.05))
+    free = np.argwhere(~cm.blocked)
+    starts = free[rng.choice(len(free), 6, replace=False)]
+    goals = free[rng.choice(len(free), 6, replace=False)]
+    results = {}
+    for m in (margin, 10**6):  # 10**6: one window, the whole grid
+        monkeypatch.setattr(planner, "WINDOW_MARGIN_CELLS", m)
+        results[m] = [
+            plan(cm, spec.centre_of([s[0]], [s[1]])[0], spec.centre_of([g[0]], [g[1]])[0])
+            for s in starts
+            for g in goals
+        ]
+    reachable = 0
+    for a, w in zip(results[margin], results[10**6], strict=True):
+        assert (a.reachable, a.reason, a.expanded) == (w.reachable, w.reason, w.expanded)
+        assert np.array_equal(a.path_xy, w.path_xy) and a.cost == w.cost
+        reachable += a.reachable
+    assert reachable >= 20
