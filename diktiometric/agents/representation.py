@@ -319,6 +319,7 @@ class SonmapAgent(RepresentationAgent):
         self._reach = None
         self._stood = None
         self._review = None
+        self._peaks: dict[str, np.ndarray] = {}  # proposal key -> the maximum it serves
         self.readings = np.zeros(knowledge.spec.shape, dtype=np.int32)
         self._last_logodds = knowledge.grid.logodds.copy()
 
@@ -386,16 +387,24 @@ class SonmapAgent(RepresentationAgent):
         worth = [t.gain_bits * self._travel_discount(np.asarray(t.xy)) for t in targets]
         best = max(worth)
         order = sorted(range(len(targets)), key=lambda i: -worth[i])  # stable: ties by gain
-        return [
-            _proposal_body(
-                self.name,
-                targets[i].xy,
-                worth[i] / best,
-                f"entropy {targets[i].xy[0]:.2f},{targets[i].xy[1]:.2f}",
-                f"entropy {targets[i].entropy_bits:.2f} bit, gain {targets[i].gain_bits:.0f} bit",
-            )
-            for i in order
-        ]
+        bodies, self._peaks = [], {}
+        for i in order:
+            t = targets[i]
+            key = f"entropy {t.xy[0]:.2f},{t.xy[1]:.2f}"
+            note = f"entropy {t.entropy_bits:.2f} bit, gain {t.gain_bits:.0f} bit"
+            if t.peak_xy is not None and t.peak_xy != t.xy:
+                self._peaks[key] = np.asarray(t.peak_xy, dtype=float)
+                note += f", maximum at {t.peak_xy[0]:.2f},{t.peak_xy[1]:.2f}"
+            bodies.append(_proposal_body(self.name, t.xy, worth[i] / best, key, note))
+        return bodies
+
+    def learn(self, outcome: dict) -> None:
+        # A stand point tried is tried for the maximum it served as well: the next one beside
+        # that maximum is sought, not the same maximum from another stand.
+        super().learn(outcome)
+        for item in outcome.get("tried", ()):
+            if item["proposer"] == self.name and item["key"] in self._peaks:
+                self.tried.append(self._peaks[item["key"]])
 
     def _travel_discount(self, xy: np.ndarray) -> float:
         """1 / (1 + d / travel_scale_m), d the straight line from the robot to ``xy`` (1

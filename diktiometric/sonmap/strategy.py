@@ -71,7 +71,10 @@ class SonmapConfig:
     offer (a smaller pocket is not worth the trip). ``stand_logodds``: a target stands on, and
     is reached through, cells of evidence below ``-stand_logodds`` (the grid's observed bound,
     what coverage counts as known: the same cells the entropy counts as observed; 0, the
-    default: the planner's free cells)."""
+    default: the planner's free cells). ``clear_margin_m``: the robot stands to sense a
+    maximum where its whole disk, grown by this margin, lies on the planner's free cells
+    (:func:`clear_stands`), the nearest such cell within ``standoff_m`` of the maximum and in
+    sight of it (None: on the maximum itself, the paper's)."""
 
     smooth_sigma_m: float = 0.3
     separation_m: float = 1.0
@@ -83,6 +86,8 @@ class SonmapConfig:
     settle_readings: int = 20
     min_gain_m2: float = 0.25
     stand_logodds: float = 0.0
+    clear_margin_m: float | None = 0.1
+    standoff_m: float = 1.5
 
     def __post_init__(self) -> None:
         if not (self.smooth_sigma_m >= 0 and self.separation_m > 0 and self.gain_radius_m > 0):
@@ -95,16 +100,23 @@ class SonmapConfig:
             raise ConfigError("sonmap: sight_m > 0, settle_readings >= 1, min_gain_m2 >= 0")
         if not self.stand_logodds >= 0:
             raise ConfigError("sonmap: stand_logodds must be >= 0")
+        if self.clear_margin_m is not None and not self.clear_margin_m >= 0:
+            raise ConfigError("sonmap: clear_margin_m must be >= 0 (or None)")
+        if not self.standoff_m >= 0:
+            raise ConfigError("sonmap: standoff_m must be >= 0")
 
 
 @dataclass(frozen=True)
 class EntropyTarget:
-    """A place to go: ``xy`` (grid frame, metres, a cell centre), the smoothed entropy there
-    (bits per cell) and the information gain score (bits within ``gain_radius_m``)."""
+    """A place to go: ``xy`` (grid frame, metres, a cell centre: where the robot stands),
+    the smoothed entropy (bits per cell) and the information gain score (bits within
+    ``gain_radius_m``) of the maximum it serves, at ``peak_xy`` (``xy`` itself when the robot
+    stands on the maximum)."""
 
     xy: tuple[float, float]
     entropy_bits: float
     gain_bits: float
+    peak_xy: tuple[float, float] | None = None
 
 
 def smoothed_entropy(grid: OccupancyGrid, sigma_m: float) -> np.ndarray:
@@ -273,13 +285,89 @@ def _stand_on(
     g = gain[rows, cols]
     worth = g >= config.min_gain_m2 / spec.resolution_m**2
     rows, cols, g = rows[worth], cols[worth], g[worth]
-    order = np.lexsort((cols, rows, -g))[: config.max_targets]  # deterministic ties
-    xy = spec.centre_of(rows[order], cols[order])
-    targets = [
-        EntropyTarget((float(x), float(y)), float(smooth[r, c]), float(gg))
-        for (x, y), r, c, gg in zip(xy, rows[order], cols[order], g[order], strict=True)
-    ]
+    order = np.lexsort((cols, rows, -g))  # deterministic ties
+    rows, cols, g = rows[order], cols[order], g[order]
+    peak_xy = spec.centre_of(rows, cols)
+    stand_rc = [(int(r), int(c)) for r, c in zip(rows, cols, strict=True)]
+    if config.clear_margin_m is not None and len(rows):
+        found = stand_points(grid, reach, rows, cols, config, planner)
+        if any(f is not None for f in found):
+            # Maxima with no clear cell within reach of them wait: the robot stands on a
+            # maximum itself only when no maximum has one (the run's start).
+            stand_rc = found
+    targets: list[EntropyTarget] = []
+    taken: set[tuple[int, int]] = set()
+    for rc, (px, py), r, c, gg in zip(stand_rc, peak_xy, rows, cols, g, strict=True):
+        if rc is None or rc in taken:
+            continue
+        taken.add(rc)
+        x, y = spec.centre_of(np.array([rc[0]]), np.array([rc[1]]))[0]
+        targets.append(
+            EntropyTarget(
+                (float(x), float(y)), float(smooth[r, c]), float(gg), (float(px), float(py))
+            )
+        )
+        if len(targets) == config.max_targets:
+            break
     return Stand(reach, targets, gain)
+
+
+def clear_stands(
+    grid: OccupancyGrid, reach: np.ndarray, margin_m: float, planner: PlannerConfig
+) -> np.ndarray:
+    """The ``reach`` cells where the robot's disk, grown by ``margin_m``, lies on cells the
+    planner counts free (p under ``free_thresh``): no unknown or occupied cell within the
+    radius and margin — what could still turn out to be in the way (a gap whose far face
+    has not been heard) is kept at that distance."""
+    from scipy import ndimage
+
+    res = grid.spec.resolution_m
+    free = grid.probability() < planner.free_thresh
+    # Distance from each cell centre to the nearest non-free cell's edge (as build_costmap).
+    dist = ndimage.distance_transform_edt(free, sampling=res) - res / 2
+    return reach & (dist >= planner.robot_radius_m + margin_m)
+
+
+def stand_points(
+    grid: OccupancyGrid,
+    reach: np.ndarray,
+    rows: np.ndarray,
+    cols: np.ndarray,
+    config: SonmapConfig,
+    planner: PlannerConfig = PlannerConfig(),
+) -> list[tuple[int, int] | None]:
+    """Where the robot stands to sense each maximum (cells ``rows``, ``cols``): the maximum
+    itself if it is clear (:func:`clear_stands`), else the clear cell nearest to it within
+    ``config.standoff_m`` whose straight line to it crosses no cell held occupied (the sonar
+    sees it from there); None when there is none."""
+    spec = grid.spec
+    clear = clear_stands(grid, reach, config.clear_margin_m or 0.0, planner)
+    through = grid.probability() < planner.occupied_thresh
+    k = int(math.ceil(config.standoff_m / spec.resolution_m))
+    t = np.linspace(0.0, 1.0, 2 * k + 2)
+    out: list[tuple[int, int] | None] = []
+    for r, c in zip(rows, cols, strict=True):
+        r, c = int(r), int(c)
+        if clear[r, c]:
+            out.append((r, c))
+            continue
+        r0, c0 = max(r - k, 0), max(c - k, 0)
+        rr, cc = np.nonzero(clear[r0 : r + k + 1, c0 : c + k + 1])
+        rr, cc = rr + r0, cc + c0
+        d2 = (rr - r) ** 2 + (cc - c) ** 2
+        near = d2 <= k * k
+        rr, cc, d2 = rr[near], cc[near], d2[near]
+        # Cells along each line, from the candidate to the maximum, all seen through.
+        lr = np.rint(rr[:, None] + (r - rr)[:, None] * t[None, :]).astype(np.int64)
+        lc = np.rint(cc[:, None] + (c - cc)[:, None] * t[None, :]).astype(np.int64)
+        seen = through[lr, lc].all(axis=1)
+        rr, cc, d2 = rr[seen], cc[seen], d2[seen]
+        if not len(rr):
+            out.append(None)
+            continue
+        i = np.lexsort((cc, rr, d2))[0]
+        out.append((int(rr[i]), int(cc[i])))
+    return out
 
 
 @dataclass(frozen=True)
@@ -382,6 +470,7 @@ __all__ = [
     "SonmapReviewer",
     "Stand",
     "choose_stand",
+    "clear_stands",
     "entropy_bits",
     "entropy_targets",
     "in_sight",
@@ -389,4 +478,5 @@ __all__ = [
     "reducible_entropy",
     "review_proposal",
     "stand_mask",
+    "stand_points",
 ]
