@@ -72,9 +72,10 @@ class SonmapConfig:
     is reached through, cells of evidence below ``-stand_logodds`` (the grid's observed bound,
     what coverage counts as known: the same cells the entropy counts as observed; 0, the
     default: the planner's free cells). ``clear_margin_m``: the robot stands to sense a
-    maximum where its whole disk, grown by this margin, lies on the planner's free cells
-    (:func:`clear_stands`), the nearest such cell within ``standoff_m`` of the maximum and in
-    sight of it (None: on the maximum itself, the paper's)."""
+    maximum where a disk of its radius grown by this margin fits on the planner's free cells
+    (:func:`clear_stands`): on the maximum if one does, else on the nearest such cell within
+    ``standoff_m`` of the maximum and in sight of it (None: on the maximum itself, the
+    paper's)."""
 
     smooth_sigma_m: float = 0.3
     separation_m: float = 1.0
@@ -313,19 +314,24 @@ def _stand_on(
 
 
 def clear_stands(
-    grid: OccupancyGrid, reach: np.ndarray, margin_m: float, planner: PlannerConfig
-) -> np.ndarray:
-    """The ``reach`` cells where the robot's disk, grown by ``margin_m``, lies on cells the
-    planner counts free (p under ``free_thresh``): no unknown or occupied cell within the
-    radius and margin — what could still turn out to be in the way (a gap whose far face
-    has not been heard) is kept at that distance."""
+    grid: OccupancyGrid, margin_m: float, planner: PlannerConfig = PlannerConfig()
+) -> tuple[np.ndarray, np.ndarray]:
+    """Where the robot has room, against a disk of its radius grown by ``margin_m`` and the
+    cells the planner counts free (p under ``free_thresh``; an unknown cell may still turn
+    occupied): ``clear``, the cells where that disk lies wholly on free cells, and ``roomy``,
+    the cells inside such a disk (the free space's opening by it). A frontier's edge is roomy
+    (a disk fits behind the edge); a gap narrower than the disk — between a face heard and one
+    not yet heard — is not, and nor is its mouth clear."""
     from scipy import ndimage
 
     res = grid.spec.resolution_m
+    radius_m = planner.robot_radius_m + margin_m
     free = grid.probability() < planner.free_thresh
     # Distance from each cell centre to the nearest non-free cell's edge (as build_costmap).
-    dist = ndimage.distance_transform_edt(free, sampling=res) - res / 2
-    return reach & (dist >= planner.robot_radius_m + margin_m)
+    clear = ndimage.distance_transform_edt(free, sampling=res) - res / 2 >= radius_m
+    if not clear.any():
+        return clear, clear.copy()
+    return clear, ndimage.distance_transform_edt(~clear, sampling=res) <= radius_m
 
 
 def stand_points(
@@ -336,19 +342,21 @@ def stand_points(
     config: SonmapConfig,
     planner: PlannerConfig = PlannerConfig(),
 ) -> list[tuple[int, int] | None]:
-    """Where the robot stands to sense each maximum (cells ``rows``, ``cols``): the maximum
-    itself if it is clear (:func:`clear_stands`), else the clear cell nearest to it within
+    """Where the robot stands to sense each maximum (cells ``rows``, ``cols``, among the
+    ``reach`` cells): the maximum itself where the robot has room (roomy,
+    :func:`clear_stands`), else the clear ``reach`` cell nearest to it within
     ``config.standoff_m`` whose straight line to it crosses no cell held occupied (the sonar
     sees it from there); None when there is none."""
     spec = grid.spec
-    clear = clear_stands(grid, reach, config.clear_margin_m or 0.0, planner)
+    clear, roomy = clear_stands(grid, config.clear_margin_m or 0.0, planner)
+    clear &= reach
     through = grid.probability() < planner.occupied_thresh
     k = int(math.ceil(config.standoff_m / spec.resolution_m))
     t = np.linspace(0.0, 1.0, 2 * k + 2)
     out: list[tuple[int, int] | None] = []
     for r, c in zip(rows, cols, strict=True):
         r, c = int(r), int(c)
-        if clear[r, c]:
+        if roomy[r, c]:
             out.append((r, c))
             continue
         r0, c0 = max(r - k, 0), max(c - k, 0)
