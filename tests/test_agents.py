@@ -640,18 +640,19 @@ def test_sonmap_proposes_only_entropy_a_visit_can_reduce():
     assert agent.propose() == []
 
 
-def test_sonmap_stands_clear_of_a_gap_it_has_not_heard_closed():
-    """A 0.7 m gap under a 1 m box whose face has not been heard (unknown cells), its floor the
+def test_sonmap_stands_clear_of_a_gap_nobody_has_sensed_closed():
+    """A 0.7 m gap under a 1 m box whose face nobody has sensed (unknown cells), its floor the
     fading far end of a cone (log-odds -0.2: free for the planner, not observed). The paper's
     maximum lies in the gap, where the robot's 0.3 m disk fits only until the face is heard;
-    SONMAP's target is a stand point clear of it — the disk grown by 0.1 m on free cells —
-    within 1.5 m of the maximum and in sight of it. Maxima with room about them (the room's
-    edge towards the unknown) are stood on as before. A stand tried is tried for its maximum."""
+    SONMAP's target is a stand point clear of it — the disk grown by 0.1 m on cells held free
+    — within 1.5 m of the maximum and in sight of it. Where the laser has seen the floor
+    beyond the sonar's free cells, the maximum at their edge is stood on itself. A stand
+    tried is tried for its maximum."""
     from diktiometric.agents.knowledge import Knowledge
     from diktiometric.agents.representation import SonmapAgent
     from diktiometric.planner import PlannerConfig
     from diktiometric.sonmap.occupancy import GridSpec, OccupancyGrid
-    from diktiometric.sonmap.strategy import SonmapConfig, clear_stands, entropy_targets
+    from diktiometric.sonmap.strategy import Seen, SonmapConfig, clear_stands, entropy_targets
 
     spec = GridSpec((0.0, 0.0), 0.05, (80, 160))  # 8 m x 4 m
     xs, ys = spec.centres_xy()
@@ -671,27 +672,28 @@ def test_sonmap_stands_clear_of_a_gap_it_has_not_heard_closed():
     assert any(in_gap(t.xy) for t in paper)  # the maximum itself, in the gap
     targets = entropy_targets(g, T, SonmapConfig(), planner)
     assert targets and not any(in_gap(t.xy) for t in targets)
-    clear, roomy = clear_stands(g, 0.1, planner)
+    clear = clear_stands(g, 0.1, planner)
     for t in targets:
         (r,), (c,) = spec.cell_of(np.asarray(t.xy))
-        (pr,), (pc,) = spec.cell_of(np.asarray(t.peak_xy))
-        if roomy[pr, pc]:
-            assert t.xy == t.peak_xy  # the maximum itself
-        else:
-            assert clear[r, c]  # the disk and its margin on free cells
-            assert np.hypot(*np.subtract(t.xy, t.peak_xy)) <= 1.5
+        assert clear[r, c]  # the disk and its margin on free cells
+        assert np.hypot(*np.subtract(t.xy, t.peak_xy)) <= 1.5
     served = [t for t in targets if in_gap(t.peak_xy)]
-    assert served  # the gap still sensed, from clear of its mouth (the box's corner)
-    assert all(np.hypot(t.xy[0] - 3.0, t.xy[1] - 0.8) >= 0.375 for t in served)
-    assert any(t.xy == t.peak_xy and t.xy[0] > 2.9 for t in targets)  # the room's edge
+    assert served and all(t.xy[0] < 3.0 for t in served)  # sensed from before the gap
+    assert all(t.xy != t.peak_xy for t in targets)  # every maximum here borders the unknown
+    # The laser has seen the floor above the box free: the maxima along the room's edge
+    # there are stood on; the gap's still is not.
+    above = np.broadcast_to((X >= 3.0) & (X < 5.0) & (Y > 1.7), spec.shape)
+    seen = Seen(above.copy(), np.zeros(spec.shape, dtype=bool))
+    lasered = entropy_targets(g, T, SonmapConfig(), planner, seen=seen)
+    assert any(t.xy == t.peak_xy and t.xy[1] > 1.7 for t in lasered)
+    assert not any(in_gap(t.xy) for t in lasered)
     with pytest.raises(ConfigError):
         SonmapConfig(clear_margin_m=-0.1)
 
     k = Knowledge.create(spec, g, planner, frozenset({"SONMAP"}))
     k.robot_xy, k.T_world_robot = T[:2].copy(), T.copy()
     agent = SonmapAgent(k, NegotiationConfig())
-    bodies = agent.propose()
-    first = next(b for b in bodies if "maximum at" in b["note"])
+    first = agent.propose()[0]
     peak = next(t.peak_xy for t in targets if t.xy == tuple(first["target_xy"]))
     item = {"proposer": "SONMAP", "key": first["key"], "target_xy": first["target_xy"]}
     agent.learn({"tried": [dict(item, reached=True)]})

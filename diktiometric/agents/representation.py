@@ -26,7 +26,7 @@ from diktiometric.agents.negotiation import NegotiationConfig, Proposal, Review
 from diktiometric.agents.queues import Message
 from diktiometric.agents.scheduler import Agent
 from diktiometric.lasmap.strategy import nearness, viewpoints
-from diktiometric.sonmap.strategy import SonmapConfig, SonmapReviewer, choose_stand
+from diktiometric.sonmap.strategy import Seen, SonmapConfig, SonmapReviewer, choose_stand
 
 log = logging.getLogger(__name__)
 
@@ -375,10 +375,18 @@ class SonmapAgent(RepresentationAgent):
                 avoid_xy=np.array(self.tried).reshape(-1, 2),
                 avoid_m=TABOO_M,
                 unsettled=self.unsettled(),
+                seen=self._laser_seen(),
             )
             self._stood = (key, stand, float(max(stand.gain.max(), 1e-9)))
             self._reach = None
         return self._stood[1].reach, self._stood[1].targets
+
+    def _laser_seen(self) -> Seen | None:
+        """The laser's free cells and obstacles, where the robot may stand beside the sonar's
+        free cells (None without LASMAP: the sonar alone)."""
+        if "LASMAP" not in self.k.members:
+            return None
+        return Seen(self.k.laser.known_free(), self.k.laser.occupied())
 
     def propose(self) -> list[dict]:
         targets = self._stand(fresh=True)[1]

@@ -71,11 +71,10 @@ class SonmapConfig:
     offer (a smaller pocket is not worth the trip). ``stand_logodds``: a target stands on, and
     is reached through, cells of evidence below ``-stand_logodds`` (the grid's observed bound,
     what coverage counts as known: the same cells the entropy counts as observed; 0, the
-    default: the planner's free cells). ``clear_margin_m``: the robot stands to sense a
-    maximum where a disk of its radius grown by this margin fits on the planner's free cells
-    (:func:`clear_stands`): on the maximum if one does, else on the nearest such cell within
-    ``standoff_m`` of the maximum and in sight of it (None: on the maximum itself, the
-    paper's)."""
+    default: the planner's free cells). ``clear_margin_m``: the robot stands on a maximum
+    where a disk of its radius grown by this margin lies on cells held free
+    (:func:`clear_stands`), else on the nearest cell where it does within ``standoff_m`` of
+    the maximum and in sight of it (None: on the maximum itself, the paper's)."""
 
     smooth_sigma_m: float = 0.3
     separation_m: float = 1.0
@@ -211,15 +210,19 @@ def entropy_targets(
     avoid_xy: np.ndarray | None = None,
     avoid_m: float = 0.0,
     unsettled: np.ndarray | None = None,
+    seen: Seen | None = None,
 ) -> list[EntropyTarget]:
     """SONMAP's proposals: maxima of the smoothed reducible entropy among the cells it may
     stand on (:func:`stand_mask`; when those offer none, the planner's free cells), best gain
     first. ``unsettled``: the cells the sonar has had
     ``settle_readings`` sensings of (None: none). The cells within ``avoid_m`` of a point of
     ``avoid_xy`` (N, 2: targets tried before) are left out before the maxima are sought, so
-    that a tried maximum gives way to the next one beside it. Empty when the robot has no cell
-    to stand on or no entropy a visit can reduce is reachable."""
-    return choose_stand(grid, T_grid_robot, config, planner, avoid_xy, avoid_m, unsettled).targets
+    that a tried maximum gives way to the next one beside it. ``seen``: another sensor's view
+    of the cells, which :func:`clear_stands` holds free beside the grid's. Empty when the
+    robot has no cell to stand on or no entropy a visit can reduce is reachable."""
+    return choose_stand(
+        grid, T_grid_robot, config, planner, avoid_xy, avoid_m, unsettled, seen
+    ).targets
 
 
 class Stand(NamedTuple):
@@ -240,12 +243,13 @@ def choose_stand(
     avoid_xy: np.ndarray | None = None,
     avoid_m: float = 0.0,
     unsettled: np.ndarray | None = None,
+    seen: Seen | None = None,
 ) -> Stand:
     """The cells SONMAP stands on and its targets there (see :func:`entropy_targets`): the
     observed free cells (:func:`stand_mask`) first; only when they offer no target (the run's
     start, the sonar having settled nothing beyond the robot's own disk) the planner's free
     cells."""
-    rest = (grid, config, planner, avoid_xy, avoid_m, unsettled)
+    rest = (grid, config, planner, avoid_xy, avoid_m, unsettled, seen)
     stand = _stand_on(stand_mask(grid, T_grid_robot, config, planner), *rest)
     if stand.targets or config.stand_logodds == 0.0:
         return stand
@@ -261,6 +265,7 @@ def _stand_on(
     avoid_xy: np.ndarray | None,
     avoid_m: float,
     unsettled: np.ndarray | None,
+    seen: Seen | None,
 ) -> Stand:
     """The maxima of :func:`entropy_targets` among the ``reach`` cells, and the gain map."""
     from scipy import ndimage
@@ -291,7 +296,7 @@ def _stand_on(
     peak_xy = spec.centre_of(rows, cols)
     stand_rc = [(int(r), int(c)) for r, c in zip(rows, cols, strict=True)]
     if config.clear_margin_m is not None and len(rows):
-        found = stand_points(grid, reach, rows, cols, config, planner)
+        found = stand_points(grid, reach, rows, cols, config, planner, seen)
         if any(f is not None for f in found):
             # Maxima with no clear cell within reach of them wait: the robot stands on a
             # maximum itself only when no maximum has one (the run's start).
@@ -313,25 +318,34 @@ def _stand_on(
     return Stand(reach, targets, gain)
 
 
+class Seen(NamedTuple):
+    """What another sensor holds of the cells (boolean masks): ``free`` (seen through) and
+    ``occupied`` (an obstacle seen) — the laser's, beside the sonar's grid."""
+
+    free: np.ndarray
+    occupied: np.ndarray
+
+
 def clear_stands(
-    grid: OccupancyGrid, margin_m: float, planner: PlannerConfig = PlannerConfig()
-) -> tuple[np.ndarray, np.ndarray]:
-    """Where the robot has room, against a disk of its radius grown by ``margin_m`` and the
-    cells the planner counts free (p under ``free_thresh``; an unknown cell may still turn
-    occupied): ``clear``, the cells where that disk lies wholly on free cells, and ``roomy``,
-    the cells inside such a disk (the free space's opening by it). A frontier's edge is roomy
-    (a disk fits behind the edge); a gap narrower than the disk — between a face heard and one
-    not yet heard — is not, and nor is its mouth clear."""
+    grid: OccupancyGrid,
+    margin_m: float,
+    planner: PlannerConfig = PlannerConfig(),
+    seen: Seen | None = None,
+) -> np.ndarray:
+    """The cells where a disk of the robot's radius grown by ``margin_m`` lies wholly on
+    cells held free: the planner's free cells of the grid (p under ``free_thresh``) or cells
+    another sensor has seen through (``seen.free``), and no obstacle it has seen. A cell
+    neither holds free may still turn occupied — a gap under a box whose face nobody has
+    sensed is closed by it — while a corridor's floor the laser has seen down stays open."""
     from scipy import ndimage
 
     res = grid.spec.resolution_m
-    radius_m = planner.robot_radius_m + margin_m
     free = grid.probability() < planner.free_thresh
+    if seen is not None:
+        free = (free | seen.free) & ~seen.occupied
     # Distance from each cell centre to the nearest non-free cell's edge (as build_costmap).
-    clear = ndimage.distance_transform_edt(free, sampling=res) - res / 2 >= radius_m
-    if not clear.any():
-        return clear, clear.copy()
-    return clear, ndimage.distance_transform_edt(~clear, sampling=res) <= radius_m
+    dist = ndimage.distance_transform_edt(free, sampling=res) - res / 2
+    return dist >= planner.robot_radius_m + margin_m
 
 
 def stand_points(
@@ -341,22 +355,22 @@ def stand_points(
     cols: np.ndarray,
     config: SonmapConfig,
     planner: PlannerConfig = PlannerConfig(),
+    seen: Seen | None = None,
 ) -> list[tuple[int, int] | None]:
     """Where the robot stands to sense each maximum (cells ``rows``, ``cols``, among the
-    ``reach`` cells): the maximum itself where the robot has room (roomy,
-    :func:`clear_stands`), else the clear ``reach`` cell nearest to it within
-    ``config.standoff_m`` whose straight line to it crosses no cell held occupied (the sonar
-    sees it from there); None when there is none."""
+    ``reach`` cells): the maximum itself if it is clear (:func:`clear_stands`), else the
+    clear ``reach`` cell nearest to it within ``config.standoff_m`` whose straight line to it
+    crosses no cell held occupied (the sonar senses it from there); None when there is
+    none."""
     spec = grid.spec
-    clear, roomy = clear_stands(grid, config.clear_margin_m or 0.0, planner)
-    clear &= reach
+    clear = reach & clear_stands(grid, config.clear_margin_m or 0.0, planner, seen)
     through = grid.probability() < planner.occupied_thresh
     k = int(math.ceil(config.standoff_m / spec.resolution_m))
     t = np.linspace(0.0, 1.0, 2 * k + 2)
     out: list[tuple[int, int] | None] = []
     for r, c in zip(rows, cols, strict=True):
         r, c = int(r), int(c)
-        if roomy[r, c]:
+        if clear[r, c]:
             out.append((r, c))
             continue
         r0, c0 = max(r - k, 0), max(c - k, 0)
@@ -476,6 +490,7 @@ __all__ = [
     "SonmapConfig",
     "SonmapReview",
     "SonmapReviewer",
+    "Seen",
     "Stand",
     "choose_stand",
     "clear_stands",
