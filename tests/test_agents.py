@@ -644,10 +644,10 @@ def test_sonmap_stands_clear_of_a_gap_nobody_has_sensed_closed():
     """A 0.7 m gap under a 1 m box whose face nobody has sensed (unknown cells), its floor the
     fading far end of a cone (log-odds -0.2: free for the planner, not observed). The paper's
     maximum lies in the gap, where the robot's 0.3 m disk fits only until the face is heard;
-    SONMAP's target is a stand point clear of it — the disk grown by 0.1 m on cells held free
-    — within 1.5 m of the maximum and in sight of it. Where the laser has seen the floor
-    beyond the sonar's free cells, the maximum at their edge is stood on itself. A stand
-    tried is tried for its maximum."""
+    SONMAP's target is a stand point clear of it — the disk grown by 0.1 m clear of what
+    nobody has sensed — within 1.5 m of the maximum and in sight of it. Maxima in the open
+    (the room's edge towards the unknown) are stood on themselves, as is the gap's where the
+    laser has seen its floor free. A stand tried is tried for its maximum."""
     from diktiometric.agents.knowledge import Knowledge
     from diktiometric.agents.representation import SonmapAgent
     from diktiometric.planner import PlannerConfig
@@ -672,21 +672,24 @@ def test_sonmap_stands_clear_of_a_gap_nobody_has_sensed_closed():
     assert any(in_gap(t.xy) for t in paper)  # the maximum itself, in the gap
     targets = entropy_targets(g, T, SonmapConfig(), planner)
     assert targets and not any(in_gap(t.xy) for t in targets)
-    clear = clear_stands(g, 0.1, planner)
+    clear, open_ = clear_stands(g, 0.1, planner)
     for t in targets:
         (r,), (c,) = spec.cell_of(np.asarray(t.xy))
-        assert clear[r, c]  # the disk and its margin on free cells
-        assert np.hypot(*np.subtract(t.xy, t.peak_xy)) <= 1.5
+        (pr,), (pc,) = spec.cell_of(np.asarray(t.peak_xy))
+        if open_[pr, pc]:
+            assert t.xy == t.peak_xy  # the room's edge, in the open: the maximum itself
+        else:
+            assert clear[r, c]  # the disk and its margin clear of what nobody has sensed
+            assert np.hypot(*np.subtract(t.xy, t.peak_xy)) <= 1.5
     served = [t for t in targets if in_gap(t.peak_xy)]
     assert served and all(t.xy[0] < 3.0 for t in served)  # sensed from before the gap
-    assert all(t.xy != t.peak_xy for t in targets)  # every maximum here borders the unknown
-    # The laser has seen the floor above the box free: the maxima along the room's edge
-    # there are stood on; the gap's still is not.
-    above = np.broadcast_to((X >= 3.0) & (X < 5.0) & (Y > 1.7), spec.shape)
-    seen = Seen(above.copy(), np.zeros(spec.shape, dtype=bool))
+    assert any(t.xy == t.peak_xy for t in targets)
+    # Had the laser seen the floor under the box free (no box), the gap's maximum would be
+    # stood on itself.
+    floor = np.broadcast_to((X >= 3.0) & (X < 5.0) & (Y > 0.1) & (Y < 2.0), spec.shape)
+    seen = Seen(floor.copy(), np.zeros(spec.shape, dtype=bool))
     lasered = entropy_targets(g, T, SonmapConfig(), planner, seen=seen)
-    assert any(t.xy == t.peak_xy and t.xy[1] > 1.7 for t in lasered)
-    assert not any(in_gap(t.xy) for t in lasered)
+    assert any(in_gap(t.xy) and t.xy == t.peak_xy for t in lasered)
     with pytest.raises(ConfigError):
         SonmapConfig(clear_margin_m=-0.1)
 

@@ -72,9 +72,10 @@ class SonmapConfig:
     is reached through, cells of evidence below ``-stand_logodds`` (the grid's observed bound,
     what coverage counts as known: the same cells the entropy counts as observed; 0, the
     default: the planner's free cells). ``clear_margin_m``: the robot stands on a maximum
-    where a disk of its radius grown by this margin lies on cells held free
-    (:func:`clear_stands`), else on the nearest cell where it does within ``standoff_m`` of
-    the maximum and in sight of it (None: on the maximum itself, the paper's)."""
+    clear of what nobody has sensed by its radius grown by this margin, or in the open (room
+    for that disk between the unsensed and the nearest obstacle), else on the nearest clear
+    cell within ``standoff_m`` of the maximum and in sight of it (:func:`clear_stands`,
+    :func:`stand_points`; None: on the maximum itself, the paper's)."""
 
     smooth_sigma_m: float = 0.3
     separation_m: float = 1.0
@@ -331,21 +332,37 @@ def clear_stands(
     margin_m: float,
     planner: PlannerConfig = PlannerConfig(),
     seen: Seen | None = None,
-) -> np.ndarray:
-    """The cells where a disk of the robot's radius grown by ``margin_m`` lies wholly on
-    cells held free: the planner's free cells of the grid (p under ``free_thresh``) or cells
-    another sensor has seen through (``seen.free``), and no obstacle it has seen. A cell
-    neither holds free may still turn occupied — a gap under a box whose face nobody has
-    sensed is closed by it — while a corridor's floor the laser has seen down stays open."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """Where the robot may stand with room, against the cells nothing has sensed — neither
+    the grid (p under ``free_thresh`` or at ``occupied_thresh``) nor another sensor
+    (``seen``): such a cell may still turn occupied. ``clear``: no such cell within the
+    robot's radius grown by ``margin_m``, and no obstacle ``seen`` within its radius (the
+    grid's own are the planner's inflation). ``open_``: clear, or where the distance to the
+    nearest unsensed cell and that to the nearest obstacle (the grid's or ``seen``'s) add up
+    to that disk's diameter at least — a frontier in the open, where what is not yet sensed
+    lies ahead, not across a gap narrower than the disk from a face already heard. A gap
+    under a box whose lower face nobody has sensed is neither; a corridor's floor the laser
+    has seen down is clear."""
     from scipy import ndimage
 
     res = grid.spec.resolution_m
-    free = grid.probability() < planner.free_thresh
+    p = grid.probability()
+    occupied = p >= planner.occupied_thresh
+    sensed = (p < planner.free_thresh) | occupied
     if seen is not None:
-        free = (free | seen.free) & ~seen.occupied
-    # Distance from each cell centre to the nearest non-free cell's edge (as build_costmap).
-    dist = ndimage.distance_transform_edt(free, sampling=res) - res / 2
-    return dist >= planner.robot_radius_m + margin_m
+        sensed |= seen.free | seen.occupied
+        occupied = occupied | seen.occupied
+    # Distances from each cell centre to the nearest such cell's edge (as build_costmap).
+    unsensed_m = ndimage.distance_transform_edt(sensed, sampling=res) - res / 2
+    radius_m = planner.robot_radius_m + margin_m
+    clear = unsensed_m >= radius_m
+    if seen is not None and seen.occupied.any():
+        obstacle = ndimage.distance_transform_edt(~seen.occupied, sampling=res) - res / 2
+        clear &= obstacle >= planner.robot_radius_m
+    if not occupied.any():
+        return clear, np.ones_like(clear)
+    near_m = ndimage.distance_transform_edt(~occupied, sampling=res) - res / 2
+    return clear, clear | (unsensed_m + near_m >= 2 * radius_m)
 
 
 def stand_points(
@@ -358,19 +375,20 @@ def stand_points(
     seen: Seen | None = None,
 ) -> list[tuple[int, int] | None]:
     """Where the robot stands to sense each maximum (cells ``rows``, ``cols``, among the
-    ``reach`` cells): the maximum itself if it is clear (:func:`clear_stands`), else the
-    clear ``reach`` cell nearest to it within ``config.standoff_m`` whose straight line to it
-    crosses no cell held occupied (the sonar senses it from there); None when there is
-    none."""
+    ``reach`` cells): the maximum itself if it is clear or in the open
+    (:func:`clear_stands`), else the clear ``reach`` cell nearest to it within
+    ``config.standoff_m`` whose straight line to it crosses no cell held occupied (the sonar
+    senses it from there); None when there is none."""
     spec = grid.spec
-    clear = reach & clear_stands(grid, config.clear_margin_m or 0.0, planner, seen)
+    clear, open_ = clear_stands(grid, config.clear_margin_m or 0.0, planner, seen)
+    clear &= reach
     through = grid.probability() < planner.occupied_thresh
     k = int(math.ceil(config.standoff_m / spec.resolution_m))
     t = np.linspace(0.0, 1.0, 2 * k + 2)
     out: list[tuple[int, int] | None] = []
     for r, c in zip(rows, cols, strict=True):
         r, c = int(r), int(c)
-        if clear[r, c]:
+        if open_[r, c]:
             out.append((r, c))
             continue
         r0, c0 = max(r - k, 0), max(c - k, 0)
