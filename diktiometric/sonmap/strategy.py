@@ -33,7 +33,15 @@ of it a visit can reduce:
 5. each candidate is scored by its information gain: the reducible entropy (bits) of the
    cells within ``gain_radius_m`` of it, the most that sensing there could remove; a candidate
    whose gain is under ``min_gain_m2`` of unknown floor (``min_gain_m2 / resolution²`` bits)
-   is not worth the trip. Targets are returned best first.
+   is not worth the trip. Targets are returned best first;
+6. the robot stands where it has room (:func:`stand_points`, :func:`clear_stands`): on the
+   maximum if the robot's disk grown by ``clear_margin_m`` is clear there of cells nothing
+   has sensed (neither the grid, free or occupied, nor the laser's ``Seen``: such a cell may
+   still turn occupied), or if the maximum is in the open (the distances to the nearest
+   unsensed cell and to the nearest obstacle add up to that disk's diameter); else on the
+   nearest clear cell within ``standoff_m`` of it in sight of it. A maximum in the gap under
+   a box whose lower face nobody has sensed — a fading cone's floor, a heard wall beside it
+   — is sensed from before the gap, not driven into until the face closes it.
 
 SONMAP also reviews the other agents' proposals (:func:`review_proposal`, section 4.2): it
 vetoes a target the grid says is occupied, too near an obstacle for the robot, or cut off (the
