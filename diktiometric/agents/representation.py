@@ -305,7 +305,9 @@ class SonmapAgent(RepresentationAgent):
     """SONMAP: proposes the maxima of the cell entropy a visit can reduce (section 3, wrapping
     ``diktiometric.sonmap.strategy.entropy_targets``); reviews with
     ``review_proposal`` (veto: occupied, too near an obstacle, cut off), its consensus
-    weighted by the information gain at the target.
+    weighted by the information gain at the target. A target is where the robot stands to
+    sense a maximum (``stand_points``: the laser's free cells and obstacles count beside the
+    sonar's), and a stand tried counts its maximum as tried.
 
     It counts, per cell, the sensings that brought the cell evidence (its log-odds moved);
     a cell still unobserved after ``settle_readings`` of them is one the sonar cannot settle,
