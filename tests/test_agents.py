@@ -426,6 +426,32 @@ def test_consensus_compared_at_its_step_ties_to_the_nearer_target():
         NegotiationConfig(consensus_step=1.0)
 
 
+def test_nearness_by_path_length_ties_to_the_target_nearer_by_path():
+    """Two targets of equal consensus: one 2 m away in a straight line but behind a wall
+    (a 9 m drive round its end), one 3 m away in the open. The straight line ties to the
+    first, PP's path lengths (``path_lengths``) to the second."""
+    from diktiometric.agents.negotiation import path_lengths
+    from diktiometric.planner import PlannerConfig, build_costmap
+    from diktiometric.sonmap.occupancy import GridSpec
+
+    spec = GridSpec((0.0, 0.0), 0.05, (120, 120))  # 6 m x 6 m
+    xs, ys = spec.centres_xy()
+    p = np.full(spec.shape, 0.1)
+    p[(ys[:, None] < 4.5) & (np.abs(xs[None, :] - 3.0) < 0.1)] = 0.9  # a wall at x = 3
+    costmap = build_costmap(p, spec, PlannerConfig(robot_radius_m=0.3, near_cost=0.0))
+    robot = np.array([2.0, 1.0])
+    neg = Negotiation(1, NegotiationConfig(nearness="path"))
+    for pid, xy in ((1, (4.0, 1.0)), (2, (2.0, 4.0))):
+        neg.add_proposal(Proposal(pid, "A", xy, 0.6))
+        neg.add_review(Review(pid, "A", 0.6))
+    assert [q.proposal_id for q in neg.ranking(robot)] == [1, 2]
+    distance_m = path_lengths(costmap, robot)
+    assert distance_m((4.0, 1.0)) > 8.0 and 2.6 < distance_m((2.0, 4.0)) < 3.1
+    assert [q.proposal_id for q in neg.ranking(robot, distance_m)] == [2, 1]
+    with pytest.raises(ConfigError):
+        NegotiationConfig(nearness="taxicab")
+
+
 class _Body:
     """A robot body at the origin heading along x that records the motions asked of it."""
 

@@ -66,9 +66,11 @@ class ExplorerAgent(Agent):
         budget: Callable[[], str | None],
         on_round: Callable[[Negotiation, int | None, np.ndarray], None] | None = None,
         max_failed_rounds: int = 5,
+        travel: Callable[[np.ndarray], Callable[[tuple[float, float]], float]] | None = None,
     ) -> None:
         super().__init__()
         self.config = config
+        self.travel = travel  # robot xy -> a target's path length (nearness "path")
         self.budget = budget
         self.on_round = on_round
         self.max_failed_rounds = max_failed_rounds
@@ -223,7 +225,10 @@ class ExplorerAgent(Agent):
     def _choose(self) -> None:
         sensed = self.board.value("sensed")
         robot_xy = None if sensed is None else np.asarray(sensed["T_grid_robot"], float)[:2]
-        self._ranking = self.neg.ranking(robot_xy)
+        distance_m = None
+        if robot_xy is not None and self.travel is not None and self.config.nearness == "path":
+            distance_m = self.travel(robot_xy)
+        self._ranking = self.neg.ranking(robot_xy, distance_m)
         self._plan_next()
 
     def _plan_next(self) -> None:

@@ -18,12 +18,40 @@ This module holds the data and the rules; the messages that carry them are the a
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from diktiometric.planner import Costmap, nearest_open
 from diktiometric.sink import ProposalDrawing
 from sensors.errors import ConfigError
+
+
+def path_lengths(
+    costmap: Costmap, robot_xy: np.ndarray, within_m: float = 0.3
+) -> Callable[[tuple[float, float]], float]:
+    """The length (metres, PP's costs: the step times the cell's factor) of the cheapest path
+    from the robot to a target: one scipy Dijkstra over ``costmap`` from the open cell
+    nearest the robot, read at the open cell within ``within_m`` of the target nearest by
+    path (a target inside the inflation is reached there); inf when there is none."""
+    from scipy.sparse.csgraph import dijkstra
+
+    spec = costmap.spec
+    start = nearest_open(costmap, np.asarray(robot_xy, dtype=float)[:2], 0.6)
+    if start is None:
+        return lambda target_xy: math.inf
+    (sr,), (sc,) = spec.cell_of(start)
+    cost = dijkstra(costmap.graph(), indices=int(sr) * spec.shape[1] + int(sc))
+    cost = cost.reshape(spec.shape)
+    k = int(math.ceil(within_m / spec.resolution_m))
+
+    def distance_m(target_xy: tuple[float, float]) -> float:
+        (r,), (c,) = spec.cell_of(np.asarray(target_xy, dtype=float))
+        window = cost[max(r - k, 0) : r + k + 1, max(c - k, 0) : c + k + 1]
+        return float(window.min()) if window.size else math.inf
+
+    return distance_m
 
 
 @dataclass(frozen=True)
@@ -32,17 +60,23 @@ class NegotiationConfig:
     proposals (0: none); ``max_proposals`` per agent and round; ``consensus_step``: the
     resolution at which consensus is compared — proposals whose consensus falls in the same
     step tie, and the tie goes to the target nearer the robot (0: exact comparison, ties to
-    the earlier proposal only)."""
+    the earlier proposal only). ``nearness``: ``"straight"`` (the straight line) or
+    ``"path"`` (the length of PP's cheapest path, :func:`path_lengths`)."""
 
     max_counter_rounds: int = 2
     max_proposals: int = 4
     consensus_step: float = 0.05
+    nearness: str = "straight"
 
     def __post_init__(self) -> None:
         if self.max_counter_rounds < 0 or self.max_proposals < 1:
             raise ConfigError("negotiation: max_counter_rounds >= 0 and max_proposals >= 1")
         if not 0.0 <= self.consensus_step < 1.0:
             raise ConfigError("negotiation: consensus_step must lie in [0, 1)")
+        if self.nearness not in ("straight", "path"):
+            raise ConfigError(
+                f"negotiation: nearness is 'straight' or 'path', got {self.nearness!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -173,10 +207,15 @@ class Negotiation:
         revs = self.reviews[proposal_id]
         return [revs[k].counter_xy for k in sorted(revs) if revs[k].counter_xy is not None]
 
-    def ranking(self, robot_xy: np.ndarray | None = None) -> list[Proposal]:
+    def ranking(
+        self,
+        robot_xy: np.ndarray | None = None,
+        distance_m: Callable[[tuple[float, float]], float] | None = None,
+    ) -> list[Proposal]:
         """Acceptable proposals (no veto, not rejected by PP), best first: maximum consensus
-        at ``consensus_step``, ties to the target nearer ``robot_xy`` (when given), then to
-        the lower id."""
+        at ``consensus_step``, ties to the target nearer ``robot_xy`` (when given: in a
+        straight line, or by ``distance_m`` of the target when given), then to the lower
+        id."""
         ok = [
             p
             for p in self.proposals.values()
@@ -189,6 +228,8 @@ class Negotiation:
             level = -math.floor(c / step + 1e-9) if step > 0 else -c
             if robot_xy is None:
                 return (level, p.proposal_id)
+            if distance_m is not None:
+                return (level, distance_m(p.target_xy), p.proposal_id)
             d = math.hypot(p.target_xy[0] - robot_xy[0], p.target_xy[1] - robot_xy[1])
             return (level, d, p.proposal_id)
 

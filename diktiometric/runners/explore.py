@@ -49,7 +49,7 @@ from diktiometric.agents.control import (
 )
 from diktiometric.agents.frontier import FrontierConfig
 from diktiometric.agents.knowledge import Knowledge
-from diktiometric.agents.negotiation import Negotiation, NegotiationConfig
+from diktiometric.agents.negotiation import Negotiation, NegotiationConfig, path_lengths
 from diktiometric.agents.representation import FrontierAgent, LasmapAgent, SonmapAgent
 from diktiometric.agents.scheduler import Architecture
 from diktiometric.agents.sensing import GuiexAgent, LaserAgent, SonarAgent
@@ -482,7 +482,12 @@ def explore_run(
                         if chosen == p.proposal_id:
                             state.right["chosen"] += 1
 
-        explorer = ExplorerAgent(config.negotiation, budget, on_round)
+        explorer = ExplorerAgent(
+            config.negotiation,
+            budget,
+            on_round,
+            travel=lambda xy: path_lengths(knowledge.costmap(), xy),
+        )
         move = MoveAgent(robot, sense, budget, config.move)
         agents = [LaserAgent(), SonarAgent()]
         if "LASMAP" in members:
