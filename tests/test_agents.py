@@ -426,6 +426,32 @@ def test_consensus_compared_at_its_step_ties_to_the_nearer_target():
         NegotiationConfig(consensus_step=1.0)
 
 
+def test_nearness_by_path_length_ties_to_the_target_nearer_by_path():
+    """Two targets of equal consensus: one 2 m away in a straight line but behind a wall
+    (a 9 m drive round its end), one 3 m away in the open. The straight line ties to the
+    first, PP's path lengths (``path_lengths``) to the second."""
+    from diktiometric.agents.negotiation import path_lengths
+    from diktiometric.planner import PlannerConfig, build_costmap
+    from diktiometric.sonmap.occupancy import GridSpec
+
+    spec = GridSpec((0.0, 0.0), 0.05, (120, 120))  # 6 m x 6 m
+    xs, ys = spec.centres_xy()
+    p = np.full(spec.shape, 0.1)
+    p[(ys[:, None] < 4.5) & (np.abs(xs[None, :] - 3.0) < 0.1)] = 0.9  # a wall at x = 3
+    costmap = build_costmap(p, spec, PlannerConfig(robot_radius_m=0.3, near_cost=0.0))
+    robot = np.array([2.0, 1.0])
+    neg = Negotiation(1, NegotiationConfig(nearness="path"))
+    for pid, xy in ((1, (4.0, 1.0)), (2, (2.0, 4.0))):
+        neg.add_proposal(Proposal(pid, "A", xy, 0.6))
+        neg.add_review(Review(pid, "A", 0.6))
+    assert [q.proposal_id for q in neg.ranking(robot)] == [1, 2]
+    distance_m = path_lengths(costmap, robot)
+    assert distance_m((4.0, 1.0)) > 8.0 and 2.6 < distance_m((2.0, 4.0)) < 3.1
+    assert [q.proposal_id for q in neg.ranking(robot, distance_m)] == [2, 1]
+    with pytest.raises(ConfigError):
+        NegotiationConfig(nearness="taxicab")
+
+
 class _Body:
     """A robot body at the origin heading along x that records the motions asked of it."""
 
@@ -638,6 +664,71 @@ def test_sonmap_proposes_only_entropy_a_visit_can_reduce():
     # sonar cannot settle it, and it is no reason to go there.
     agent.readings[~opened.observed()] = SonmapConfig().settle_readings
     assert agent.propose() == []
+
+
+def test_sonmap_stands_clear_of_a_gap_nobody_has_sensed_closed():
+    """A 0.7 m gap under a 1 m box whose face nobody has sensed (unknown cells), its floor the
+    fading far end of a cone (log-odds -0.2: free for the planner, not observed). The paper's
+    maximum lies in the gap, where the robot's 0.3 m disk fits only until the face is heard;
+    SONMAP's target is a stand point clear of it — the disk grown by 0.1 m clear of what
+    nobody has sensed — within 1.5 m of the maximum and in sight of it. Maxima in the open
+    (the room's edge towards the unknown) are stood on themselves, as is the gap's where the
+    laser has seen its floor free. A stand tried is tried for its maximum."""
+    from diktiometric.agents.knowledge import Knowledge
+    from diktiometric.agents.representation import SonmapAgent
+    from diktiometric.planner import PlannerConfig
+    from diktiometric.sonmap.occupancy import GridSpec, OccupancyGrid
+    from diktiometric.sonmap.strategy import Seen, SonmapConfig, clear_stands, entropy_targets
+
+    spec = GridSpec((0.0, 0.0), 0.05, (80, 160))  # 8 m x 4 m
+    xs, ys = spec.centres_xy()
+    X, Y = xs[None, :], ys[:, None]
+    planner = PlannerConfig(robot_radius_m=0.3, free_thresh=0.46)
+    g = OccupancyGrid(spec)  # unknown beyond x = 3 (the box and what lies past it)
+    g.logodds[:, xs < 3.0] = -2.0
+    gap = (X >= 3.0) & (X < 4.0) & (Y > 0.1) & (Y < 0.8)  # 1 m long
+    g.logodds[gap] = -0.2
+    g.logodds[np.broadcast_to(Y < 0.1, spec.shape)] = 3.0  # the floor's wall, heard
+    T = np.array([1.0, 2.0, 0.0])
+
+    def in_gap(xy) -> bool:
+        return xy[0] > 3.0 and xy[1] < 0.8
+
+    paper = entropy_targets(g, T, SonmapConfig(clear_margin_m=None), planner)
+    assert any(in_gap(t.xy) for t in paper)  # the maximum itself, in the gap
+    targets = entropy_targets(g, T, SonmapConfig(), planner)
+    assert targets and not any(in_gap(t.xy) for t in targets)
+    clear, open_ = clear_stands(g, 0.1, planner)
+    for t in targets:
+        (r,), (c,) = spec.cell_of(np.asarray(t.xy))
+        (pr,), (pc,) = spec.cell_of(np.asarray(t.peak_xy))
+        if open_[pr, pc]:
+            assert t.xy == t.peak_xy  # the room's edge, in the open: the maximum itself
+        else:
+            assert clear[r, c]  # the disk and its margin clear of what nobody has sensed
+            assert np.hypot(*np.subtract(t.xy, t.peak_xy)) <= 1.5
+    served = [t for t in targets if in_gap(t.peak_xy)]
+    assert served and all(t.xy[0] < 3.0 for t in served)  # sensed from before the gap
+    assert any(t.xy == t.peak_xy for t in targets)
+    # Had the laser seen the floor under the box free (no box), the gap's maximum would be
+    # stood on itself.
+    floor = np.broadcast_to((X >= 3.0) & (X < 5.0) & (Y > 0.1) & (Y < 2.0), spec.shape)
+    seen = Seen(floor.copy(), np.zeros(spec.shape, dtype=bool))
+    lasered = entropy_targets(g, T, SonmapConfig(), planner, seen=seen)
+    assert any(in_gap(t.xy) and t.xy == t.peak_xy for t in lasered)
+    with pytest.raises(ConfigError):
+        SonmapConfig(clear_margin_m=-0.1)
+
+    k = Knowledge.create(spec, g, planner, frozenset({"SONMAP"}))
+    k.robot_xy, k.T_world_robot = T[:2].copy(), T.copy()
+    agent = SonmapAgent(k, NegotiationConfig())
+    first = agent.propose()[0]
+    peak = next(t.peak_xy for t in targets if t.xy == tuple(first["target_xy"]))
+    item = {"proposer": "SONMAP", "key": first["key"], "target_xy": first["target_xy"]}
+    agent.learn({"tried": [dict(item, reached=True)]})
+    assert any(np.allclose(p, peak) for p in agent.tried)
+    again = entropy_targets(g, T, SonmapConfig(), planner, np.array(agent.tried), 0.4)
+    assert all(np.hypot(*np.subtract(t.peak_xy, peak)) > 0.4 for t in again)
 
 
 def test_pp_moves_a_blocked_goal_to_an_open_cell_it_can_reach():

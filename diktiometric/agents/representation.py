@@ -26,7 +26,7 @@ from diktiometric.agents.negotiation import NegotiationConfig, Proposal, Review
 from diktiometric.agents.queues import Message
 from diktiometric.agents.scheduler import Agent
 from diktiometric.lasmap.strategy import nearness, viewpoints
-from diktiometric.sonmap.strategy import SonmapConfig, SonmapReviewer, choose_stand
+from diktiometric.sonmap.strategy import Seen, SonmapConfig, SonmapReviewer, choose_stand
 
 log = logging.getLogger(__name__)
 
@@ -305,7 +305,9 @@ class SonmapAgent(RepresentationAgent):
     """SONMAP: proposes the maxima of the cell entropy a visit can reduce (section 3, wrapping
     ``diktiometric.sonmap.strategy.entropy_targets``); reviews with
     ``review_proposal`` (veto: occupied, too near an obstacle, cut off), its consensus
-    weighted by the information gain at the target.
+    weighted by the information gain at the target. A target is where the robot stands to
+    sense a maximum (``stand_points``: the laser's free cells and obstacles count beside the
+    sonar's), and a stand tried counts its maximum as tried.
 
     It counts, per cell, the sensings that brought the cell evidence (its log-odds moved);
     a cell still unobserved after ``settle_readings`` of them is one the sonar cannot settle,
@@ -319,6 +321,7 @@ class SonmapAgent(RepresentationAgent):
         self._reach = None
         self._stood = None
         self._review = None
+        self._peaks: dict[str, np.ndarray] = {}  # proposal key -> the maximum it serves
         self.readings = np.zeros(knowledge.spec.shape, dtype=np.int32)
         self._last_logodds = knowledge.grid.logodds.copy()
 
@@ -374,10 +377,18 @@ class SonmapAgent(RepresentationAgent):
                 avoid_xy=np.array(self.tried).reshape(-1, 2),
                 avoid_m=TABOO_M,
                 unsettled=self.unsettled(),
+                seen=self._laser_seen(),
             )
             self._stood = (key, stand, float(max(stand.gain.max(), 1e-9)))
             self._reach = None
         return self._stood[1].reach, self._stood[1].targets
+
+    def _laser_seen(self) -> Seen | None:
+        """The laser's free cells and obstacles, where the robot may stand beside the sonar's
+        free cells (None without LASMAP: the sonar alone)."""
+        if "LASMAP" not in self.k.members:
+            return None
+        return Seen(self.k.laser.known_free(), self.k.laser.occupied())
 
     def propose(self) -> list[dict]:
         targets = self._stand(fresh=True)[1]
@@ -386,16 +397,24 @@ class SonmapAgent(RepresentationAgent):
         worth = [t.gain_bits * self._travel_discount(np.asarray(t.xy)) for t in targets]
         best = max(worth)
         order = sorted(range(len(targets)), key=lambda i: -worth[i])  # stable: ties by gain
-        return [
-            _proposal_body(
-                self.name,
-                targets[i].xy,
-                worth[i] / best,
-                f"entropy {targets[i].xy[0]:.2f},{targets[i].xy[1]:.2f}",
-                f"entropy {targets[i].entropy_bits:.2f} bit, gain {targets[i].gain_bits:.0f} bit",
-            )
-            for i in order
-        ]
+        bodies, self._peaks = [], {}
+        for i in order:
+            t = targets[i]
+            key = f"entropy {t.xy[0]:.2f},{t.xy[1]:.2f}"
+            note = f"entropy {t.entropy_bits:.2f} bit, gain {t.gain_bits:.0f} bit"
+            if t.peak_xy is not None and t.peak_xy != t.xy:
+                self._peaks[key] = np.asarray(t.peak_xy, dtype=float)
+                note += f", maximum at {t.peak_xy[0]:.2f},{t.peak_xy[1]:.2f}"
+            bodies.append(_proposal_body(self.name, t.xy, worth[i] / best, key, note))
+        return bodies
+
+    def learn(self, outcome: dict) -> None:
+        # A stand point tried is tried for the maximum it served as well: the next one beside
+        # that maximum is sought, not the same maximum from another stand.
+        super().learn(outcome)
+        for item in outcome.get("tried", ()):
+            if item["proposer"] == self.name and item["key"] in self._peaks:
+                self.tried.append(self._peaks[item["key"]])
 
     def _travel_discount(self, xy: np.ndarray) -> float:
         """1 / (1 + d / travel_scale_m), d the straight line from the robot to ``xy`` (1

@@ -33,7 +33,15 @@ of it a visit can reduce:
 5. each candidate is scored by its information gain: the reducible entropy (bits) of the
    cells within ``gain_radius_m`` of it, the most that sensing there could remove; a candidate
    whose gain is under ``min_gain_m2`` of unknown floor (``min_gain_m2 / resolution²`` bits)
-   is not worth the trip. Targets are returned best first.
+   is not worth the trip. Targets are returned best first;
+6. the robot stands where it has room (:func:`stand_points`, :func:`clear_stands`): on the
+   maximum if the robot's disk grown by ``clear_margin_m`` is clear there of cells nothing
+   has sensed (neither the grid, free or occupied, nor the laser's ``Seen``: such a cell may
+   still turn occupied), or if the maximum is in the open (the distances to the nearest
+   unsensed cell and to the nearest obstacle add up to that disk's diameter); else on the
+   nearest clear cell within ``standoff_m`` of it in sight of it. A maximum in the gap under
+   a box whose lower face nobody has sensed — a fading cone's floor, a heard wall beside it
+   — is sensed from before the gap, not driven into until the face closes it.
 
 SONMAP also reviews the other agents' proposals (:func:`review_proposal`, section 4.2): it
 vetoes a target the grid says is occupied, too near an obstacle for the robot, or cut off (the
@@ -72,7 +80,11 @@ class SonmapConfig:
     offer (a smaller pocket is not worth the trip). ``stand_logodds``: a target stands on, and
     is reached through, cells of evidence below ``-stand_logodds`` (the grid's observed bound,
     what coverage counts as known: the same cells the entropy counts as observed; 0, the
-    default: the planner's free cells)."""
+    default: the planner's free cells). ``clear_margin_m``: the robot stands on a maximum
+    clear of what nobody has sensed by its radius grown by this margin, or in the open (room
+    for that disk between the unsensed and the nearest obstacle), else on the nearest clear
+    cell within ``standoff_m`` of the maximum and in sight of it (:func:`clear_stands`,
+    :func:`stand_points`; None: on the maximum itself, the paper's)."""
 
     smooth_sigma_m: float = 0.3
     separation_m: float = 1.0
@@ -84,6 +96,8 @@ class SonmapConfig:
     settle_readings: int = 20
     min_gain_m2: float = 0.25
     stand_logodds: float = 0.0
+    clear_margin_m: float | None = 0.1
+    standoff_m: float = 1.5
 
     def __post_init__(self) -> None:
         if not (self.smooth_sigma_m >= 0 and self.separation_m > 0 and self.gain_radius_m > 0):
@@ -96,16 +110,23 @@ class SonmapConfig:
             raise ConfigError("sonmap: sight_m > 0, settle_readings >= 1, min_gain_m2 >= 0")
         if not self.stand_logodds >= 0:
             raise ConfigError("sonmap: stand_logodds must be >= 0")
+        if self.clear_margin_m is not None and not self.clear_margin_m >= 0:
+            raise ConfigError("sonmap: clear_margin_m must be >= 0 (or None)")
+        if not self.standoff_m >= 0:
+            raise ConfigError("sonmap: standoff_m must be >= 0")
 
 
 @dataclass(frozen=True)
 class EntropyTarget:
-    """A place to go: ``xy`` (grid frame, metres, a cell centre), the smoothed entropy there
-    (bits per cell) and the information gain score (bits within ``gain_radius_m``)."""
+    """A place to go: ``xy`` (grid frame, metres, a cell centre: where the robot stands),
+    the smoothed entropy (bits per cell) and the information gain score (bits within
+    ``gain_radius_m``) of the maximum it serves, at ``peak_xy`` (``xy`` itself when the robot
+    stands on the maximum)."""
 
     xy: tuple[float, float]
     entropy_bits: float
     gain_bits: float
+    peak_xy: tuple[float, float] | None = None
 
 
 def smoothed_entropy(grid: OccupancyGrid, sigma_m: float) -> np.ndarray:
@@ -221,15 +242,19 @@ def entropy_targets(
     avoid_xy: np.ndarray | None = None,
     avoid_m: float = 0.0,
     unsettled: np.ndarray | None = None,
+    seen: Seen | None = None,
 ) -> list[EntropyTarget]:
     """SONMAP's proposals: maxima of the smoothed reducible entropy among the cells it may
     stand on (:func:`stand_mask`; when those offer none, the planner's free cells), best gain
     first. ``unsettled``: the cells the sonar has had
     ``settle_readings`` sensings of (None: none). The cells within ``avoid_m`` of a point of
     ``avoid_xy`` (N, 2: targets tried before) are left out before the maxima are sought, so
-    that a tried maximum gives way to the next one beside it. Empty when the robot has no cell
-    to stand on or no entropy a visit can reduce is reachable."""
-    return choose_stand(grid, T_grid_robot, config, planner, avoid_xy, avoid_m, unsettled).targets
+    that a tried maximum gives way to the next one beside it. ``seen``: another sensor's view
+    of the cells, which :func:`clear_stands` holds free beside the grid's. Empty when the
+    robot has no cell to stand on or no entropy a visit can reduce is reachable."""
+    return choose_stand(
+        grid, T_grid_robot, config, planner, avoid_xy, avoid_m, unsettled, seen
+    ).targets
 
 
 class Stand(NamedTuple):
@@ -250,12 +275,13 @@ def choose_stand(
     avoid_xy: np.ndarray | None = None,
     avoid_m: float = 0.0,
     unsettled: np.ndarray | None = None,
+    seen: Seen | None = None,
 ) -> Stand:
     """The cells SONMAP stands on and its targets there (see :func:`entropy_targets`): the
     observed free cells (:func:`stand_mask`) first; only when they offer no target (the run's
     start, the sonar having settled nothing beyond the robot's own disk) the planner's free
     cells."""
-    rest = (grid, config, planner, avoid_xy, avoid_m, unsettled)
+    rest = (grid, config, planner, avoid_xy, avoid_m, unsettled, seen)
     stand = _stand_on(stand_mask(grid, T_grid_robot, config, planner), *rest)
     if stand.targets or config.stand_logodds == 0.0:
         return stand
@@ -271,6 +297,7 @@ def _stand_on(
     avoid_xy: np.ndarray | None,
     avoid_m: float,
     unsettled: np.ndarray | None,
+    seen: Seen | None,
 ) -> Stand:
     """The maxima of :func:`entropy_targets` among the ``reach`` cells, and the gain map."""
     from scipy import ndimage
@@ -296,13 +323,122 @@ def _stand_on(
     g = gain[rows, cols]
     worth = g >= config.min_gain_m2 / spec.resolution_m**2
     rows, cols, g = rows[worth], cols[worth], g[worth]
-    order = np.lexsort((cols, rows, -g))[: config.max_targets]  # deterministic ties
-    xy = spec.centre_of(rows[order], cols[order])
-    targets = [
-        EntropyTarget((float(x), float(y)), float(smooth[r, c]), float(gg))
-        for (x, y), r, c, gg in zip(xy, rows[order], cols[order], g[order], strict=True)
-    ]
+    order = np.lexsort((cols, rows, -g))  # deterministic ties
+    rows, cols, g = rows[order], cols[order], g[order]
+    peak_xy = spec.centre_of(rows, cols)
+    stand_rc = [(int(r), int(c)) for r, c in zip(rows, cols, strict=True)]
+    if config.clear_margin_m is not None and len(rows):
+        found = stand_points(grid, reach, rows, cols, config, planner, seen)
+        if any(f is not None for f in found):
+            # Maxima with no clear cell within reach of them wait: the robot stands on a
+            # maximum itself only when no maximum has one (the run's start).
+            stand_rc = found
+    targets: list[EntropyTarget] = []
+    taken: set[tuple[int, int]] = set()
+    for rc, (px, py), r, c, gg in zip(stand_rc, peak_xy, rows, cols, g, strict=True):
+        if rc is None or rc in taken:
+            continue
+        taken.add(rc)
+        x, y = spec.centre_of(np.array([rc[0]]), np.array([rc[1]]))[0]
+        targets.append(
+            EntropyTarget(
+                (float(x), float(y)), float(smooth[r, c]), float(gg), (float(px), float(py))
+            )
+        )
+        if len(targets) == config.max_targets:
+            break
     return Stand(reach, targets, gain)
+
+
+class Seen(NamedTuple):
+    """What another sensor holds of the cells (boolean masks): ``free`` (seen through) and
+    ``occupied`` (an obstacle seen) — the laser's, beside the sonar's grid."""
+
+    free: np.ndarray
+    occupied: np.ndarray
+
+
+def clear_stands(
+    grid: OccupancyGrid,
+    margin_m: float,
+    planner: PlannerConfig = PlannerConfig(),
+    seen: Seen | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Where the robot may stand with room, against the cells nothing has sensed — neither
+    the grid (p under ``free_thresh`` or at ``occupied_thresh``) nor another sensor
+    (``seen``): such a cell may still turn occupied. ``clear``: no such cell within the
+    robot's radius grown by ``margin_m``, and no obstacle ``seen`` within its radius (the
+    grid's own are the planner's inflation). ``open_``: clear, or where the distance to the
+    nearest unsensed cell and that to the nearest obstacle (the grid's or ``seen``'s) add up
+    to that disk's diameter at least — a frontier in the open, where what is not yet sensed
+    lies ahead, not across a gap narrower than the disk from a face already heard. A gap
+    under a box whose lower face nobody has sensed is neither; a corridor's floor the laser
+    has seen down is clear."""
+    from scipy import ndimage
+
+    res = grid.spec.resolution_m
+    p = grid.probability()
+    occupied = p >= planner.occupied_thresh
+    sensed = (p < planner.free_thresh) | occupied
+    if seen is not None:
+        sensed |= seen.free | seen.occupied
+        occupied = occupied | seen.occupied
+    # Distances from each cell centre to the nearest such cell's edge (as build_costmap).
+    unsensed_m = ndimage.distance_transform_edt(sensed, sampling=res) - res / 2
+    radius_m = planner.robot_radius_m + margin_m
+    clear = unsensed_m >= radius_m
+    if seen is not None and seen.occupied.any():
+        obstacle = ndimage.distance_transform_edt(~seen.occupied, sampling=res) - res / 2
+        clear &= obstacle >= planner.robot_radius_m
+    if not occupied.any():
+        return clear, np.ones_like(clear)
+    near_m = ndimage.distance_transform_edt(~occupied, sampling=res) - res / 2
+    return clear, clear | (unsensed_m + near_m >= 2 * radius_m)
+
+
+def stand_points(
+    grid: OccupancyGrid,
+    reach: np.ndarray,
+    rows: np.ndarray,
+    cols: np.ndarray,
+    config: SonmapConfig,
+    planner: PlannerConfig = PlannerConfig(),
+    seen: Seen | None = None,
+) -> list[tuple[int, int] | None]:
+    """Where the robot stands to sense each maximum (cells ``rows``, ``cols``, among the
+    ``reach`` cells): the maximum itself if it is clear or in the open
+    (:func:`clear_stands`), else the clear ``reach`` cell nearest to it within
+    ``config.standoff_m`` whose straight line to it crosses no cell held occupied (the sonar
+    senses it from there); None when there is none."""
+    spec = grid.spec
+    clear, open_ = clear_stands(grid, config.clear_margin_m or 0.0, planner, seen)
+    clear &= reach
+    through = grid.probability() < planner.occupied_thresh
+    k = int(math.ceil(config.standoff_m / spec.resolution_m))
+    t = np.linspace(0.0, 1.0, 2 * k + 2)
+    out: list[tuple[int, int] | None] = []
+    for r, c in zip(rows, cols, strict=True):
+        r, c = int(r), int(c)
+        if open_[r, c]:
+            out.append((r, c))
+            continue
+        r0, c0 = max(r - k, 0), max(c - k, 0)
+        rr, cc = np.nonzero(clear[r0 : r + k + 1, c0 : c + k + 1])
+        rr, cc = rr + r0, cc + c0
+        d2 = (rr - r) ** 2 + (cc - c) ** 2
+        near = d2 <= k * k
+        rr, cc, d2 = rr[near], cc[near], d2[near]
+        # Cells along each line, from the candidate to the maximum, all seen through.
+        lr = np.rint(rr[:, None] + (r - rr)[:, None] * t[None, :]).astype(np.int64)
+        lc = np.rint(cc[:, None] + (c - cc)[:, None] * t[None, :]).astype(np.int64)
+        seen = through[lr, lc].all(axis=1)
+        rr, cc, d2 = rr[seen], cc[seen], d2[seen]
+        if not len(rr):
+            out.append(None)
+            continue
+        i = np.lexsort((cc, rr, d2))[0]
+        out.append((int(rr[i]), int(cc[i])))
+    return out
 
 
 @dataclass(frozen=True)
@@ -403,8 +539,10 @@ __all__ = [
     "SonmapConfig",
     "SonmapReview",
     "SonmapReviewer",
+    "Seen",
     "Stand",
     "choose_stand",
+    "clear_stands",
     "entropy_bits",
     "entropy_targets",
     "in_sight",
@@ -412,4 +550,5 @@ __all__ = [
     "reducible_entropy",
     "review_proposal",
     "stand_mask",
+    "stand_points",
 ]
