@@ -5,7 +5,9 @@ the laser's free space (:class:`LaserLayer`); SONMAP's is the sonar occupancy gr
 on the representations that take part in the run (``members``): with SONMAP, on the grid's
 known-free cells (the sonar sees glass); with LASMAP, its laser obstacles are added (the
 laser sees absorbers the sonar does not); LASMAP alone gives PP only the laser layer —
-which holds free what lies behind glass, the failure the paper warns of.
+which holds free what lies behind glass, the failure the paper warns of. Near glass the
+sonar heard, PP does not count as free the cells the sonar's cones cleared only at grazing
+incidence to it (:func:`diktiometric.sonmap.glass.unproven_free`): a pane's unheard stretch.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import numpy as np
 from diktiometric.agents.laser_layer import LaserLayer
 from diktiometric.lasmap.strategy import ChainMap, LasmapStrategyConfig
 from diktiometric.planner import Costmap, PlannerConfig, build_costmap, nearest_open
+from diktiometric.sonmap.glass import GlassConfig, unproven_free
 from diktiometric.sonmap.occupancy import GridSpec, OccupancyGrid
 
 CONTACT_M = 0.1  # the obstacle a contact reveals: a disk of this radius at the contact point
@@ -37,6 +40,7 @@ class Knowledge:
     # occupied on PP's grid for good, since the free cones of later readings would clear
     # them again (glass the sonar meets at grazing incidence).
     contacts_xy: list = field(default_factory=list)
+    glass: GlassConfig = GlassConfig()
     _costmap: tuple[int, Costmap] | None = None
     _grid_costmap: tuple[int, Costmap] | None = None
 
@@ -58,6 +62,9 @@ class Knowledge:
     def pp_probability(self) -> np.ndarray:
         if "SONMAP" in self.members:
             p = self.grid.probability()
+            unproven = unproven_free(self.grid, self.glass)
+            if unproven.any():
+                p = np.where(unproven, np.maximum(p, 0.5), p)  # unknown, not free
             if self.contacts_xy:
                 p = np.where(self.contact_cells(), 1.0, p)
             if "LASMAP" in self.members:

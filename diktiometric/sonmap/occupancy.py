@@ -94,6 +94,12 @@ class OccupancyGrid:
     cell, the summed occupied evidence of the echoes it got and the evidence-weighted sums of
     the cos and sin of twice the direction (transducer to cell) they came from; the free cones
     of later readings read it (:func:`specular_miss_probability`).
+
+    With ``model.glass_memory`` it keeps what :mod:`~diktiometric.sonmap.glass` reads:
+    ``glass_memory`` (3, rows * cols), the same sums for the echoes no laser point explains
+    (the sonar heard a surface the laser passes through); ``free_by_direction``
+    (bins, rows * cols), the free evidence each cell got from rays in each direction bin; and
+    ``driven`` (rows, cols), the cells the robot's disk swept (free whatever the sonar says).
     """
 
     def __init__(self, spec: GridSpec, model: SonarModel = SonarModel()) -> None:
@@ -101,6 +107,11 @@ class OccupancyGrid:
         self.model = model
         self.logodds = np.zeros(spec.shape, dtype=float)
         self.echo_memory = np.zeros((3, spec.size)) if model.specular_memory else None
+        self.glass_memory = self.free_by_direction = self.driven = None
+        if model.glass_memory:
+            self.glass_memory = np.zeros((3, spec.size))
+            self.free_by_direction = np.zeros((model.free_direction_bins, spec.size), np.float32)
+            self.driven = np.zeros(spec.shape, dtype=bool)
         self.n_updates = 0
 
     def update_sonar(
@@ -115,17 +126,26 @@ class OccupancyGrid:
         laser = None
         if scan is not None and self.model.explain_echoes:
             laser = scan_points(T_grid_robot, scan)
-        flat, delta, arcs = ring_evidence(
+        flat, delta, arcs, rays = ring_evidence(
             self.spec, T_grid_robot, ring, self.model, self.logodds, self.echo_memory, laser
         )
         self.n_updates += 1
         if flat.size == 0:
             return
-        if arcs is not None and self.echo_memory is not None:
-            arc_flat, arc_delta, c2, s2 = arcs
+        if arcs is not None:
+            arc_flat, arc_delta, c2, s2, unexplained = arcs
             w = arc_delta.astype(float)
-            for k, v in enumerate((w, w * c2, w * s2)):
-                np.add.at(self.echo_memory[k], arc_flat, v)
+            if self.echo_memory is not None:
+                for k, v in enumerate((w, w * c2, w * s2)):
+                    np.add.at(self.echo_memory[k], arc_flat, v)
+            if self.glass_memory is not None and unexplained is not None and unexplained.any():
+                g = np.flatnonzero(unexplained)
+                for k, v in enumerate((w, w * c2, w * s2)):
+                    np.add.at(self.glass_memory[k], arc_flat[g], v[g])
+        if rays is not None and self.free_by_direction is not None:
+            ray_flat, ray_w, ray_bin = rays
+            key = ray_bin * self.spec.size + ray_flat
+            np.add.at(self.free_by_direction.reshape(-1), key, ray_w)
         cells = self.logodds.reshape(-1)
         np.add.at(cells, flat, delta)  # unbuffered: a cell in two beams gets both
         clamp = self.model.clamp_logodds
@@ -163,6 +183,8 @@ class OccupancyGrid:
         inside = (px - s * e[0]) ** 2 + (py - s * e[1]) ** 2 <= radius_m**2
         win = self.logodds[r0 : r1 + 1, c0 : c1 + 1]
         win[inside] = np.maximum(win[inside] + l_free, -self.model.clamp_logodds)
+        if self.driven is not None:
+            self.driven[r0 : r1 + 1, c0 : c1 + 1] |= inside
 
     def probability(self) -> np.ndarray:
         return logodds_to_probability(self.logodds)

@@ -94,6 +94,9 @@ class SonarModel:
     ``explain_tolerance_m``: two combined range sigmas and the spacing of the sonar's rays)
     on surfaces facing the transducer within ``explain_incidence_rad`` (the sonar's 30°
     incidence limit plus 10° for the error of a normal fitted to five laser points).
+    ``glass_memory`` (needs ``explain_echoes``) has the grid keep the occupied evidence of
+    the echoes no laser point explains and, per cell, the free evidence by the direction of
+    the rays that gave it, in ``free_direction_bins`` bins over 180°.
     """
 
     l_occupied: float = 2.0
@@ -116,6 +119,8 @@ class SonarModel:
     explain_echoes: bool = False
     explain_tolerance_m: float = 0.08
     explain_incidence_rad: float = math.radians(40.0)
+    glass_memory: bool = False
+    free_direction_bins: int = 12
 
     @classmethod
     def elfes(cls) -> SonarModel:
@@ -144,8 +149,12 @@ class SonarModel:
         narrowed to its points, no occlusion (a cell once held occupied would stop the
         free cones that open a door behind it), and the specular memory: the cones of later
         readings that cross a pane at grazing incidence do not erase what echoed face-on
-        (the arcs that would smear doors shut are the ones the laser narrows)."""
-        return cls(occlusion_logodds=None, explain_echoes=True, specular_memory=True)
+        (the arcs that would smear doors shut are the ones the laser narrows); and the glass
+        memory (the echoes no laser point explains, and the directions the free cones came
+        from, which :mod:`~diktiometric.sonmap.glass` reads)."""
+        return cls(
+            occlusion_logodds=None, explain_echoes=True, specular_memory=True, glass_memory=True
+        )
 
     @classmethod
     def preset(cls, name: str) -> SonarModel:
@@ -203,6 +212,12 @@ class SonarModel:
             raise ConfigError(
                 f"sonar model: explain_tolerance_m must be > 0, got {self.explain_tolerance_m}"
             )
+        if self.glass_memory and not self.explain_echoes:
+            raise ConfigError("sonar model: glass_memory needs explain_echoes")
+        if self.free_direction_bins < 2:
+            raise ConfigError(
+                f"sonar model: free_direction_bins must be >= 2, got {self.free_direction_bins}"
+            )
         if self.free_profile not in ("flat", "elfes"):
             raise ConfigError(
                 f"sonar model: free_profile must be 'flat' or 'elfes', got {self.free_profile!r}"
@@ -236,7 +251,7 @@ def sonar_logodds_update(
     ``T_grid_robot`` is the robot pose [x, y, theta] in the grid's frame. Flat index =
     ``row * cols + col``.
     """
-    flat, delta, _ = ring_evidence(
+    flat, delta, _, _ = ring_evidence(
         spec, T_grid_robot, ring, model, prior_logodds, echo_memory, laser
     )
     return flat, delta
@@ -349,22 +364,27 @@ def ring_evidence(
     prior_logodds: np.ndarray | None,
     echo_memory: np.ndarray | None,
     laser: LaserPoints | None = None,
-) -> tuple[np.ndarray, np.ndarray, tuple | None]:
-    """:func:`sonar_logodds_update` plus the arcs' echoes for the echo memory:
-    ``(flat, delta, (arc_flat, arc_delta, cos2_dir, sin2_dir) or None)``.
+) -> tuple[np.ndarray, np.ndarray, tuple | None, tuple | None]:
+    """:func:`sonar_logodds_update` plus the arcs' echoes for the echo memory and the free
+    cones' rays for the glass memory: ``(flat, delta, (arc_flat, arc_delta, cos2_dir,
+    sin2_dir, unexplained) or None, (free_flat, free_weight, direction_bin) or None)``;
+    ``unexplained`` (per arc cell, None without a laser scan) marks the echoes no laser
+    point explains.
 
     Three steps: the ring's beams in the grid frame, the free cones in front of each echo (or
     up to the clearing limit of a reading with none), the occupied arcs at each echo's range.
     """
-    empty = np.zeros(0, dtype=np.int64), np.zeros(0), None
+    empty = np.zeros(0, dtype=np.int64), np.zeros(0), None, None
     beams = _beams_of(spec, T_grid_robot, ring, model)
     if beams is None:
         return empty
     out_flat, out_delta = [], []
     free = _free_cones(spec, beams, model, prior_logodds, echo_memory)
+    rays = None
     if free is not None:
         out_flat.append(free[0])
         out_delta.append(free[1])
+        rays = free[2]
     explained = None
     if laser is not None and model.explain_echoes:
         explained = _explained_cells(spec, beams, laser, model)
@@ -376,7 +396,7 @@ def ring_evidence(
         arcs = arc[2]
     if not out_flat:
         return empty
-    return np.concatenate(out_flat), np.concatenate(out_delta).astype(float), arcs
+    return np.concatenate(out_flat), np.concatenate(out_delta).astype(float), arcs, rays
 
 
 _F32 = np.float32
@@ -493,10 +513,12 @@ def _free_cones(
     model: SonarModel,
     prior_logodds: np.ndarray | None,
     echo_memory: np.ndarray | None,
-) -> tuple[np.ndarray, np.ndarray] | None:
-    """``(flat, delta)`` of the free cones: up to the arc for an echo (R - eps), up to the
-    clearing limit for none; stopped behind known walls and sparing specular cells when the
-    model says so."""
+) -> tuple[np.ndarray, np.ndarray, tuple | None] | None:
+    """``(flat, delta, rays)`` of the free cones: up to the arc for an echo (R - eps), up to
+    the clearing limit for none; stopped behind known walls and sparing specular cells when
+    the model says so. With ``model.glass_memory``, ``rays`` is ``(flat, weight, bin)`` of
+    the cells cleared: the evidence and the direction bin of the ray from the transducer
+    (unoriented, ``free_direction_bins`` over 180°)."""
     free_end = np.where(beams.echo, beams.ranges_m - beams.eps_m, beams.reach_m)
     has_free = free_end > 0
     if not np.any(has_free):
@@ -517,7 +539,15 @@ def _free_cones(
         _stop_behind_walls(delta, cells, rho2, beams, model, prior_logodds, spec.resolution_m)
     if echo_memory is not None and model.specular_memory:
         _spare_specular(delta, cells, beams, model, echo_memory)
-    return cells.flat, delta
+    rays = None
+    if model.glass_memory:
+        on = np.flatnonzero(delta < 0)
+        axis = cells.per_cell(beams.axis_rad[cells.sector])[on]
+        ray = axis + np.arctan2(cells.across[on], cells.along[on])
+        k = model.free_direction_bins
+        bin_ = (np.mod(ray, math.pi) * (k / math.pi)).astype(np.int64) % k
+        rays = (cells.flat[on], -delta[on], bin_)
+    return cells.flat, delta, rays
 
 
 def _stop_behind_walls(
@@ -653,9 +683,12 @@ def _occupied_arcs(
     else:
         delta = occ_w * l_occ[beam_of]
     arcs = None
-    if model.specular_memory:
+    if model.specular_memory or model.glass_memory:
         c2, s2 = _doubled_direction(beams.axis_rad[beam_of], cells.along[on], cells.across[on])
-        arcs = (flat, delta, c2, s2)
+        unexplained = None
+        if explained is not None:
+            unexplained = ~explained[0][beam_of]
+        arcs = (flat, delta, c2, s2, unexplained)
     return flat, delta, arcs
 
 

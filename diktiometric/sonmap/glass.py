@@ -1,0 +1,132 @@
+"""Where the grid's free evidence does not prove a cell free near glass.
+
+A specular pane echoes a sonar ray only within the incidence limit (30°) of its normal; a ray
+met more obliquely slides off it and its cone clears the pane's cells as if nothing stood
+there. The fused grid knows where the sonar heard a surface the laser passes through (the
+echoes no laser point explains, ``OccupancyGrid.glass_memory``): glass. A pane is planar, so
+near such evidence a cell counts as free only if it was cleared by a ray the pane would have
+echoed — one within ``face_on_rad`` of the normal of the glass near it
+(``OccupancyGrid.free_by_direction``) — or the robot's disk swept it (``driven``). The rest
+is *unproven*: the unheard stretch of a pane the sonar heard elsewhere (its extension along
+its own line, ``extend_m``, and anything within ``near_m``, such as a case's far face parallel
+to the one heard), and the cells past it. Away from glass evidence nothing changes: the
+corridor and the office keep their free cells.
+
+The normal of a glass cell is the minor axis of the glass cells within ``fit_radius_m``
+(a local line fit), or, where those do not lie along a line (a corner), the mean direction
+its echoes came from.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from sensors.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class GlassConfig:
+    """``evidence_min``: summed unexplained occupied evidence (log-odds) that makes a cell
+    glass; ``fit_radius_m``: the neighbourhood a pane's line is fitted over;
+    ``min_linearity`` (0 to 1): how elongated that neighbourhood must be to trust the fit;
+    ``near_m``: the radius round glass in which free evidence must be face-on;
+    ``extend_m`` / ``extend_width_m``: how far along its line (and how wide) a pane's unheard
+    extension is held; ``face_on_rad``: a ray this near the normal would have echoed;
+    ``free_min``: the face-on free evidence (log-odds, summed) that proves a cell free."""
+
+    evidence_min: float = 0.5
+    fit_radius_m: float = 0.4
+    min_linearity: float = 0.6
+    near_m: float = 1.2
+    extend_m: float = 3.0
+    extend_width_m: float = 0.15
+    face_on_rad: float = math.radians(22.5)
+    free_min: float = 0.2
+
+    def __post_init__(self) -> None:
+        if not (self.evidence_min > 0 and self.fit_radius_m > 0 and self.free_min > 0):
+            raise ConfigError("glass: evidence_min, fit_radius_m and free_min must be > 0")
+        if not (self.near_m >= 0 and self.extend_m >= 0 and self.extend_width_m >= 0):
+            raise ConfigError("glass: near_m, extend_m and extend_width_m must be >= 0")
+        if not 0 < self.face_on_rad < math.pi / 2:
+            raise ConfigError(f"glass: face_on_rad must lie in (0, pi/2), got {self.face_on_rad}")
+        if not 0 <= self.min_linearity <= 1:
+            raise ConfigError(f"glass: min_linearity must lie in [0, 1], got {self.min_linearity}")
+
+
+def glass_cells(grid, config: GlassConfig = GlassConfig()) -> np.ndarray:
+    """The cells the sonar heard as a surface the laser passes through (rows, cols bool)."""
+    if grid.glass_memory is None:
+        return np.zeros(grid.spec.shape, dtype=bool)
+    return (grid.glass_memory[0] >= config.evidence_min).reshape(grid.spec.shape)
+
+
+def pane_normals(grid, glass: np.ndarray, config: GlassConfig = GlassConfig()) -> np.ndarray:
+    """The unoriented normal (radians in [0, pi)) of the pane at each glass cell, NaN
+    elsewhere: the minor axis of the glass cells within ``fit_radius_m`` where they lie along
+    a line, else the mean direction of the cell's unexplained echoes."""
+    from scipy import ndimage
+
+    size = 2 * int(round(config.fit_radius_m / grid.spec.resolution_m)) + 1
+    rows, cols = np.indices(glass.shape, dtype=float)
+    g = glass.astype(float)
+
+    def mean(v: np.ndarray) -> np.ndarray:
+        return ndimage.uniform_filter(v, size=size, mode="constant")
+
+    m0 = np.maximum(mean(g), 1e-12)
+    mx, my = mean(g * cols) / m0, mean(g * rows) / m0
+    sxx = mean(g * cols * cols) / m0 - mx * mx
+    syy = mean(g * rows * rows) / m0 - my * my
+    sxy = mean(g * cols * rows) / m0 - mx * my
+    spread = np.hypot(sxx - syy, 2.0 * sxy)
+    linearity = spread / np.maximum(sxx + syy, 1e-12)
+    fitted = 0.5 * np.arctan2(2.0 * sxy, sxx - syy) + 0.5 * math.pi  # major axis + 90°
+    mem = grid.glass_memory
+    echoed = 0.5 * np.arctan2(mem[2], mem[1]).reshape(glass.shape)
+    normal = np.where(linearity >= config.min_linearity, fitted, echoed)
+    return np.where(glass, np.mod(normal, math.pi), np.nan)
+
+
+def unproven_free(grid, config: GlassConfig = GlassConfig()) -> np.ndarray:
+    """The cells near glass whose free evidence came only at grazing incidence to it (rows,
+    cols bool; see the module docstring). All False on a grid without glass memory or
+    without glass."""
+    glass = glass_cells(grid, config)
+    out = np.zeros(grid.spec.shape, dtype=bool)
+    if not glass.any():
+        return out
+    from scipy import signal
+
+    normal = pane_normals(grid, glass, config)
+    k = grid.free_by_direction.shape[0]
+    width = math.pi / k
+    res = grid.spec.resolution_m
+    bins = np.floor(normal[glass] / width).astype(np.int64) % k
+    free = grid.free_by_direction.reshape(k, *grid.spec.shape)
+    reach = int(math.ceil(max(config.near_m, config.extend_m) / res))
+    yy, xx = np.mgrid[-reach : reach + 1, -reach : reach + 1] * res
+    disk = xx * xx + yy * yy <= config.near_m**2
+    span = int(math.ceil(config.face_on_rad / width - 0.5))  # bins either side of the normal's
+    where = np.argwhere(glass)
+    for b in np.unique(bins):
+        seeds = np.zeros(glass.shape)
+        r, c = where[bins == b].T
+        seeds[r, c] = 1.0
+        theta = (b + 0.5) * width + 0.5 * math.pi  # the pane's direction
+        along = xx * math.cos(theta) + yy * math.sin(theta)
+        across = -xx * math.sin(theta) + yy * math.cos(theta)
+        line = (np.abs(along) <= config.extend_m) & (np.abs(across) <= config.extend_width_m)
+        kernel = (disk | line).astype(float)
+        near = signal.fftconvolve(seeds, kernel, mode="same") > 0.5
+        face_on = sum(free[(b + d) % k] for d in range(-span, span + 1))
+        out |= near & (face_on < config.free_min)
+    if grid.driven is not None:
+        out &= ~grid.driven
+    return out
+
+
+__all__ = ["GlassConfig", "glass_cells", "pane_normals", "unproven_free"]
