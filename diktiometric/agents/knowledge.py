@@ -62,7 +62,7 @@ class Knowledge:
     def pp_probability(self) -> np.ndarray:
         if "SONMAP" in self.members:
             p = self.grid.probability()
-            unproven = unproven_free(self.grid, self.glass)
+            unproven = unproven_free(self.grid, self.glass, self.laser.occupied())
             if unproven.any():
                 p = np.where(unproven, np.maximum(p, 0.5), p)  # unknown, not free
             if self.contacts_xy:

@@ -35,16 +35,20 @@ class GlassConfig:
     ``near_m``: the radius round glass in which free evidence must be face-on;
     ``extend_m`` / ``extend_width_m``: how far along its line (and how wide) a pane's unheard
     extension is held; ``face_on_rad``: a ray this near the normal would have echoed;
-    ``free_min``: the face-on free evidence (log-odds, summed) that proves a cell free."""
+    ``free_min``: the face-on free evidence (log-odds, summed) that proves a cell free;
+    ``occupied_logodds``: a glass cell is held above it now; ``laser_clear_m``: none lies this
+    near an obstacle the laser sees."""
 
     evidence_min: float = 0.5
     fit_radius_m: float = 0.4
     min_linearity: float = 0.6
-    near_m: float = 1.2
+    near_m: float = 0.4
     extend_m: float = 3.0
     extend_width_m: float = 0.15
     face_on_rad: float = math.radians(22.5)
     free_min: float = 0.2
+    occupied_logodds: float = 0.5
+    laser_clear_m: float = 0.15
 
     def __post_init__(self) -> None:
         if not (self.evidence_min > 0 and self.fit_radius_m > 0 and self.free_min > 0):
@@ -57,11 +61,25 @@ class GlassConfig:
             raise ConfigError(f"glass: min_linearity must lie in [0, 1], got {self.min_linearity}")
 
 
-def glass_cells(grid, config: GlassConfig = GlassConfig()) -> np.ndarray:
-    """The cells the sonar heard as a surface the laser passes through (rows, cols bool)."""
+def glass_cells(
+    grid, config: GlassConfig = GlassConfig(), laser_occupied: np.ndarray | None = None
+) -> np.ndarray:
+    """The cells the sonar heard as a surface the laser passes through (rows, cols bool):
+    unexplained echoes of at least ``evidence_min``, the cell still held occupied (most of a
+    wide arc is cleared again by later cones; the pane is not), and, given the laser's
+    obstacles (``laser_occupied``), none within ``laser_clear_m`` of one (a wall the laser
+    sees, heard where the laser's points did not explain the echo: obliquely, at a corner)."""
     if grid.glass_memory is None:
         return np.zeros(grid.spec.shape, dtype=bool)
-    return (grid.glass_memory[0] >= config.evidence_min).reshape(grid.spec.shape)
+    heard = grid.glass_memory[0].reshape(grid.spec.shape) >= config.evidence_min
+    glass = heard & (grid.logodds > config.occupied_logodds)
+    if laser_occupied is not None and laser_occupied.any():
+        from scipy import ndimage
+
+        r = int(round(config.laser_clear_m / grid.spec.resolution_m))
+        yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
+        glass &= ~ndimage.binary_dilation(laser_occupied, xx * xx + yy * yy <= r * r)
+    return glass
 
 
 def pane_normals(grid, glass: np.ndarray, config: GlassConfig = GlassConfig()) -> np.ndarray:
@@ -91,11 +109,13 @@ def pane_normals(grid, glass: np.ndarray, config: GlassConfig = GlassConfig()) -
     return np.where(glass, np.mod(normal, math.pi), np.nan)
 
 
-def unproven_free(grid, config: GlassConfig = GlassConfig()) -> np.ndarray:
+def unproven_free(
+    grid, config: GlassConfig = GlassConfig(), laser_occupied: np.ndarray | None = None
+) -> np.ndarray:
     """The cells near glass whose free evidence came only at grazing incidence to it (rows,
-    cols bool; see the module docstring). All False on a grid without glass memory or
-    without glass."""
-    glass = glass_cells(grid, config)
+    cols bool; see the module docstring; ``laser_occupied`` as in :func:`glass_cells`). All
+    False on a grid without glass memory or without glass."""
+    glass = glass_cells(grid, config, laser_occupied)
     out = np.zeros(grid.spec.shape, dtype=bool)
     if not glass.any():
         return out
