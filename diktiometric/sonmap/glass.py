@@ -3,7 +3,8 @@
 A specular pane echoes a sonar ray only within the incidence limit (30°) of its normal; a ray
 met more obliquely slides off it and its cone clears the pane's cells as if nothing stood
 there. The fused grid knows where the sonar heard a surface the laser passes through (the
-echoes no laser point explains, ``OccupancyGrid.glass_memory``): glass. A pane is planar, so
+echoes whose cone holds no laser point nearer than their range, ``OccupancyGrid.glass_memory``):
+glass. A pane is planar, so
 near such evidence a cell counts as free only if it was cleared by a ray the pane would have
 echoed — one within ``face_on_rad`` of the normal of the glass near it
 (``OccupancyGrid.free_by_direction``) — or the robot's disk swept it (``driven``). The rest
@@ -26,11 +27,13 @@ import numpy as np
 
 from sensors.errors import ConfigError
 
+REP_CELLS = 4  # glass cells within a block this many cells wide share one neighbourhood
+
 
 @dataclass(frozen=True)
 class GlassConfig:
-    """``evidence_min``: summed unexplained occupied evidence (log-odds) that makes a cell
-    glass; ``fit_radius_m``: the neighbourhood a pane's line is fitted over;
+    """``evidence_min``: summed occupied evidence (log-odds) of echoes the laser passes that
+    makes a cell glass; ``fit_radius_m``: the neighbourhood a pane's line is fitted over;
     ``min_linearity`` (0 to 1): how elongated that neighbourhood must be to trust the fit;
     ``near_m``: the radius round glass in which free evidence must be face-on;
     ``extend_m`` / ``extend_width_m``: how far along its line (and how wide) a pane's unheard
@@ -44,7 +47,7 @@ class GlassConfig:
     min_linearity: float = 0.6
     near_m: float = 0.4
     extend_m: float = 3.0
-    extend_width_m: float = 0.15
+    extend_width_m: float = 0.05
     face_on_rad: float = math.radians(22.5)
     free_min: float = 0.2
     occupied_logodds: float = 0.5
@@ -65,7 +68,7 @@ def glass_cells(
     grid, config: GlassConfig = GlassConfig(), laser_occupied: np.ndarray | None = None
 ) -> np.ndarray:
     """The cells the sonar heard as a surface the laser passes through (rows, cols bool):
-    unexplained echoes of at least ``evidence_min``, the cell still held occupied (most of a
+    echoes the laser passes, of at least ``evidence_min``, the cell still held occupied (most of a
     wide arc is cleared again by later cones; the pane is not), and, given the laser's
     obstacles (``laser_occupied``), none within ``laser_clear_m`` of one (a wall the laser
     sees, heard where the laser's points did not explain the echo: obliquely, at a corner)."""
@@ -73,19 +76,21 @@ def glass_cells(
         return np.zeros(grid.spec.shape, dtype=bool)
     heard = grid.glass_memory[0].reshape(grid.spec.shape) >= config.evidence_min
     glass = heard & (grid.logodds > config.occupied_logodds)
-    if laser_occupied is not None and laser_occupied.any():
-        from scipy import ndimage
-
-        r = int(round(config.laser_clear_m / grid.spec.resolution_m))
-        yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
-        glass &= ~ndimage.binary_dilation(laser_occupied, xx * xx + yy * yy <= r * r)
+    if laser_occupied is not None and laser_occupied.any() and glass.any():
+        n = int(round(config.laser_clear_m / grid.spec.resolution_m))
+        r, c = np.nonzero(glass)
+        dr, dc = (a.reshape(-1) for a in np.mgrid[-n : n + 1, -n : n + 1])
+        rr = np.clip(r[:, None] + dr[None, :], 0, glass.shape[0] - 1)
+        cc = np.clip(c[:, None] + dc[None, :], 0, glass.shape[1] - 1)
+        beside = laser_occupied[rr, cc].any(axis=1)  # a laser obstacle in the square round it
+        glass[r[beside], c[beside]] = False
     return glass
 
 
 def pane_normals(grid, glass: np.ndarray, config: GlassConfig = GlassConfig()) -> np.ndarray:
     """The unoriented normal (radians in [0, pi)) of the pane at each glass cell, NaN
     elsewhere: the minor axis of the glass cells within ``fit_radius_m`` where they lie along
-    a line, else the mean direction of the cell's unexplained echoes."""
+    a line, else the mean direction of those echoes."""
     from scipy import ndimage
 
     size = 2 * int(round(config.fit_radius_m / grid.spec.resolution_m)) + 1
@@ -119,31 +124,44 @@ def unproven_free(
     out = np.zeros(grid.spec.shape, dtype=bool)
     if not glass.any():
         return out
-    from scipy import signal
-
     normal = pane_normals(grid, glass, config)
     k = grid.free_by_direction.shape[0]
     width = math.pi / k
     res = grid.spec.resolution_m
-    bins = np.floor(normal[glass] / width).astype(np.int64) % k
-    free = grid.free_by_direction.reshape(k, *grid.spec.shape)
-    reach = int(math.ceil(max(config.near_m, config.extend_m) / res))
-    yy, xx = np.mgrid[-reach : reach + 1, -reach : reach + 1] * res
-    disk = xx * xx + yy * yy <= config.near_m**2
-    span = int(math.ceil(config.face_on_rad / width - 0.5))  # bins either side of the normal's
-    where = np.argwhere(glass)
-    for b in np.unique(bins):
-        seeds = np.zeros(glass.shape)
-        r, c = where[bins == b].T
-        seeds[r, c] = 1.0
-        theta = (b + 0.5) * width + 0.5 * math.pi  # the pane's direction
-        along = xx * math.cos(theta) + yy * math.sin(theta)
-        across = -xx * math.sin(theta) + yy * math.cos(theta)
-        line = (np.abs(along) <= config.extend_m) & (np.abs(across) <= config.extend_width_m)
-        kernel = (disk | line).astype(float)
-        near = signal.fftconvolve(seeds, kernel, mode="same") > 0.5
-        face_on = sum(free[(b + d) % k] for d in range(-span, span + 1))
-        out |= near & (face_on < config.free_min)
+    rows, cols = grid.spec.shape
+    r, c = np.nonzero(glass)
+    theta = normal[r, c]
+    b = np.floor(theta / width).astype(np.int64) % k
+    # One glass cell per block of REP_CELLS and normal bin stands for its neighbours.
+    _, first = np.unique(
+        np.column_stack([r // REP_CELLS, c // REP_CELLS, b]), axis=0, return_index=True
+    )
+    r, c, theta, b = r[first], c[first], theta[first], b[first]
+    # Each one's neighbourhood: the disk of near_m and its pane's line, extend_m either way.
+    n_disk = int(math.floor(config.near_m / res))
+    dy, dx = np.mgrid[-n_disk : n_disk + 1, -n_disk : n_disk + 1]
+    in_disk = dx * dx + dy * dy <= (config.near_m / res) ** 2
+    disk_r, disk_c = dy[in_disk], dx[in_disk]
+    t = np.arange(-round(config.extend_m / res), round(config.extend_m / res) + 1)
+    w = np.arange(-round(config.extend_width_m / res), round(config.extend_width_m / res) + 1)
+    t, w = (a.reshape(-1) for a in np.meshgrid(t, w))
+    cos_n, sin_n = np.cos(theta)[:, None], np.sin(theta)[:, None]
+    line_r = np.rint(t * cos_n + w * sin_n).astype(np.int64)  # along (-sin, cos), across n
+    line_c = np.rint(-t * sin_n + w * cos_n).astype(np.int64)
+    rr = np.hstack([np.broadcast_to(disk_r, (r.size, disk_r.size)), line_r]) + r[:, None]
+    cc = np.hstack([np.broadcast_to(disk_c, (r.size, disk_c.size)), line_c]) + c[:, None]
+    bb = np.broadcast_to(b[:, None], rr.shape)
+    inside = (rr >= 0) & (rr < rows) & (cc >= 0) & (cc < cols)
+    rr, cc, bb = rr[inside], cc[inside], bb[inside]
+    # Free evidence from rays within face_on_rad of each bin's normal.
+    span = int(math.ceil(config.face_on_rad / width - 0.5))  # bins either side
+    free = grid.free_by_direction.reshape(k, rows, cols)
+    for n in np.unique(bb):
+        face_on = sum(free[(n + d) % k] for d in range(-span, span + 1))
+        sel = bb == n
+        r_n, c_n = rr[sel], cc[sel]
+        hit = face_on[r_n, c_n] < config.free_min
+        out[r_n[hit], c_n[hit]] = True
     if grid.driven is not None:
         out &= ~grid.driven
     return out

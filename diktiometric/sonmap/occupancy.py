@@ -96,9 +96,10 @@ class OccupancyGrid:
     of later readings read it (:func:`specular_miss_probability`).
 
     With ``model.glass_memory`` it keeps what :mod:`~diktiometric.sonmap.glass` reads:
-    ``glass_memory`` (3, rows * cols), the same sums for the echoes no laser point explains
-    (the sonar heard a surface the laser passes through); ``free_by_direction``
-    (bins, rows * cols), the free evidence each cell got from rays in each direction bin; and
+    ``glass_memory`` (3, rows * cols), the same sums for the echoes whose cone the laser
+    passes beyond their range (the sonar heard a surface the laser passes through);
+    ``free_by_direction`` (bins, rows * cols), the free evidence each cell got from rays in
+    each direction bin; and
     ``driven`` (rows, cols), the cells the robot's disk swept (free whatever the sonar says).
     """
 
@@ -133,13 +134,13 @@ class OccupancyGrid:
         if flat.size == 0:
             return
         if arcs is not None:
-            arc_flat, arc_delta, c2, s2, unexplained = arcs
+            arc_flat, arc_delta, c2, s2, through = arcs
             w = arc_delta.astype(float)
             if self.echo_memory is not None:
                 for k, v in enumerate((w, w * c2, w * s2)):
                     np.add.at(self.echo_memory[k], arc_flat, v)
-            if self.glass_memory is not None and unexplained is not None and unexplained.any():
-                g = np.flatnonzero(unexplained)
+            if self.glass_memory is not None and through is not None and through.any():
+                g = np.flatnonzero(through)
                 for k, v in enumerate((w, w * c2, w * s2)):
                     np.add.at(self.glass_memory[k], arc_flat[g], v[g])
         if rays is not None and self.free_by_direction is not None:

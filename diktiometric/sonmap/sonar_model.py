@@ -95,8 +95,9 @@ class SonarModel:
     on surfaces facing the transducer within ``explain_incidence_rad`` (the sonar's 30°
     incidence limit plus 10° for the error of a normal fitted to five laser points).
     ``glass_memory`` (needs ``explain_echoes``) has the grid keep the occupied evidence of
-    the echoes no laser point explains and, per cell, the free evidence by the direction of
-    the rays that gave it, in ``free_direction_bins`` bins over 180°.
+    the echoes whose cone holds no laser point nearer than their range and, per cell, the
+    free evidence by the direction of the rays that gave it (``free_direction_bins`` bins
+    over 180°).
     """
 
     l_occupied: float = 2.0
@@ -150,8 +151,8 @@ class SonarModel:
         free cones that open a door behind it), and the specular memory: the cones of later
         readings that cross a pane at grazing incidence do not erase what echoed face-on
         (the arcs that would smear doors shut are the ones the laser narrows); and the glass
-        memory (the echoes no laser point explains, and the directions the free cones came
-        from, which :mod:`~diktiometric.sonmap.glass` reads)."""
+        memory (the echoes whose cone the laser passes beyond their range, and the
+        directions the free cones came from, which :mod:`~diktiometric.sonmap.glass` reads)."""
         return cls(
             occlusion_logodds=None, explain_echoes=True, specular_memory=True, glass_memory=True
         )
@@ -367,9 +368,9 @@ def ring_evidence(
 ) -> tuple[np.ndarray, np.ndarray, tuple | None, tuple | None]:
     """:func:`sonar_logodds_update` plus the arcs' echoes for the echo memory and the free
     cones' rays for the glass memory: ``(flat, delta, (arc_flat, arc_delta, cos2_dir,
-    sin2_dir, unexplained) or None, (free_flat, free_weight, direction_bin) or None)``;
-    ``unexplained`` (per arc cell, None without a laser scan) marks the echoes no laser
-    point explains.
+    sin2_dir, through) or None, (free_flat, free_weight, direction_bin) or None)``;
+    ``through`` (per arc cell, None without a laser scan) marks the echoes whose cone the
+    laser passes beyond their range (:func:`_explained_cells`).
 
     Three steps: the ring's beams in the grid frame, the free cones in front of each echo (or
     up to the clearing limit of a reading with none), the occupied arcs at each echo's range.
@@ -597,17 +598,19 @@ def _spare_specular(
 
 def _explained_cells(
     spec: GridSpec, beams: _Beams, laser: LaserPoints, model: SonarModel
-) -> tuple[np.ndarray, np.ndarray]:
-    """Which echoes the laser explains and where: ``(explained (B,) bool, sorted keys
-    beam * cells + flat)`` of the cells within one cell (8-neighbourhood) of a laser point
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Which echoes the laser explains and where, and which it passes: ``(explained (B,)
+    bool, sorted keys beam * cells + flat, through (B,) bool)``; ``through`` marks the echoes
+    whose cone holds no laser point at all nearer than their range plus
+    ``explain_tolerance_m`` (the laser passes where the sonar heard a surface: glass). The keys
+    are those of the cells within one cell (8-neighbourhood) of a laser point
     that could have echoed the reading: inside the beam's cone, its distance from the
     transducer within ``explain_tolerance_m`` of the echo's range, and its surface facing
     the transducer within ``explain_incidence_rad`` (a sonar hears no surface it meets
     obliquely; a point whose normal is unknown may have)."""
-    none = np.zeros(beams.n, dtype=bool), np.zeros(0, dtype=np.int64)
     laser_xy = laser.xy
     if laser_xy.size == 0 or not np.any(beams.echo):
-        return none
+        return np.zeros(beams.n, dtype=bool), np.zeros(0, dtype=np.int64), beams.echo.copy()
     dx = laser_xy[None, :, 0] - beams.apex_xy[:, 0, None]
     dy = laser_xy[None, :, 1] - beams.apex_xy[:, 1, None]
     along = dx * beams.ux[:, None] + dy * beams.uy[:, None]
@@ -615,15 +618,16 @@ def _explained_cells(
     rng = np.where(beams.echo, beams.ranges_m, -np.inf)
     rho = np.hypot(along, across)
     facing = np.abs(dx * laser.normal_xy[None, :, 0] + dy * laser.normal_xy[None, :, 1])
+    in_cone = (along > 0) & (np.abs(across) <= along * math.tan(beams.beta_rad))
+    through = beams.echo & ~(in_cone & (rho <= rng[:, None] + model.explain_tolerance_m)).any(1)
     near = (
-        (along > 0)
-        & (np.abs(across) <= along * math.tan(beams.beta_rad))
+        in_cone
         & (np.abs(rho - rng[:, None]) <= model.explain_tolerance_m)
         & ~(facing < rho * math.cos(model.explain_incidence_rad))  # NaN: unknown, kept
     )
     beam, point = np.nonzero(near)
     if beam.size == 0:
-        return none
+        return np.zeros(beams.n, dtype=bool), np.zeros(0, dtype=np.int64), through
     rows, cols = spec.cell_of(laser_xy[point])
     step = np.arange(-1, 2)
     rr = (rows[:, None] + np.repeat(step, 3)[None, :]).reshape(-1)
@@ -631,7 +635,7 @@ def _explained_cells(
     bb = np.repeat(beam, 9)
     ok = spec.inside(rr, cc)
     keys = bb[ok] * spec.size + rr[ok] * spec.shape[1] + cc[ok]
-    return near.any(axis=1), np.unique(keys)
+    return near.any(axis=1), np.unique(keys), through
 
 
 def _occupied_arcs(
@@ -639,7 +643,7 @@ def _occupied_arcs(
     beams: _Beams,
     model: SonarModel,
     prior_logodds: np.ndarray | None,
-    explained: tuple[np.ndarray, np.ndarray] | None = None,
+    explained: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, tuple | None] | None:
     """``(flat, delta, arcs for the echo memory or None)`` of the occupied arcs,
     ``|rho - R| <= eps``: spread over the beam's width and the range uncertainty, diluted with
@@ -685,10 +689,8 @@ def _occupied_arcs(
     arcs = None
     if model.specular_memory or model.glass_memory:
         c2, s2 = _doubled_direction(beams.axis_rad[beam_of], cells.along[on], cells.across[on])
-        unexplained = None
-        if explained is not None:
-            unexplained = ~explained[0][beam_of]
-        arcs = (flat, delta, c2, s2, unexplained)
+        through = None if explained is None else explained[2][beam_of]
+        arcs = (flat, delta, c2, s2, through)
     return flat, delta, arcs
 
 
