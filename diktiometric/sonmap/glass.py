@@ -43,10 +43,10 @@ class GlassConfig:
     near an obstacle the laser sees."""
 
     evidence_min: float = 0.5
-    fit_radius_m: float = 0.4
+    fit_radius_m: float = 0.6
     min_linearity: float = 0.6
     near_m: float = 0.4
-    extend_m: float = 3.0
+    extend_m: float = 5.0
     extend_width_m: float = 0.05
     face_on_rad: float = math.radians(22.5)
     free_min: float = 0.2
