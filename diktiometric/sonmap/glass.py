@@ -45,7 +45,7 @@ class GlassConfig:
     evidence_min: float = 0.5
     fit_radius_m: float = 0.6
     min_linearity: float = 0.6
-    near_m: float = 0.4
+    near_m: float = 1.0
     extend_m: float = 5.0
     extend_width_m: float = 0.05
     face_on_rad: float = math.radians(22.5)
