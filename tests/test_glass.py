@@ -62,7 +62,9 @@ def test_pp_does_not_plan_past_a_pane_whose_unheard_stretch_cones_crossed_at_gra
     glass = glass_cells(grid, laser_occupied=laser)
     xs, _ = grid.spec.centres_xy()
     assert glass.any() and np.all(np.abs(xs[np.nonzero(glass)[1]] - 6.0) < 0.5)
-    normal = pane_normals(grid, glass)[glass]
+    normal, on_line = pane_normals(grid, glass)
+    assert on_line.sum() >= 0.5 * glass.sum()  # a pane: mostly along one line
+    normal = normal[on_line]
     off = np.minimum(normal, math.pi - normal)  # from the pane's true normal, +x
     assert np.median(off) < math.radians(10)
     # The grid alone holds a way through the unheard stretch; PP's costmap does not.

@@ -87,10 +87,12 @@ def glass_cells(
     return glass
 
 
-def pane_normals(grid, glass: np.ndarray, config: GlassConfig = GlassConfig()) -> np.ndarray:
-    """The unoriented normal (radians in [0, pi)) of the pane at each glass cell, NaN
-    elsewhere: the minor axis of the glass cells within ``fit_radius_m`` where they lie along
-    a line, else the mean direction of those echoes."""
+def pane_normals(
+    grid, glass: np.ndarray, config: GlassConfig = GlassConfig()
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(normal, on_line)``: the unoriented normal (radians in [0, pi)) of the pane at each
+    glass cell, NaN elsewhere — the minor axis of the glass cells within ``fit_radius_m``
+    where they lie along a line (``on_line``), else the mean direction of its echoes."""
     from scipy import ndimage
 
     size = 2 * int(round(config.fit_radius_m / grid.spec.resolution_m)) + 1
@@ -110,8 +112,9 @@ def pane_normals(grid, glass: np.ndarray, config: GlassConfig = GlassConfig()) -
     fitted = 0.5 * np.arctan2(2.0 * sxy, sxx - syy) + 0.5 * math.pi  # major axis + 90°
     mem = grid.glass_memory
     echoed = 0.5 * np.arctan2(mem[2], mem[1]).reshape(glass.shape)
-    normal = np.where(linearity >= config.min_linearity, fitted, echoed)
-    return np.where(glass, np.mod(normal, math.pi), np.nan)
+    on_line = glass & (linearity >= config.min_linearity)
+    normal = np.where(on_line, fitted, echoed)
+    return np.where(glass, np.mod(normal, math.pi), np.nan), on_line
 
 
 def unproven_free(
@@ -124,7 +127,7 @@ def unproven_free(
     out = np.zeros(grid.spec.shape, dtype=bool)
     if not glass.any():
         return out
-    normal = pane_normals(grid, glass, config)
+    normal, on_line = pane_normals(grid, glass, config)
     k = grid.free_by_direction.shape[0]
     width = math.pi / k
     res = grid.spec.resolution_m
@@ -137,7 +140,8 @@ def unproven_free(
         np.column_stack([r // REP_CELLS, c // REP_CELLS, b]), axis=0, return_index=True
     )
     r, c, theta, b = r[first], c[first], theta[first], b[first]
-    # Each one's neighbourhood: the disk of near_m and its pane's line, extend_m either way.
+    # Each one's neighbourhood: the disk of near_m and, where the glass round it lies along a
+    # line (not at a corner, whose normal is a guess), that line, extend_m either way.
     n_disk = int(math.floor(config.near_m / res))
     dy, dx = np.mgrid[-n_disk : n_disk + 1, -n_disk : n_disk + 1]
     in_disk = dx * dx + dy * dy <= (config.near_m / res) ** 2
@@ -152,6 +156,7 @@ def unproven_free(
     cc = np.hstack([np.broadcast_to(disk_c, (r.size, disk_c.size)), line_c]) + c[:, None]
     bb = np.broadcast_to(b[:, None], rr.shape)
     inside = (rr >= 0) & (rr < rows) & (cc >= 0) & (cc < cols)
+    inside[~on_line[r, c], disk_r.size :] = False
     rr, cc, bb = rr[inside], cc[inside], bb[inside]
     # Free evidence from rays within face_on_rad of each bin's normal.
     span = int(math.ceil(config.face_on_rad / width - 0.5))  # bins either side
