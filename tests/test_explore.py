@@ -128,13 +128,14 @@ def test_fig3_lasmap_right_hand_side_vetoed_never_chosen(tmp_path):
     r = explore_run(resolve_world("fig3"), tmp_path, ExploreConfig(seed=1, max_cycles=80))
     side = r.right_side
     assert side["proposed"] > 0  # LASMAP sees the right-hand side through the glass
-    assert side["vetoed"] == side["proposed"] and side["chosen"] == 0
+    # None is chosen: SONMAP vetoes most (it cannot vouch for them), and PP does not plan
+    # through the cells near the glass the sonar cleared only at grazing incidence.
+    assert side["vetoed"] > 0 and side["chosen"] == 0 and side["chosen_any_proposer"] == 0
     assert r.collisions == 0
-    # At most one chosen target not reached: SONMAP's own, on the glass case's face the sonar
-    # swept free at grazing incidence before it heard it (docs/explore.md: a shortfall of the
-    # acceptance's "none", bounded here so that a regression shows).
-    assert r.stats.chosen_unreachable <= 1
-    assert r.summary()["chosen_outside_reach"] <= 1
+    # No chosen target the robot did not reach: PP does not plan through the cells near glass
+    # the sonar's cones cleared only at grazing incidence (diktiometric.sonmap.glass).
+    assert r.stats.chosen_unreachable == 0
+    assert r.summary()["chosen_outside_reach"] == 0
     assert bool(np.all(r.true_xy[:, 0] < 10.0))  # the robot stays left of the glass
 
 

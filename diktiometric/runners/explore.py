@@ -479,6 +479,8 @@ def explore_run(
                         state.right["proposed"] += 1
                         if neg.vetoes(p.proposal_id):
                             state.right["vetoed"] += 1
+                        elif p.proposal_id in neg.rejected:
+                            state.right["no_path"] += 1
                         if chosen == p.proposal_id:
                             state.right["chosen"] += 1
 
@@ -567,7 +569,13 @@ class _RunState:
     true_xy: list = field(default_factory=list)
     cycle_ms: list = field(default_factory=list)
     right: dict = field(
-        default_factory=lambda: {"proposed": 0, "vetoed": 0, "chosen": 0, "chosen_any_proposer": 0}
+        default_factory=lambda: {
+            "proposed": 0,
+            "vetoed": 0,
+            "no_path": 0,
+            "chosen": 0,
+            "chosen_any_proposer": 0,
+        }
     )
     view: object = None
     view_err: list = field(default_factory=list)
