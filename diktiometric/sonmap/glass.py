@@ -93,28 +93,35 @@ def pane_normals(
     """``(normal, on_line)``: the unoriented normal (radians in [0, pi)) of the pane at each
     glass cell, NaN elsewhere — the minor axis of the glass cells within ``fit_radius_m``
     where they lie along a line (``on_line``), else the mean direction of its echoes."""
-    from scipy import ndimage
-
-    size = 2 * int(round(config.fit_radius_m / grid.spec.resolution_m)) + 1
+    h = int(round(config.fit_radius_m / grid.spec.resolution_m))
+    n_rows, n_cols = glass.shape
+    r, c = np.nonzero(glass)
     rows, cols = np.indices(glass.shape, dtype=float)
     g = glass.astype(float)
+    r0, r1 = np.maximum(r - h, 0), np.minimum(r + h + 1, n_rows)
+    c0, c1 = np.maximum(c - h, 0), np.minimum(c + h + 1, n_cols)
 
-    def mean(v: np.ndarray) -> np.ndarray:
-        return ndimage.uniform_filter(v, size=size, mode="constant")
+    def box_sum(v: np.ndarray) -> np.ndarray:
+        """Sum of ``v`` over the square of half-width h round every glass cell."""
+        integral = np.zeros((n_rows + 1, n_cols + 1))
+        integral[1:, 1:] = v.cumsum(0).cumsum(1)
+        return integral[r1, c1] - integral[r0, c1] - integral[r1, c0] + integral[r0, c0]
 
-    m0 = np.maximum(mean(g), 1e-12)
-    mx, my = mean(g * cols) / m0, mean(g * rows) / m0
-    sxx = mean(g * cols * cols) / m0 - mx * mx
-    syy = mean(g * rows * rows) / m0 - my * my
-    sxy = mean(g * cols * rows) / m0 - mx * my
-    spread = np.hypot(sxx - syy, 2.0 * sxy)
-    linearity = spread / np.maximum(sxx + syy, 1e-12)
+    m0 = box_sum(g)  # >= 1: the cell itself
+    mx, my = box_sum(g * cols) / m0, box_sum(g * rows) / m0
+    sxx = box_sum(g * cols * cols) / m0 - mx * mx
+    syy = box_sum(g * rows * rows) / m0 - my * my
+    sxy = box_sum(g * cols * rows) / m0 - mx * my
+    linearity = np.hypot(sxx - syy, 2.0 * sxy) / np.maximum(sxx + syy, 1e-12)
     fitted = 0.5 * np.arctan2(2.0 * sxy, sxx - syy) + 0.5 * math.pi  # major axis + 90°
-    mem = grid.glass_memory
-    echoed = 0.5 * np.arctan2(mem[2], mem[1]).reshape(glass.shape)
-    on_line = glass & (linearity >= config.min_linearity)
-    normal = np.where(on_line, fitted, echoed)
-    return np.where(glass, np.mod(normal, math.pi), np.nan), on_line
+    mem = grid.glass_memory.reshape(3, n_rows, n_cols)
+    echoed = 0.5 * np.arctan2(mem[2, r, c], mem[1, r, c])
+    line = (linearity >= config.min_linearity) & (m0 >= 3)  # a lone cell has no line
+    normal = np.full(glass.shape, np.nan)
+    normal[r, c] = np.mod(np.where(line, fitted, echoed), math.pi)
+    on_line = np.zeros(glass.shape, dtype=bool)
+    on_line[r[line], c[line]] = True
+    return normal, on_line
 
 
 def unproven_free(
@@ -136,9 +143,8 @@ def unproven_free(
     theta = normal[r, c]
     b = np.floor(theta / width).astype(np.int64) % k
     # One glass cell per block of REP_CELLS and normal bin stands for its neighbours.
-    _, first = np.unique(
-        np.column_stack([r // REP_CELLS, c // REP_CELLS, b]), axis=0, return_index=True
-    )
+    block = ((r // REP_CELLS) * (cols // REP_CELLS + 1) + c // REP_CELLS) * k + b
+    _, first = np.unique(block, return_index=True)
     r, c, theta, b = r[first], c[first], theta[first], b[first]
     # Each one's neighbourhood: the disk of near_m and, where the glass round it lies along a
     # line (not at a corner, whose normal is a guess), that line, extend_m either way.
@@ -160,13 +166,9 @@ def unproven_free(
     rr, cc, bb = rr[inside], cc[inside], bb[inside]
     # Free evidence from rays within face_on_rad of each bin's normal.
     span = int(math.ceil(config.face_on_rad / width - 0.5))  # bins either side
-    free = grid.free_by_direction.reshape(k, rows, cols)
-    for n in np.unique(bb):
-        face_on = sum(free[(n + d) % k] for d in range(-span, span + 1))
-        sel = bb == n
-        r_n, c_n = rr[sel], cc[sel]
-        hit = face_on[r_n, c_n] < config.free_min
-        out[r_n[hit], c_n[hit]] = True
+    flat = rr * cols + cc
+    face_on = sum(grid.free_by_direction[(bb + d) % k, flat] for d in range(-span, span + 1))
+    out.reshape(-1)[flat[face_on < config.free_min]] = True
     if grid.driven is not None:
         out &= ~grid.driven
     return out
