@@ -27,6 +27,7 @@ import numpy as np
 
 from sensors.errors import ConfigError
 
+PANE_CELLS = 3  # glass cells a pane needs within the fit's square (a lone cell is noise)
 REP_CELLS = 4  # glass cells within a block this many cells wide share one neighbourhood
 
 
@@ -84,7 +85,25 @@ def glass_cells(
         cc = np.clip(c[:, None] + dc[None, :], 0, glass.shape[1] - 1)
         beside = laser_occupied[rr, cc].any(axis=1)  # a laser obstacle in the square round it
         glass[r[beside], c[beside]] = False
+    if not glass.any():
+        return glass
+    # A pane is a surface: a lone cell (fewer than PANE_CELLS within fit_radius_m) is not one.
+    r, c = np.nonzero(glass)
+    h = int(round(config.fit_radius_m / grid.spec.resolution_m))
+    lone = _box_sums(glass.astype(float), r, c, h) < PANE_CELLS
+    glass[r[lone], c[lone]] = False
     return glass
+
+
+def _box_sums(v: np.ndarray, r: np.ndarray, c: np.ndarray, h: int) -> np.ndarray:
+    """Sum of ``v`` over the square of half-width ``h`` cells round each cell (r, c), by a
+    summed-area table."""
+    n_rows, n_cols = v.shape
+    r0, r1 = np.maximum(r - h, 0), np.minimum(r + h + 1, n_rows)
+    c0, c1 = np.maximum(c - h, 0), np.minimum(c + h + 1, n_cols)
+    integral = np.zeros((n_rows + 1, n_cols + 1))
+    integral[1:, 1:] = v.cumsum(0).cumsum(1)
+    return integral[r1, c1] - integral[r0, c1] - integral[r1, c0] + integral[r0, c0]
 
 
 def pane_normals(
@@ -98,14 +117,9 @@ def pane_normals(
     r, c = np.nonzero(glass)
     rows, cols = np.indices(glass.shape, dtype=float)
     g = glass.astype(float)
-    r0, r1 = np.maximum(r - h, 0), np.minimum(r + h + 1, n_rows)
-    c0, c1 = np.maximum(c - h, 0), np.minimum(c + h + 1, n_cols)
 
     def box_sum(v: np.ndarray) -> np.ndarray:
-        """Sum of ``v`` over the square of half-width h round every glass cell."""
-        integral = np.zeros((n_rows + 1, n_cols + 1))
-        integral[1:, 1:] = v.cumsum(0).cumsum(1)
-        return integral[r1, c1] - integral[r0, c1] - integral[r1, c0] + integral[r0, c0]
+        return _box_sums(v, r, c, h)
 
     m0 = box_sum(g)  # >= 1: the cell itself
     mx, my = box_sum(g * cols) / m0, box_sum(g * rows) / m0
@@ -116,7 +130,7 @@ def pane_normals(
     fitted = 0.5 * np.arctan2(2.0 * sxy, sxx - syy) + 0.5 * math.pi  # major axis + 90°
     mem = grid.glass_memory.reshape(3, n_rows, n_cols)
     echoed = 0.5 * np.arctan2(mem[2, r, c], mem[1, r, c])
-    line = (linearity >= config.min_linearity) & (m0 >= 3)  # a lone cell has no line
+    line = (linearity >= config.min_linearity) & (m0 >= PANE_CELLS)
     normal = np.full(glass.shape, np.nan)
     normal[r, c] = np.mod(np.where(line, fitted, echoed), math.pi)
     on_line = np.zeros(glass.shape, dtype=bool)
