@@ -48,6 +48,11 @@ beam it differs from ``phi / beta`` by under 2 %). Angular weight ``A = 1 - t**2
   (:func:`specular_miss_probability`). It keeps glass, but alone it keeps the smear of wide
   arcs just as firmly (doors close; docs/occupancy.md has the figures); with the explained
   echoes (the fused preset) the arcs across doors are narrowed first and doors stay open.
+* **Glass memory** (``glass_memory``, off by default, on in the fused preset): the grid also
+  keeps the occupied evidence of the echoes whose cone holds no laser point nearer than their
+  range (the laser passes where the sonar heard a surface: glass) and each cell's free
+  evidence by the direction of the ray that gave it; :mod:`~diktiometric.sonmap.glass`
+  reads them to tell the cells near glass that only grazing cones cleared.
 
 The defaults were chosen on ``fig3`` (docs/occupancy.md has the sweep): with the flat profile
 the front of a wall is carved cleanly by the readings that pass in front of it, and occupied
