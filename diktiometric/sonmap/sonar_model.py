@@ -606,8 +606,9 @@ def _explained_cells(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Which echoes the laser explains and where, and which it passes: ``(explained (B,)
     bool, sorted keys beam * cells + flat, through (B,) bool)``; ``through`` marks the echoes
-    whose cone holds no laser point at all nearer than their range plus
-    ``explain_tolerance_m`` (the laser passes where the sonar heard a surface: glass). The keys
+    whose cone, widened by ``explain_tolerance_m`` either side, holds no laser point at all
+    nearer than their range plus ``explain_tolerance_m`` (the laser passes where the sonar
+    heard a surface: glass). The keys
     are those of the cells within one cell (8-neighbourhood) of a laser point
     that could have echoed the reading: inside the beam's cone, its distance from the
     transducer within ``explain_tolerance_m`` of the echo's range, and its surface facing
@@ -624,7 +625,13 @@ def _explained_cells(
     rho = np.hypot(along, across)
     facing = np.abs(dx * laser.normal_xy[None, :, 0] + dy * laser.normal_xy[None, :, 1])
     in_cone = (along > 0) & (np.abs(across) <= along * math.tan(beams.beta_rad))
-    through = beams.echo & ~(in_cone & (rho <= rng[:, None] + model.explain_tolerance_m)).any(1)
+    # Glass: no laser point nearer than the echo in the cone widened by the tolerance (a cone
+    # whose edge meets a wall's corner hears it, while the corner's laser points lie just
+    # outside the cone).
+    widened = (along > 0) & (
+        np.abs(across) <= along * math.tan(beams.beta_rad) + model.explain_tolerance_m
+    )
+    through = beams.echo & ~(widened & (rho <= rng[:, None] + model.explain_tolerance_m)).any(1)
     near = (
         in_cone
         & (np.abs(rho - rng[:, None]) <= model.explain_tolerance_m)
