@@ -102,7 +102,10 @@ class SonarModel:
     ``glass_memory`` (needs ``explain_echoes``) has the grid keep the occupied evidence of
     the echoes whose cone holds no laser point nearer than their range and, per cell, the
     free evidence by the direction of the rays that gave it (``free_direction_bins`` bins
-    over 180°).
+    over 180°). ``laser_occlusion`` (needs ``explain_echoes``): sound does not pass through a
+    surface the laser sees — a free cone clears no cell farther from the robot than the
+    laser's echo on the cell's bearing (the edge of a cone meeting a wall obliquely would
+    clear the room behind it; glass, which the laser passes, stops nothing).
     """
 
     l_occupied: float = 2.0
@@ -127,6 +130,7 @@ class SonarModel:
     explain_incidence_rad: float = math.radians(40.0)
     glass_memory: bool = False
     free_direction_bins: int = 12
+    laser_occlusion: bool = False
 
     @classmethod
     def elfes(cls) -> SonarModel:
@@ -159,7 +163,10 @@ class SonarModel:
         memory (the echoes whose cone the laser passes beyond their range, and the
         directions the free cones came from, which :mod:`~diktiometric.sonmap.glass` reads)."""
         return cls(
-            occlusion_logodds=None, explain_echoes=True, specular_memory=True, glass_memory=True
+            occlusion_logodds=None,
+            explain_echoes=True,
+            specular_memory=True,
+            glass_memory=True,
         )
 
     @classmethod
@@ -218,6 +225,8 @@ class SonarModel:
             raise ConfigError(
                 f"sonar model: explain_tolerance_m must be > 0, got {self.explain_tolerance_m}"
             )
+        if self.laser_occlusion and not self.explain_echoes:
+            raise ConfigError("sonar model: laser_occlusion needs explain_echoes")
         if self.glass_memory and not self.explain_echoes:
             raise ConfigError("sonar model: glass_memory needs explain_echoes")
         if self.free_direction_bins < 2:
@@ -385,7 +394,10 @@ def ring_evidence(
     if beams is None:
         return empty
     out_flat, out_delta = [], []
-    free = _free_cones(spec, beams, model, prior_logodds, echo_memory)
+    occluder = None
+    if laser is not None and model.laser_occlusion:
+        occluder = (np.asarray(T_grid_robot, dtype=float)[:2], laser)
+    free = _free_cones(spec, beams, model, prior_logodds, echo_memory, occluder)
     rays = None
     if free is not None:
         out_flat.append(free[0])
@@ -519,12 +531,14 @@ def _free_cones(
     model: SonarModel,
     prior_logodds: np.ndarray | None,
     echo_memory: np.ndarray | None,
+    occluder: tuple[np.ndarray, LaserPoints] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, tuple | None] | None:
     """``(flat, delta, rays)`` of the free cones: up to the arc for an echo (R - eps), up to
-    the clearing limit for none; stopped behind known walls and sparing specular cells when
-    the model says so. With ``model.glass_memory``, ``rays`` is ``(flat, weight, bin)`` of
-    the cells cleared: the evidence and the direction bin of the ray from the transducer
-    (unoriented, ``free_direction_bins`` over 180°)."""
+    the clearing limit for none; stopped behind known walls, behind the surfaces the laser
+    sees (``occluder``: the robot's position and the scan's points) and sparing specular
+    cells when the model says so. With ``model.glass_memory``, ``rays`` is ``(flat, weight,
+    bin)`` of the cells cleared: the evidence and the direction bin of the ray from the
+    transducer (unoriented, ``free_direction_bins`` over 180°)."""
     free_end = np.where(beams.echo, beams.ranges_m - beams.eps_m, beams.reach_m)
     has_free = free_end > 0
     if not np.any(has_free):
@@ -543,6 +557,8 @@ def _free_cones(
         delta[rho2 < _F32(model.min_range_m**2)] = 0.0
     if prior_logodds is not None and model.occlusion_logodds is not None:
         _stop_behind_walls(delta, cells, rho2, beams, model, prior_logodds, spec.resolution_m)
+    if occluder is not None:
+        _stop_behind_laser(delta, cells.flat, spec, *occluder, model.explain_tolerance_m)
     if echo_memory is not None and model.specular_memory:
         _spare_specular(delta, cells, beams, model, echo_memory)
     rays = None
@@ -554,6 +570,38 @@ def _free_cones(
         bin_ = (np.mod(ray, math.pi) * (k / math.pi)).astype(np.int64) % k
         rays = (cells.flat[on], -delta[on], bin_)
     return cells.flat, delta, rays
+
+
+LASER_BINS = 360  # bearings of the laser's occlusion: its beam spacing, a degree
+
+
+def _stop_behind_laser(
+    delta: np.ndarray,
+    flat: np.ndarray,
+    spec: GridSpec,
+    origin_xy: np.ndarray,
+    laser: LaserPoints,
+    tolerance_m: float,
+) -> None:
+    """Sound does not pass through what the laser sees: a cell farther from ``origin_xy``
+    (the laser's centre) than the laser's nearest echo on its bearing, by more than
+    ``tolerance_m`` and a cell, is not cleared (``delta`` set to 0 in place). A bearing with
+    no echo (beyond range, or glass) stops nothing; one between two beams takes the farther
+    of its neighbours."""
+    if laser.xy.size == 0 or flat.size == 0:
+        return
+    nb = LASER_BINS
+    d = laser.xy - origin_xy
+    b = np.floor(np.mod(np.arctan2(d[:, 1], d[:, 0]), 2 * math.pi) * (nb / (2 * math.pi)))
+    first = np.full(nb, np.inf)
+    np.minimum.at(first, b.astype(np.int64) % nb, np.hypot(d[:, 0], d[:, 1]))
+    gap = np.isinf(first)
+    first[gap] = np.maximum(np.roll(first, 1), np.roll(first, -1))[gap]
+    rows, cols = np.divmod(flat, spec.shape[1])
+    c = spec.centre_of(rows, cols) - origin_xy
+    cb = np.floor(np.mod(np.arctan2(c[:, 1], c[:, 0]), 2 * math.pi) * (nb / (2 * math.pi)))
+    limit = first[cb.astype(np.int64) % nb] + tolerance_m + spec.resolution_m
+    delta[np.hypot(c[:, 0], c[:, 1]) > limit] = 0.0
 
 
 def _stop_behind_walls(

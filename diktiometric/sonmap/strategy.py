@@ -371,7 +371,8 @@ def clear_stands(
     grid's own are the planner's inflation). ``open_``: clear, or where the distance to the
     nearest unsensed cell and that to the nearest obstacle (the grid's or ``seen``'s) add up
     to that disk's diameter at least — a frontier in the open, where what is not yet sensed
-    lies ahead, not across a gap narrower than the disk from a face already heard. A gap
+    lies ahead, not across a gap narrower than the disk from a face already heard — and no
+    obstacle within the robot's radius. A gap
     under a box whose lower face nobody has sensed is neither; a corridor's floor the laser
     has seen down is clear."""
     from scipy import ndimage
@@ -393,7 +394,10 @@ def clear_stands(
     if not occupied.any():
         return clear, np.ones_like(clear)
     near_m = ndimage.distance_transform_edt(~occupied, sampling=res) - res / 2
-    return clear, clear | (unsensed_m + near_m >= 2 * radius_m)
+    # In the open, but not within the robot's radius of an obstacle: its centre cannot stand
+    # there (a maximum beside the face of a box the laser has seen, far from the robot).
+    roomy = near_m >= planner.robot_radius_m
+    return clear, clear | ((unsensed_m + near_m >= 2 * radius_m) & roomy)
 
 
 def stand_points(
