@@ -317,9 +317,14 @@ def _overlaps(poses, points_key, c: RefineConfig, tried: dict, queries, covs) ->
     """Each keyframe ``i`` registered on the stretch round its partner ``j``, for each
     ``(j, i)`` of ``queries`` (``covs``: the gate's relative covariances)."""
     out = []
+    clouds: dict[tuple[int, int, int], PointMap] = {}  # neighbours share a partner's stretch
     for (j, i), cov_relative in zip(queries, covs, strict=True):
         lo, hi = max(0, j - c.partner_half), min(i - c.min_gap, j + c.partner_half)
-        cloud = _cloud(poses, points_key, range(lo, hi + 1), j, c.point_cell_m)
+        cloud = clouds.get((lo, hi, j))
+        if cloud is None:
+            cloud = clouds[lo, hi, j] = _cloud(
+                poses, points_key, range(lo, hi + 1), j, c.point_cell_m
+            )
         tried["overlap"] += 1
         p = _register(poses, points_key, i, j, cloud, "overlap", c, cov_relative)
         if p is not None:
