@@ -31,9 +31,11 @@ from pathlib import Path
 
 import gtsam
 import numpy as np
+import scipy.sparse as sp
 
 from graph.keys import place_key
 from graph.noise import ROBUST_KERNELS, gaussian, robust
+from graph.selected_inverse import SelectedInverse
 from sensors.errors import ConfigError, DiktiometricError
 
 log = logging.getLogger(__name__)
@@ -258,7 +260,18 @@ class PlaceNetwork:
         if not targets:
             return []
         joint = self._isam.jointMarginalCovariance([place_key(p) for p in keys])
-        return [_relative(joint, source, t, self._estimate) for t in keys[1:]]
+        ks = place_key(source)
+        return [
+            _relative(
+                np.asarray(joint.at(ks, ks)),
+                np.asarray(joint.at(ks, place_key(t))),
+                np.asarray(joint.at(place_key(t), place_key(t))),
+                source,
+                t,
+                self._estimate,
+            )
+            for t in keys[1:]
+        ]
 
     def relative_batch(
         self, pairs: list[tuple[int, int]], poses: dict[int, np.ndarray]
@@ -266,19 +279,34 @@ class PlaceNetwork:
         """As :meth:`relative` for each ``(source, target)`` of ``pairs``, from the whole
         network in batch rather than from iSAM2: the Gaussian graph of every arc (loops too:
         give only the arcs to trust) linearised at ``poses``, its joint marginals through
-        ``gtsam.Marginals`` (one elimination, then the two frames of each pair)."""
+        one sparse factorisation and the selected entries of its inverse
+        (:class:`graph.selected_inverse.SelectedInverse`: the blocks of the pairs' frames, not
+        one ``gtsam.Marginals`` joint a pair)."""
         self._check_determined()
         graph, _ = self._graph(robust_loops=False)
-        values = self._values({p: poses[p] for p in self._guess})
+        places = sorted(self._guess)
+        values = self._values({p: poses[p] for p in places})
+        n = 3 * len(places)
+        # whitened Jacobian (1-based triplets, columns in key order, then b's column)
+        i, j, v = graph.linearize(values).sparseJacobian_()
+        i, j = i.astype(int) - 1, j.astype(int) - 1
+        keep = j < n
+        jac = sp.csr_matrix((v[keep], (i[keep], j[keep])), shape=(int(i.max()) + 1, n))
+        first = {p: 3 * r for r, p in enumerate(places)}
+        index = np.array(
+            [[first[s] + u for u in range(3)] + [first[t] + u for u in range(3)] for s, t in pairs],
+            int,
+        ).reshape(-1, 6)
+        # every entry of each pair's 6×6 joint is wanted (a zero of Λ is not in its pattern)
+        wanted = np.stack(np.broadcast_arrays(index[:, :, None], index[:, None, :]), -1)
         try:
-            marginals = gtsam.Marginals(graph, values)
+            sigma = SelectedInverse(jac.T @ jac, wanted.reshape(-1, 2)).blocks(index)
         except RuntimeError as exc:
             raise IndeterminateSystemError(f"indeterminate network: {exc}") from exc
-        out = []
-        for s, t in pairs:
-            joint = marginals.jointMarginalCovariance([place_key(s), place_key(t)])
-            out.append(_relative(joint, s, t, poses))
-        return out
+        return [
+            _relative(S[:3, :3], S[:3, 3:], S[3:, 3:], s, t, poses)
+            for (s, t), S in zip(pairs, sigma, strict=True)
+        ]
 
     # -- offline batch solve -------------------------------------------------------------
     def _graph(self, robust_loops: bool) -> tuple[gtsam.NonlinearFactorGraph, list[int]]:
@@ -388,15 +416,12 @@ class PlaceNetwork:
         return path
 
 
-def _relative(joint, source: int, target: int, poses) -> tuple[np.ndarray, np.ndarray]:
-    """``T_source_target`` of ``poses`` and its covariance from a joint marginal of the two."""
-    ks, kt = place_key(source), place_key(target)
+def _relative(S_ss, S_st, S_tt, source: int, target: int, poses) -> tuple[np.ndarray, np.ndarray]:
+    """``T_source_target`` of ``poses`` and its covariance from the joint marginal's blocks of
+    the two frames (``S_st``: source rows, target columns)."""
     rel = _pose(poses[source]).between(_pose(poses[target]))
     # T_st perturbed: exp(-Ad(T_ts) ξ_s) · exp(ξ_t), so J = [-Ad(T_ts), I].
     A = -np.asarray(rel.inverse().AdjointMap())
-    S_ss = np.asarray(joint.at(ks, ks))
-    S_st = np.asarray(joint.at(ks, kt))
-    S_tt = np.asarray(joint.at(kt, kt))
     cov = A @ S_ss @ A.T + A @ S_st + S_st.T @ A.T + S_tt
     return _xyt(rel), 0.5 * (cov + cov.T)
 
