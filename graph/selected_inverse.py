@@ -6,11 +6,11 @@ triangular, so for each column ``j``, over the rows ``S`` where ``L[S, j] ≠ 0`
 
     Z[S, j] = -Z[S, S] L[S, j],    Z[j, j] = 1 / D[j] - L[S, j]ᵀ Z[S, j],
 
-from the last column to the first; ``Z[S, S]`` is already known wherever the factor's pattern is
-closed (it is: the filled pattern is chordal). The entries wanted off ``Λ``'s pattern join it as
-structural zeros before the factorisation; an entry whose factor value came out exactly zero
-(SuperLU leaves those out) comes from the same relation, ``Z[h, j] = -Σ_k Z[h, k] L[k, j]``.
-The cost is that of the factor's pattern, a few times ``nnz(L)``, not of the dense inverse.
+from the last column to the first; ``Z[S, S]`` is already known because the factor's pattern
+is chordal (the symbolic pattern, from the elimination tree: SuperLU's numeric factor leaves out
+the entries that came out exactly zero). The entries wanted off ``Λ``'s pattern join it as
+structural zeros before the factorisation. The cost is that of the factor's pattern, not of
+the dense inverse.
 """
 
 from __future__ import annotations
