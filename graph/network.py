@@ -111,6 +111,7 @@ class PlaceNetwork:
         self._in_isam: set[int] = set()
         self._anchor: int | None = None
         self.arcs: list[NetworkArc] = []
+        self._gaussians: dict[int, tuple[NetworkArc, gtsam.noiseModel.Base]] = {}
         self._parent: dict[int, int] = {}
         self._estimate: dict[int, np.ndarray] = {}
 
@@ -142,7 +143,13 @@ class PlaceNetwork:
             )
 
     def _noise(self, arc: NetworkArc, robust_loops: bool) -> gtsam.noiseModel.Base:
-        base = gaussian(arc.cov, f"covariance of arc {arc.source}->{arc.target}")
+        # an arc's Gaussian model is built once (checked, factorised), for iSAM2 and each graph
+        held = self._gaussians.get(id(arc))
+        if held is not None and held[0] is arc:
+            base = held[1]
+        else:
+            base = gaussian(arc.cov, f"covariance of arc {arc.source}->{arc.target}")
+            self._gaussians[id(arc)] = (arc, base)
         if arc.loop and robust_loops and self.loop_kernel != "gauss":
             return robust(base, self.loop_kernel, self.loop_kernel_k)
         return base

@@ -341,10 +341,12 @@ def _overlap_partners(poses, c: RefineConfig) -> list[tuple[int, int]]:
     tree = cKDTree(poses[:, :2])
     out = []
     for i in range(c.min_gap, n):
-        near = [j for j in tree.query_ball_point(poses[i, :2], c.radius_m) if j <= i - c.min_gap]
-        if not near:
+        near = np.array(tree.query_ball_point(poses[i, :2], c.radius_m), int)
+        near = near[near <= i - c.min_gap]
+        if not len(near):
             continue
-        near.sort(key=lambda j: (np.hypot(*(poses[j, :2] - poses[i, :2])), j))
+        d_m = np.hypot(*(poses[near, :2] - poses[i, :2]).T)
+        near = near[np.lexsort((near, d_m))].tolist()  # nearest first, then the older
         chosen: list[int] = []
         for j in near:
             if all(abs(j - k) > 2 * c.partner_half for k in chosen):
