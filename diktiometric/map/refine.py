@@ -317,9 +317,14 @@ def _overlaps(poses, points_key, c: RefineConfig, tried: dict, queries, covs) ->
     """Each keyframe ``i`` registered on the stretch round its partner ``j``, for each
     ``(j, i)`` of ``queries`` (``covs``: the gate's relative covariances)."""
     out = []
+    clouds: dict[tuple[int, int, int], PointMap] = {}  # neighbours share a partner's stretch
     for (j, i), cov_relative in zip(queries, covs, strict=True):
         lo, hi = max(0, j - c.partner_half), min(i - c.min_gap, j + c.partner_half)
-        cloud = _cloud(poses, points_key, range(lo, hi + 1), j, c.point_cell_m)
+        cloud = clouds.get((lo, hi, j))
+        if cloud is None:
+            cloud = clouds[lo, hi, j] = _cloud(
+                poses, points_key, range(lo, hi + 1), j, c.point_cell_m
+            )
         tried["overlap"] += 1
         p = _register(poses, points_key, i, j, cloud, "overlap", c, cov_relative)
         if p is not None:
@@ -336,10 +341,12 @@ def _overlap_partners(poses, c: RefineConfig) -> list[tuple[int, int]]:
     tree = cKDTree(poses[:, :2])
     out = []
     for i in range(c.min_gap, n):
-        near = [j for j in tree.query_ball_point(poses[i, :2], c.radius_m) if j <= i - c.min_gap]
-        if not near:
+        near = np.array(tree.query_ball_point(poses[i, :2], c.radius_m), int)
+        near = near[near <= i - c.min_gap]
+        if not len(near):
             continue
-        near.sort(key=lambda j: (np.hypot(*(poses[j, :2] - poses[i, :2])), j))
+        d_m = np.hypot(*(poses[near, :2] - poses[i, :2]).T)
+        near = near[np.lexsort((near, d_m))].tolist()  # nearest first, then the older
         chosen: list[int] = []
         for j in near:
             if all(abs(j - k) > 2 * c.partner_half for k in chosen):
