@@ -54,6 +54,7 @@ from __future__ import annotations
 import functools
 import logging
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from typing import NamedTuple
 
@@ -326,28 +327,33 @@ def _stand_on(
     order = np.lexsort((cols, rows, -g))  # deterministic ties
     rows, cols, g = rows[order], cols[order], g[order]
     peak_xy = spec.centre_of(rows, cols)
-    stand_rc = [(int(r), int(c)) for r, c in zip(rows, cols, strict=True)]
-    if config.clear_margin_m is not None and len(rows):
-        found = stand_points(grid, reach, rows, cols, config, planner, seen)
-        if any(f is not None for f in found):
-            # Maxima with no clear cell within reach of them wait: the robot stands on a
-            # maximum itself only when no maximum has one (the run's start).
-            stand_rc = found
-    targets: list[EntropyTarget] = []
-    taken: set[tuple[int, int]] = set()
-    for rc, (px, py), r, c, gg in zip(stand_rc, peak_xy, rows, cols, g, strict=True):
-        if rc is None or rc in taken:
-            continue
-        taken.add(rc)
-        x, y = spec.centre_of(np.array([rc[0]]), np.array([rc[1]]))[0]
-        targets.append(
-            EntropyTarget(
-                (float(x), float(y)), float(smooth[r, c]), float(gg), (float(px), float(py))
+    maxima = [(int(r), int(c)) for r, c in zip(rows, cols, strict=True)]
+
+    def targets_at(stand_rc) -> list[EntropyTarget]:
+        # Best first, a stand once, up to max_targets: the stands of the maxima after those
+        # are never looked for.
+        out: list[EntropyTarget] = []
+        taken: set[tuple[int, int]] = set()
+        for rc, (px, py), r, c, gg in zip(stand_rc, peak_xy, rows, cols, g, strict=True):
+            if rc is None or rc in taken:
+                continue
+            taken.add(rc)
+            x, y = spec.centre_of(np.array([rc[0]]), np.array([rc[1]]))[0]
+            out.append(
+                EntropyTarget(
+                    (float(x), float(y)), float(smooth[r, c]), float(gg), (float(px), float(py))
+                )
             )
-        )
-        if len(targets) == config.max_targets:
-            break
-    return Stand(reach, targets, gain)
+            if len(out) == config.max_targets:
+                break
+        return out
+
+    targets = []
+    if config.clear_margin_m is not None and len(rows):
+        targets = targets_at(_stand_points(grid, reach, rows, cols, config, planner, seen))
+    # Maxima with no clear cell within reach of them wait: the robot stands on a maximum
+    # itself only when no maximum has one (the run's start), or with the paper's maxima.
+    return Stand(reach, targets or targets_at(maxima), gain)
 
 
 class Seen(NamedTuple):
@@ -414,17 +420,29 @@ def stand_points(
     (:func:`clear_stands`), else the clear ``reach`` cell nearest to it within
     ``config.standoff_m`` whose straight line to it crosses no cell held occupied (the sonar
     senses it from there); None when there is none."""
+    return list(_stand_points(grid, reach, rows, cols, config, planner, seen))
+
+
+def _stand_points(
+    grid: OccupancyGrid,
+    reach: np.ndarray,
+    rows: np.ndarray,
+    cols: np.ndarray,
+    config: SonmapConfig,
+    planner: PlannerConfig,
+    seen: Seen | None,
+) -> Iterator[tuple[int, int] | None]:
+    """:func:`stand_points` one maximum at a time, as they are asked for."""
     spec = grid.spec
     clear, open_ = clear_stands(grid, config.clear_margin_m or 0.0, planner, seen)
     clear &= reach
     through = grid.probability() < planner.occupied_thresh
     k = int(math.ceil(config.standoff_m / spec.resolution_m))
     t = np.linspace(0.0, 1.0, 2 * k + 2)
-    out: list[tuple[int, int] | None] = []
     for r, c in zip(rows, cols, strict=True):
         r, c = int(r), int(c)
         if open_[r, c]:
-            out.append((r, c))
+            yield r, c
             continue
         r0, c0 = max(r - k, 0), max(c - k, 0)
         rr, cc = np.nonzero(clear[r0 : r + k + 1, c0 : c + k + 1])
@@ -438,11 +456,10 @@ def stand_points(
         seen = through[lr, lc].all(axis=1)
         rr, cc, d2 = rr[seen], cc[seen], d2[seen]
         if not len(rr):
-            out.append(None)
+            yield None
             continue
         i = np.lexsort((cc, rr, d2))[0]
-        out.append((int(rr[i]), int(cc[i])))
-    return out
+        yield int(rr[i]), int(cc[i])
 
 
 @dataclass(frozen=True)
