@@ -207,16 +207,13 @@ def refine(
             break
         tried = {"sequential": 0, "overlap": 0}
         held = [p for k, p in enumerate(pairs) if k not in rejected]
-        c0_marginals = time.process_time()
         seq_queries = [(i - 1, i) for i in range(1, len(poses))]
-        seq_covs = _marginals(poses, odom, held, odometry_cov, network, seq_queries, config)
-        marginal_s = time.process_time() - c0_marginals
+        seq_covs, seq_s = _marginals(poses, odom, held, odometry_cov, network, seq_queries, config)
         seq = _sequential(poses, points_key, config, tried, seq_covs)
-        c0_marginals = time.process_time()
         ovl_queries = _overlap_partners(poses, config)
         given = seq + [p for p in held if p.kind == "overlap"]
-        ovl_covs = _marginals(poses, odom, given, odometry_cov, network, ovl_queries, config)
-        marginal_s += time.process_time() - c0_marginals
+        ovl_covs, ovl_s = _marginals(poses, odom, given, odometry_cov, network, ovl_queries, config)
+        marginal_s = seq_s + ovl_s
         ovl = _overlaps(poses, points_key, config, tried, ovl_queries, ovl_covs)
         pairs = seq + ovl
         poses, rejected, error = _solve(poses, odom, pairs, odometry_cov, network)
@@ -292,11 +289,13 @@ def _register(
 def _marginals(poses, odom, given: list[Pair], odometry_cov, network, queries, c: RefineConfig):
     """The gate's relative covariance of each ``(source, target)`` of ``queries`` in the
     keyframe graph of the odometry, the network's arcs and ``given`` pairs (None each under the
-    fixed gate)."""
+    fixed gate), and the CPU seconds they took."""
     if c.gate == "fixed" or not queries:
-        return [None] * len(queries)
+        return [None] * len(queries), 0.0
+    c0 = time.process_time()
     net, _ = _keyframe_graph(poses, odom, given, odometry_cov, network)
-    return [cov for _, cov in net.relative_batch(queries, dict(enumerate(poses)))]
+    covs = [cov for _, cov in net.relative_batch(queries, dict(enumerate(poses)))]
+    return covs, time.process_time() - c0
 
 
 def _sequential(poses, points_key, c: RefineConfig, tried: dict, covs) -> list[Pair]:

@@ -78,13 +78,11 @@ def glass_cells(
     heard = grid.glass_memory[0].reshape(grid.spec.shape) >= config.evidence_min
     glass = heard & (grid.logodds > config.occupied_logodds)
     if laser_occupied is not None and laser_occupied.any() and glass.any():
+        from scipy import ndimage
+
         n = int(round(config.laser_clear_m / grid.spec.resolution_m))
-        r, c = np.nonzero(glass)
-        dr, dc = (a.reshape(-1) for a in np.mgrid[-n : n + 1, -n : n + 1])
-        rr = np.clip(r[:, None] + dr[None, :], 0, glass.shape[0] - 1)
-        cc = np.clip(c[:, None] + dc[None, :], 0, glass.shape[1] - 1)
-        beside = laser_occupied[rr, cc].any(axis=1)  # a laser obstacle in the square round it
-        glass[r[beside], c[beside]] = False
+        # a laser obstacle in the square of half-width n cells round it
+        glass &= ~ndimage.maximum_filter(laser_occupied, size=2 * n + 1, mode="nearest")
     if not glass.any():
         return glass
     # A pane is a surface: a lone cell (fewer than PANE_CELLS within fit_radius_m) is not one.

@@ -136,12 +136,13 @@ class OccupancyGrid:
         if arcs is not None:
             arc_flat, arc_delta, c2, s2, through = arcs
             w = arc_delta.astype(float)
+            sums = (w, w * c2, w * s2)  # the evidence and its doubled direction
             if self.echo_memory is not None:
-                for k, v in enumerate((w, w * c2, w * s2)):
+                for k, v in enumerate(sums):
                     np.add.at(self.echo_memory[k], arc_flat, v)
             if self.glass_memory is not None and through is not None and through.any():
                 g = np.flatnonzero(through)
-                for k, v in enumerate((w, w * c2, w * s2)):
+                for k, v in enumerate(sums):
                     np.add.at(self.glass_memory[k], arc_flat[g], v[g])
         if rays is not None and self.free_by_direction is not None:
             ray_flat, ray_w, ray_bin = rays

@@ -591,16 +591,19 @@ def _stop_behind_laser(
     if laser.xy.size == 0 or flat.size == 0:
         return
     nb = LASER_BINS
+
+    def bearing_bin(d: np.ndarray) -> np.ndarray:
+        b = np.floor(np.mod(np.arctan2(d[:, 1], d[:, 0]), 2 * math.pi) * (nb / (2 * math.pi)))
+        return b.astype(np.int64) % nb
+
     d = laser.xy - origin_xy
-    b = np.floor(np.mod(np.arctan2(d[:, 1], d[:, 0]), 2 * math.pi) * (nb / (2 * math.pi)))
     first = np.full(nb, np.inf)
-    np.minimum.at(first, b.astype(np.int64) % nb, np.hypot(d[:, 0], d[:, 1]))
+    np.minimum.at(first, bearing_bin(d), np.hypot(d[:, 0], d[:, 1]))
     gap = np.isinf(first)
     first[gap] = np.maximum(np.roll(first, 1), np.roll(first, -1))[gap]
     rows, cols = np.divmod(flat, spec.shape[1])
     c = spec.centre_of(rows, cols) - origin_xy
-    cb = np.floor(np.mod(np.arctan2(c[:, 1], c[:, 0]), 2 * math.pi) * (nb / (2 * math.pi)))
-    limit = first[cb.astype(np.int64) % nb] + tolerance_m + spec.resolution_m
+    limit = first[bearing_bin(c)] + tolerance_m + spec.resolution_m
     delta[np.hypot(c[:, 0], c[:, 1]) > limit] = 0.0
 
 
