@@ -8,6 +8,9 @@ laser sees absorbers the sonar does not); LASMAP alone gives PP only the laser l
 which holds free what lies behind glass, the failure the paper warns of. Near glass the
 sonar heard, PP does not count as free the cells the sonar's cones cleared only at grazing
 incidence to it (:func:`diktiometric.sonmap.glass.unproven_free`): a pane's unheard stretch.
+With LASMAP, PP also counts free only what the laser saw free (``laser_gap_cells``): a
+sonar cone's edge sweeps cells free past the end of a wall it has not heard, and through a
+box it meets at grazing incidence, where the laser's thin rays stop at the surface.
 """
 
 from __future__ import annotations
@@ -41,6 +44,9 @@ class Knowledge:
     # them again (glass the sonar meets at grazing incidence).
     contacts_xy: list = field(default_factory=list)
     glass: GlassConfig = GlassConfig()
+    # With LASMAP: PP counts free only cells the laser saw free, the gaps between its beams
+    # (1° apart: 14 cm at 8 m) up to this many cells closed; None: the sonar's free alone.
+    laser_gap_cells: int | None = 2
     _costmap: tuple[int, Costmap] | None = None
     _grid_costmap: tuple[int, Costmap] | None = None
 
@@ -52,8 +58,17 @@ class Knowledge:
         planner: PlannerConfig,
         members: frozenset[str],
         lasmap: LasmapStrategyConfig = LasmapStrategyConfig(),
+        laser_gap_cells: int | None = 2,
     ) -> Knowledge:
-        return cls(spec, grid, LaserLayer(spec), ChainMap(lasmap), planner, members)
+        return cls(
+            spec,
+            grid,
+            LaserLayer(spec),
+            ChainMap(lasmap),
+            planner,
+            members,
+            laser_gap_cells=laser_gap_cells,
+        )
 
     def contact_cells(self) -> np.ndarray:
         """The cells whose centre lies within ``CONTACT_M`` of a contact."""
@@ -69,6 +84,9 @@ class Knowledge:
                 p = np.where(self.contact_cells(), 1.0, p)
             if "LASMAP" in self.members:
                 p = np.where(self.laser.occupied(), 1.0, p)
+                if self.laser_gap_cells is not None:
+                    seen = self.laser.seen_free(self.laser_gap_cells)
+                    p = np.where(seen, p, np.maximum(p, 0.5))  # the laser has not seen it
             return p
         return self.laser.probability()
 

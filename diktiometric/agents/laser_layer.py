@@ -86,6 +86,16 @@ class LaserLayer:
     def known_free(self) -> np.ndarray:
         return self.logodds < self.config.free_logodds
 
+    def seen_free(self, gap_cells: int) -> np.ndarray:
+        """Known free, with the gaps between beams up to ``gap_cells`` wide closed (a
+        morphological closing): far from the table, rays 1° apart leave cells between them."""
+        free = self.known_free()
+        if gap_cells <= 0:
+            return free
+        from scipy import ndimage
+
+        return free | ndimage.binary_closing(free, iterations=gap_cells)  # not eroded at the border
+
     def probability(self) -> np.ndarray:
         return logodds_to_probability(self.logodds)
 

@@ -136,6 +136,9 @@ class ExploreConfig:
     # median pose error 0.011 m against 0.50 m.
     places: str = "ours"
     sonar_model: SonarModel = field(default_factory=SonarModel.fused)
+    # PP, with LASMAP, counts free only what the laser saw free too (Knowledge's
+    # laser_gap_cells: the gaps between beams it closes); None: the sonar's free alone.
+    pp_laser_gap_cells: int | None = 2
 
     def __post_init__(self) -> None:
         if self.strategy not in STRATEGIES:
@@ -148,6 +151,8 @@ class ExploreConfig:
             raise ConfigError("explore: max_cycles >= 1 and max_distance_m > 0")
         if self.max_time_s is not None and not self.max_time_s > 0:
             raise ConfigError("explore: max_time_s must be positive")
+        if self.pp_laser_gap_cells is not None and self.pp_laser_gap_cells < 0:
+            raise ConfigError("explore: pp_laser_gap_cells must be >= 0 or None")
         if self.coverage_every < 1:
             raise ConfigError("explore: coverage_every must be >= 1")
 
@@ -357,7 +362,9 @@ def explore_run(
         "sonmap": frozenset({"SONMAP"}),
         "frontier": frozenset({"SONMAP"}),
     }[config.strategy]
-    knowledge = Knowledge.create(spec, grid, planner, members, config.lasmap)
+    knowledge = Knowledge.create(
+        spec, grid, planner, members, config.lasmap, config.pp_laser_gap_cells
+    )
     knowledge.robot_xy = robot.true_pose[:2].copy()
     knowledge.T_world_robot = robot.true_pose.copy()
 
