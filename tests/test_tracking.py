@@ -210,3 +210,32 @@ def test_no_corners_loop_between_two_places_of_one_tracking_map():
     within = dataclasses.replace(MappingConfig().tracking, corner_loops_within_map=True)
     xy_within_m, th_within_rad = worst(MappingConfig(tracking=within))
     assert xy_within_m > 1.4 * xy_m and th_within_rad > th_rad
+
+
+def test_a_fit_with_few_inliers_is_doubted_and_the_headings_searched(tmp_path, monkeypatch):
+    """The office explored with seed 6 turns on the spot twice at its start: odometry then
+    puts the robot 0.6 m and 73° from where it stands (σ 24°), and the fit from there lands in
+    the 90° alias of the square junction with half its points matched. Doubted for its few
+    inliers, the headings are searched and the true pose, with nearly all of them, wins;
+    without the doubt the keyframe opens a place turned 90°, and so is every place after it."""
+    import diktiometric.map.mapping as mapping
+    from diktiometric.map.persistence import load_map
+    from diktiometric.runners.explore import ExploreConfig, explore_run
+    from sensors.geometry import wrap_angle
+
+    world = resolve_world("office")
+
+    def heading_error_deg(out) -> float:
+        """The third keyframe's heading in the map (the robot stands where it started)."""
+        explore_run(world, tmp_path / out, ExploreConfig(seed=6, max_cycles=3))
+        m = load_map(tmp_path / out / "map.json")
+        frames = m.world_frames(np.array([1.0, 1.0, 0.0]))
+        place = next(p for p in m.places if 2 in p.keyframes)
+        T = compose(frames[place.id], place.view_poses[place.keyframes.index(2)])
+        return float(np.rad2deg(wrap_angle(T[2])))
+
+    assert abs(heading_error_deg("doubt")) < 1.0
+    monkeypatch.setattr(mapping, "_doubted", lambda fit, tc: False)
+    assert abs(heading_error_deg("trusted")) > 80.0
+    with pytest.raises(ConfigError, match="search_below_inliers"):
+        TrackingConfig(search_below_inliers=1.5)

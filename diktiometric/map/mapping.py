@@ -397,10 +397,13 @@ class Mapper:
         fit = _register(pts, tr.cloud, T0a, P0a, cfg.registration, cfg.tracking)
         if fit.degenerate:
             return self._fit(place_id, fit.T_place_scan, fit.cov_tangent, fit.degenerate)
-        if not _agrees(fit, T0a, P0a, cfg.tracking.agree_chi2):
-            found = _heading_search(pts, tr.cloud, T0a, P0a, cfg.registration, cfg.tracking)
+        agrees = _agrees(fit, T0a, P0a, cfg.tracking.agree_chi2)
+        if not agrees or _doubted(fit, cfg.tracking):
+            start = fit if agrees else None
+            found = _heading_search(pts, tr.cloud, T0a, P0a, cfg.registration, cfg.tracking, start)
             if found is None:
-                return Fit(False, fit.res.reason or _disagreement(fit.res))
+                reason = "ambiguous: headings fit alike" if agrees else None
+                return Fit(False, reason or fit.res.reason or _disagreement(fit.res))
             fit = found
         return self._fit(place_id, fit.T_place_scan, fit.cov_tangent, fit.degenerate)
 
@@ -601,7 +604,15 @@ def _position_only(P: np.ndarray, sigma_theta_rad: float = 1e3) -> np.ndarray:
     return out
 
 
-def _heading_search(pts, cloud, T0a, P0a, reg, tc: TrackingConfig) -> _Registered | None:
+def _doubted(fit: _Registered, tc: TrackingConfig) -> bool:
+    """A usable fit with too few inliers for its pose to be trusted without the search."""
+    low = tc.search_below_inliers
+    return low is not None and fit.res.inlier_fraction < low
+
+
+def _heading_search(
+    pts, cloud, T0a, P0a, reg, tc: TrackingConfig, start: _Registered | None = None
+) -> _Registered | None:
     """The scan registered from headings ``search_step_rad`` apart within ``search_sigmas``
     of the prediction's heading σ, on either side (a turn on the spot can leave odometry's
     heading tens of degrees off, outside one fit's basin), the prediction's position alone held
@@ -609,11 +620,12 @@ def _heading_search(pts, cloud, T0a, P0a, reg, tc: TrackingConfig) -> _Registere
     usable here as from the prediction. The usable fit with the most inliers among those where
     the prediction allows (:func:`_agrees`); None if there is none, or if another pose is
     usable with nearly as many (an ambiguous place, e.g. a symmetric room: a wrong fit merged
-    into the tracking map would bend every later one)."""
+    into the tracking map would bend every later one). ``start``: the fit from the
+    prediction itself, when it is doubted (:func:`_doubted`), a candidate like the others."""
     half = min(tc.search_sigmas * float(np.sqrt(max(float(P0a[2, 2]), 0.0))), np.pi)
     n = int(half // tc.search_step_rad)
     P_pos = _position_only(P0a)
-    fits = []
+    fits = [] if start is None else [start]
     for j in [k for i in range(1, n + 1) for k in (i, -i)]:
         T = np.asarray(T0a, float).copy()
         T[2] = wrap_angle(T[2] + j * tc.search_step_rad)

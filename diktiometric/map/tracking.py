@@ -57,6 +57,12 @@ class TrackingConfig:
     search_agree_m: float = 0.05
     search_agree_rad: float = float(np.deg2rad(2.0))
     search_margin: float = 0.2
+    # A fit from the prediction with fewer inliers than this is doubted as well: the headings
+    # are searched, the fit among the candidates (odometry after turns on the spot can leave
+    # the heading 70° off, σ 24°, and the fit then lands in a 90° alias of a square junction
+    # with half its points matched: the office explored with seed 6). Real scans' good fits
+    # have more: on intel-raw 1 of 2613 fits falls under 0.7. None: no such doubt.
+    search_below_inliers: float | None = 0.7
     # A fit is kept only if its position agrees with the prediction's: d² (2 dof) under the
     # two covariances at most this (χ²(2) at 99.99 %; None: no check). See mapping._agrees.
     agree_chi2: float | None = 18.42
@@ -76,6 +82,8 @@ class TrackingConfig:
             v = getattr(self, name)
             if not (v > 0 and math.isfinite(v)):
                 raise ConfigError(f"TrackingConfig.{name} must be positive and finite, got {v}")
+        if self.search_below_inliers is not None and not 0 < self.search_below_inliers <= 1:
+            raise ConfigError("TrackingConfig.search_below_inliers must be in (0, 1] or None")
         if self.agree_chi2 is not None and not self.agree_chi2 > 0:
             raise ConfigError("TrackingConfig.agree_chi2 must be positive or None")
         if not (self.search_sigmas >= 0 and self.search_step_rad > 0):
