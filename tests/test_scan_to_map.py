@@ -183,3 +183,22 @@ def test_a_chain_of_scans_in_a_place_stays_on_the_true_path():
         place.add(transform_points(est, scan))
     err = between(truth[-1], est)
     assert np.hypot(err[0], err[1]) < 0.02 and abs(np.rad2deg(err[2])) < 0.2
+
+
+def test_sealed_batches_read_late_give_the_cloud_of_a_flush_after_each():
+    rng = np.random.default_rng(4)
+    batches = [rng.uniform(-3, 3, (60 + 10 * k, 2)) for k in range(5)]
+    eager, lazy = PlaceMap(0.05), PlaceMap(0.05)
+    for b in batches:
+        eager.add(b)
+        assert len(eager.points_xy) == len(eager)  # a flush after each batch
+        lazy.add_batch(b)
+    lazy.add_batch(batches[0])  # no new cell: an empty batch
+    assert len(lazy) == len(eager)
+    assert np.array_equal(lazy.points_xy, eager.points_xy)
+    assert np.array_equal(lazy.normals_xy, eager.normals_xy)
+    # Not the same as one flush of everything: a batch's normals are the map's after it.
+    once = PlaceMap(0.05)
+    for b in batches:
+        once.add(b)
+    assert not np.array_equal(once.normals_xy, eager.normals_xy)

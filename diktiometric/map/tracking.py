@@ -92,11 +92,12 @@ class TrackingConfig:
 
 
 def grow(cloud: PointMap, sizes: list[int], points_xy: np.ndarray) -> None:
-    """Add one batch of points to ``cloud`` and compute its normals now, recording the cloud's
-    size after it in ``sizes``: a point's normal depends on the map as it was when the point
-    arrived, so :func:`replay` of the batches rebuilds the cloud exactly."""
-    cloud.add(points_xy)
-    sizes.append(len(cloud.points_xy))  # points_xy flushes the batch (tree, normals)
+    """Add one batch of points to ``cloud``, sealed (``PointMap.add_batch``: its normals are
+    those of the map as it is after it, computed when the cloud is next read), recording the
+    cloud's size after it in ``sizes``: a point's normal depends on the map as it was when the
+    point arrived, so :func:`replay` of the batches rebuilds the cloud exactly."""
+    cloud.add_batch(points_xy)
+    sizes.append(len(cloud))
 
 
 def replay(cell_m: float, points_xy: np.ndarray, sizes: list[int]) -> PointMap:

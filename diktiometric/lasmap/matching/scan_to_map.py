@@ -133,7 +133,10 @@ class PlaceMap:
     With ``rebuild_fraction`` > 0 the registration's view (:meth:`matching_view`) waits until
     the points not yet in the tree reach that fraction of those in it: a tree rebuild costs
     more than a registration, and a scan's new cells are mostly at the edge of what the next
-    scan sees.
+    scan sees. :meth:`add_batch` instead seals its points: their normals are those of the map
+    as it stands after them, whatever is added before the next query, computed (with the
+    tree of that map) only when the cloud is next read — a cloud that is grown but not read
+    costs its voxel test alone.
     """
 
     def __init__(
@@ -151,6 +154,7 @@ class PlaceMap:
         self._xy = np.zeros((0, 2))
         self._n = np.zeros((0, 2))
         self._pending: list[np.ndarray] = []
+        self._sealed: list[int] = []  # len(_pending) after each sealed batch
         self._tree: cKDTree | None = None
         self._table: np.ndarray | None = None
         self._field: tuple | None = None
@@ -177,6 +181,14 @@ class PlaceMap:
         self._field = None
         return len(fresh)
 
+    def add_batch(self, points_place_xy: np.ndarray) -> int:
+        """:meth:`add`, the points sealed as one batch (see the class docstring): the map a
+        query reads is the one a flush after every batch would have built."""
+        n = self.add(points_place_xy)
+        if self._pending and (not self._sealed or self._sealed[-1] < len(self._pending)):
+            self._sealed.append(len(self._pending))
+        return n
+
     def matching_view(self) -> tuple[cKDTree, np.ndarray]:
         """``(tree, table)`` for registration, possibly without the latest points (see the
         class docstring)."""
@@ -186,13 +198,18 @@ class PlaceMap:
 
     def _flush(self) -> None:
         if self._pending:
-            new = np.vstack(self._pending)
-            self._pending = []
+            n = len(self._pending)
+            cuts = [0] + [c for c in self._sealed if c < n]
+            groups = [self._pending[a:b] for a, b in zip(cuts, [*cuts[1:], n], strict=True)]
+            self._pending, self._sealed = [], []
             self._n_pending = 0
             self._table = None
-            self._xy = np.vstack([self._xy, new])
-            self._tree = cKDTree(self._xy, balanced_tree=False)
-            self._n = np.vstack([self._n, normals_of(new, self._tree, self.normal_neighbours)])
+            for group in groups:
+                new = np.vstack(group)
+                self._xy = np.vstack([self._xy, new])
+                self._tree = cKDTree(self._xy, balanced_tree=False)
+                normals = normals_of(new, self._tree, self.normal_neighbours)
+                self._n = np.vstack([self._n, normals])
         elif self._tree is None:
             self._tree = cKDTree(self._xy, balanced_tree=False)
 
