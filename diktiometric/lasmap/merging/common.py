@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from diktiometric.lasmap.merging.topology import MergeTopology
-from diktiometric.lasmap.views import Corner, InternalRelation, LocalView
+from diktiometric.lasmap.views import Corner, CornerKind, InternalRelation, LocalView
 from sensors.errors import ConfigError
 from sensors.geometry import rot2, transform_points
 
@@ -84,6 +85,11 @@ def assemble_view(
     estimate widths; they constrain positions with them). Relations of both views are kept,
     renamed to the new ids, as the record of what was measured.
     """
+    # One array each for the positions and the symmetrised covariances; a corner holds its rows.
+    xy = np.array(corners_place_xy, dtype=float).reshape(-1, 2)
+    covs = np.asarray(corner_covs)
+    covs = 0.5 * (covs + covs.transpose(0, 2, 1))
+    nan = float("nan")
     corners = []
     for k, mc in enumerate(topology.corners):
         src = []
@@ -91,20 +97,13 @@ def assemble_view(
             src.append(place.corner(mc.place_id))
         if mc.view_id is not None:
             src.append(view.corner(mc.view_id))
-        real = [c for c in src if c.is_real and np.isfinite(c.width_var)]
-        best = min(real, key=lambda c: c.width_var) if real else src[0]
-        cov = 0.5 * (corner_covs[k] + corner_covs[k].T)
-        corners.append(
-            Corner(
-                id=mc.id,
-                xy=np.array(corners_place_xy[k], dtype=float),
-                cov=cov,
-                kind=mc.kind,
-                width_rad=best.width_rad if mc.kind.value != "ending" else float("nan"),
-                width_var=best.width_var if mc.kind.value != "ending" else float("nan"),
-                ending_reason=src[-1].ending_reason if mc.kind.value == "ending" else None,
-            )
-        )
+        if mc.kind is CornerKind.ENDING:
+            width, width_var, reason = nan, nan, src[-1].ending_reason
+        else:
+            real = [c for c in src if c.is_real and math.isfinite(c.width_var)]
+            best = min(real, key=lambda c: c.width_var) if real else src[0]
+            width, width_var, reason = best.width_rad, best.width_var, None
+        corners.append(Corner(mc.id, xy[k], covs[k], mc.kind, width, width_var, reason))
     relations = []
     for rels, to_new in (
         (place.relations, topology.place_to_new),
