@@ -784,8 +784,11 @@ class _ViewBuilder:
         var_along = (
             sigma_r**2 * (1 - cos_in**2) + (sigma_a * P.r[i]) ** 2 * cos_in**2 + gap * gap / 3.0
         )
-        nn = np.array([[ca * ca, ca * sa], [ca * sa, sa * sa]])
-        tt = np.array([[sa * sa, -ca * sa], [-ca * sa, ca * ca]])
-        cov = var_across * nn + var_along * tt
+        # var_across n nᵀ + var_along t tᵀ (n the line's normal, t its direction), entry by entry.
+        cc, cs, ss = ca * ca, ca * sa, sa * sa
+        off = var_across * cs + var_along * -cs
+        cov = np.array(
+            [[var_across * cc + var_along * ss, off], [off, var_across * ss + var_along * cc]]
+        )
         xy = np.array([x, y])
         return self.add(xy=xy, cov=cov, kind=CornerKind.ENDING, ending_reason=reason)

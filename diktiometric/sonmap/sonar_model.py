@@ -305,9 +305,10 @@ def scan_points(T_grid_robot: np.ndarray, scan: LaserScan) -> LaserPoints:
     near = np.hypot(d[..., 0], d[..., 1]) <= gap[None]  # NaN compares False
     w = near.astype(float)
     n_pts = 1.0 + w.sum(axis=0)
-    mean = (np.nan_to_num(xy) + (np.nan_to_num(nbr) * w[..., None]).sum(axis=0)) / n_pts[:, None]
-    e0 = np.nan_to_num(xy) - mean
-    e = np.nan_to_num(nbr) - mean[None]
+    xy0, nbr0 = np.nan_to_num(xy), np.nan_to_num(nbr)
+    mean = (xy0 + (nbr0 * w[..., None]).sum(axis=0)) / n_pts[:, None]
+    e0 = xy0 - mean
+    e = nbr0 - mean[None]
     sxx = e0[:, 0] ** 2 + (w * e[..., 0] ** 2).sum(axis=0)
     syy = e0[:, 1] ** 2 + (w * e[..., 1] ** 2).sum(axis=0)
     sxy = e0[:, 0] * e0[:, 1] + (w * e[..., 0] * e[..., 1]).sum(axis=0)
