@@ -669,11 +669,14 @@ def _explained_cells(
     laser_xy = laser.xy
     if laser_xy.size == 0 or not np.any(beams.echo):
         return np.zeros(beams.n, dtype=bool), np.zeros(0, dtype=np.int64), beams.echo.copy()
-    dx = laser_xy[None, :, 0] - beams.apex_xy[:, 0, None]
-    dy = laser_xy[None, :, 1] - beams.apex_xy[:, 1, None]
-    along = dx * beams.ux[:, None] + dy * beams.uy[:, None]
-    across = dy * beams.ux[:, None] - dx * beams.uy[:, None]
-    rng = np.where(beams.echo, beams.ranges_m, -np.inf)
+    # The beams with an echo only: a reading with none explains nothing and is no glass.
+    e = np.flatnonzero(beams.echo)
+    dx = laser_xy[None, :, 0] - beams.apex_xy[e, 0, None]
+    dy = laser_xy[None, :, 1] - beams.apex_xy[e, 1, None]
+    ux, uy = beams.ux[e, None], beams.uy[e, None]
+    along = dx * ux + dy * uy
+    across = dy * ux - dx * uy
+    rng = beams.ranges_m[e]
     rho = np.hypot(along, across)
     facing = np.abs(dx * laser.normal_xy[None, :, 0] + dy * laser.normal_xy[None, :, 1])
     in_cone = (along > 0) & (np.abs(across) <= along * math.tan(beams.beta_rad))
@@ -683,7 +686,8 @@ def _explained_cells(
     widened = (along > 0) & (
         np.abs(across) <= along * math.tan(beams.beta_rad) + model.explain_tolerance_m
     )
-    through = beams.echo & ~(widened & (rho <= rng[:, None] + model.explain_tolerance_m)).any(1)
+    through = np.zeros(beams.n, dtype=bool)
+    through[e] = ~(widened & (rho <= rng[:, None] + model.explain_tolerance_m)).any(1)
     near = (
         in_cone
         & (np.abs(rho - rng[:, None]) <= model.explain_tolerance_m)
@@ -692,6 +696,7 @@ def _explained_cells(
     beam, point = np.nonzero(near)
     if beam.size == 0:
         return np.zeros(beams.n, dtype=bool), np.zeros(0, dtype=np.int64), through
+    beam = e[beam]
     rows, cols = spec.cell_of(laser_xy[point])
     step = np.arange(-1, 2)
     rr = (rows[:, None] + np.repeat(step, 3)[None, :]).reshape(-1)
@@ -699,7 +704,9 @@ def _explained_cells(
     bb = np.repeat(beam, 9)
     ok = spec.inside(rr, cc)
     keys = bb[ok] * spec.size + rr[ok] * spec.shape[1] + cc[ok]
-    return near.any(axis=1), np.unique(keys), through
+    explained = np.zeros(beams.n, dtype=bool)
+    explained[e] = near.any(axis=1)
+    return explained, np.unique(keys), through
 
 
 def _occupied_arcs(
