@@ -182,8 +182,8 @@ class PlaceMap:
         return len(fresh)
 
     def add_batch(self, points_place_xy: np.ndarray) -> int:
-        """:meth:`add`, the points sealed as one batch (see the class docstring): the map a
-        query reads is the one a flush after every batch would have built."""
+        """:meth:`add`, the points sealed as one batch (see the class docstring): once flushed,
+        the cloud is the one a flush after every batch would have built."""
         n = self.add(points_place_xy)
         if self._pending and (not self._sealed or self._sealed[-1] < len(self._pending)):
             self._sealed.append(len(self._pending))
