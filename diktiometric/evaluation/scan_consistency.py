@@ -1,0 +1,119 @@
+"""How well a trajectory lays a log's scans onto each other: a check of the reference itself.
+
+A reference trajectory from a SLAM solution (not a survey) has errors of its own, at the
+scale of the relative-error goals. Where the reference misplaces a scan, its points sit off
+the walls the other scans draw; where an estimate does, the same. :func:`scan_consistency`
+measures it per scan: each scan's echo points placed by a trajectory, the distance of each to
+the nearest point of any *other* scan placed by the same trajectory (points with none within
+``radius_m`` not counted: they see what no other scan sees), and the median of those. The
+scans' own noise (about a centimetre for a SICK) is the floor; a misplaced scan is above it.
+
+``python -m diktiometric.evaluation.scan_consistency LOG ESTIMATE.tum REFERENCE.tum``: the scans
+both trajectories pose (paired by stamp), the median consistency of each, on how many scans
+the estimate lays the scan tighter, and the worst consecutive reference pairs (the relative
+error) with their scans' consistency under both (metres).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from diktiometric.evaluation.trajectory import DEFAULT_MAX_DT_S, associate, relative_errors
+from sensors.errors import ConfigError
+from sensors.geometry import transform_points
+
+
+def scan_consistency(
+    T_world_scan: np.ndarray, points_scan: list[np.ndarray], radius_m: float = 0.15, k: int = 16
+) -> np.ndarray:
+    """Per scan (N,): the median distance (m) of its points ``points_scan[i]`` (scan frame),
+    placed at ``T_world_scan[i]``, to the nearest point of another scan placed by the same
+    poses, over its points with such a neighbour within ``radius_m`` (NaN if none has one).
+    ``k``: nearest points looked at for one of another scan (a scan's own points crowd its
+    nearest)."""
+    T = np.asarray(T_world_scan, float).reshape(-1, 3)
+    if len(T) != len(points_scan):
+        raise ConfigError(f"scan_consistency: {len(T)} poses, {len(points_scan)} scans")
+    world = [
+        transform_points(T[i], np.asarray(p, float).reshape(-1, 2))
+        for i, p in enumerate(points_scan)
+    ]
+    owner = np.concatenate([np.full(len(w), i) for i, w in enumerate(world)])
+    xy = np.vstack(world)
+    dist, idx = cKDTree(xy).query(xy, k=min(k, len(xy)), distance_upper_bound=radius_m)
+    found = idx < len(xy)
+    other = found & (owner[np.minimum(idx, len(xy) - 1)] != owner[:, None])
+    first = np.argmax(other, axis=1)
+    has = other[np.arange(len(xy)), first]
+    d = np.where(has, dist[np.arange(len(xy)), first], np.nan)
+    out = np.full(len(T), np.nan)
+    for i in range(len(T)):
+        mine = d[owner == i]
+        mine = mine[np.isfinite(mine)]
+        if len(mine):
+            out[i] = float(np.median(mine))
+    return out
+
+
+def compare(log_path: str, estimate_tum: str, reference_tum: str, worst: int = 10) -> dict:
+    """The estimate's and the reference's consistency on the scans both pose, and the worst
+    consecutive reference pairs (see the module docstring)."""
+    from sensors.logs import open_log, read_tum
+
+    scans = [o for o in open_log(log_path).observations if o.scan is not None]
+    stamps = np.array([o.stamp_s for o in scans])
+    est_stamps, est = read_tum(estimate_tum)
+    ref_stamps, ref = read_tum(reference_tum)
+    i_ref, i_scan = associate(ref_stamps, stamps, DEFAULT_MAX_DT_S)
+    i_est, i_ref2 = associate(est_stamps, ref_stamps[i_ref], DEFAULT_MAX_DT_S)
+    i_ref, i_scan = i_ref[i_ref2], i_scan[i_ref2]
+    if len(i_ref) < 2:
+        raise ConfigError(f"{estimate_tum} and {reference_tum}: fewer than 2 scans posed by both")
+    points = []
+    for n in i_scan:
+        s = scans[n].scan
+        points.append(transform_points(s.T_robot_sensor, s.points_sensor_xy()))
+    P, Q = est[i_est], ref[i_ref]
+    c_est, c_ref = scan_consistency(P, points), scan_consistency(Q, points)
+    et, er = relative_errors(P, Q)
+    order = np.argsort(-et)[:worst]
+    both = np.isfinite(c_est) & np.isfinite(c_ref)
+    return {
+        "scans": len(points),
+        "median_consistency_m": {
+            "estimate": round(float(np.nanmedian(c_est)), 4),
+            "reference": round(float(np.nanmedian(c_ref)), 4),
+        },
+        "estimate_tighter_on": int(np.sum(c_est[both] < c_ref[both])),
+        "worst_pairs": [
+            {
+                "t_s": round(float(ref_stamps[i_ref[k]]), 2),
+                "rpe_m": round(float(et[k]), 4),
+                "rpe_deg": round(float(er[k]), 3),
+                "consistency_estimate_m": [round(float(c_est[j]), 4) for j in (k, k + 1)],
+                "consistency_reference_m": [round(float(c_ref[j]), 4) for j in (k, k + 1)],
+            }
+            for k in order
+        ],
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("log", help="the log whose scans are laid (CARMEN or run log)")
+    parser.add_argument("estimate", help="TUM trajectory, e.g. optimize's trajectory.tum")
+    parser.add_argument("reference", help="TUM reference trajectory")
+    parser.add_argument("--worst", type=int, default=10, help="worst reference pairs listed")
+    args = parser.parse_args(argv)
+    print(json.dumps(compare(args.log, args.estimate, args.reference, args.worst), indent=1))
+    return 0
+
+
+__all__ = ["compare", "scan_consistency"]
+
+if __name__ == "__main__":
+    raise SystemExit(main())
