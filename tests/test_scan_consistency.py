@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from diktiometric.evaluation.scan_consistency import scan_consistency
+from diktiometric.evaluation.scan_consistency import scan_consistency, self_registration
 from sensors.errors import ConfigError
-from sensors.geometry import inverse, transform_points
+from sensors.geometry import between, inverse, transform_points
 
 
 def _room_points(rng, n=400):
@@ -29,3 +29,17 @@ def test_a_misplaced_scan_stands_out_and_the_others_stay_at_the_noise():
 def test_one_pose_a_scan():
     with pytest.raises(ConfigError):
         scan_consistency(np.zeros((2, 3)), [np.zeros((5, 2))])
+
+
+def test_self_registration_puts_a_misplaced_scan_back_where_the_others_lay_it():
+    rng = np.random.default_rng(4)
+    T_true = np.array([[1.0, 1.0, 0.1], [2.0, 1.5, 0.5], [3.5, 2.0, -0.3], [4.5, 2.5, 1.0]])
+    scans = [transform_points(inverse(T), _room_points(rng)) for T in T_true]
+    T_bad = T_true.copy()
+    T_bad[2] += [0.05, -0.04, np.deg2rad(1.0)]
+    fitted = self_registration(T_bad, scans)
+    e = between(T_true[2], fitted[2])
+    assert np.hypot(e[0], e[1]) < 0.005 and abs(e[2]) < np.deg2rad(0.1)
+    for i in (0, 1, 3):  # the others, laid right, barely move (the misplaced scan is one of three)
+        e = between(T_true[i], fitted[i])
+        assert np.hypot(e[0], e[1]) < 0.02

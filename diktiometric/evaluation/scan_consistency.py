@@ -8,10 +8,19 @@ the nearest point of any *other* scan placed by the same trajectory (points with
 ``radius_m`` not counted: they see what no other scan sees), and the median of those. The
 scans' own noise (about a centimetre for a SICK) is the floor; a misplaced scan is above it.
 
+:func:`self_registration` asks the same with the registration of the refinement: each scan
+registered (``lasmap.matching.scan_to_map``, point-to-line) onto the other scans within
+``radius_m`` laid by the same trajectory, from its own pose; the fit's offset from that pose is
+how far the trajectory sets the scan off where its neighbours put it (a corridor's fit, whose
+offset along the corridor means nothing, not counted). The relative error of the moved poses
+against the unmoved ones is what that disagreement alone costs in the relative-error figure:
+for a reference, a part of any estimate's error against it that no estimate can remove.
+
 ``python -m diktiometric.evaluation.scan_consistency LOG ESTIMATE.tum REFERENCE.tum``: the scans
 both trajectories pose (paired by stamp), the median consistency of each, on how many scans
-the estimate lays the scan tighter, and the worst consecutive reference pairs (the relative
-error) with their scans' consistency under both (metres).
+the estimate lays the scan tighter, the self-registration offsets of each and the relative
+error they cost, and the worst consecutive reference pairs (the relative error) with their
+scans' consistency under both (metres, degrees).
 """
 
 from __future__ import annotations
@@ -23,8 +32,16 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from diktiometric.evaluation.trajectory import DEFAULT_MAX_DT_S, associate, relative_errors
+from diktiometric.lasmap.matching.scan_to_map import PlaceMap, ScanToMapConfig, register_scan
 from sensors.errors import ConfigError
-from sensors.geometry import transform_points
+from sensors.geometry import between, transform_points, wrap_angle
+
+# The refinement's registration (diktiometric.map.refine.RefineConfig.registration); a fit
+# whose information ratio is under MIN_RATIO is a corridor's.
+REGISTRATION = ScanToMapConfig(
+    gates_m=(0.5, 0.25, 0.1), min_inlier_fraction=0.5, max_rmse_m=0.05, min_information_ratio=0.0
+)
+MIN_RATIO = 0.1
 
 
 def scan_consistency(
@@ -59,6 +76,49 @@ def scan_consistency(
     return out
 
 
+def self_registration(
+    T_world_scan: np.ndarray,
+    points_scan: list[np.ndarray],
+    radius_m: float = 8.0,
+    config: ScanToMapConfig = REGISTRATION,
+) -> np.ndarray:
+    """Per scan (N, 3): the pose ``T_world_scan[i]`` the scan is registered at onto the other
+    scans within ``radius_m`` laid by the same poses (from its own), NaN where the fit is
+    refused or a corridor's (see the module docstring)."""
+    T = np.asarray(T_world_scan, float).reshape(-1, 3)
+    if len(T) != len(points_scan):
+        raise ConfigError(f"self_registration: {len(T)} poses, {len(points_scan)} scans")
+    world = [
+        transform_points(T[i], np.asarray(p, float).reshape(-1, 2))
+        for i, p in enumerate(points_scan)
+    ]
+    out = np.full_like(T, np.nan)
+    for i in range(len(T)):
+        near = np.flatnonzero(np.hypot(*(T[:, :2] - T[i, :2]).T) < radius_m)
+        others = PlaceMap()
+        for j in near[near != i]:
+            others.add(world[j])
+        fit = register_scan(points_scan[i], others, T[i], config)
+        if fit.accepted and fit.information_ratio >= MIN_RATIO:
+            out[i] = fit.T_place_scan
+    return out
+
+
+def _offsets(T: np.ndarray, fitted: np.ndarray, ok: np.ndarray) -> dict:
+    e = np.array([between(a, b) for a, b in zip(T[ok], fitted[ok], strict=True)])
+    d_m, d_deg = np.hypot(e[:, 0], e[:, 1]), np.abs(np.rad2deg(wrap_angle(e[:, 2])))
+    moved = np.where(ok[:, None], fitted, T)
+    et, er = relative_errors(moved, T)
+    return {
+        "offset_median_m": round(float(np.median(d_m)), 4),
+        "offset_mean_m": round(float(d_m.mean()), 4),
+        "offset_median_deg": round(float(np.median(d_deg)), 3),
+        "offset_mean_deg": round(float(d_deg.mean()), 3),
+        "rpe_of_moving_m": round(float(et.mean()), 4),
+        "rpe_of_moving_deg": round(float(er.mean()), 3),
+    }
+
+
 def compare(log_path: str, estimate_tum: str, reference_tum: str, worst: int = 10) -> dict:
     """The estimate's and the reference's consistency on the scans both pose, and the worst
     consecutive reference pairs (see the module docstring)."""
@@ -79,16 +139,25 @@ def compare(log_path: str, estimate_tum: str, reference_tum: str, worst: int = 1
         points.append(transform_points(s.T_robot_sensor, s.points_sensor_xy()))
     P, Q = est[i_est], ref[i_ref]
     c_est, c_ref = scan_consistency(P, points), scan_consistency(Q, points)
+    f_est, f_ref = self_registration(P, points), self_registration(Q, points)
+    fitted = np.isfinite(f_est[:, 0]) & np.isfinite(f_ref[:, 0])
     et, er = relative_errors(P, Q)
     order = np.argsort(-et)[:worst]
     both = np.isfinite(c_est) & np.isfinite(c_ref)
     return {
         "scans": len(points),
+        "rpe_m": round(float(et.mean()), 4),
+        "rpe_deg": round(float(er.mean()), 3),
         "median_consistency_m": {
             "estimate": round(float(np.nanmedian(c_est)), 4),
             "reference": round(float(np.nanmedian(c_ref)), 4),
         },
         "estimate_tighter_on": int(np.sum(c_est[both] < c_ref[both])),
+        "self_registered": int(fitted.sum()),
+        "self_registration": {
+            "estimate": _offsets(P, f_est, fitted),
+            "reference": _offsets(Q, f_ref, fitted),
+        },
         "worst_pairs": [
             {
                 "t_s": round(float(ref_stamps[i_ref[k]]), 2),
@@ -113,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-__all__ = ["compare", "scan_consistency"]
+__all__ = ["compare", "scan_consistency", "self_registration"]
 
 if __name__ == "__main__":
     raise SystemExit(main())
