@@ -16,11 +16,12 @@ offset along the corridor means nothing, not counted). The relative error of the
 against the unmoved ones is what that disagreement alone costs in the relative-error figure:
 for a reference, a part of any estimate's error against it that no estimate can remove.
 
-``python -m diktiometric.evaluation.scan_consistency LOG ESTIMATE.tum REFERENCE.tum``: the scans
-both trajectories pose (paired by stamp), the median consistency of each, on how many scans
-the estimate lays the scan tighter, the self-registration offsets of each and the relative
-error they cost, and the worst consecutive reference pairs (the relative error) with their
-scans' consistency under both (metres, degrees).
+``python -m diktiometric.evaluation.scan_consistency LOG ESTIMATE.tum [REFERENCE.tum]``
+(REFERENCE default: the log's own poses, a corrected log's): the scans both trajectories pose
+(paired by stamp), the median consistency of each, on how many scans the estimate lays tighter,
+the self-registration offsets of each and the relative error they cost, and the worst
+consecutive reference pairs (the relative error) with their scans' consistency under both
+(metres, degrees).
 """
 
 from __future__ import annotations
@@ -119,20 +120,29 @@ def _offsets(T: np.ndarray, fitted: np.ndarray, ok: np.ndarray) -> dict:
     }
 
 
-def compare(log_path: str, estimate_tum: str, reference_tum: str, worst: int = 10) -> dict:
+def compare(
+    log_path: str, estimate_tum: str, reference_tum: str | None = None, worst: int = 10
+) -> dict:
     """The estimate's and the reference's consistency on the scans both pose, and the worst
-    consecutive reference pairs (see the module docstring)."""
+    consecutive reference pairs (see the module docstring). ``reference_tum`` None: the log's
+    own reference poses (a corrected log's)."""
     from sensors.logs import open_log, read_tum
 
     scans = [o for o in open_log(log_path).observations if o.scan is not None]
     stamps = np.array([o.stamp_s for o in scans])
     est_stamps, est = read_tum(estimate_tum)
-    ref_stamps, ref = read_tum(reference_tum)
+    if reference_tum is None:
+        ref_stamps = np.array([o.stamp_s for o in scans if o.true_pose is not None])
+        ref = np.array([o.true_pose for o in scans if o.true_pose is not None]).reshape(-1, 3)
+    else:
+        ref_stamps, ref = read_tum(reference_tum)
     i_ref, i_scan = associate(ref_stamps, stamps, DEFAULT_MAX_DT_S)
     i_est, i_ref2 = associate(est_stamps, ref_stamps[i_ref], DEFAULT_MAX_DT_S)
     i_ref, i_scan = i_ref[i_ref2], i_scan[i_ref2]
     if len(i_ref) < 2:
-        raise ConfigError(f"{estimate_tum} and {reference_tum}: fewer than 2 scans posed by both")
+        raise ConfigError(
+            f"{estimate_tum} and {reference_tum or log_path}: fewer than 2 scans posed by both"
+        )
     points = []
     for n in i_scan:
         s = scans[n].scan
@@ -175,7 +185,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("log", help="the log whose scans are laid (CARMEN or run log)")
     parser.add_argument("estimate", help="TUM trajectory, e.g. optimize's trajectory.tum")
-    parser.add_argument("reference", help="TUM reference trajectory")
+    parser.add_argument(
+        "reference", nargs="?", default=None, help="TUM reference (default: the log's own poses)"
+    )
     parser.add_argument("--worst", type=int, default=10, help="worst reference pairs listed")
     args = parser.parse_args(argv)
     print(json.dumps(compare(args.log, args.estimate, args.reference, args.worst), indent=1))
