@@ -24,6 +24,10 @@ def test_a_misplaced_scan_stands_out_and_the_others_stay_at_the_noise():
     T_bad[2] += [0.05, -0.04, np.deg2rad(1.0)]
     c = scan_consistency(T_bad, scans)
     assert c[2] > 0.03 and np.all(np.delete(c, 2) < c[2])
+    # Against scans more than one apart only: scan 2 is still off scan 0's walls.
+    c = scan_consistency(T_bad, scans, min_gap=1)
+    assert c[2] > 0.04 and max(c[1], c[3]) < 0.02  # one other scan: its points ~2.5 cm apart
+    assert np.all(np.isnan(scan_consistency(T_bad, scans, min_gap=3)))
 
 
 def test_one_pose_a_scan():

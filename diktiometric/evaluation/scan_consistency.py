@@ -18,10 +18,11 @@ for a reference, a part of any estimate's error against it that no estimate can 
 
 ``python -m diktiometric.evaluation.scan_consistency LOG ESTIMATE.tum [REFERENCE.tum]``
 (REFERENCE default: the log's own poses, a corrected log's): the scans both trajectories pose
-(paired by stamp), the median consistency of each, on how many scans the estimate lays tighter,
-the self-registration offsets of each and the relative error they cost, and the worst
-consecutive reference pairs (the relative error) with their scans' consistency under both
-(metres, degrees).
+(paired by stamp), the median consistency of each, on how many scans the estimate lays tighter
+(also against other passes' scans only: more than ``ACROSS_PASSES`` apart, the revisits, where
+a warped trajectory misplaces a scan most), the self-registration offsets of each and the
+relative error they cost, and the worst consecutive reference pairs (the relative error) with
+their scans' consistency under both (metres, degrees).
 """
 
 from __future__ import annotations
@@ -43,16 +44,20 @@ REGISTRATION = ScanToMapConfig(
     gates_m=(0.5, 0.25, 0.1), min_inlier_fraction=0.5, max_rmse_m=0.05, min_information_ratio=0.0
 )
 MIN_RATIO = 0.1
+# Scans more than this many apart (in the order both pose) are another pass's.
+ACROSS_PASSES = 20
 
 
 def scan_consistency(
-    T_world_scan: np.ndarray, points_scan: list[np.ndarray], radius_m: float = 0.15, k: int = 16
+    T_world_scan: np.ndarray,
+    points_scan: list[np.ndarray],
+    radius_m: float = 0.15,
+    min_gap: int = 0,
 ) -> np.ndarray:
     """Per scan (N,): the median distance (m) of its points ``points_scan[i]`` (scan frame),
-    placed at ``T_world_scan[i]``, to the nearest point of another scan placed by the same
-    poses, over its points with such a neighbour within ``radius_m`` (NaN if none has one).
-    ``k``: nearest points looked at for one of another scan (a scan's own points crowd its
-    nearest)."""
+    placed at ``T_world_scan[i]``, to the nearest point of another scan ``j`` placed by the
+    same poses, ``|i - j| > min_gap`` (e.g. 20: other passes only, the revisits), over its
+    points with such a neighbour within ``radius_m`` (NaN if none has one)."""
     T = np.asarray(T_world_scan, float).reshape(-1, 3)
     if len(T) != len(points_scan):
         raise ConfigError(f"scan_consistency: {len(T)} poses, {len(points_scan)} scans")
@@ -60,20 +65,23 @@ def scan_consistency(
         transform_points(T[i], np.asarray(p, float).reshape(-1, 2))
         for i, p in enumerate(points_scan)
     ]
-    owner = np.concatenate([np.full(len(w), i) for i, w in enumerate(world)])
-    xy = np.vstack(world)
-    dist, idx = cKDTree(xy).query(xy, k=min(k, len(xy)), distance_upper_bound=radius_m)
-    found = idx < len(xy)
-    other = found & (owner[np.minimum(idx, len(xy) - 1)] != owner[:, None])
-    first = np.argmax(other, axis=1)
-    has = other[np.arange(len(xy)), first]
-    d = np.where(has, dist[np.arange(len(xy)), first], np.nan)
+    empty = np.array([np.inf, np.inf, -np.inf, -np.inf])
+    box = np.array([np.r_[w.min(0), w.max(0)] if len(w) else empty for w in world])
     out = np.full(len(T), np.nan)
-    for i in range(len(T)):
-        mine = d[owner == i]
-        mine = mine[np.isfinite(mine)]
-        if len(mine):
-            out[i] = float(np.median(mine))
+    for i, w in enumerate(world):
+        # The scans whose points can lie within radius_m of this one's (boxes overlapping).
+        near = np.all(box[:, :2] <= box[i, 2:] + radius_m, axis=1) & np.all(
+            box[:, 2:] >= box[i, :2] - radius_m, axis=1
+        )
+        near &= np.abs(np.arange(len(T)) - i) > min_gap
+        if not len(w) or not near.any():
+            continue
+        d, _ = cKDTree(np.vstack([world[j] for j in np.flatnonzero(near)])).query(
+            w, distance_upper_bound=radius_m
+        )
+        d = d[np.isfinite(d)]
+        if len(d):
+            out[i] = float(np.median(d))
     return out
 
 
@@ -149,6 +157,8 @@ def compare(
         points.append(transform_points(s.T_robot_sensor, s.points_sensor_xy()))
     P, Q = est[i_est], ref[i_ref]
     c_est, c_ref = scan_consistency(P, points), scan_consistency(Q, points)
+    x_est, x_ref = (scan_consistency(T, points, min_gap=ACROSS_PASSES) for T in (P, Q))
+    across = np.isfinite(x_est) & np.isfinite(x_ref)
     f_est, f_ref = self_registration(P, points), self_registration(Q, points)
     fitted = np.isfinite(f_est[:, 0]) & np.isfinite(f_ref[:, 0])
     et, er = relative_errors(P, Q)
@@ -163,6 +173,12 @@ def compare(
             "reference": round(float(np.nanmedian(c_ref)), 4),
         },
         "estimate_tighter_on": int(np.sum(c_est[both] < c_ref[both])),
+        "across_passes": {
+            "scans": int(across.sum()),
+            "estimate_median_m": round(float(np.median(x_est[across])), 4),
+            "reference_median_m": round(float(np.median(x_ref[across])), 4),
+            "estimate_tighter_on": int(np.sum(x_est[across] < x_ref[across])),
+        },
         "self_registered": int(fitted.sum()),
         "self_registration": {
             "estimate": _offsets(P, f_est, fitted),
