@@ -748,3 +748,69 @@ def test_pp_moves_a_blocked_goal_to_an_open_cell_it_can_reach():
     got = pp.plan_to(goal, tolerance_m=0.6)
     assert got["reachable"]
     assert got["goal_xy"][1] > 2.55  # above the case, not on the island inside it
+
+
+def test_stand_points_read_the_whole_grid_masks_from_windows():
+    """``stand_points`` asks ``clear_stands``' masks only at the maxima and at the cells round
+    them, from windows of the grid: on random grids (sonar cells unsensed, free and occupied,
+    the laser's free cells and obstacles, three resolutions and radii) every answer is the
+    whole-grid masks', and each stand is the nearest clear cell in sight of its maximum (by
+    squared distance, row, column) found from those masks cell by cell."""
+    from scipy import ndimage
+
+    from diktiometric.planner import PlannerConfig
+    from diktiometric.sonmap.occupancy import GridSpec, OccupancyGrid
+    from diktiometric.sonmap.strategy import (
+        Seen,
+        SonmapConfig,
+        _Room,
+        clear_stands,
+        stand_points,
+    )
+
+    rng = np.random.default_rng(7)
+    for trial in range(24):
+        res, radius, margin, standoff = [
+            (0.05, 0.25, 0.1, 1.5),
+            (0.1, 0.3, 0.0, 1.0),
+            (0.03, 0.1, 0.05, 0.5),
+        ][trial % 3]
+        shape = tuple(int(n) for n in rng.integers(30, 90, 2))
+        g = OccupancyGrid(GridSpec((0.0, 0.0), res, shape))
+        blobs = ndimage.gaussian_filter(rng.random(shape), rng.uniform(0.7, 3.0))
+        q = np.quantile(blobs, rng.uniform(0.2, 0.7))
+        g.logodds[:] = np.where(blobs > q + 0.02, 3.0, np.where(blobs < q, -3.0, 0.0))
+        seen = None
+        if trial % 2:
+            obstacles = rng.random(shape) < (0.01 if trial % 4 == 1 else 0.0)
+            seen = Seen(rng.random(shape) < rng.uniform(0.0, 0.5), obstacles)
+        planner = PlannerConfig(robot_radius_m=radius)
+        config = SonmapConfig(clear_margin_m=margin, standoff_m=standoff)
+        clear, open_ = clear_stands(g, margin, planner, seen)
+        room = _Room(g, margin, planner, seen)
+        rr, cc = np.nonzero(np.ones(shape, dtype=bool))
+        assert np.array_equal(room.clear_at(rr, cc), clear[rr, cc])
+        assert all(room.open_at(r, c) == open_[r, c] for r, c in zip(rr[::7], cc[::7], strict=True))
+        assert room.full is None  # answered from the windows throughout
+
+        reach = rng.random(shape) < 0.8
+        rows, cols = np.nonzero(rng.random(shape) < 0.01)
+        through = g.probability() < planner.occupied_thresh
+        k = int(np.ceil(standoff / res))
+        expected = []
+        for r, c in zip(rows, cols, strict=True):
+            if open_[r, c]:
+                expected.append((r, c))
+                continue
+            best = None
+            for cr, cc_ in zip(*np.nonzero(clear & reach), strict=True):
+                d2 = (cr - r) ** 2 + (cc_ - c) ** 2
+                if d2 > k * k or (best is not None and (d2, cr, cc_) >= best):
+                    continue
+                t = np.linspace(0.0, 1.0, 2 * k + 2)
+                lr = np.rint(cr + (r - cr) * t).astype(int)
+                lc = np.rint(cc_ + (c - cc_) * t).astype(int)
+                if through[lr, lc].all():
+                    best = (d2, cr, cc_)
+            expected.append(None if best is None else best[1:])
+        assert stand_points(g, reach, rows, cols, config, planner, seen) == expected

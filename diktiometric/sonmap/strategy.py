@@ -384,26 +384,158 @@ def clear_stands(
     from scipy import ndimage
 
     res = grid.spec.resolution_m
+    unsensed, seen_occupied, occupied = _room_cells(grid, planner, seen)
+    # Distances from each cell centre to the nearest such cell's edge (as build_costmap).
+    unsensed_m = ndimage.distance_transform_edt(~unsensed, sampling=res) - res / 2
+    obstacle_m = near_m = None
+    if seen_occupied is not None:
+        obstacle_m = ndimage.distance_transform_edt(~seen_occupied, sampling=res) - res / 2
+    if occupied is not None:
+        near_m = ndimage.distance_transform_edt(~occupied, sampling=res) - res / 2
+    return _room(unsensed_m, obstacle_m, near_m, planner.robot_radius_m + margin_m, planner)
+
+
+def _room_cells(
+    grid: OccupancyGrid, planner: PlannerConfig, seen: Seen | None
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """:func:`clear_stands`' cells (boolean masks): the unsensed, the obstacles ``seen`` and
+    all obstacles (None: there are none)."""
     p = grid.probability()
     occupied = p >= planner.occupied_thresh
     sensed = (p < planner.free_thresh) | occupied
+    seen_occupied = None
     if seen is not None:
         sensed |= seen.free | seen.occupied
         occupied = occupied | seen.occupied
-    # Distances from each cell centre to the nearest such cell's edge (as build_costmap).
-    unsensed_m = ndimage.distance_transform_edt(sensed, sampling=res) - res / 2
-    radius_m = planner.robot_radius_m + margin_m
+        seen_occupied = seen.occupied if seen.occupied.any() else None
+    return ~sensed, seen_occupied, occupied if occupied.any() else None
+
+
+def _room(
+    unsensed_m: np.ndarray,
+    obstacle_m: np.ndarray | None,
+    near_m: np.ndarray | None,
+    radius_m: float,
+    planner: PlannerConfig,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`clear_stands`' ``clear`` and ``open_`` from the distances (m) to the nearest
+    unsensed cell, obstacle ``seen`` and obstacle (None: no such obstacle), ``radius_m`` the
+    robot's grown radius. Non-decreasing in every distance."""
     clear = unsensed_m >= radius_m
-    if seen is not None and seen.occupied.any():
-        obstacle = ndimage.distance_transform_edt(~seen.occupied, sampling=res) - res / 2
-        clear &= obstacle >= planner.robot_radius_m
-    if not occupied.any():
+    if obstacle_m is not None:
+        clear &= obstacle_m >= planner.robot_radius_m
+    if near_m is None:
         return clear, np.ones_like(clear)
-    near_m = ndimage.distance_transform_edt(~occupied, sampling=res) - res / 2
     # In the open, but not within the robot's radius of an obstacle: its centre cannot stand
     # there (a maximum beside the face of a box the laser has seen, far from the robot).
     roomy = near_m >= planner.robot_radius_m
     return clear, clear | ((unsensed_m + near_m >= 2 * radius_m) & roomy)
+
+
+class _Room:
+    """:func:`clear_stands`' masks at the cells asked for, the same values without its
+    whole-grid distance transforms: each distance comes from the cells within ``cap`` cells of
+    the cells asked for (a window's feature transform, exact squared cell distances n), and
+    is bounded by the values ``distance_transform_edt`` computes for n (its float steps for
+    every split of n into two squares: which split its tie-breaking picks is not known), or
+    from below by ``cap + 1`` cells beyond the window. ``_room`` is monotone in every
+    distance, so where it gives the same answer at both bounds that is :func:`clear_stands`'
+    answer; where it does not (a sum of distances on its threshold within rounding), or when
+    no cell is unsensed (the transform of a grid without a zero is not a distance), the masks
+    are those of :func:`clear_stands` itself from then on."""
+
+    def __init__(
+        self, grid: OccupancyGrid, margin_m: float, planner: PlannerConfig, seen: Seen | None
+    ) -> None:
+        self.grid, self.margin_m, self.planner, self.seen = grid, margin_m, planner, seen
+        self.res = grid.spec.resolution_m
+        self.radius_m = planner.robot_radius_m + margin_m
+        self.cells = _room_cells(grid, planner, seen)
+        self.full = None if self.cells[0].any() else self._whole()
+
+    def _whole(self) -> tuple[np.ndarray, np.ndarray]:
+        return clear_stands(self.grid, self.margin_m, self.planner, self.seen)
+
+    def _bounds(
+        self, cells: np.ndarray | None, rows: np.ndarray, cols: np.ndarray, cap: int
+    ) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """Bounds (m, as clear_stands': less half a cell) on the distance from cells (rows,
+        cols) to the nearest of ``cells`` (None: none anywhere)."""
+        if cells is None:
+            return None, None
+        from scipy import ndimage
+
+        h, w = cells.shape
+        r0, c0 = max(int(rows.min()) - cap, 0), max(int(cols.min()) - cap, 0)
+        r1, c1 = min(int(rows.max()) + cap + 1, h), min(int(cols.max()) + cap + 1, w)
+        window = cells[r0:r1, c0:c1]
+        beyond = (cap + 1) ** 2
+        if window.any():
+            fr, fc = ndimage.distance_transform_edt(
+                ~window, return_distances=False, return_indices=True
+            )
+            dr = fr[rows - r0, cols - c0] + r0 - rows
+            dc = fc[rows - r0, cols - c0] + c0 - cols
+            n = dr.astype(np.int64) ** 2 + dc.astype(np.int64) ** 2
+        else:
+            n = np.full(rows.shape, beyond + 1, dtype=np.int64)
+        low, high = _edt_values(self.res, beyond)
+        inside = n <= beyond
+        lo = np.where(inside, low[np.minimum(n, beyond)], (cap + 1) * self.res * (1 - 1e-9))
+        hi = np.where(inside, high[np.minimum(n, beyond)], np.inf)
+        return lo - self.res / 2, hi - self.res / 2
+
+    def _ask(self, rows: np.ndarray, cols: np.ndarray, cap: int, with_open: bool):
+        unsensed, seen_occupied, occupied = self.cells
+        u, o = self._bounds(unsensed, rows, cols, cap), self._bounds(seen_occupied, rows, cols, cap)
+        near = self._bounds(occupied, rows, cols, cap) if with_open else (None, None)
+        lo = _room(u[0], o[0], near[0], self.radius_m, self.planner)
+        hi = _room(u[1], o[1], near[1], self.radius_m, self.planner)
+        at = 1 if with_open else 0
+        if np.array_equal(lo[at], hi[at]):
+            return lo[at]
+        self.full = self._whole()
+        return self.full[at][rows, cols]
+
+    def open_at(self, r: int, c: int) -> bool:
+        """``open_`` at cell (r, c)."""
+        if self.full is not None:
+            return bool(self.full[1][r, c])
+        # Room for the disk: distances up to its diameter (and a cell) count.
+        cap = int(math.ceil(2 * self.radius_m / self.res)) + 2
+        return bool(self._ask(np.array([r]), np.array([c]), cap, True)[0])
+
+    def clear_at(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """``clear`` at cells (rows, cols)."""
+        if self.full is not None:
+            return self.full[0][rows, cols]
+        cap = int(math.ceil(self.radius_m / self.res)) + 2
+        return self._ask(rows, cols, cap, False)
+
+
+@functools.lru_cache(maxsize=8)
+def _edt_values(res: float, n_max: int) -> tuple[np.ndarray, np.ndarray]:
+    """The least and the greatest value ``distance_transform_edt(..., sampling=res)`` gives
+    a cell whose nearest zero is n squared cells away, for n up to ``n_max`` (index n; its
+    steps: each offset times res, squared, summed, the square root), over every split of n
+    into two squares (0 where n has none: never asked)."""
+    k = int(math.isqrt(n_max))
+    a, b = np.meshgrid(np.arange(k + 1), np.arange(k + 1), indexing="ij")
+    keep = a * a + b * b <= n_max
+    a, b = a[keep], b[keep]
+    dt = np.stack([a, b]).astype(np.float64)
+    dt *= res
+    np.multiply(dt, dt, dt)
+    value = np.sqrt(np.add.reduce(dt, axis=0))
+    n = a * a + b * b
+    low = np.full(n_max + 1, np.inf)
+    high = np.zeros(n_max + 1)
+    np.minimum.at(low, n, value)
+    np.maximum.at(high, n, value)
+    low[np.isinf(low)] = 0.0
+    for arr in (low, high):
+        arr.flags.writeable = False
+    return low, high
 
 
 def stand_points(
@@ -432,34 +564,49 @@ def _stand_points(
     planner: PlannerConfig,
     seen: Seen | None,
 ) -> Iterator[tuple[int, int] | None]:
-    """:func:`stand_points` one maximum at a time, as they are asked for."""
+    """:func:`stand_points` one maximum at a time, as they are asked for. The cells round a
+    maximum are tried nearest first (by squared distance, row, column: the order of the
+    choice), a ring at a time: ``clear_stands``' masks are asked for a ring's cells only."""
     spec = grid.spec
-    clear, open_ = clear_stands(grid, config.clear_margin_m or 0.0, planner, seen)
-    clear &= reach
+    room = _Room(grid, config.clear_margin_m or 0.0, planner, seen)
     through = grid.probability() < planner.occupied_thresh
     k = int(math.ceil(config.standoff_m / spec.resolution_m))
     t = np.linspace(0.0, 1.0, 2 * k + 2)
+    rings = [k]  # squared-distance rings, halving inwards: 7, 15, 30 cells
+    while rings[0] > 8:
+        rings.insert(0, rings[0] // 2)
     for r, c in zip(rows, cols, strict=True):
         r, c = int(r), int(c)
-        if open_[r, c]:
+        if room.open_at(r, c):
             yield r, c
             continue
         r0, c0 = max(r - k, 0), max(c - k, 0)
-        rr, cc = np.nonzero(clear[r0 : r + k + 1, c0 : c + k + 1])
+        rr, cc = np.nonzero(reach[r0 : r + k + 1, c0 : c + k + 1])
         rr, cc = rr + r0, cc + c0
         d2 = (rr - r) ** 2 + (cc - c) ** 2
         near = d2 <= k * k
         rr, cc, d2 = rr[near], cc[near], d2[near]
-        # Cells along each line, from the candidate to the maximum, all seen through.
-        lr = np.rint(rr[:, None] + (r - rr)[:, None] * t[None, :]).astype(np.int64)
-        lc = np.rint(cc[:, None] + (c - cc)[:, None] * t[None, :]).astype(np.int64)
-        seen = through[lr, lc].all(axis=1)
-        rr, cc, d2 = rr[seen], cc[seen], d2[seen]
-        if not len(rr):
-            yield None
-            continue
-        i = np.lexsort((cc, rr, d2))[0]
-        yield int(rr[i]), int(cc[i])
+        order = np.lexsort((cc, rr, d2))
+        rr, cc, d2 = rr[order], cc[order], d2[order]
+        found, start = None, 0
+        for ring in rings:
+            stop = int(np.searchsorted(d2, ring * ring, side="right"))
+            if stop == start:
+                continue
+            sr, sc = rr[start:stop], cc[start:stop]
+            start = stop
+            ok = room.clear_at(sr, sc)
+            sr, sc = sr[ok], sc[ok]
+            if not len(sr):
+                continue
+            # Cells along each line, from the candidate to the maximum, all seen through.
+            lr = np.rint(sr[:, None] + (r - sr)[:, None] * t[None, :]).astype(np.int64)
+            lc = np.rint(sc[:, None] + (c - sc)[:, None] * t[None, :]).astype(np.int64)
+            sight = np.flatnonzero(through[lr, lc].all(axis=1))
+            if len(sight):
+                found = int(sr[sight[0]]), int(sc[sight[0]])
+                break
+        yield found
 
 
 @dataclass(frozen=True)
