@@ -814,3 +814,47 @@ def test_stand_points_read_the_whole_grid_masks_from_windows():
                     best = (d2, cr, cc_)
             expected.append(None if best is None else best[1:])
         assert stand_points(g, reach, rows, cols, config, planner, seen) == expected
+
+
+def test_lasmap_clearance_from_windows_is_the_clearance_maps():
+    """``clearance_at_least`` decides from the laser obstacles within a few cells of the
+    points what the laser layer's clearance (and obstacle distance) compared with the bound
+    would: on random laser layers (obstacles, free and unknown cells, none at all) at points
+    inside and outside the grid, for bounds on and between cell distances, without reading
+    the layer's whole-grid maps."""
+    from diktiometric.agents.laser_layer import LaserLayer
+    from diktiometric.lasmap.strategy import clearance_at_least
+    from diktiometric.sonmap.occupancy import GridSpec
+
+    class Counted(LaserLayer):
+        reads = 0
+
+        def clearance_m(self, points_xy):
+            Counted.reads += 1
+            return super().clearance_m(points_xy)
+
+        def obstacle_clearance_m(self, points_xy):
+            Counted.reads += 1
+            return super().obstacle_clearance_m(points_xy)
+
+    rng = np.random.default_rng(3)
+    for trial in range(20):
+        spec = GridSpec((-1.0, 0.5), 0.05, tuple(int(n) for n in rng.integers(20, 80, 2)))
+        layer = Counted(spec)
+        density = 0.0 if trial % 5 == 0 else rng.uniform(0.002, 0.05)
+        occupied = rng.random(spec.shape) < density
+        layer.logodds[:] = np.where(occupied, 3.0, np.where(rng.random(spec.shape) < 0.7, -2, 0))
+        lo, hi = (
+            np.array(spec.origin_xy) - 0.3,
+            np.array(spec.origin_xy) + spec.resolution_m * (np.array(spec.shape[::-1]) + 6),
+        )
+        points = rng.uniform(lo, hi, (200, 2))
+        for min_m in (0.3, 0.25, 0.125, 0.2 * np.sqrt(2) - 0.025, 0.0):
+            for known_free in (True, False):
+                got = clearance_at_least(layer, points, min_m, known_free)
+                if known_free:
+                    expected = LaserLayer.clearance_m(layer, points) >= min_m
+                else:
+                    expected = LaserLayer.obstacle_clearance_m(layer, points) >= min_m
+                assert np.array_equal(got, expected)
+    assert Counted.reads == 0

@@ -25,7 +25,7 @@ from diktiometric.agents.knowledge import CONTACT_M, Knowledge
 from diktiometric.agents.negotiation import NegotiationConfig, Proposal, Review
 from diktiometric.agents.queues import Message
 from diktiometric.agents.scheduler import Agent
-from diktiometric.lasmap.strategy import nearness, viewpoints
+from diktiometric.lasmap.strategy import clearance_at_least, nearness, viewpoints
 from diktiometric.sonmap.strategy import Seen, SonmapConfig, SonmapReviewer, choose_stand
 
 log = logging.getLogger(__name__)
@@ -230,7 +230,7 @@ class LasmapAgent(RepresentationAgent):
     def review(self, proposal: Proposal) -> Review:
         xy = np.asarray(proposal.target_xy)
         radius = self.k.planner.robot_radius_m
-        if self.k.laser.obstacle_clearance_m(xy[None, :])[0] < radius:
+        if not clearance_at_least(self.k.laser, xy[None, :], radius, known_free=False)[0]:
             return Review(
                 proposal.proposal_id,
                 self.name,
@@ -242,7 +242,11 @@ class LasmapAgent(RepresentationAgent):
             return Review(proposal.proposal_id, self.name, float(proposal.preference))
         pending = self.k.chains.pending()
         near = [e for e in pending if float(np.hypot(*(e.xy - xy))) <= self.config.sight_m]
-        seen = sum(bool(self.k.laser.in_sight(xy[None, :], e.xy, 0.15)[0]) for e in near)
+        seen = 0  # endings in sight, up to three (the score's cap)
+        for e in near:
+            seen += bool(self.k.laser.in_sight(xy[None, :], e.xy, 0.15)[0])
+            if seen == 3:
+                break
         # As for its own viewpoints, LASMAP prefers what lies near the robot.
         near_robot = nearness(float(np.hypot(*(xy - self.k.robot_xy))))
         return Review(
@@ -253,7 +257,7 @@ class LasmapAgent(RepresentationAgent):
         for r in (0.3, 0.5, 0.8):
             phi = np.linspace(0.0, 2 * np.pi, 16, endpoint=False)
             ring = xy + r * np.column_stack([np.cos(phi), np.sin(phi)])
-            ok = self.k.laser.clearance_m(ring) >= self.k.chains.config.clearance_m
+            ok = clearance_at_least(self.k.laser, ring, self.k.chains.config.clearance_m)
             if ok.any():
                 p = ring[int(np.flatnonzero(ok)[0])]
                 return (float(p[0]), float(p[1]))

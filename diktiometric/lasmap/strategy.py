@@ -28,6 +28,8 @@ from typing import Protocol
 import numpy as np
 
 from diktiometric.lasmap.views import LocalView
+from diktiometric.sonmap.gridspec import GridSpec
+from diktiometric.sonmap.nearest import distance_bounds
 from sensors.errors import ConfigError
 from sensors.geometry import transform_points
 
@@ -78,11 +80,25 @@ class EndingCorner:
 
 
 class FreeSpace(Protocol):
-    """LASMAP's knowledge of where the robot may stand (the laser's free space)."""
+    """LASMAP's knowledge of where the robot may stand (the laser's free space) on the cells
+    of ``spec``."""
+
+    spec: GridSpec
+
+    def occupied(self) -> np.ndarray:
+        """The known obstacles (a boolean mask of the cells)."""
+
+    def known_free(self) -> np.ndarray:
+        """The cells known free (a boolean mask)."""
 
     def clearance_m(self, points_xy: np.ndarray) -> np.ndarray:
-        """Distance (N,) from each point to the nearest known obstacle; 0 where not known
-        free (or outside)."""
+        """Distance (N,) from each point to the nearest known obstacle (from its cell's
+        centre to the obstacle cell's edge: ``distance_transform_edt`` less half a cell); 0
+        where not known free (or outside)."""
+
+    def obstacle_clearance_m(self, points_xy: np.ndarray) -> np.ndarray:
+        """Distance (N,) from each point to the nearest known obstacle, known free or not
+        (infinite outside)."""
 
     def in_sight(self, from_xy: np.ndarray, to_xy: np.ndarray, stop_short_m: float) -> np.ndarray:
         """(N,) True where nothing known blocks the straight line from each ``from_xy`` (N, 2)
@@ -287,6 +303,41 @@ def nearness(distance_m):
     return 1.0 / (1.0 + distance_m / NEAR_SCALE_M)
 
 
+def clearance_at_least(
+    free: FreeSpace, points_xy: np.ndarray, min_m: float, known_free: bool = True
+) -> np.ndarray:
+    """``free.clearance_m(points_xy) >= min_m`` (``known_free`` False: the distance to the
+    nearest known obstacle whether the cell is known free or not, infinite outside), bool
+    (N,), without the whole grid's distance transform: from the obstacles within a few cells
+    of the points (:func:`~diktiometric.sonmap.nearest.distance_bounds`); from the clearance
+    itself where the bounds do not decide."""
+    spec = free.spec
+    res = spec.resolution_m
+    rows, cols = spec.cell_of(points_xy)
+    inside = spec.inside(rows, cols)
+    lo = np.full(len(rows), 0.0 if known_free else np.inf)
+    hi = lo.copy()
+    occupied = free.occupied()
+    if inside.any():
+        r, c = rows[inside], cols[inside]
+        if occupied.any():
+            cap = max(int(math.ceil(min_m / res)) + 2, 0)
+            d_lo, d_hi = distance_bounds(occupied, r, c, cap, res)
+            d_lo, d_hi = d_lo - res / 2, d_hi - res / 2
+        else:
+            d_lo = d_hi = np.full(len(r), np.inf)
+        if known_free:
+            kf = free.known_free()[r, c]
+            d_lo, d_hi = np.where(kf, d_lo, 0.0), np.where(kf, d_hi, 0.0)
+        lo[inside], hi[inside] = d_lo, d_hi
+    at_least = lo >= min_m
+    if np.array_equal(at_least, hi >= min_m):
+        return at_least
+    if known_free:
+        return free.clearance_m(points_xy) >= min_m
+    return free.obstacle_clearance_m(points_xy) >= min_m
+
+
 def viewpoints(
     ending: EndingCorner,
     free: FreeSpace,
@@ -303,7 +354,7 @@ def viewpoints(
     ring = np.column_stack([np.cos(phi), np.sin(phi)])
     cands = np.concatenate([ending.xy + r * ring for r in config.view_distances_m])
     dirs = np.tile(ring, (len(config.view_distances_m), 1))
-    ok = free.clearance_m(cands) >= config.clearance_m
+    ok = clearance_at_least(free, cands, config.clearance_m)
     if not ok.any():
         return []
     cands, dirs = cands[ok], dirs[ok]
@@ -378,6 +429,7 @@ __all__ = [
     "EndingCorner",
     "FreeSpace",
     "LasmapStrategyConfig",
+    "clearance_at_least",
     "closed_polygons",
     "viewpoints",
 ]

@@ -61,6 +61,7 @@ from typing import NamedTuple
 import numpy as np
 
 from diktiometric.planner import PlannerConfig, build_costmap, nearest_open, reachable_mask
+from diktiometric.sonmap.nearest import distance_bounds
 from diktiometric.sonmap.occupancy import OccupancyGrid, entropy_bits
 from sensors.errors import ConfigError
 
@@ -434,15 +435,13 @@ def _room(
 
 class _Room:
     """:func:`clear_stands`' masks at the cells asked for, the same values without its
-    whole-grid distance transforms: each distance comes from the cells within ``cap`` cells of
-    the cells asked for (a window's feature transform, exact squared cell distances n), and
-    is bounded by the values ``distance_transform_edt`` computes for n (its float steps for
-    every split of n into two squares: which split its tie-breaking picks is not known), or
-    from below by ``cap + 1`` cells beyond the window. ``_room`` is monotone in every
-    distance, so where it gives the same answer at both bounds that is :func:`clear_stands`'
-    answer; where it does not (a sum of distances on its threshold within rounding), or when
-    no cell is unsensed (the transform of a grid without a zero is not a distance), the masks
-    are those of :func:`clear_stands` itself from then on."""
+    whole-grid distance transforms: each distance is bounded from the cells within ``cap``
+    cells of those asked for (:func:`~diktiometric.sonmap.nearest.distance_bounds`).
+    ``_room`` is monotone in every distance, so where it gives the same answer at both bounds
+    that is :func:`clear_stands`' answer; where it does not (a sum of distances on its
+    threshold within rounding), or when no cell is unsensed (the transform of a grid without
+    a zero is no distance), the masks are those of :func:`clear_stands` itself from then
+    on."""
 
     def __init__(
         self, grid: OccupancyGrid, margin_m: float, planner: PlannerConfig, seen: Seen | None
@@ -463,26 +462,7 @@ class _Room:
         cols) to the nearest of ``cells`` (None: none anywhere)."""
         if cells is None:
             return None, None
-        from scipy import ndimage
-
-        h, w = cells.shape
-        r0, c0 = max(int(rows.min()) - cap, 0), max(int(cols.min()) - cap, 0)
-        r1, c1 = min(int(rows.max()) + cap + 1, h), min(int(cols.max()) + cap + 1, w)
-        window = cells[r0:r1, c0:c1]
-        beyond = (cap + 1) ** 2
-        if window.any():
-            fr, fc = ndimage.distance_transform_edt(
-                ~window, return_distances=False, return_indices=True
-            )
-            dr = fr[rows - r0, cols - c0] + r0 - rows
-            dc = fc[rows - r0, cols - c0] + c0 - cols
-            n = dr.astype(np.int64) ** 2 + dc.astype(np.int64) ** 2
-        else:
-            n = np.full(rows.shape, beyond + 1, dtype=np.int64)
-        low, high = _edt_values(self.res, beyond)
-        inside = n <= beyond
-        lo = np.where(inside, low[np.minimum(n, beyond)], (cap + 1) * self.res * (1 - 1e-9))
-        hi = np.where(inside, high[np.minimum(n, beyond)], np.inf)
+        lo, hi = distance_bounds(cells, rows, cols, cap, self.res)
         return lo - self.res / 2, hi - self.res / 2
 
     def _ask(self, rows: np.ndarray, cols: np.ndarray, cap: int, with_open: bool):
@@ -511,31 +491,6 @@ class _Room:
             return self.full[0][rows, cols]
         cap = int(math.ceil(self.radius_m / self.res)) + 2
         return self._ask(rows, cols, cap, False)
-
-
-@functools.lru_cache(maxsize=8)
-def _edt_values(res: float, n_max: int) -> tuple[np.ndarray, np.ndarray]:
-    """The least and the greatest value ``distance_transform_edt(..., sampling=res)`` gives
-    a cell whose nearest zero is n squared cells away, for n up to ``n_max`` (index n; its
-    steps: each offset times res, squared, summed, the square root), over every split of n
-    into two squares (0 where n has none: never asked)."""
-    k = int(math.isqrt(n_max))
-    a, b = np.meshgrid(np.arange(k + 1), np.arange(k + 1), indexing="ij")
-    keep = a * a + b * b <= n_max
-    a, b = a[keep], b[keep]
-    dt = np.stack([a, b]).astype(np.float64)
-    dt *= res
-    np.multiply(dt, dt, dt)
-    value = np.sqrt(np.add.reduce(dt, axis=0))
-    n = a * a + b * b
-    low = np.full(n_max + 1, np.inf)
-    high = np.zeros(n_max + 1)
-    np.minimum.at(low, n, value)
-    np.maximum.at(high, n, value)
-    low[np.isinf(low)] = 0.0
-    for arr in (low, high):
-        arr.flags.writeable = False
-    return low, high
 
 
 def stand_points(
