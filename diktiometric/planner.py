@@ -13,15 +13,18 @@ heuristic is the octile distance, admissible because every factor is at least 1.
 
 from __future__ import annotations
 
+import functools
 import heapq
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from diktiometric.sonmap.gridspec import GridSpec
 from diktiometric.sonmap.mapio import FREE_THRESH, OCCUPIED_THRESH
+from diktiometric.sonmap.nearest import edt_values
 from sensors.errors import ConfigError
 
 log = logging.getLogger(__name__)
@@ -52,16 +55,34 @@ class PlannerConfig:
 
 @dataclass(frozen=True, eq=False)
 class Costmap:
-    """What the search reads: ``blocked`` and ``factor`` (>= 1) per cell, ``[row, col]``."""
+    """What the search reads: ``blocked`` and ``factor`` (>= 1) per cell, ``[row, col]``.
+    ``factor`` is built on first use from ``distance`` (metres from each cell centre to the
+    nearest occupied cell's edge, a whole-grid transform): reachability and the nearest open
+    cell read ``blocked`` alone."""
 
     spec: GridSpec
     blocked: np.ndarray
-    factor: np.ndarray
     occupied: np.ndarray
     unknown: np.ndarray
     config: PlannerConfig
+    distance: Callable[[], np.ndarray] = field(repr=False)
     # The padded flat lists the search reads, built on first use and reused by later plans.
     _search_lists: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def factor(self) -> np.ndarray:
+        if "factor_grid" not in self._search_lists:
+            config = self.config
+            clearance = self.distance() - config.robot_radius_m
+            factor = np.ones(self.blocked.shape)
+            if config.near_distance_m > 0 and config.near_cost > 0:
+                near = np.clip(1.0 - clearance / config.near_distance_m, 0.0, 1.0)
+                factor += config.near_cost * near**2
+            if config.allow_unknown:
+                factor += np.where(self.unknown, config.unknown_cost, 0.0)
+            factor.flags.writeable = False
+            self._search_lists["factor_grid"] = factor
+        return self._search_lists["factor_grid"]
 
     def search_lists(self) -> dict:
         """What :func:`plan` reads, on the grid padded by one blocked cell (flat indices, no
@@ -185,8 +206,11 @@ def build_costmap(
     ``reuse``: a costmap built before from a grid of the same content (same spec and config)
     is returned again, and the distance transform of an occupied mask seen before is reused
     (one negotiation round builds several costmaps of one grid: SONMAP's stand, its reviews,
-    PP's knowledge); False builds anew, as after a grid update. A costmap's arrays are
-    read-only: it may be shared."""
+    PP's knowledge); the inflation is then a dilation of the occupied cells by the offsets
+    the transform puts within the radius (:func:`_inflated`: the same cells), and the
+    transform is built only when a search first reads ``factor``. False builds anew, the
+    inflation from the transform, as after a grid update. A costmap's arrays are read-only:
+    it may be shared."""
     p = np.asarray(probability, dtype=float)
     if p.shape != spec.shape:
         raise ConfigError(f"planner: probability shape {p.shape} is not the grid's {spec.shape}")
@@ -200,26 +224,80 @@ def _build_costmap(
 ) -> Costmap:
     occupied = p >= config.occupied_thresh
     unknown = ~occupied & (p > config.free_thresh)
+    for a in (occupied, unknown):
+        a.flags.writeable = False
     res = spec.resolution_m
+    inflated = None
     if not occupied.any():
-        dist = np.full(p.shape, np.inf)
+        distance = functools.partial(np.full, p.shape, np.inf)
+        inflated = occupied
     elif reuse:
-        dist = _recall(_RECENT_DISTANCES, occupied, res, lambda: _obstacle_distance(occupied, res))
+
+        def distance() -> np.ndarray:
+            return _recall(
+                _RECENT_DISTANCES, occupied, res, lambda: _obstacle_distance(occupied, res)
+            )
+
+        inflated = _inflated(occupied, res, config.robot_radius_m)
     else:
         dist = _obstacle_distance(occupied, res)
-    blocked = occupied | (dist < config.robot_radius_m)
-    clearance = dist - config.robot_radius_m
-    factor = np.ones(p.shape)
-    if config.near_distance_m > 0 and config.near_cost > 0:
-        near = np.clip(1.0 - clearance / config.near_distance_m, 0.0, 1.0)
-        factor += config.near_cost * near**2
-    if config.allow_unknown:
-        factor += np.where(unknown, config.unknown_cost, 0.0)
-    else:
-        blocked = blocked | unknown
-    for a in (blocked, factor, occupied, unknown):
-        a.flags.writeable = False
-    return Costmap(spec, blocked, factor, occupied, unknown, config)
+
+        def distance() -> np.ndarray:
+            return dist
+
+    if inflated is None:
+        inflated = occupied | (distance() < config.robot_radius_m)
+    blocked = inflated if config.allow_unknown else inflated | unknown
+    blocked.flags.writeable = False
+    return Costmap(spec, blocked, occupied, unknown, config, distance)
+
+
+def _inflated(occupied: np.ndarray, res: float, radius_m: float) -> np.ndarray | None:
+    """``occupied | (_obstacle_distance(occupied, res) < radius_m)`` without the transform:
+    the occupied cells dilated by the offsets whose distance is under ``radius_m`` (the
+    transform's value of every squared cell distance n, :func:`_inflation_bound`); None when
+    an n's value is on the bound within the transform's rounding (the transform decides)."""
+    n_star = _inflation_bound(res, radius_m)
+    if n_star is None:
+        return None
+    from scipy import ndimage
+
+    # The disk's rows: offsets (dr, dc) with dr^2 + dc^2 < n_star, a run of columns a row.
+    reach = math.isqrt(n_star - 1)
+    rows_n = occupied.shape[0]
+    out = np.zeros_like(occupied)
+    runs: dict[int, np.ndarray] = {}
+    for dr in range(-reach, reach + 1):
+        half = math.isqrt(n_star - 1 - dr * dr)
+        if half not in runs:
+            runs[half] = ndimage.maximum_filter1d(
+                occupied.view(np.uint8), 2 * half + 1, axis=1, mode="constant", cval=0
+            ).view(bool)
+        run = runs[half]
+        if dr >= 0:
+            out[: rows_n - dr] |= run[dr:]
+        else:
+            out[-dr:] |= run[: rows_n + dr]
+    return out
+
+
+@functools.lru_cache(maxsize=8)
+def _inflation_bound(res: float, radius_m: float) -> int | None:
+    """The least squared cell distance n whose distance (the transform's value less half a
+    cell) is not under ``radius_m`` — every smaller one's is — or None when some n's value
+    may fall either side (its splits into two squares round differently across the bound)."""
+    cap = int(math.ceil((radius_m + res) / res)) + 2
+    low, high = edt_values(res, cap * cap)
+    n_star = None
+    for n in range(cap * cap + 1):
+        if n and high[n] == 0.0:
+            continue  # no sum of two squares: no cell is n away
+        under_lo, under_hi = low[n] - res / 2 < radius_m, high[n] - res / 2 < radius_m
+        if under_lo != under_hi or (n_star is not None and under_lo):
+            return None
+        if not under_lo and n_star is None:
+            n_star = n
+    return n_star
 
 
 def _obstacle_distance(occupied: np.ndarray, res: float) -> np.ndarray:

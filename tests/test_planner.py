@@ -289,3 +289,30 @@ def test_compiled_astar_on_windows_is_the_whole_grids_search(monkeypatch, margin
         assert np.array_equal(a.path_xy, w.path_xy) and a.cost == w.cost
         reachable += a.reachable
     assert reachable >= 20
+
+
+def test_inflation_by_dilation_is_the_transforms():
+    """A reused costmap inflates the occupied cells by a dilation with the offsets the
+    distance transform puts within the robot's radius, and builds the transform behind
+    ``factor`` only when it is read: on random grids (three resolutions, radii between and
+    on cell distances — one whose bound a squared cell distance's two splits round either
+    side of, where the transform decides — none occupied) ``blocked`` and ``factor`` are
+    those built anew from the transform, bit for bit."""
+    from diktiometric.planner import _inflation_bound
+    from diktiometric.sonmap.nearest import edt_values
+
+    rng = np.random.default_rng(11)
+    split = edt_values(0.05, 100)[1][85] - 0.025  # 85 = 2^2 + 9^2 = 6^2 + 7^2
+    assert _inflation_bound(0.05, split) is None
+    radii = (0.0, 0.1, 0.225, 0.25, 0.3, split)
+    for trial in range(18):
+        res = (0.05, 0.1, 0.03)[trial % 3]
+        spec = GridSpec((0.0, 0.0), res, tuple(int(n) for n in rng.integers(20, 90, 2)))
+        p = np.where(rng.random(spec.shape) < (0.0 if trial == 4 else 0.03), 0.9, 0.1)
+        p[rng.random(spec.shape) < 0.2] = 0.5
+        config = PlannerConfig(robot_radius_m=radii[trial % 6], allow_unknown=trial % 2 == 1)
+        fresh = build_costmap(p, spec, config, reuse=False)
+        reused = build_costmap(p, spec, config)
+        assert np.array_equal(reused.blocked, fresh.blocked)
+        assert np.array_equal(reused.factor, fresh.factor)
+        assert not reused.blocked.flags.writeable and not reused.factor.flags.writeable

@@ -1,11 +1,12 @@
 """The distance from a few cells to the nearest cell of a mask, as the whole grid's distance
-transform would give it, from a window of the mask round them.
+transform would give it, from the mask round them.
 
 ``scipy.ndimage.distance_transform_edt(~mask, sampling=res)`` gives a cell the distance to
 the mask cell it picks as nearest: for that cell's offset (dr, dc),
 ``sqrt((dr res)^2 + (dc res)^2)`` in floats. The squared cell distance n = dr^2 + dc^2 of
 the nearest mask cell is found exactly from the mask within ``cap`` cells of the cells asked
-for (a feature transform of that window); which offset of that n the whole grid's transform
+for (each cell's square of neighbours, or, for many cells side by side, a feature transform
+of the window round them); which offset of that n the whole grid's transform
 picks (25 = 5^2 + 0^2 = 3^2 + 4^2) depends on its tie-breaking, and the float values of two
 such offsets may differ in the last bit. :func:`distance_bounds` gives the least and the
 greatest value the transform can give the cell: a decision monotone in the distance that
@@ -26,27 +27,39 @@ def distance_bounds(
     """Bounds (lo, hi), metres, on ``distance_transform_edt(~mask, sampling=resolution_m)``
     at cells (``rows``, ``cols``; ``mask`` must hold a cell: the transform of a grid without
     one is no distance). A nearest mask cell more than ``cap`` cells away in a row or column
-    is beyond the window: lo is then ``cap + 1`` cells (less a rounding margin), hi infinite."""
+    is beyond what is searched: lo is then ``cap + 1`` cells (less a rounding margin), hi
+    infinite."""
     from scipy import ndimage
 
     h, w = mask.shape
+    beyond = (cap + 1) ** 2  # no cell farther in a row or column is nearer
     r0, c0 = max(int(rows.min()) - cap, 0), max(int(cols.min()) - cap, 0)
     r1, c1 = min(int(rows.max()) + cap + 1, h), min(int(cols.max()) + cap + 1, w)
+    side = 2 * cap + 1
     window = mask[r0:r1, c0:c1]
-    beyond = (cap + 1) ** 2  # no cell outside the window is nearer
-    if not window.any():
-        n = np.full(rows.shape, beyond + 1, dtype=np.int64)
-    elif rows.size == 1:  # one cell: its nearest directly
+    if rows.size == 1:  # one cell: its nearest directly
         wr, wc = np.nonzero(window)
-        n = np.array([((wr + r0 - rows[0]) ** 2 + (wc + c0 - cols[0]) ** 2).min()])
-    else:
+        n = np.array(
+            [((wr + r0 - rows[0]) ** 2 + (wc + c0 - cols[0]) ** 2).min(initial=beyond + 1)]
+        )
+    elif rows.size * side * side <= 8 * window.size:
+        # Few cells, or far apart: each one's square of neighbours.
+        d = np.arange(-cap, cap + 1)
+        rr = rows[:, None, None] + d[None, :, None]
+        cc = cols[:, None, None] + d[None, None, :]
+        hit = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
+        hit &= mask[np.clip(rr, 0, h - 1), np.clip(cc, 0, w - 1)]
+        n = np.where(hit, d[:, None] ** 2 + d[None, :] ** 2, beyond + 1).min(axis=(1, 2))
+    elif not window.any():
+        n = np.full(rows.shape, beyond + 1, dtype=np.int64)
+    else:  # many cells side by side: the feature transform of the window round them
         fr, fc = ndimage.distance_transform_edt(
             ~window, return_distances=False, return_indices=True
         )
         dr = (fr[rows - r0, cols - c0] + r0 - rows).astype(np.int64)
         dc = (fc[rows - r0, cols - c0] + c0 - cols).astype(np.int64)
         n = dr * dr + dc * dc
-    low, high = _edt_values(resolution_m, beyond)
+    low, high = edt_values(resolution_m, beyond)
     inside = n <= beyond
     at = np.minimum(n, beyond)
     # The transform's value is within a few ulps of sqrt(n) res: far above this bound.
@@ -56,7 +69,7 @@ def distance_bounds(
 
 
 @functools.lru_cache(maxsize=8)
-def _edt_values(resolution_m: float, n_max: int) -> tuple[np.ndarray, np.ndarray]:
+def edt_values(resolution_m: float, n_max: int) -> tuple[np.ndarray, np.ndarray]:
     """The least and the greatest value ``distance_transform_edt(..., sampling=resolution_m)``
     gives a cell whose nearest zero is n squared cells away, index n up to ``n_max``, over
     every split of n into two squares (its steps: each offset times the resolution, squared,
@@ -80,4 +93,4 @@ def _edt_values(resolution_m: float, n_max: int) -> tuple[np.ndarray, np.ndarray
     return low, high
 
 
-__all__ = ["distance_bounds"]
+__all__ = ["distance_bounds", "edt_values"]
