@@ -56,9 +56,10 @@ class PlannerConfig:
 @dataclass(frozen=True, eq=False)
 class Costmap:
     """What the search reads: ``blocked`` and ``factor`` (>= 1) per cell, ``[row, col]``.
-    ``factor`` is built on first use from ``distance`` (metres from each cell centre to the
-    nearest occupied cell's edge, a whole-grid transform): reachability and the nearest open
-    cell read ``blocked`` alone."""
+    ``factor`` is built from ``distance`` (metres from each cell centre to the nearest
+    occupied cell's edge, a whole-grid transform) when the costmap is priced (:meth:`price`,
+    ``build_costmap``'s default) or first read: reachability and the nearest open cell read
+    ``blocked`` alone."""
 
     spec: GridSpec
     blocked: np.ndarray
@@ -71,6 +72,11 @@ class Costmap:
 
     @property
     def factor(self) -> np.ndarray:
+        self.price()
+        return self._search_lists["factor_grid"]
+
+    def price(self) -> None:
+        """Build ``factor`` (once)."""
         if "factor_grid" not in self._search_lists:
             config = self.config
             clearance = self.distance() - config.robot_radius_m
@@ -82,7 +88,6 @@ class Costmap:
                 factor += np.where(self.unknown, config.unknown_cost, 0.0)
             factor.flags.writeable = False
             self._search_lists["factor_grid"] = factor
-        return self._search_lists["factor_grid"]
 
     def search_lists(self) -> dict:
         """What :func:`plan` reads, on the grid padded by one blocked cell (flat indices, no
@@ -200,27 +205,33 @@ def build_costmap(
     spec: GridSpec,
     config: PlannerConfig = PlannerConfig(),
     reuse: bool = True,
+    priced: bool = True,
 ) -> Costmap:
     """Classify, inflate and price the grid for :func:`plan`.
 
     ``reuse``: a costmap built before from a grid of the same content (same spec and config)
     is returned again, and the distance transform of an occupied mask seen before is reused
     (one negotiation round builds several costmaps of one grid: SONMAP's stand, its reviews,
-    PP's knowledge); the inflation is then a dilation of the occupied cells by the offsets
-    the transform puts within the radius (:func:`_inflated`: the same cells), and the
-    transform is built only when a search first reads ``factor``. False builds anew, the
-    inflation from the transform, as after a grid update. A costmap's arrays are read-only:
-    it may be shared."""
+    PP's knowledge); False builds anew, as after a grid update. ``priced`` False (with
+    ``reuse``), for a reader of ``blocked`` alone (reachability, the nearest open cell): the
+    inflation is a dilation of the occupied cells by the offsets the transform puts within
+    the radius (:func:`_inflated`: the same cells), and the transform behind ``factor`` is
+    built only if a search reads it. A costmap's arrays are read-only: it may be shared."""
     p = np.asarray(probability, dtype=float)
     if p.shape != spec.shape:
         raise ConfigError(f"planner: probability shape {p.shape} is not the grid's {spec.shape}")
     if not reuse:
         return _build_costmap(p, spec, config, reuse)
-    return _recall(_RECENT_COSTMAPS, p, (spec, config), lambda: _build_costmap(p, spec, config))
+    costmap = _recall(
+        _RECENT_COSTMAPS, p, (spec, config), lambda: _build_costmap(p, spec, config, True, priced)
+    )
+    if priced:
+        costmap.price()
+    return costmap
 
 
 def _build_costmap(
-    p: np.ndarray, spec: GridSpec, config: PlannerConfig, reuse: bool = True
+    p: np.ndarray, spec: GridSpec, config: PlannerConfig, reuse: bool, priced: bool = True
 ) -> Costmap:
     occupied = p >= config.occupied_thresh
     unknown = ~occupied & (p > config.free_thresh)
@@ -231,7 +242,7 @@ def _build_costmap(
     if not occupied.any():
         distance = functools.partial(np.full, p.shape, np.inf)
         inflated = occupied
-    elif reuse:
+    elif reuse and not priced:
 
         def distance() -> np.ndarray:
             return _recall(
@@ -240,7 +251,12 @@ def _build_costmap(
 
         inflated = _inflated(occupied, res, config.robot_radius_m)
     else:
-        dist = _obstacle_distance(occupied, res)
+        if reuse:
+            dist = _recall(
+                _RECENT_DISTANCES, occupied, res, lambda: _obstacle_distance(occupied, res)
+            )
+        else:
+            dist = _obstacle_distance(occupied, res)
 
         def distance() -> np.ndarray:
             return dist
@@ -249,7 +265,10 @@ def _build_costmap(
         inflated = occupied | (distance() < config.robot_radius_m)
     blocked = inflated if config.allow_unknown else inflated | unknown
     blocked.flags.writeable = False
-    return Costmap(spec, blocked, occupied, unknown, config, distance)
+    costmap = Costmap(spec, blocked, occupied, unknown, config, distance)
+    if priced:
+        costmap.price()
+    return costmap
 
 
 def _inflated(occupied: np.ndarray, res: float, radius_m: float) -> np.ndarray | None:

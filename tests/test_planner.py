@@ -292,9 +292,10 @@ def test_compiled_astar_on_windows_is_the_whole_grids_search(monkeypatch, margin
 
 
 def test_inflation_by_dilation_is_the_transforms():
-    """A reused costmap inflates the occupied cells by a dilation with the offsets the
+    """An unpriced costmap inflates the occupied cells by a dilation with the offsets the
     distance transform puts within the robot's radius, and builds the transform behind
-    ``factor`` only when it is read: on random grids (three resolutions, radii between and
+    ``factor`` only when it is read (a priced one of the same grid is the same costmap): on
+    random grids (three resolutions, radii between and
     on cell distances — one whose bound a squared cell distance's two splits round either
     side of, where the transform decides — none occupied) ``blocked`` and ``factor`` are
     those built anew from the transform, bit for bit."""
@@ -312,7 +313,9 @@ def test_inflation_by_dilation_is_the_transforms():
         p[rng.random(spec.shape) < 0.2] = 0.5
         config = PlannerConfig(robot_radius_m=radii[trial % 6], allow_unknown=trial % 2 == 1)
         fresh = build_costmap(p, spec, config, reuse=False)
-        reused = build_costmap(p, spec, config)
+        reused = build_costmap(p, spec, config, priced=False)
         assert np.array_equal(reused.blocked, fresh.blocked)
+        assert "factor_grid" not in reused._search_lists
+        assert build_costmap(p, spec, config) is reused
         assert np.array_equal(reused.factor, fresh.factor)
         assert not reused.blocked.flags.writeable and not reused.factor.flags.writeable

@@ -26,6 +26,7 @@ from diktiometric.agents.negotiation import NegotiationConfig, Proposal, Review
 from diktiometric.agents.queues import Message
 from diktiometric.agents.scheduler import Agent
 from diktiometric.lasmap.strategy import clearance_at_least, nearness, viewpoints
+from diktiometric.planner import build_costmap
 from diktiometric.sonmap.strategy import Seen, SonmapConfig, SonmapReviewer, choose_stand
 
 log = logging.getLogger(__name__)
@@ -325,6 +326,7 @@ class SonmapAgent(RepresentationAgent):
         self._reach = None
         self._stood = None
         self._review = None
+        self._grid_costmap = None
         self._peaks: dict[str, np.ndarray] = {}  # proposal key -> the maximum it serves
         self.readings = np.zeros(knowledge.spec.shape, dtype=np.int32)
         self._last_logodds = knowledge.grid.logodds.copy()
@@ -351,9 +353,15 @@ class SonmapAgent(RepresentationAgent):
 
     def _T_standing(self) -> np.ndarray:
         """The robot's pose for the grid's reachability: moved to the nearest open cell when
-        the grid's costmap holds its own cell blocked (else nothing would be reachable)."""
-        xy = self.k.standing(self.k.grid_costmap())
-        return np.array([xy[0], xy[1], self.k.T_world_robot[2]])
+        the grid's costmap holds its own cell blocked (else nothing would be reachable). The
+        costmap is built once per state of the knowledge, unpriced: only its blocked cells
+        are read."""
+        k = self.k
+        if self._grid_costmap is None or self._grid_costmap[0] != k.version:
+            cm = build_costmap(k.grid.probability(), k.spec, k.planner, priced=False)
+            self._grid_costmap = (k.version, cm)
+        xy = k.standing(self._grid_costmap[1])
+        return np.array([xy[0], xy[1], k.T_world_robot[2]])
 
     def _gain_map(self) -> tuple[np.ndarray, float]:
         """The information gain of every cell: the entropy a visit can reduce within

@@ -229,7 +229,7 @@ def stand_mask(
     within ``escape_m``. Empty when there is none."""
     free_p = min(planner.free_thresh, 1.0 / (1.0 + math.exp(config.stand_logodds)))
     strict = replace(planner, allow_unknown=False, free_thresh=free_p)
-    costmap = build_costmap(grid.probability(), grid.spec, strict)
+    costmap = build_costmap(grid.probability(), grid.spec, strict, priced=False)
     start = nearest_open(costmap, np.asarray(T_grid_robot, dtype=float)[:2], escape_m)
     if start is None:
         return np.zeros(grid.spec.shape, dtype=bool)
@@ -595,7 +595,9 @@ class SonmapReviewer:
         self.planner = planner
         self.spec = grid.spec
         self.prob = grid.probability()
-        self.costmap = build_costmap(self.prob, self.spec, replace(planner, allow_unknown=True))
+        self.costmap = build_costmap(
+            self.prob, self.spec, replace(planner, allow_unknown=True), priced=False
+        )
         self.reach = reachable_mask(self.costmap, np.asarray(T_grid_robot, dtype=float)[:2])
         self._nearest: tuple[np.ndarray, np.ndarray] | None = None
 
