@@ -249,7 +249,13 @@ def _build_costmap(
                 _RECENT_DISTANCES, occupied, res, lambda: _obstacle_distance(occupied, res)
             )
 
-        inflated = _inflated(occupied, res, config.robot_radius_m)
+        radius_m = config.robot_radius_m
+        inflated = _recall(
+            _RECENT_INFLATIONS,
+            occupied,
+            (res, radius_m),
+            lambda: _inflated(occupied, res, radius_m),
+        )
     else:
         if reuse:
             dist = _recall(
@@ -329,10 +335,12 @@ def _obstacle_distance(occupied: np.ndarray, res: float) -> np.ndarray:
     return dist
 
 
-# The last few costmaps and distance transforms built, found again by their input's content.
+# The last few costmaps, distance transforms and inflations built, found again by their
+# input's content.
 RECENT = 4
 _RECENT_COSTMAPS: list = []
 _RECENT_DISTANCES: list = []
+_RECENT_INFLATIONS: list = []
 
 
 def _recall(recent: list, array: np.ndarray, key, build):
