@@ -385,7 +385,7 @@ def clear_stands(
     from scipy import ndimage
 
     res = grid.spec.resolution_m
-    unsensed, seen_occupied, occupied = _room_cells(grid, planner, seen)
+    unsensed, seen_occupied, occupied = _room_cells(grid.probability(), planner, seen)
     # Distances from each cell centre to the nearest such cell's edge (as build_costmap).
     unsensed_m = ndimage.distance_transform_edt(~unsensed, sampling=res) - res / 2
     obstacle_m = near_m = None
@@ -397,11 +397,10 @@ def clear_stands(
 
 
 def _room_cells(
-    grid: OccupancyGrid, planner: PlannerConfig, seen: Seen | None
+    p: np.ndarray, planner: PlannerConfig, seen: Seen | None
 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
-    """:func:`clear_stands`' cells (boolean masks): the unsensed, the obstacles ``seen`` and
-    all obstacles (None: there are none)."""
-    p = grid.probability()
+    """:func:`clear_stands`' cells (boolean masks) on a grid of probabilities ``p``: the
+    unsensed, the obstacles ``seen`` and all obstacles (None: there are none)."""
     occupied = p >= planner.occupied_thresh
     sensed = (p < planner.free_thresh) | occupied
     seen_occupied = None
@@ -449,7 +448,8 @@ class _Room:
         self.grid, self.margin_m, self.planner, self.seen = grid, margin_m, planner, seen
         self.res = grid.spec.resolution_m
         self.radius_m = planner.robot_radius_m + margin_m
-        self.cells = _room_cells(grid, planner, seen)
+        self.probability = grid.probability()
+        self.cells = _room_cells(self.probability, planner, seen)
         self.full = None if self.cells[0].any() else self._whole()
 
     def _whole(self) -> tuple[np.ndarray, np.ndarray]:
@@ -524,7 +524,7 @@ def _stand_points(
     choice), a ring at a time: ``clear_stands``' masks are asked for a ring's cells only."""
     spec = grid.spec
     room = _Room(grid, config.clear_margin_m or 0.0, planner, seen)
-    through = grid.probability() < planner.occupied_thresh
+    through = room.probability < planner.occupied_thresh
     k = int(math.ceil(config.standoff_m / spec.resolution_m))
     t = np.linspace(0.0, 1.0, 2 * k + 2)
     rings = [k]  # squared-distance rings, halving inwards: 7, 15, 30 cells
@@ -552,14 +552,17 @@ def _stand_points(
             start = stop
             ok = room.clear_at(sr, sc)
             sr, sc = sr[ok], sc[ok]
-            if not len(sr):
-                continue
-            # Cells along each line, from the candidate to the maximum, all seen through.
-            lr = np.rint(sr[:, None] + (r - sr)[:, None] * t[None, :]).astype(np.int64)
-            lc = np.rint(sc[:, None] + (c - sc)[:, None] * t[None, :]).astype(np.int64)
-            sight = np.flatnonzero(through[lr, lc].all(axis=1))
-            if len(sight):
-                found = int(sr[sight[0]]), int(sc[sight[0]])
+            # Cells along each line, from the candidate to the maximum, all seen through:
+            # the clear candidates 32 at a time, in order, until one is in sight.
+            for i in range(0, len(sr), 32):
+                br, bc = sr[i : i + 32], sc[i : i + 32]
+                lr = np.rint(br[:, None] + (r - br)[:, None] * t[None, :]).astype(np.int64)
+                lc = np.rint(bc[:, None] + (c - bc)[:, None] * t[None, :]).astype(np.int64)
+                sight = np.flatnonzero(through[lr, lc].all(axis=1))
+                if len(sight):
+                    found = int(br[sight[0]]), int(bc[sight[0]])
+                    break
+            if found is not None:
                 break
         yield found
 
