@@ -48,7 +48,6 @@ class Knowledge:
     # (1° apart: 14 cm at 8 m) up to this many cells closed; None: the sonar's free alone.
     laser_gap_cells: int | None = 2
     _costmap: tuple[int, Costmap] | None = None
-    _grid_costmap: tuple[int, Costmap] | None = None
 
     @classmethod
     def create(
@@ -89,15 +88,6 @@ class Knowledge:
                     p = np.where(seen, p, np.maximum(p, 0.5))  # the laser has not seen it
             return p
         return self.laser.probability()
-
-    def grid_costmap(self) -> Costmap:
-        """The sonar grid's own costmap (what SONMAP's strategy reads), once per cycle."""
-        if self._grid_costmap is None or self._grid_costmap[0] != self.version:
-            self._grid_costmap = (
-                self.version,
-                build_costmap(self.grid.probability(), self.spec, self.planner),
-            )
-        return self._grid_costmap[1]
 
     def standing(self, costmap: Costmap, within_m: float = 0.6) -> np.ndarray:
         """Where the robot stands for planning: its own position, or — when the costmap
