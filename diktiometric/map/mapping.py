@@ -103,7 +103,13 @@ class MappingConfig:
 
     features: FeatureConfig = FeatureConfig()
     match: MatchConfig = MatchConfig()
-    registration: ScanToMapConfig = ScanToMapConfig()  # scan-to-place, "icp" arcs
+    # Scan-to-place ("icp" arcs) and tracking. A fit whose translational information ratio is
+    # under 0.05 leaves its weakest axis to the prediction (degenerate): just above the 0.02
+    # that suffices for one scan, a fit against the tracking map slides along a corridor far
+    # past its covariance (the office explored with seed 2: at ratio 0.02-0.03 the error
+    # along that axis was 6.4 σ in the median and 19 σ at the 90th percentile, up to 0.2 m;
+    # from 0.05 on about 2 σ).
+    registration: ScanToMapConfig = ScanToMapConfig(min_information_ratio=0.05)
     # A loop is registered from a looser prediction (wider gates) and must be well posed in
     # every direction: a corridor's scans fix nothing along it, and a wrong loop costs more
     # than a missed one (information ratio 0.1, five times the sequential arcs').
@@ -313,7 +319,8 @@ class Mapper:
         full = self._full(place, prior)
         t1 = time.perf_counter()
         partial = fit is not None and fit.degenerate
-        if m.matched and not full and not doubt and not partial:
+        loose = fit is not None and place.id in self.tracking.loose
+        if m.matched and not full and not doubt and not partial and not loose:
             if fit is not None and fit.tracked:
                 D, C = fit.D, fit.C
                 self.tracking.add(fit.T_anchor_key, pts)
@@ -334,6 +341,8 @@ class Mapper:
             reason = f"tracking: {fit.reason}"
         elif partial:
             reason = f"degenerate fit: {fit.reason}"
+        elif loose and m.matched and not full:
+            reason = "loose frame: a degenerate fit opened the place"
         else:
             reason = full if (m.matched and full) else m.reason
         self.refusals[_reason_class(reason)] = self.refusals.get(_reason_class(reason), 0) + 1
@@ -424,7 +433,12 @@ class Mapper:
 
     def _retrack(self, new_id: int, pts: np.ndarray, fit: Fit | None, doubt: bool) -> None:
         """The tracking map after a new place: the place's frame recorded in it and the view
-        added, anchored anew when the place lies beyond its extent; fresh after a slip."""
+        added, anchored anew when the place lies beyond its extent; fresh after a slip. A
+        degenerate fit's place is *loose* (along the free axis its frame is where odometry
+        put it): no view is merged into it, for a view tracked against the points would sit
+        in it off by the frame's error (the office explored with seed 2: a place's views 0.24 m
+        apart), and the map is not anchored anew at it, which would carry that error into
+        every later frame."""
         tc = self.config.tracking
         if fit is None:
             return
@@ -434,7 +448,9 @@ class Mapper:
             return
         self.tracking.T_anchor_place[new_id] = fit.T_anchor_key
         self.tracking.add(fit.T_anchor_key, pts)
-        if self.tracking.extent_m(new_id) > tc.extent_m:
+        if fit.degenerate:
+            self.tracking.loose.add(new_id)
+        elif self.tracking.extent_m(new_id) > tc.extent_m:
             self.tracking = self.tracking.reanchored(new_id, tc.seed_radius_m)
 
     def _related(self, place_id: int) -> frozenset[int]:

@@ -10,7 +10,7 @@ Layout (``docs/mapping.md``)::
                           "stamp_s", "points_xy"}}],
      "arcs": [{"source", "target", "T_source_target", "cov", "kind", "loop", "rejected"}],
      "robot": {"place_id", "T_place_key", "cov_place_key", "path_m", "odom_key"} | null,
-     "tracking": {"anchor_id", "points_xy", "sizes", "T_anchor_place"} | null,
+     "tracking": {"anchor_id", "points_xy", "sizes", "T_anchor_place", "loose"} | null,
      "keyframes": {"last": {"index", "stamp_s", "odom"} | null, "skipped": [...]},
      "trajectory": {"indices", "stamps_s", "place_ids", "T_place_robot", "keyframe"},
      "steps": [{"index", "stamp_s", "place_id", "action", "arc_kind", "reason",
@@ -174,6 +174,7 @@ def _tracking_to_dict(tr: TrackingMap | None) -> dict | None:
         "points_xy": _a(tr.cloud.points_xy),
         "sizes": list(tr.sizes),
         "T_anchor_place": [[p, _a(T)] for p, T in tr.T_anchor_place.items()],
+        "loose": sorted(tr.loose),
     }
 
 
@@ -183,7 +184,8 @@ def _tracking_from_dict(d: dict | None, cell_m: float) -> TrackingMap | None:
     sizes = [int(n) for n in d["sizes"]]
     cloud = replay(cell_m, np.asarray(d["points_xy"], float).reshape(-1, 2), sizes)
     frames = {int(p): np.asarray(T, float) for p, T in d["T_anchor_place"]}
-    return TrackingMap(int(d["anchor_id"]), cloud, sizes, frames)
+    loose = {int(p) for p in d.get("loose", [])}  # absent before loose frames were kept
+    return TrackingMap(int(d["anchor_id"]), cloud, sizes, frames, loose)
 
 
 def map_to_dict(mapper: Mapper) -> dict:

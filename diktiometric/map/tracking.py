@@ -117,12 +117,15 @@ def replay(cell_m: float, points_xy: np.ndarray, sizes: list[int]) -> PointMap:
 
 @dataclass
 class TrackingMap:
-    """Points in the anchor place's frame and the frames of the places opened in it."""
+    """Points in the anchor place's frame and the frames of the places opened in it;
+    ``loose``: the places a degenerate fit opened (the prediction held the free axis, so
+    their frames stand against the points only as well as odometry did there)."""
 
     anchor_id: int
     cloud: PointMap
     sizes: list[int] = field(default_factory=list)
     T_anchor_place: dict[int, np.ndarray] = field(default_factory=dict)
+    loose: set[int] = field(default_factory=set)
 
     @classmethod
     def anchored(cls, place_id: int, cell_m: float) -> TrackingMap:
