@@ -210,3 +210,21 @@ def test_no_corners_loop_between_two_places_of_one_tracking_map():
     within = dataclasses.replace(MappingConfig().tracking, corner_loops_within_map=True)
     xy_within_m, th_within_rad = worst(MappingConfig(tracking=within))
     assert xy_within_m > 1.4 * xy_m and th_within_rad > th_rad
+
+
+def test_a_place_a_degenerate_fit_opened_is_loose():
+    """Along a corridor a degenerate fit's frame stands where odometry put it: a view tracked
+    against the points would sit in that place off by the frame's error, so no view is merged
+    into such a place (the office's corridor leg, where the next fit fixes the axis again), and
+    the tracking map is not anchored anew at one."""
+    m = Mapper(MappingConfig())
+    anchors = set()
+    for o in observations_of(resolve_world("office"), seed=0):
+        m.process(o)
+        anchors.add(m.tracking.anchor_id)
+    opened = {s.place_id for s in m.steps if s.reason.startswith("degenerate fit")}
+    merged = {s.place_id for s in m.steps if s.action == "merged"}
+    assert len(opened) >= 5 and merged and not opened & merged
+    assert m.refusals.get("loose frame", 0) >= 1  # a located view kept out of one
+    assert len(anchors) > 1 and not anchors & opened
+    assert m.tracking.loose <= opened
