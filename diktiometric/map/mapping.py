@@ -12,9 +12,10 @@ of places is the cycle's map, not a second copy of its loop. One keyframe at a t
    place, ``T_place_view``, to the centimetre. A fit refused or unconverged is a *doubt*.
 3. **Match** — the corners' self-location in the *current* place, with the tracked (else the
    odometric) prediction of ``T_place_view`` as the matcher's prior.
-4. **Merge** — matched, tracked, and the place policy lets the place grow: the view is merged
-   into the place's extended view (the paper's weighted least squares) at the tracked D (the
-   corners' D without tracking). Otherwise a **new place** opens at the view's frame, with an
+4. **Merge** — matched, tracked (not degenerate, and not into a place a degenerate fit
+   opened: its frame is loose along the free axis), and the place policy lets the place grow:
+   the view is merged into the place's extended view (the paper's weighted least squares) at
+   the tracked D (the corners' D without tracking). Otherwise a **new place** opens at the view's frame, with an
    arc from the place it leaves holding the tracked D (source ``icp``; covariance the
    registration's plus a drift term over the path driven in the place), or after a doubt the
    corners' D if they matched, else odometry (and a fresh tracking map, so the slip is an arc
