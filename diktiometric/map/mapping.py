@@ -12,17 +12,18 @@ of places is the cycle's map, not a second copy of its loop. One keyframe at a t
    place, ``T_place_view``, to the centimetre. A fit refused or unconverged is a *doubt*.
 3. **Match** — the corners' self-location in the *current* place, with the tracked (else the
    odometric) prediction of ``T_place_view`` as the matcher's prior.
-4. **Merge** — matched, tracked (not degenerate, and not into a place a degenerate fit
-   opened: its frame is loose along the free axis), and the place policy lets the place grow:
-   the view is merged into the place's extended view (the paper's weighted least squares) at
-   the tracked D (the corners' D without tracking). Otherwise a **new place** opens at the view's frame, with an
-   arc from the place it leaves holding the tracked D (source ``icp``; covariance the
-   registration's plus a drift term over the path driven in the place), or after a doubt the
-   corners' D if they matched, else odometry (and a fresh tracking map, so the slip is an arc
-   the loops can correct). Without tracking the arc is registered as the paper's view is
-   located: the corners if they matched (a bound closed the place), else ICP of the scan
-   against the place's points, else odometry. The paper computes this arc from odometry
-   alone; ``arc_source="odometry"`` (``MappingConfig.paper()``, no tracking) keeps that.
+4. **Merge** — matched, tracked (not degenerate, and not into a place a degenerate fit opened:
+   its frame is loose along the free axis), and the place policy lets the place grow: the view
+   is merged into the place's extended view (the paper's weighted least squares) at the
+   tracked D (the corners' D without tracking). Otherwise a **new place** opens at the view's
+   frame, with an arc from the place it leaves holding the tracked D (source ``icp``;
+   covariance the registration's plus a drift term over the path driven in the place), or
+   after a doubt the corners' D if they matched, else odometry (and a fresh tracking map, so
+   the slip is an arc the loops can correct). Without tracking the arc is registered as the
+   paper's view is located: the corners if they matched (a bound closed the place), else ICP
+   of the scan against the place's points, else odometry. The paper computes this arc from
+   odometry alone; ``arc_source="odometry"`` (``MappingConfig.paper()``, no tracking) keeps
+   that.
 5. **Loop** — a new place's view is matched against older places the network's estimate and
    marginals say may overlap (``diktiometric.map.loop_closure``; by scans alone, not corners,
    for a place of the same tracking map); each match adds a robust loop arc. The network is
