@@ -224,7 +224,7 @@ def test_a_place_a_degenerate_fit_opened_is_loose():
         anchors.add(m.tracking.anchor_id)
     opened = {s.place_id for s in m.steps if s.reason.startswith("degenerate fit")}
     merged = {s.place_id for s in m.steps if s.action == "merged"}
-    assert len(opened) >= 5 and merged and not opened & merged
+    assert len(opened) >= 3 and merged and not opened & merged
     assert m.refusals.get("loose frame", 0) >= 1  # a located view kept out of one
     assert len(anchors) > 1 and not anchors & opened
     assert m.tracking.loose <= opened

@@ -105,13 +105,7 @@ class MappingConfig:
 
     features: FeatureConfig = FeatureConfig()
     match: MatchConfig = MatchConfig()
-    # Scan-to-place ("icp" arcs) and tracking. A fit whose translational information ratio is
-    # under 0.05 leaves its weakest axis to the prediction (degenerate): just above the 0.02
-    # that suffices for one scan, a fit against the tracking map slides along a corridor far
-    # past its covariance (the office explored with seed 2: at ratio 0.02-0.03 the error
-    # along that axis was 6.4 σ in the median and 19 σ at the 90th percentile, up to 0.2 m;
-    # from 0.05 on about 2 σ).
-    registration: ScanToMapConfig = ScanToMapConfig(min_information_ratio=0.05)
+    registration: ScanToMapConfig = ScanToMapConfig()  # scan-to-place, "icp" arcs
     # A loop is registered from a looser prediction (wider gates) and must be well posed in
     # every direction: a corridor's scans fix nothing along it, and a wrong loop costs more
     # than a missed one (information ratio 0.1, five times the sequential arcs').
