@@ -14,7 +14,10 @@ anew at that place, keeping the old map's points within ``seed_radius_m`` of it 
 new frame), so tracking never starts from one scan. A fit that is refused or does not converge
 (a slip) would corrupt the rigid map for every later scan: with ``new_place_on_doubt`` that
 keyframe is placed by odometry (or its corners), opens a new place and a fresh, unseeded
-tracking map, so the slip becomes an arc the loop closures can correct.
+tracking map, so the slip becomes an arc the loop closures can correct. A place a degenerate fit
+opened (a corridor: the prediction held the free axis) is *loose*: its frame stands against the
+points only as well as odometry did, so the map builder merges no view into it and the map is
+never anchored anew at it.
 
 An arc between two places of one tracking map holds their displacement in it; its covariance is
 the registration's plus a **drift** term over the path driven in the place it leaves
