@@ -216,8 +216,8 @@ def test_a_place_a_degenerate_fit_opened_is_loose():
     """Along a corridor a degenerate fit's frame stands where odometry put it: a view tracked
     against the points would sit in that place off by the frame's error, so no view is merged
     into such a place (the office's corridor leg, where the next fit fixes the axis again), and
-    the tracking map is not anchored anew at one."""
-    m = Mapper(MappingConfig())
+    the tracking map is not anchored anew at one (``loose_places``, exploration's)."""
+    m = Mapper(MappingConfig(tracking=TrackingConfig(loose_places=True)))
     anchors = set()
     for o in observations_of(resolve_world("office"), seed=0):
         m.process(o)

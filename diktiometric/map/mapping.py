@@ -12,18 +12,18 @@ of places is the cycle's map, not a second copy of its loop. One keyframe at a t
    place, ``T_place_view``, to the centimetre. A fit refused or unconverged is a *doubt*.
 3. **Match** — the corners' self-location in the *current* place, with the tracked (else the
    odometric) prediction of ``T_place_view`` as the matcher's prior.
-4. **Merge** — matched, tracked (not degenerate, and not into a place a degenerate fit opened:
-   its frame is loose along the free axis), and the place policy lets the place grow: the view
-   is merged into the place's extended view (the paper's weighted least squares) at the
-   tracked D (the corners' D without tracking). Otherwise a **new place** opens at the view's
-   frame, with an arc from the place it leaves holding the tracked D (source ``icp``;
-   covariance the registration's plus a drift term over the path driven in the place), or
-   after a doubt the corners' D if they matched, else odometry (and a fresh tracking map, so
-   the slip is an arc the loops can correct). Without tracking the arc is registered as the
-   paper's view is located: the corners if they matched (a bound closed the place), else ICP
-   of the scan against the place's points, else odometry. The paper computes this arc from
-   odometry alone; ``arc_source="odometry"`` (``MappingConfig.paper()``, no tracking) keeps
-   that.
+4. **Merge** — matched, tracked (not degenerate; with ``TrackingConfig.loose_places`` not into
+   a place a degenerate fit opened: its frame is loose along the free axis), and the place
+   policy lets the place grow: the view is merged into the place's extended view (the paper's
+   weighted least squares) at the tracked D (the corners' D without tracking). Otherwise a
+   **new place** opens at the view's frame, with an arc from the place it leaves holding the
+   tracked D (source ``icp``; covariance the registration's plus a drift term over the path
+   driven in the place), or after a doubt the corners' D if they matched, else odometry (and a
+   fresh tracking map, so the slip is an arc the loops can correct). Without tracking the arc
+   is registered as the paper's view is located: the corners if they matched (a bound closed
+   the place), else ICP of the scan against the place's points, else odometry. The paper
+   computes this arc from odometry alone; ``arc_source="odometry"``
+   (``MappingConfig.paper()``, no tracking) keeps that.
 5. **Loop** — a new place's view is matched against older places the network's estimate and
    marginals say may overlap (``diktiometric.map.loop_closure``; by scans alone, not corners,
    for a place of the same tracking map); each match adds a robust loop arc. The network is
@@ -428,13 +428,13 @@ class Mapper:
         return transform_points(inverse(D), place.cloud.within(D[:2], r))
 
     def _retrack(self, new_id: int, pts: np.ndarray, fit: Fit | None, doubt: bool) -> None:
-        """The tracking map after a new place: the place's frame recorded in it and the view
-        added, anchored anew when the place lies beyond its extent; fresh after a slip. A
-        degenerate fit's place is *loose* (along the free axis its frame is where odometry
-        put it): no view is merged into it, for a view tracked against the points would sit
-        in it off by the frame's error (the office explored with seed 2: a place's views 0.24 m
-        apart), and the map is not anchored anew at it, which would carry that error into
-        every later frame."""
+        """The tracking map after a new place: the place's frame recorded in it and the view added,
+        anchored anew when the place lies beyond its extent; fresh after a slip. With
+        ``loose_places`` a degenerate fit's place is *loose* (along the free axis its frame is
+        where odometry put it): no view is merged into it, for a view tracked against the points
+        would sit in it off by the frame's error (the office explored with seed 2: a place's
+        views 0.24 m apart), and the map is not anchored anew at it, which would carry that
+        error into every later frame."""
         tc = self.config.tracking
         if fit is None:
             return
@@ -444,7 +444,7 @@ class Mapper:
             return
         self.tracking.T_anchor_place[new_id] = fit.T_anchor_key
         self.tracking.add(fit.T_anchor_key, pts)
-        if fit.degenerate:
+        if fit.degenerate and tc.loose_places:
             self.tracking.loose.add(new_id)
         elif self.tracking.extent_m(new_id) > tc.extent_m:
             self.tracking = self.tracking.reanchored(new_id, tc.seed_radius_m)

@@ -14,10 +14,10 @@ anew at that place, keeping the old map's points within ``seed_radius_m`` of it 
 new frame), so tracking never starts from one scan. A fit that is refused or does not converge
 (a slip) would corrupt the rigid map for every later scan: with ``new_place_on_doubt`` that
 keyframe is placed by odometry (or its corners), opens a new place and a fresh, unseeded
-tracking map, so the slip becomes an arc the loop closures can correct. A place a degenerate fit
-opened (a corridor: the prediction held the free axis) is *loose*: its frame stands against the
-points only as well as odometry did, so the map builder merges no view into it and the map is
-never anchored anew at it.
+tracking map, so the slip becomes an arc the loop closures can correct. With ``loose_places`` a
+place a degenerate fit opened (a corridor: the prediction held the free axis) is *loose*: its
+frame stands against the points only as well as odometry did, so the map builder merges no view
+into it and the map is never anchored anew at it.
 
 An arc between two places of one tracking map holds their displacement in it; its covariance is
 the registration's plus a **drift** term over the path driven in the place it leaves
@@ -69,6 +69,11 @@ class TrackingConfig:
     # off turned the whole map 0.13°, 5 cm at 25 m). False: such a loop is sought by scan
     # registration alone; True: by corners first, as anywhere else.
     corner_loops_within_map: bool = False
+    # A place a degenerate fit opened is loose (its frame only as good as odometry along the
+    # free axis): no view merged into it, the map never anchored anew at it. On while exploring
+    # (runners.explore); off by default: on the office test route (a scan a metre) it kept one
+    # view out and the refinement ended 6.6 mm worse (docs/mapping.md).
+    loose_places: bool = False
     drift_xy_m: float = 0.01
     drift_xy_per_m: float = 0.01
     drift_theta_rad: float = float(np.deg2rad(0.2))

@@ -67,6 +67,7 @@ from diktiometric.lasmap.views import LocalView
 from diktiometric.map.loop_closure import LoopConfig
 from diktiometric.map.mapping import Mapper, MappingConfig
 from diktiometric.map.persistence import save_map
+from diktiometric.map.tracking import TrackingConfig
 from diktiometric.planner import PlannerConfig
 from diktiometric.results import write_json
 from diktiometric.runners.progress import progress_bar
@@ -94,6 +95,8 @@ MAP_NAME = "map.json"
 # about 2 σ). Not the mapping's default: a scan a metre apart, odometry holds that axis worse
 # than such a fit (docs/mapping.md, "Near-degenerate fits and loose frames").
 EXPLORE_REGISTRATION = ScanToMapConfig(min_information_ratio=0.05)
+# ... and a place such a fit opened is loose (diktiometric.map.tracking.TrackingConfig).
+EXPLORE_TRACKING = TrackingConfig(loose_places=True)
 # exit reasons: the work is done, a budget ran out, or the run could not start
 DONE = "done"
 EXIT_REASONS = (
@@ -407,6 +410,7 @@ def explore_run(
                     features=features,
                     match=config.cycle.match,
                     registration=EXPLORE_REGISTRATION,
+                    tracking=EXPLORE_TRACKING,
                     loop=LoopConfig(),
                 )
             )
