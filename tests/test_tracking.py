@@ -239,3 +239,21 @@ def test_a_fit_with_few_inliers_is_doubted_and_the_headings_searched(tmp_path, m
     assert abs(heading_error_deg("trusted")) > 80.0
     with pytest.raises(ConfigError, match="search_below_inliers"):
         TrackingConfig(search_below_inliers=1.5)
+
+
+def test_a_place_a_degenerate_fit_opened_is_loose():
+    """Along a corridor a degenerate fit's frame stands where odometry put it: a view tracked
+    against the points would sit in that place off by the frame's error, so no view is merged
+    into such a place (the office's corridor leg, where the next fit fixes the axis again), and
+    the tracking map is not anchored anew at one (``loose_places``, exploration's)."""
+    m = Mapper(MappingConfig(tracking=TrackingConfig(loose_places=True)))
+    anchors = set()
+    for o in observations_of(resolve_world("office"), seed=0):
+        m.process(o)
+        anchors.add(m.tracking.anchor_id)
+    opened = {s.place_id for s in m.steps if s.reason.startswith("degenerate fit")}
+    merged = {s.place_id for s in m.steps if s.action == "merged"}
+    assert len(opened) >= 3 and merged and not opened & merged
+    assert m.refusals.get("loose frame", 0) >= 1  # a located view kept out of one
+    assert len(anchors) > 1 and not anchors & opened
+    assert m.tracking.loose <= opened
