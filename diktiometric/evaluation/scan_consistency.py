@@ -48,6 +48,18 @@ MIN_RATIO = 0.1
 ACROSS_PASSES = 20
 
 
+def _placed(T_world_scan, points_scan, what: str) -> tuple[np.ndarray, list[np.ndarray]]:
+    """The poses (N, 3) and each scan's points placed by its pose (world frame)."""
+    T = np.asarray(T_world_scan, float).reshape(-1, 3)
+    if len(T) != len(points_scan):
+        raise ConfigError(f"{what}: {len(T)} poses, {len(points_scan)} scans")
+    world = [
+        transform_points(T[i], np.asarray(p, float).reshape(-1, 2))
+        for i, p in enumerate(points_scan)
+    ]
+    return T, world
+
+
 def scan_consistency(
     T_world_scan: np.ndarray,
     points_scan: list[np.ndarray],
@@ -58,13 +70,7 @@ def scan_consistency(
     placed at ``T_world_scan[i]``, to the nearest point of another scan ``j`` placed by the
     same poses, ``|i - j| > min_gap`` (e.g. 20: other passes only, the revisits), over its
     points with such a neighbour within ``radius_m`` (NaN if none has one)."""
-    T = np.asarray(T_world_scan, float).reshape(-1, 3)
-    if len(T) != len(points_scan):
-        raise ConfigError(f"scan_consistency: {len(T)} poses, {len(points_scan)} scans")
-    world = [
-        transform_points(T[i], np.asarray(p, float).reshape(-1, 2))
-        for i, p in enumerate(points_scan)
-    ]
+    T, world = _placed(T_world_scan, points_scan, "scan_consistency")
     empty = np.array([np.inf, np.inf, -np.inf, -np.inf])
     box = np.array([np.r_[w.min(0), w.max(0)] if len(w) else empty for w in world])
     out = np.full(len(T), np.nan)
@@ -94,13 +100,7 @@ def self_registration(
     """Per scan (N, 3): the pose ``T_world_scan[i]`` the scan is registered at onto the other
     scans within ``radius_m`` laid by the same poses (from its own), NaN where the fit is
     refused or a corridor's (see the module docstring)."""
-    T = np.asarray(T_world_scan, float).reshape(-1, 3)
-    if len(T) != len(points_scan):
-        raise ConfigError(f"self_registration: {len(T)} poses, {len(points_scan)} scans")
-    world = [
-        transform_points(T[i], np.asarray(p, float).reshape(-1, 2))
-        for i, p in enumerate(points_scan)
-    ]
+    T, world = _placed(T_world_scan, points_scan, "self_registration")
     out = np.full_like(T, np.nan)
     for i in range(len(T)):
         near = np.flatnonzero(np.hypot(*(T[:, :2] - T[i, :2]).T) < radius_m)
