@@ -99,3 +99,13 @@ def test_glass_rule_needs_the_fused_grid_and_sane_parameters():
         SonarModel(glass_memory=True)  # no laser to tell glass from walls
     with pytest.raises(ConfigError):
         GlassConfig(face_on_rad=math.pi / 2)
+
+
+def test_only_a_pane_heard_along_enough_of_itself_is_extended_along_its_line():
+    """One echo's arc, smeared in front of a pane, is fitted along the arc: its 'line' would
+    fan across the room. A pane's line is extended only where enough glass lies round it."""
+    k, start = _explored(pane=True)
+    laser = k.laser.occupied()
+    default = unproven_free(k.grid, GlassConfig(), laser)
+    no_extension = unproven_free(k.grid, GlassConfig(extend_min_cells=10**6), laser)
+    assert (no_extension <= default).all() and no_extension.sum() < default.sum()

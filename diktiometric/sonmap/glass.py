@@ -41,7 +41,9 @@ class GlassConfig:
     extension is held; ``face_on_rad``: a ray this near the normal would have echoed;
     ``free_min``: the face-on free evidence (log-odds, summed) that proves a cell free;
     ``occupied_logodds``: a glass cell is held above it now; ``laser_clear_m``: none lies this
-    near an obstacle the laser sees."""
+    near an obstacle the laser sees; ``extend_min_cells``: the glass cells a pane needs within
+    its fit's square for its line to be extended (a pane heard along a metre or more; one
+    echo's arc, smeared in front of the pane and fitted along the arc, has fewer)."""
 
     evidence_min: float = 0.5
     fit_radius_m: float = 0.6
@@ -53,6 +55,7 @@ class GlassConfig:
     free_min: float = 0.2
     occupied_logodds: float = 0.5
     laser_clear_m: float = 0.15
+    extend_min_cells: int = 50
 
     def __post_init__(self) -> None:
         if not (self.evidence_min > 0 and self.fit_radius_m > 0 and self.free_min > 0):
@@ -174,7 +177,9 @@ def unproven_free(
     cc = np.hstack([np.broadcast_to(disk_c, (r.size, disk_c.size)), line_c]) + c[:, None]
     bb = np.broadcast_to(b[:, None], rr.shape)
     inside = (rr >= 0) & (rr < rows) & (cc >= 0) & (cc < cols)
-    inside[~on_line[r, c], disk_r.size :] = False
+    h = int(round(config.fit_radius_m / res))
+    extends = on_line[r, c] & (_box_sums(glass.astype(float), r, c, h) >= config.extend_min_cells)
+    inside[~extends, disk_r.size :] = False
     rr, cc, bb = rr[inside], cc[inside], bb[inside]
     # Free evidence from rays within face_on_rad of each bin's normal.
     span = int(math.ceil(config.face_on_rad / width - 0.5))  # bins either side
