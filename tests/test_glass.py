@@ -109,3 +109,5 @@ def test_only_a_pane_heard_along_enough_of_itself_is_extended_along_its_line():
     default = unproven_free(k.grid, GlassConfig(), laser)
     no_extension = unproven_free(k.grid, GlassConfig(extend_min_cells=10**6), laser)
     assert (no_extension <= default).all() and no_extension.sum() < default.sum()
+    with pytest.raises(ConfigError):
+        GlassConfig(extend_min_cells=-1)

@@ -64,6 +64,8 @@ class GlassConfig:
             raise ConfigError("glass: near_m, extend_m and extend_width_m must be >= 0")
         if not 0 < self.face_on_rad < math.pi / 2:
             raise ConfigError(f"glass: face_on_rad must lie in (0, pi/2), got {self.face_on_rad}")
+        if self.extend_min_cells < 0:
+            raise ConfigError(f"glass: extend_min_cells must be >= 0, got {self.extend_min_cells}")
         if not 0 <= self.min_linearity <= 1:
             raise ConfigError(f"glass: min_linearity must lie in [0, 1], got {self.min_linearity}")
 
