@@ -18,6 +18,7 @@ import tempfile
 import time
 from collections import defaultdict
 
+import cpu_timers
 import numpy as np
 
 import diktiometric.cycle as cycle
@@ -34,17 +35,12 @@ _STEPS: list[dict[str, float]] = []
 
 
 def _timed(owner, name: str, label: str) -> None:
-    """Replace ``owner.name`` by the same function adding its CPU time under ``label``."""
-    f = getattr(owner, name)
+    """Add ``owner.name``'s CPU time within a step under ``label``."""
 
-    def timed(*args, **kwargs):
-        t0 = time.process_time()
-        try:
-            return f(*args, **kwargs)
-        finally:
-            _STEP[label] += time.process_time() - t0
+    def record(seconds: float) -> None:
+        _STEP[label] += seconds
 
-    setattr(owner, name, timed)
+    cpu_timers.wrap(owner, name, record)
 
 
 def _instrument() -> None:

@@ -19,6 +19,7 @@ import tempfile
 import time
 from collections import defaultdict
 
+import cpu_timers
 import numpy as np
 from scipy import ndimage
 
@@ -34,20 +35,12 @@ _ROUNDS: list[dict[str, float]] = []
 
 
 def _timed(owner, name: str, label: str) -> None:
-    """Replace ``owner.name`` by the same function adding its CPU time, within a round, under
-    ``label``."""
-    f = getattr(owner, name)
+    """Add ``owner.name``'s CPU time, within a round, under ``label``."""
 
-    def timed(*args, **kwargs):
-        if not _IN_ROUND[0]:
-            return f(*args, **kwargs)
-        t0 = time.process_time()
-        try:
-            return f(*args, **kwargs)
-        finally:
-            _ROUND[label] += time.process_time() - t0
+    def record(seconds: float) -> None:
+        _ROUND[label] += seconds
 
-    setattr(owner, name, timed)
+    cpu_timers.wrap(owner, name, record, when=lambda: _IN_ROUND[0])
 
 
 def _instrument() -> None:

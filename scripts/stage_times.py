@@ -15,7 +15,8 @@ import argparse
 import json
 import time
 from collections import defaultdict
-from collections.abc import Callable
+
+import cpu_timers
 
 import diktiometric.cycle as cycle
 import diktiometric.lasmap.matching.matcher as matcher
@@ -29,18 +30,14 @@ _IN_LOOPS = [0]  # > 0 while close_loops runs
 
 
 def _timed(owner, name: str, label: str, loops_apart: bool = False) -> None:
-    """Replace ``owner.name`` by the same function adding its CPU time under ``label``."""
-    f: Callable = getattr(owner, name)
+    """Add ``owner.name``'s CPU time under ``label`` (``loops_apart``: under ``label
+    (loops)`` while ``close_loops`` runs)."""
 
-    def timed(*args, **kwargs):
-        t0 = time.process_time()
-        try:
-            return f(*args, **kwargs)
-        finally:
-            key = f"{label} (loops)" if loops_apart and _IN_LOOPS[0] else label
-            _CPU_S[key] += time.process_time() - t0
+    def record(seconds: float) -> None:
+        key = f"{label} (loops)" if loops_apart and _IN_LOOPS[0] else label
+        _CPU_S[key] += seconds
 
-    setattr(owner, name, timed)
+    cpu_timers.wrap(owner, name, record)
 
 
 def _instrument() -> None:
