@@ -242,27 +242,23 @@ def _build_costmap(
     if not occupied.any():
         distance = functools.partial(np.full, p.shape, np.inf)
         inflated = occupied
-    elif reuse and not priced:
+    elif reuse:
 
         def distance() -> np.ndarray:
             return _recall(
-                _RECENT_DISTANCES, occupied, res, lambda: _obstacle_distance(occupied, res)
+                _RECENT_DISTANCES, occupied, res, lambda: obstacle_distance_m(occupied, res)
             )
 
-        radius_m = config.robot_radius_m
-        inflated = _recall(
-            _RECENT_INFLATIONS,
-            occupied,
-            (res, radius_m),
-            lambda: _inflated(occupied, res, radius_m),
-        )
-    else:
-        if reuse:
-            dist = _recall(
-                _RECENT_DISTANCES, occupied, res, lambda: _obstacle_distance(occupied, res)
+        if not priced:
+            radius_m = config.robot_radius_m
+            inflated = _recall(
+                _RECENT_INFLATIONS,
+                occupied,
+                (res, radius_m),
+                lambda: _inflated(occupied, res, radius_m),
             )
-        else:
-            dist = _obstacle_distance(occupied, res)
+    else:
+        dist = obstacle_distance_m(occupied, res)
 
         def distance() -> np.ndarray:
             return dist
@@ -278,7 +274,7 @@ def _build_costmap(
 
 
 def _inflated(occupied: np.ndarray, res: float, radius_m: float) -> np.ndarray | None:
-    """``occupied | (_obstacle_distance(occupied, res) < radius_m)`` without the transform:
+    """``occupied | (obstacle_distance_m(occupied, res) < radius_m)`` without the transform:
     the occupied cells dilated by the offsets whose distance is under ``radius_m`` (the
     transform's value of every squared cell distance n, :func:`_inflation_bound`); None when
     an n's value is on the bound within the transform's rounding (the transform decides)."""
@@ -325,9 +321,9 @@ def _inflation_bound(res: float, radius_m: float) -> int | None:
     return n_star
 
 
-def _obstacle_distance(occupied: np.ndarray, res: float) -> np.ndarray:
+def obstacle_distance_m(occupied: np.ndarray, res: float) -> np.ndarray:
     """Distance from each cell centre to the nearest occupied cell's edge (half a cell nearer
-    than its centre), metres."""
+    than its centre), metres, read-only."""
     from scipy import ndimage
 
     dist = ndimage.distance_transform_edt(~occupied, sampling=res) - res / 2

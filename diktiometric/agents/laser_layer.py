@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from diktiometric.planner import obstacle_distance_m
 from diktiometric.sonmap.occupancy import GridSpec, logodds_to_probability
 from sensors.geometry import compose
 from sensors.types import LaserScan
@@ -123,12 +124,9 @@ class LaserLayer:
 
     def _obstacle_distance(self) -> np.ndarray:
         if self._distance is None:
-            from scipy import ndimage
-
             occ = self.occupied()
             if occ.any():
-                d = ndimage.distance_transform_edt(~occ, sampling=self.spec.resolution_m)
-                self._distance = d - self.spec.resolution_m / 2
+                self._distance = obstacle_distance_m(occ, self.spec.resolution_m)
             else:
                 self._distance = np.full(self.spec.shape, np.inf)
         return self._distance

@@ -115,6 +115,15 @@ def pane_normals(
     """``(normal, on_line)``: the unoriented normal (radians in [0, pi)) of the pane at each
     glass cell, NaN elsewhere — the minor axis of the glass cells within ``fit_radius_m``
     where they lie along a line (``on_line``), else the mean direction of its echoes."""
+    normal, on_line, _ = _pane_fit(grid, glass, config)
+    return normal, on_line
+
+
+def _pane_fit(
+    grid, glass: np.ndarray, config: GlassConfig
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`pane_normals` and each glass cell's support: the glass cells within its fit's
+    square (0 elsewhere)."""
     h = int(round(config.fit_radius_m / grid.spec.resolution_m))
     n_rows, n_cols = glass.shape
     r, c = np.nonzero(glass)
@@ -138,7 +147,9 @@ def pane_normals(
     normal[r, c] = np.mod(np.where(line, fitted, echoed), math.pi)
     on_line = np.zeros(glass.shape, dtype=bool)
     on_line[r[line], c[line]] = True
-    return normal, on_line
+    support = np.zeros(glass.shape)
+    support[r, c] = m0
+    return normal, on_line, support
 
 
 def unproven_free(
@@ -151,7 +162,7 @@ def unproven_free(
     out = np.zeros(grid.spec.shape, dtype=bool)
     if not glass.any():
         return out
-    normal, on_line = pane_normals(grid, glass, config)
+    normal, on_line, support = _pane_fit(grid, glass, config)
     k = grid.free_by_direction.shape[0]
     width = math.pi / k
     res = grid.spec.resolution_m
@@ -179,8 +190,7 @@ def unproven_free(
     cc = np.hstack([np.broadcast_to(disk_c, (r.size, disk_c.size)), line_c]) + c[:, None]
     bb = np.broadcast_to(b[:, None], rr.shape)
     inside = (rr >= 0) & (rr < rows) & (cc >= 0) & (cc < cols)
-    h = int(round(config.fit_radius_m / res))
-    extends = on_line[r, c] & (_box_sums(glass.astype(float), r, c, h) >= config.extend_min_cells)
+    extends = on_line[r, c] & (support[r, c] >= config.extend_min_cells)
     inside[~extends, disk_r.size :] = False
     rr, cc, bb = rr[inside], cc[inside], bb[inside]
     # Free evidence from rays within face_on_rad of each bin's normal.

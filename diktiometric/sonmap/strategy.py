@@ -60,7 +60,13 @@ from typing import NamedTuple
 
 import numpy as np
 
-from diktiometric.planner import PlannerConfig, build_costmap, nearest_open, reachable_mask
+from diktiometric.planner import (
+    PlannerConfig,
+    build_costmap,
+    nearest_open,
+    obstacle_distance_m,
+    reachable_mask,
+)
 from diktiometric.sonmap.nearest import distance_bounds
 from diktiometric.sonmap.occupancy import OccupancyGrid, entropy_bits
 from sensors.errors import ConfigError
@@ -382,17 +388,15 @@ def clear_stands(
     obstacle within the robot's radius. A gap
     under a box whose lower face nobody has sensed is neither; a corridor's floor the laser
     has seen down is clear."""
-    from scipy import ndimage
-
     res = grid.spec.resolution_m
     unsensed, seen_occupied, occupied = _room_cells(grid.probability(), planner, seen)
     # Distances from each cell centre to the nearest such cell's edge (as build_costmap).
-    unsensed_m = ndimage.distance_transform_edt(~unsensed, sampling=res) - res / 2
+    unsensed_m = obstacle_distance_m(unsensed, res)
     obstacle_m = near_m = None
     if seen_occupied is not None:
-        obstacle_m = ndimage.distance_transform_edt(~seen_occupied, sampling=res) - res / 2
+        obstacle_m = obstacle_distance_m(seen_occupied, res)
     if occupied is not None:
-        near_m = ndimage.distance_transform_edt(~occupied, sampling=res) - res / 2
+        near_m = obstacle_distance_m(occupied, res)
     return _room(unsensed_m, obstacle_m, near_m, planner.robot_radius_m + margin_m, planner)
 
 
