@@ -43,7 +43,13 @@ class GlassConfig:
     ``occupied_logodds``: a glass cell is held above it now; ``laser_clear_m``: none lies this
     near an obstacle the laser sees; ``extend_min_cells``: the glass cells a pane needs within
     its fit's square for its line to be extended (a pane heard along a metre or more; one
-    echo's arc, smeared in front of the pane and fitted along the arc, has fewer)."""
+    echo's arc, smeared in front of the pane and fitted along the arc, has fewer);
+    ``extend_min_advance``: how far, per metre along the fitted line, the positions its
+    cells were heard from must advance with them for the line to be extended (the slope of
+    the one on the other in the fit's square; None: not asked). A pane heard face-on is heard
+    at the foot of the robot's perpendicular, so where the robot heard it from moves along
+    with the cells; the arc of echoes heard from one place does not move, whatever its length
+    (one place gives a range, and the arc's tangent is a guess)."""
 
     evidence_min: float = 0.5
     fit_radius_m: float = 0.6
@@ -56,6 +62,7 @@ class GlassConfig:
     occupied_logodds: float = 0.5
     laser_clear_m: float = 0.15
     extend_min_cells: int = 50
+    extend_min_advance: float | None = 0.05
 
     def __post_init__(self) -> None:
         if not (self.evidence_min > 0 and self.fit_radius_m > 0 and self.free_min > 0):
@@ -66,6 +73,10 @@ class GlassConfig:
             raise ConfigError(f"glass: face_on_rad must lie in (0, pi/2), got {self.face_on_rad}")
         if self.extend_min_cells < 0:
             raise ConfigError(f"glass: extend_min_cells must be >= 0, got {self.extend_min_cells}")
+        if self.extend_min_advance is not None and not math.isfinite(self.extend_min_advance):
+            raise ConfigError(
+                f"glass: extend_min_advance must be finite or None, got {self.extend_min_advance}"
+            )
         if not 0 <= self.min_linearity <= 1:
             raise ConfigError(f"glass: min_linearity must lie in [0, 1], got {self.min_linearity}")
 
@@ -115,15 +126,17 @@ def pane_normals(
     """``(normal, on_line)``: the unoriented normal (radians in [0, pi)) of the pane at each
     glass cell, NaN elsewhere — the minor axis of the glass cells within ``fit_radius_m``
     where they lie along a line (``on_line``), else the mean direction of its echoes."""
-    normal, on_line, _ = _pane_fit(grid, glass, config)
+    normal, on_line, _, _ = _pane_fit(grid, glass, config)
     return normal, on_line
 
 
 def _pane_fit(
     grid, glass: np.ndarray, config: GlassConfig
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`pane_normals` and each glass cell's support: the glass cells within its fit's
-    square (0 elsewhere)."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`pane_normals`, each glass cell's support (the glass cells within its fit's
+    square) and its advance: the least-squares slope, over that square, of where each cell
+    was heard from (the mean position of the robot, along the fitted line) on where the cell
+    lies along it (0 elsewhere)."""
     h = int(round(config.fit_radius_m / grid.spec.resolution_m))
     n_rows, n_cols = glass.shape
     r, c = np.nonzero(glass)
@@ -140,8 +153,24 @@ def _pane_fit(
     sxy = box_sum(g * cols * rows) / m0 - mx * my
     linearity = np.hypot(sxx - syy, 2.0 * sxy) / np.maximum(sxx + syy, 1e-12)
     fitted = 0.5 * np.arctan2(2.0 * sxy, sxx - syy) + 0.5 * math.pi  # major axis + 90°
-    mem = grid.glass_memory.reshape(3, n_rows, n_cols)
+    mem = grid.glass_memory.reshape(-1, n_rows, n_cols)
     echoed = 0.5 * np.arctan2(mem[2, r, c], mem[1, r, c])
+    # Where each glass cell was heard from, in cells of the grid.
+    res = grid.spec.resolution_m
+    heard_c, heard_r = np.zeros(glass.shape), np.zeros(glass.shape)
+    heard_c[r, c] = (mem[3, r, c] / mem[0, r, c] - grid.spec.origin_xy[0]) / res - 0.5
+    heard_r[r, c] = (mem[4, r, c] / mem[0, r, c] - grid.spec.origin_xy[1]) / res - 0.5
+    hc, hr = box_sum(g * heard_c) / m0, box_sum(g * heard_r) / m0
+    major = fitted - 0.5 * math.pi
+    ac, ar = np.cos(major), np.sin(major)  # along the line, in (cols, rows)
+
+    def cov(a: np.ndarray, ma: np.ndarray, b: np.ndarray, mb: np.ndarray) -> np.ndarray:
+        return box_sum(g * a * b) / m0 - ma * mb
+
+    cov_along = ac * ac * cov(heard_c, hc, cols, mx) + ar * ar * cov(heard_r, hr, rows, my)
+    cov_along += ac * ar * (cov(heard_c, hc, rows, my) + cov(heard_r, hr, cols, mx))
+    var_along = ac * ac * sxx + ar * ar * syy + 2.0 * ac * ar * sxy
+    advance_at = cov_along / np.maximum(var_along, 1e-12)
     line = (linearity >= config.min_linearity) & (m0 >= PANE_CELLS)
     normal = np.full(glass.shape, np.nan)
     normal[r, c] = np.mod(np.where(line, fitted, echoed), math.pi)
@@ -149,7 +178,9 @@ def _pane_fit(
     on_line[r[line], c[line]] = True
     support = np.zeros(glass.shape)
     support[r, c] = m0
-    return normal, on_line, support
+    advance = np.zeros(glass.shape)
+    advance[r, c] = advance_at
+    return normal, on_line, support, advance
 
 
 def unproven_free(
@@ -162,7 +193,7 @@ def unproven_free(
     out = np.zeros(grid.spec.shape, dtype=bool)
     if not glass.any():
         return out
-    normal, on_line, support = _pane_fit(grid, glass, config)
+    normal, on_line, support, advance = _pane_fit(grid, glass, config)
     k = grid.free_by_direction.shape[0]
     width = math.pi / k
     res = grid.spec.resolution_m
@@ -191,6 +222,8 @@ def unproven_free(
     bb = np.broadcast_to(b[:, None], rr.shape)
     inside = (rr >= 0) & (rr < rows) & (cc >= 0) & (cc < cols)
     extends = on_line[r, c] & (support[r, c] >= config.extend_min_cells)
+    if config.extend_min_advance is not None:
+        extends &= advance[r, c] >= config.extend_min_advance
     inside[~extends, disk_r.size :] = False
     rr, cc, bb = rr[inside], cc[inside], bb[inside]
     # Free evidence from rays within face_on_rad of each bin's normal.

@@ -96,8 +96,9 @@ class OccupancyGrid:
     of later readings read it (:func:`specular_miss_probability`).
 
     With ``model.glass_memory`` it keeps what :mod:`~diktiometric.sonmap.glass` reads:
-    ``glass_memory`` (3, rows * cols), the same sums for the echoes whose cone the laser
-    passes beyond their range (the sonar heard a surface the laser passes through);
+    ``glass_memory`` (5, rows * cols), the same sums for the echoes whose cone the laser
+    passes beyond their range (the sonar heard a surface the laser passes through), and the
+    evidence-weighted sums of the grid x and y (metres) of the robot that heard them;
     ``free_by_direction`` (bins, rows * cols), the free evidence each cell got from rays in
     each direction bin; and
     ``driven`` (rows, cols), the cells the robot's disk swept (free whatever the sonar says).
@@ -110,7 +111,7 @@ class OccupancyGrid:
         self.echo_memory = np.zeros((3, spec.size)) if model.specular_memory else None
         self.glass_memory = self.free_by_direction = self.driven = None
         if model.glass_memory:
-            self.glass_memory = np.zeros((3, spec.size))
+            self.glass_memory = np.zeros((5, spec.size))
             self.free_by_direction = np.zeros((model.free_direction_bins, spec.size), np.float32)
             self.driven = np.zeros(spec.shape, dtype=bool)
         self.n_updates = 0
@@ -142,7 +143,9 @@ class OccupancyGrid:
                     np.add.at(self.echo_memory[k], arc_flat, v)
             if self.glass_memory is not None and through is not None and through.any():
                 g = np.flatnonzero(through)
-                for k, v in enumerate(sums):
+                # ... and where the robot heard it from (the evidence-weighted x and y)
+                heard_from = (w * float(T_grid_robot[0]), w * float(T_grid_robot[1]))
+                for k, v in enumerate((*sums, *heard_from)):
                     np.add.at(self.glass_memory[k], arc_flat[g], v[g])
         if rays is not None and self.free_by_direction is not None:
             ray_flat, ray_w, ray_bin = rays
