@@ -111,3 +111,60 @@ def test_only_a_pane_heard_along_enough_of_itself_is_extended_along_its_line():
     assert (no_extension <= default).all() and no_extension.sum() < default.sum()
     with pytest.raises(ConfigError):
         GlassConfig(extend_min_cells=-1)
+
+
+def _heard_glass(cells_xy: np.ndarray, heard_from_xy: np.ndarray) -> OccupancyGrid:
+    """A 12 x 12 m fused grid holding glass at ``cells_xy`` (held occupied, heard once each
+    from ``heard_from_xy``) and no free evidence from any direction."""
+    spec = GridSpec((0.0, 0.0), 0.05, (240, 240))
+    grid = OccupancyGrid(spec, SonarModel.fused())
+    rows, cols = spec.cell_of(cells_xy)
+    flat = np.ravel_multi_index((rows, cols), spec.shape)
+    d = cells_xy - heard_from_xy
+    twice = 2.0 * np.arctan2(d[:, 1], d[:, 0])
+    mem = grid.glass_memory
+    mem[0, flat] = 1.0
+    mem[1, flat], mem[2, flat] = np.cos(twice), np.sin(twice)
+    mem[3, flat], mem[4, flat] = heard_from_xy[:, 0], heard_from_xy[:, 1]
+    grid.logodds.reshape(-1)[flat] = 2.0
+    return grid
+
+
+def _beyond_near_m(grid: OccupancyGrid, config: GlassConfig) -> int:
+    """Unproven cells farther than ``near_m`` from every glass cell: a line's extension."""
+    from scipy import ndimage
+
+    glass = glass_cells(grid, config)
+    to_glass_m = ndimage.distance_transform_edt(~glass) * grid.spec.resolution_m
+    unproven = unproven_free(grid, config)
+    return int((unproven & (to_glass_m > config.near_m + grid.spec.resolution_m)).sum())
+
+
+def test_an_echo_arc_heard_from_one_place_is_not_extended_a_pane_heard_along_it_is():
+    """The arc one place's echoes smear over a cone (cells on a circle round where the robot
+    stood) fits a line along the arc as well as a pane does; only the pane was heard from
+    positions that move along it with its cells, so only its line is extended."""
+    offsets = np.array([-0.05, 0.0, 0.05])  # three cells thick
+    # A pane along x = 3 m, y 2-4 m (cell centres), each cell heard face-on from 2 m away.
+    y = np.arange(2.025, 4.0, 0.05)
+    pane = np.array([(3.025 + o, v) for v in y for o in offsets])
+    pane_grid = _heard_glass(pane, np.column_stack([pane[:, 0] - 2.0, pane[:, 1]]))
+    # An arc of radius 2.5 m round (9, 6), 60° of it, all heard from there.
+    a = np.radians(np.arange(200.0, 260.0, 1.0))
+    arc = np.array(
+        [(9.0 + (2.5 + o) * np.cos(t), 6.0 + (2.5 + o) * np.sin(t)) for t in a for o in offsets]
+    )
+    arc_grid = _heard_glass(arc, np.tile([9.0, 6.0], (len(arc), 1)))
+    cfg, before = GlassConfig(), GlassConfig(extend_min_advance=None)
+    assert glass_cells(arc_grid, cfg).sum() >= 100  # a pane's worth of glass: not a lone cell
+    _, on_line = pane_normals(arc_grid, glass_cells(arc_grid, cfg), cfg)
+    assert on_line[glass_cells(arc_grid, cfg)].mean() > 0.9  # fitted as a line along the arc
+    assert _beyond_near_m(arc_grid, before) > 0  # the rule before fanned its tangents out
+    assert _beyond_near_m(arc_grid, cfg) == 0
+    assert _beyond_near_m(pane_grid, cfg) > 0
+    assert _beyond_near_m(pane_grid, cfg) == _beyond_near_m(pane_grid, before)
+    # Heard from one place, a pane is not told from an arc: its line is not extended either.
+    one_place = _heard_glass(pane, np.tile([1.0, 3.0], (len(pane), 1)))
+    assert _beyond_near_m(one_place, before) > 0 and _beyond_near_m(one_place, cfg) == 0
+    with pytest.raises(ConfigError):
+        GlassConfig(extend_min_advance=math.nan)
