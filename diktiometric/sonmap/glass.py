@@ -15,7 +15,10 @@ corridor and the office keep their free cells.
 
 The normal of a glass cell is the minor axis of the glass cells within ``fit_radius_m``
 (a local line fit), or, where those do not lie along a line (a corner), the mean direction
-its echoes came from.
+its echoes came from. A line is extended only where it is a pane's: heard along a metre or
+more, and from positions that moved along it with its cells. The arc one place's echo smears
+over the cone (in front of a pane, off the foot of the perpendicular) fits a line as well,
+along the arc, and its tangents would fan across the room.
 """
 
 from __future__ import annotations
