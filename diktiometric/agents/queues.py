@@ -38,15 +38,16 @@ class Message:
     body: Mapping[str, Any] = field(default_factory=dict)
     reply_to: int | None = None
 
-    def to_record(self) -> dict:
-        """The message as JSON-able plain data (for the run log and for a wire transport)."""
+    def to_record(self, plain_body: Any = None) -> dict:
+        """The message as JSON-able plain data (for the run log and for a wire transport);
+        ``plain_body``: ``plain(self.body)`` made before (a broadcast's messages share it)."""
         return {
             "seq": self.seq,
             "sender": self.sender,
             "receiver": self.receiver,
             "msg": self.kind,
             "reply_to": self.reply_to,
-            "body": plain(self.body),
+            "body": plain(self.body) if plain_body is None else plain_body,
         }
 
 
@@ -155,11 +156,14 @@ class Bus:
         else:
             raise ConfigError(f"agents: {sender} sent {kind!r} to unknown agent {receiver!r}")
         out = []
+        recorded = None  # the body as plain data, made once for all receivers
         for r in receivers:
             msg = Message(self._next_event(), sender, r, kind, dict(body or {}), reply_to)
             self.transport.send(msg)
             if self._record is not None:
-                self._record({"kind": "message", **msg.to_record()})
+                if recorded is None:
+                    recorded = plain(msg.body)
+                self._record({"kind": "message", **msg.to_record(recorded)})
             self.sent += 1
             out.append(msg)
         return out

@@ -114,6 +114,9 @@ class OccupancyGrid:
             self.free_by_direction = np.zeros((model.free_direction_bins, spec.size), np.float32)
             self.driven = np.zeros(spec.shape, dtype=bool)
         self.n_updates = 0
+        # The probability and entropy of the log-odds they were computed from, found again by
+        # content (the agents of one negotiation round read them several times between updates).
+        self._derived: tuple[np.ndarray, np.ndarray, np.ndarray | None] | None = None
 
     def update_sonar(
         self, T_grid_robot: np.ndarray, ring: SonarRing, scan: LaserScan | None = None
@@ -189,10 +192,23 @@ class OccupancyGrid:
             self.driven[r0 : r1 + 1, c0 : c1 + 1] |= inside
 
     def probability(self) -> np.ndarray:
-        return logodds_to_probability(self.logodds)
+        """p(occupied) of every cell, read-only (computed once per content of ``logodds``)."""
+        derived = self._derived
+        if derived is None or not np.array_equal(derived[0], self.logodds):
+            p = logodds_to_probability(self.logodds)
+            p.flags.writeable = False
+            derived = self._derived = (self.logodds.copy(), p, None)
+        return derived[1]
 
     def entropy_bits(self) -> np.ndarray:
-        return entropy_bits(self.probability())
+        """Cell entropy (bits) of every cell, read-only (as :meth:`probability`)."""
+        p = self.probability()
+        h = self._derived[2]
+        if h is None:
+            h = entropy_bits(p)
+            h.flags.writeable = False
+            self._derived = (self._derived[0], p, h)
+        return h
 
     def observed(self, threshold_logodds: float = 0.5) -> np.ndarray:
         """Cells whose evidence exceeds the threshold either way."""
