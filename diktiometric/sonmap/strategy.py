@@ -69,9 +69,14 @@ from diktiometric.planner import (
 )
 from diktiometric.sonmap.nearest import distance_bounds
 from diktiometric.sonmap.occupancy import OccupancyGrid, entropy_bits
+from diktiometric.sonmap.separable import Separable
 from sensors.errors import ConfigError
 
 log = logging.getLogger(__name__)
+
+# The smoothing and the maxima's window of the last call, redone on the lines that changed.
+_SMOOTHING = Separable()
+_WINDOW_MAX = Separable()
 
 
 @dataclass(frozen=True)
@@ -318,14 +323,25 @@ def _stand_on(
     smooth = h
     if config.smooth_sigma_m > 0:
         # Outside the grid nothing is sensed (the grid covers the world): 0 bits there.
+        # ndimage.gaussian_filter's two passes, redone where h changed since the last call.
         sigma = config.smooth_sigma_m / spec.resolution_m
-        smooth = ndimage.gaussian_filter(h, sigma, mode="constant", cval=0.0)
+        smooth = _SMOOTHING(
+            h,
+            ("gaussian", sigma),
+            lambda a, axis: ndimage.gaussian_filter1d(a, sigma, axis, mode="constant", cval=0.0),
+        )
     allowed = reach
     if avoid_xy is not None and len(avoid_xy):
         allowed = reach & ~spec.cells_near(avoid_xy, avoid_m)
     masked = np.where(allowed, smooth, -np.inf)
     size = max(int(round(config.separation_m / spec.resolution_m)) | 1, 3)
-    peaks = masked == ndimage.maximum_filter(masked, size=size, mode="constant", cval=-np.inf)
+    # ndimage.maximum_filter(masked, size, mode="constant", cval=-inf), as the smoothing.
+    window_max = _WINDOW_MAX(
+        masked,
+        ("maximum", size),
+        lambda a, axis: ndimage.maximum_filter1d(a, size, axis, mode="constant", cval=-np.inf),
+    )
+    peaks = masked == window_max
     peaks &= allowed & (smooth >= config.min_entropy_bits)
     rows, cols = np.nonzero(peaks)
     g = gain[rows, cols]
