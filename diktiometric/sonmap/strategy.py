@@ -325,10 +325,14 @@ def _stand_on(
         # Outside the grid nothing is sensed (the grid covers the world): 0 bits there.
         # ndimage.gaussian_filter's two passes, redone where h changed since the last call.
         sigma = config.smooth_sigma_m / spec.resolution_m
+        radius = int(4.0 * sigma + 0.5)  # gaussian_filter's own (truncate 4)
         smooth = _SMOOTHING(
             h,
             ("gaussian", sigma),
-            lambda a, axis: ndimage.gaussian_filter1d(a, sigma, axis, mode="constant", cval=0.0),
+            lambda a, axis: ndimage.gaussian_filter1d(
+                a, sigma, axis, mode="constant", cval=0.0, radius=radius
+            ),
+            radius,
         )
     allowed = reach
     if avoid_xy is not None and len(avoid_xy):
@@ -340,6 +344,7 @@ def _stand_on(
         masked,
         ("maximum", size),
         lambda a, axis: ndimage.maximum_filter1d(a, size, axis, mode="constant", cval=-np.inf),
+        size // 2,
     )
     peaks = masked == window_max
     peaks &= allowed & (smooth >= config.min_entropy_bits)
