@@ -256,6 +256,7 @@ def _build_costmap(
                 occupied,
                 (res, radius_m),
                 lambda: _inflated(occupied, res, radius_m),
+                lambda before, inflated: _inflated_since(before, inflated, occupied, res, radius_m),
             )
     else:
         dist = obstacle_distance_m(occupied, res)
@@ -302,6 +303,40 @@ def _inflated(occupied: np.ndarray, res: float, radius_m: float) -> np.ndarray |
     return out
 
 
+def _inflated_since(
+    before: np.ndarray,
+    inflated: np.ndarray | None,
+    occupied: np.ndarray,
+    res: float,
+    radius_m: float,
+) -> np.ndarray | None:
+    """:func:`_inflated` of ``occupied`` from ``inflated``, that of the mask ``before``: redone
+    on the box round the cells that changed, grown by the disk's reach (a cell's inflation
+    reads the occupied cells within it alone), from the mask round that box grown once more
+    (cells beyond count as free, as beyond the grid). None when the box is most of the grid,
+    or when ``inflated`` is None (the transform decides)."""
+    n_star = _inflation_bound(res, radius_m)
+    if inflated is None or n_star is None:
+        return None
+    changed = occupied != before
+    rows = np.flatnonzero(changed.any(axis=1))
+    if not rows.size:
+        return inflated
+    cols = np.flatnonzero(changed.any(axis=0))
+    reach = math.isqrt(n_star - 1)
+    (h, w), grow = occupied.shape, lambda lo, hi, n, k: (max(lo - k, 0), min(hi + k + 1, n))
+    r0, r1 = grow(rows[0], rows[-1], h, reach)
+    c0, c1 = grow(cols[0], cols[-1], w, reach)
+    if 2 * (r1 - r0) * (c1 - c0) > h * w:
+        return None
+    a0, a1 = grow(r0, r1 - 1, h, reach)
+    b0, b1 = grow(c0, c1 - 1, w, reach)
+    box = _inflated(occupied[a0:a1, b0:b1], res, radius_m)
+    out = inflated.copy()
+    out[r0:r1, c0:c1] = box[r0 - a0 : r1 - a0, c0 - b0 : c1 - b0]
+    return out
+
+
 @functools.lru_cache(maxsize=8)
 def _inflation_bound(res: float, radius_m: float) -> int | None:
     """The least squared cell distance n whose distance (the transform's value less half a
@@ -339,13 +374,22 @@ _RECENT_DISTANCES: list = []
 _RECENT_INFLATIONS: list = []
 
 
-def _recall(recent: list, array: np.ndarray, key, build):
+def _recall(recent: list, array: np.ndarray, key, build, update=None):
     """``build()``'s result for an input equal to ``array`` (and ``key``) among the ``recent``
-    entries, else built and remembered (the newest first, ``RECENT`` kept)."""
+    entries, else built and remembered (the newest first, ``RECENT`` kept). ``update(before,
+    value)``, if given, makes the result from the newest entry of the same key and shape (its
+    input and result) instead, or returns None to have it built."""
     for entry in recent:
         if entry[1] == key and entry[0].shape == array.shape and np.array_equal(entry[0], array):
             return entry[2]
-    value = build()
+    value = None
+    if update is not None:
+        for before, k, done in recent:
+            if k == key and before.shape == array.shape:
+                value = update(before, done)
+                break
+    if value is None:
+        value = build()
     recent.insert(0, (array.copy(), key, value))
     del recent[RECENT:]
     return value

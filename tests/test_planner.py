@@ -319,3 +319,38 @@ def test_inflation_by_dilation_is_the_transforms():
         assert build_costmap(p, spec, config) is reused
         assert np.array_equal(reused.factor, fresh.factor)
         assert not reused.blocked.flags.writeable and not reused.factor.flags.writeable
+
+
+def test_inflation_redone_round_changed_cells_is_the_transforms(monkeypatch):
+    """An unpriced costmap of a grid that differs from the last one's in a few places (a
+    patch, scattered cells, at the grid's edges too) inflates it from the last one's
+    inflation, redone round the changed cells: ``blocked`` is the one built anew from the
+    transform, bit for bit."""
+    import diktiometric.planner as planner
+
+    updated = []
+    since = planner._inflated_since
+
+    def recorded(*args):
+        updated.append(since(*args))
+        return updated[-1]
+
+    monkeypatch.setattr(planner, "_inflated_since", recorded)
+    rng = np.random.default_rng(12)
+    spec = GridSpec((0.0, 0.0), 0.05, (70, 110))
+    config = PlannerConfig(robot_radius_m=0.25)
+    p = np.where(rng.random(spec.shape) < 0.02, 0.9, 0.1)
+    for step in range(30):
+        p = p.copy()
+        if step % 3 == 0:
+            r, c = rng.integers(0, spec.shape[0] - 6), rng.integers(0, spec.shape[1] - 6)
+            p[r : r + 6, c : c + 6] = rng.choice([0.1, 0.9])
+        elif step % 3 == 1:
+            p[rng.integers(0, spec.shape[0], 3), rng.integers(0, spec.shape[1], 3)] = 0.9
+        else:
+            p[-1, rng.integers(0, spec.shape[1])] = 0.9
+            p[rng.integers(0, spec.shape[0]), 0] = 0.9
+        reused = build_costmap(p, spec, config, priced=False)
+        fresh = build_costmap(p, spec, config, reuse=False)
+        assert np.array_equal(reused.blocked, fresh.blocked)
+    assert sum(u is not None for u in updated) >= 20  # redone round the changes, mostly
