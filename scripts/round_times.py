@@ -21,10 +21,10 @@ from collections import defaultdict
 
 import cpu_timers
 import numpy as np
-from scipy import ndimage
 
 import diktiometric.agents.control as control
 import diktiometric.agents.representation as representation
+import diktiometric.sonmap.separable as separable
 import diktiometric.sonmap.strategy as strategy
 from diktiometric.runners.explore import ExploreConfig, explore_run
 from sensors.world import resolve_world
@@ -70,7 +70,7 @@ def _instrument() -> None:
     _timed(strategy, "stand_mask", "    stand mask")
     _timed(strategy, "reducible_entropy", "    reducible entropy")
     _timed(strategy, "information_gain", "    information gain")
-    _timed(ndimage, "gaussian_filter", "    smoothing (gaussian_filter)")
+    _timed(separable.Separable, "__call__", "    smoothing and the maxima's window (Separable)")
     _timed(sonmap, "_reviewer", "  SONMAP's reviewer (costmap, reach)")
 
 

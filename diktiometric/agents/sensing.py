@@ -74,8 +74,9 @@ class GuiexAgent(Agent):
             self.sink.text("INFO", f"activity: {v}")
 
     def message(self, record: dict) -> None:
-        """Every message of the architecture (the run-log hook), for the negotiation log."""
-        if record.get("kind") == "message":
+        """Every message of the architecture (the run-log hook), for the negotiation log (not
+        formatted for the do-nothing sink)."""
+        if record.get("kind") == "message" and type(self.sink) is not NullSink:
             body = record.get("body", {})
             text = ", ".join(f"{k}={body[k]}" for k in sorted(body) if k not in ("path_xy",))
             self.sink.agent_message(record["sender"], record["receiver"], record["msg"], text[:300])
