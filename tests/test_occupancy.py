@@ -21,6 +21,7 @@ from diktiometric.sonmap.occupancy import (
     agreement,
     build_grid,
     entropy_bits,
+    logodds_to_probability,
     material_cells,
     obstacle_cell_stats,
     rasterise_world,
@@ -75,6 +76,19 @@ def test_grid_starts_at_half_with_one_bit_of_entropy(spec):
     assert np.all(g.probability() == 0.5)
     assert np.allclose(g.entropy_bits(), 1.0)
     assert entropy_bits(np.array([0.0, 1.0])).max() < 1e-9
+
+
+def test_probability_and_entropy_follow_the_logodds_in_place(spec):
+    """The grid's probability and entropy are made once per content of its log-odds (and are
+    read-only): a change in place gives new ones, equal to those computed afresh."""
+    g = fresh(spec)
+    p, h = g.probability(), g.entropy_bits()
+    assert g.probability() is p and g.entropy_bits() is h
+    assert not p.flags.writeable and not h.flags.writeable
+    g.logodds[3, 4] = 2.0
+    assert g.probability()[3, 4] == logodds_to_probability(np.array(2.0))
+    assert np.array_equal(g.entropy_bits(), entropy_bits(logodds_to_probability(g.logodds)))
+    assert p[3, 4] == 0.5
 
 
 def test_free_cone_short_of_the_range(spec):
