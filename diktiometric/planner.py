@@ -644,3 +644,21 @@ def reachable_mask(costmap: Costmap, start_xy: np.ndarray) -> np.ndarray:
         return out
     labels = costmap.labels()
     return labels == labels[sr, sc]
+
+
+def path_length_map(costmap: Costmap, start_xy: np.ndarray, within_m: float = 0.3) -> np.ndarray:
+    """The length [m] (PP's costs: the step times the cell's factor) of the cheapest path
+    from ``start_xy`` to every cell, read at the open cell within ``within_m`` of it nearest
+    by path (a target inside the inflation is reached there; a square window): one scipy
+    Dijkstra from the open cell nearest the start (within 0.6 m), inf where there is none."""
+    from scipy import ndimage
+    from scipy.sparse.csgraph import dijkstra
+
+    spec = costmap.spec
+    start = nearest_open(costmap, np.asarray(start_xy, dtype=float)[:2], 0.6)
+    if start is None:
+        return np.full(spec.shape, math.inf)
+    (sr,), (sc,) = spec.cell_of(start)
+    cost = dijkstra(costmap.graph(), indices=int(sr) * spec.shape[1] + int(sc))
+    k = int(math.ceil(within_m / spec.resolution_m))
+    return ndimage.minimum_filter(cost.reshape(spec.shape), size=2 * k + 1, mode="nearest")

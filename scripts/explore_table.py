@@ -19,18 +19,26 @@ from pathlib import Path
 STRATEGIES = ("negotiated", "lasmap", "sonmap", "frontier")
 
 
-def one(job: tuple[str, str, int, int, str]) -> dict:
-    world_name, strategy, seed, max_cycles, out = job
+def one(job: tuple[str, str, int, int, str, str]) -> dict:
+    world_name, strategy, seed, max_cycles, out, lasmap_nearness = job
     import logging
 
     logging.disable(logging.WARNING)
+    from diktiometric.agents.representation import LasmapAgentConfig
     from diktiometric.runners.explore import ExploreConfig, explore_run
     from sensors.world import resolve_world
 
     world = resolve_world(world_name)
     folder = Path(out) / f"{world_name}-{strategy}-{seed}"
     r = explore_run(
-        world, folder, ExploreConfig(strategy=strategy, seed=seed, max_cycles=max_cycles)
+        world,
+        folder,
+        ExploreConfig(
+            strategy=strategy,
+            seed=seed,
+            max_cycles=max_cycles,
+            lasmap_agent=LasmapAgentConfig(nearness=lasmap_nearness),
+        ),
     )
     return {
         "world": world_name,
@@ -89,6 +97,7 @@ def main() -> None:
     ap.add_argument("--strategies", nargs="+", default=list(STRATEGIES))
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--max-cycles", type=int, default=600)
+    ap.add_argument("--lasmap-nearness", choices=("straight", "path"), default="straight")
     ap.add_argument("--render-only", action="store_true")
     args = ap.parse_args()
     out = Path(args.out)
@@ -97,7 +106,7 @@ def main() -> None:
     if not args.render_only:
         os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
         jobs = [
-            (w, s, seed, args.max_cycles, str(out))
+            (w, s, seed, args.max_cycles, str(out), args.lasmap_nearness)
             for w in args.worlds
             for s in args.strategies
             for seed in args.seeds

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from diktiometric.planner import Costmap, nearest_open
+from diktiometric.planner import Costmap, path_length_map
 from diktiometric.sink import ProposalDrawing
 from sensors.errors import ConfigError
 
@@ -31,25 +31,17 @@ from sensors.errors import ConfigError
 def path_lengths(
     costmap: Costmap, robot_xy: np.ndarray, within_m: float = 0.3
 ) -> Callable[[tuple[float, float]], float]:
-    """The length (metres, PP's costs: the step times the cell's factor) of the cheapest path
-    from the robot to a target: one scipy Dijkstra over ``costmap`` from the open cell
-    nearest the robot, read at the open cell within ``within_m`` of the target nearest by
-    path (a target inside the inflation is reached there); inf when there is none."""
-    from scipy.sparse.csgraph import dijkstra
-
+    """The length of the cheapest path from the robot to a target (:func:`path_length_map`:
+    one Dijkstra over ``costmap``, read within ``within_m`` of the target); inf when there is
+    none or the target lies outside the grid."""
     spec = costmap.spec
-    start = nearest_open(costmap, np.asarray(robot_xy, dtype=float)[:2], 0.6)
-    if start is None:
-        return lambda target_xy: math.inf
-    (sr,), (sc,) = spec.cell_of(start)
-    cost = dijkstra(costmap.graph(), indices=int(sr) * spec.shape[1] + int(sc))
-    cost = cost.reshape(spec.shape)
-    k = int(math.ceil(within_m / spec.resolution_m))
+    cost = path_length_map(costmap, robot_xy, within_m)
 
     def distance_m(target_xy: tuple[float, float]) -> float:
-        (r,), (c,) = spec.cell_of(np.asarray(target_xy, dtype=float))
-        window = cost[max(r - k, 0) : r + k + 1, max(c - k, 0) : c + k + 1]
-        return float(window.min()) if window.size else math.inf
+        rows, cols = spec.cell_of(np.asarray(target_xy, dtype=float).reshape(1, 2))
+        if not spec.inside(rows, cols)[0]:
+            return math.inf
+        return float(cost[rows[0], cols[0]])
 
     return distance_m
 

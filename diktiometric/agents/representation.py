@@ -26,8 +26,9 @@ from diktiometric.agents.negotiation import NegotiationConfig, Proposal, Review
 from diktiometric.agents.queues import Message
 from diktiometric.agents.scheduler import Agent
 from diktiometric.lasmap.strategy import clearance_at_least, nearness, viewpoints
-from diktiometric.planner import build_costmap
+from diktiometric.planner import build_costmap, path_length_map
 from diktiometric.sonmap.strategy import Seen, SonmapConfig, SonmapReviewer, choose_stand
+from sensors.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -148,10 +149,19 @@ class RepresentationAgent(Agent):
 @dataclass(frozen=True)
 class LasmapAgentConfig:
     """``sight_m``: how far LASMAP counts an ending as in sight of a target (under the laser's
-    range); ``relax_factor``: how much a counter-proposal gives up of the preference."""
+    range); ``relax_factor``: how much a counter-proposal gives up of the preference;
+    ``nearness``: how LASMAP measures a target's nearness to the robot, in its viewpoints'
+    preference and its reviews — ``"straight"`` (the straight line) or ``"path"`` (the
+    cheapest path through the cells the laser has seen free, clear of its obstacles by PP's
+    inflation: a viewpoint beyond a wall is as far as the way round it)."""
 
     sight_m: float = 5.0
     relax_factor: float = 0.8
+    nearness: str = "straight"
+
+    def __post_init__(self) -> None:
+        if self.nearness not in ("straight", "path"):
+            raise ConfigError(f"lasmap: nearness is 'straight' or 'path', got {self.nearness!r}")
 
 
 class LasmapAgent(RepresentationAgent):
@@ -166,6 +176,7 @@ class LasmapAgent(RepresentationAgent):
         super().__init__(knowledge, negotiation)
         self.config = config
         self.failed: dict[str, int] = {}
+        self._travel: tuple[int, np.ndarray] | None = None  # (knowledge version, metres)
 
     def attach(self, arch) -> None:
         super().attach(arch)
@@ -199,29 +210,61 @@ class LasmapAgent(RepresentationAgent):
         self.k.laser.invalidate()
         self.k.version += 1
 
+    def _travel_m(self, xys: np.ndarray) -> np.ndarray:
+        """The robot's travel [m] to each of ``xys`` (N, 2): the straight line, or (nearness
+        ``"path"``) the cheapest path through what the laser has seen free — one Dijkstra
+        from the robot per state of the knowledge; inf where LASMAP knows no way."""
+        xys = np.asarray(xys, dtype=float).reshape(-1, 2)
+        if self.config.nearness == "straight":
+            return np.hypot(*(xys - self.k.robot_xy).T)
+        k = self.k
+        if self._travel is None or self._travel[0] != k.version:
+            laser = k.laser
+            p = np.where(laser.occupied(), 1.0, 0.5)
+            p = np.where(laser.seen_free(k.laser_gap_cells or 0) & ~laser.occupied(), 0.0, p)
+            costmap = build_costmap(p, k.spec, k.planner)
+            self._travel = (k.version, path_length_map(costmap, k.robot_xy))
+        rows, cols = k.spec.cell_of(xys)
+        inside = k.spec.inside(rows, cols)
+        out = np.full(len(xys), np.inf)
+        out[inside] = self._travel[1][rows[inside], cols[inside]]
+        return out
+
     def _candidates(self, ending):
-        cands = viewpoints(ending, self.k.laser, self.k.robot_xy, self.k.chains.config)
+        travel = None if self.config.nearness == "straight" else self._travel_m
+        cands = viewpoints(ending, self.k.laser, self.k.robot_xy, self.k.chains.config, travel)
         if not cands:
             return []
         taboo = _near_mask(np.array([xy for xy, _ in cands]), self.tried, TABOO_M)
         return [c for c, t in zip(cands, taboo, strict=True) if not t]
 
     def propose(self) -> list[dict]:
+        """The best viewpoint of each of the ``max_proposals`` open endings nearest the
+        robot: in a straight line, or (nearness ``"path"``) by the travel to that viewpoint."""
         robot = self.k.robot_xy
         pending = sorted(
             self.k.chains.pending(),
             key=lambda e: (float(np.hypot(*(e.xy - robot))), e.view, e.corner_id),
         )
-        out = []
-        for e in pending:
+        n = self.negotiation.max_proposals
+        by_path = self.config.nearness == "path"
+        # A viewpoint lies within the outer ring of its ending, and no path is shorter than
+        # the straight line: past this the endings cannot be nearer by path.
+        ring_m = max(self.k.chains.config.view_distances_m)
+        found = []  # (travel, order, body)
+        for i, e in enumerate(pending):
+            if len(found) >= n and (
+                not by_path or float(np.hypot(*(e.xy - robot))) - ring_m > found[n - 1][0]
+            ):
+                break
             cands = self._candidates(e)
             if not cands:
                 continue
             xy, score = cands[0]
-            out.append(_proposal_body(self.name, xy, score, e.key, f"{e.reason} ending"))
-            if len(out) >= self.negotiation.max_proposals:
-                break
-        return out
+            body = _proposal_body(self.name, xy, score, e.key, f"{e.reason} ending")
+            found.append((float(self._travel_m(xy)[0]) if by_path else 0.0, i, body))
+            found.sort(key=lambda f: f[:2])
+        return [body for _, _, body in found[:n]]
 
     def nothing_to_propose(self) -> str:
         if self.k.chains.n_corners_seen == 0:
@@ -249,7 +292,7 @@ class LasmapAgent(RepresentationAgent):
             if seen == 3:
                 break
         # As for its own viewpoints, LASMAP prefers what lies near the robot.
-        near_robot = nearness(float(np.hypot(*(xy - self.k.robot_xy))))
+        near_robot = nearness(float(self._travel_m(xy)[0]))
         return Review(
             proposal.proposal_id, self.name, (0.2 + 0.8 * min(1.0, seen / 3.0)) * near_robot
         )

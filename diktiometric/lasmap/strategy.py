@@ -22,6 +22,7 @@ connected groups of corners (clustered across views) whose edges close a cycle.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -343,13 +344,15 @@ def viewpoints(
     free: FreeSpace,
     robot_xy: np.ndarray,
     config: LasmapStrategyConfig = LasmapStrategyConfig(),
+    travel_m: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> list[tuple[np.ndarray, float]]:
     """Obstacle-free positions from which ``ending`` is in sight, with a score in [0, 1],
     best first: the rings of ``view_distances_m`` round it, ``n_bearings`` positions each.
 
     The score prefers positions beyond the end (along ``direction``: where the rest of the
     boundary can be seen) on the side the boundary was seen from (``normal``), and near the
-    robot."""
+    robot: by the straight line, or by ``travel_m`` (positions (N, 2) -> the robot's travel
+    to them [m], (N,); inf: no way known) when given."""
     phi = 2.0 * math.pi * np.arange(config.n_bearings) / config.n_bearings
     ring = np.column_stack([np.cos(phi), np.sin(phi)])
     cands = np.concatenate([ending.xy + r * ring for r in config.view_distances_m])
@@ -363,7 +366,10 @@ def viewpoints(
         return []
     cands, dirs = cands[seen], dirs[seen]
     look = dirs @ ending.direction + 0.5 * (dirs @ ending.normal)  # in [-1.5, 1.5]
-    near = nearness(np.hypot(*(cands - np.asarray(robot_xy)[:2]).T))
+    if travel_m is None:
+        near = nearness(np.hypot(*(cands - np.asarray(robot_xy)[:2]).T))
+    else:
+        near = nearness(travel_m(cands))
     score = np.clip(0.5 + look / 3.0, 0.0, 1.0) * near
     order = np.lexsort((np.arange(len(score)), -score))
     return [(cands[i], float(score[i])) for i in order]

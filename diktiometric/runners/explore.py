@@ -50,7 +50,12 @@ from diktiometric.agents.control import (
 from diktiometric.agents.frontier import FrontierConfig
 from diktiometric.agents.knowledge import Knowledge
 from diktiometric.agents.negotiation import Negotiation, NegotiationConfig, path_lengths
-from diktiometric.agents.representation import FrontierAgent, LasmapAgent, SonmapAgent
+from diktiometric.agents.representation import (
+    FrontierAgent,
+    LasmapAgent,
+    LasmapAgentConfig,
+    SonmapAgent,
+)
 from diktiometric.agents.scheduler import Architecture
 from diktiometric.agents.sensing import GuiexAgent, LaserAgent, SonarAgent
 from diktiometric.cycle import Cycle, CycleConfig, StepRecord, map_drawings
@@ -139,6 +144,7 @@ class ExploreConfig:
     move: MoveConfig = field(default_factory=MoveConfig)
     negotiation: NegotiationConfig = field(default_factory=NegotiationConfig)
     lasmap: LasmapStrategyConfig = field(default_factory=LasmapStrategyConfig)
+    lasmap_agent: LasmapAgentConfig = field(default_factory=LasmapAgentConfig)
     sonmap: SonmapConfig = field(default_factory=SonmapConfig)
     frontier: FrontierConfig = field(default_factory=FrontierConfig)
     coverage_every: int = 1
@@ -518,7 +524,7 @@ def explore_run(
         move = MoveAgent(robot, sense, budget, config.move)
         agents = [LaserAgent(), SonarAgent()]
         if "LASMAP" in members:
-            agents.append(LasmapAgent(knowledge, config.negotiation))
+            agents.append(LasmapAgent(knowledge, config.negotiation, config.lasmap_agent))
         if config.strategy in ("negotiated", "sonmap"):
             agents.append(SonmapAgent(knowledge, config.negotiation, config.sonmap))
         if config.strategy == "frontier":
