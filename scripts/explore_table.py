@@ -19,13 +19,14 @@ from pathlib import Path
 STRATEGIES = ("negotiated", "lasmap", "sonmap", "frontier")
 
 
-def one(job: tuple[str, str, int, int, str, str]) -> dict:
-    world_name, strategy, seed, max_cycles, out, lasmap_nearness = job
+def one(job: tuple) -> dict:
+    world_name, strategy, seed, max_cycles, out, lasmap_nearness, sonmap_travel, known = job
     import logging
 
     logging.disable(logging.WARNING)
     from diktiometric.agents.representation import LasmapAgentConfig
     from diktiometric.runners.explore import ExploreConfig, explore_run
+    from diktiometric.sonmap.strategy import SonmapConfig
     from sensors.world import resolve_world
 
     world = resolve_world(world_name)
@@ -38,6 +39,11 @@ def one(job: tuple[str, str, int, int, str, str]) -> dict:
             seed=seed,
             max_cycles=max_cycles,
             lasmap_agent=LasmapAgentConfig(nearness=lasmap_nearness),
+            sonmap=SonmapConfig(
+                travel_scale_m=sonmap_travel[1],
+                travel=sonmap_travel[0] or "straight",
+                review_clear_of_known=known,
+            ),
         ),
     )
     return {
@@ -97,16 +103,41 @@ def main() -> None:
     ap.add_argument("--strategies", nargs="+", default=list(STRATEGIES))
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--max-cycles", type=int, default=600)
-    ap.add_argument("--lasmap-nearness", choices=("straight", "path"), default="straight")
+    ap.add_argument(
+        "--lasmap-nearness", choices=("straight", "path", "planner"), default="straight"
+    )
+    ap.add_argument(
+        "--sonmap-travel",
+        nargs=2,
+        metavar=("straight|path", "SCALE_M"),
+        help="SONMAP weighs a target's gain by its travel (default: by gain alone)",
+    )
+    ap.add_argument(
+        "--sonmap-review-known",
+        action="store_true",
+        help="SONMAP's review counts the clearance of observed cells only",
+    )
     ap.add_argument("--render-only", action="store_true")
     args = ap.parse_args()
     out = Path(args.out)
+    travel = (None, None)
+    if args.sonmap_travel:
+        travel = (args.sonmap_travel[0], float(args.sonmap_travel[1]))
     out.mkdir(parents=True, exist_ok=True)
     results = out / "results.jsonl"
     if not args.render_only:
         os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
         jobs = [
-            (w, s, seed, args.max_cycles, str(out), args.lasmap_nearness)
+            (
+                w,
+                s,
+                seed,
+                args.max_cycles,
+                str(out),
+                args.lasmap_nearness,
+                travel,
+                args.sonmap_review_known,
+            )
             for w in args.worlds
             for s in args.strategies
             for seed in args.seeds

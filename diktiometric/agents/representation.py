@@ -160,7 +160,7 @@ class LasmapAgentConfig:
     nearness: str = "straight"
 
     def __post_init__(self) -> None:
-        if self.nearness not in ("straight", "path"):
+        if self.nearness not in ("straight", "path", "planner"):
             raise ConfigError(f"lasmap: nearness is 'straight' or 'path', got {self.nearness!r}")
 
 
@@ -219,10 +219,13 @@ class LasmapAgent(RepresentationAgent):
             return np.hypot(*(xys - self.k.robot_xy).T)
         k = self.k
         if self._travel is None or self._travel[0] != k.version:
-            laser = k.laser
-            p = np.where(laser.occupied(), 1.0, 0.5)
-            p = np.where(laser.seen_free(k.laser_gap_cells or 0) & ~laser.occupied(), 0.0, p)
-            costmap = build_costmap(p, k.spec, k.planner)
+            if self.config.nearness == "planner":
+                costmap = k.costmap()
+            else:
+                laser = k.laser
+                p = np.where(laser.occupied(), 1.0, 0.5)
+                p = np.where(laser.seen_free(k.laser_gap_cells or 0) & ~laser.occupied(), 0.0, p)
+                costmap = build_costmap(p, k.spec, k.planner)
             self._travel = (k.version, path_length_map(costmap, k.robot_xy))
         rows, cols = k.spec.cell_of(xys)
         inside = k.spec.inside(rows, cols)
@@ -247,7 +250,7 @@ class LasmapAgent(RepresentationAgent):
             key=lambda e: (float(np.hypot(*(e.xy - robot))), e.view, e.corner_id),
         )
         n = self.negotiation.max_proposals
-        by_path = self.config.nearness == "path"
+        by_path = self.config.nearness != "straight"
         # A viewpoint lies within the outer ring of its ending, and no path is shorter than
         # the straight line: past this the endings cannot be nearer by path.
         ring_m = max(self.k.chains.config.view_distances_m)
@@ -370,6 +373,7 @@ class SonmapAgent(RepresentationAgent):
         self._stood = None
         self._review = None
         self._grid_costmap = None
+        self._travel: tuple[int, np.ndarray] | None = None  # (knowledge version, metres)
         self._peaks: dict[str, np.ndarray] = {}  # proposal key -> the maximum it serves
         self.readings = np.zeros(knowledge.spec.shape, dtype=np.int32)
         self._last_logodds = knowledge.grid.logodds.copy()
@@ -450,7 +454,7 @@ class SonmapAgent(RepresentationAgent):
         if not targets:
             return []
         worth = [t.gain_bits * self._travel_discount(np.asarray(t.xy)) for t in targets]
-        best = max(worth)
+        best = max(worth) or 1.0  # 0: no known way to any (travel "path")
         order = sorted(range(len(targets)), key=lambda i: -worth[i])  # stable: ties by gain
         bodies, self._peaks = [], {}
         for i in order:
@@ -472,12 +476,23 @@ class SonmapAgent(RepresentationAgent):
                 self.tried.append(self._peaks[item["key"]])
 
     def _travel_discount(self, xy: np.ndarray) -> float:
-        """1 / (1 + d / travel_scale_m), d the straight line from the robot to ``xy`` (1
-        without a scale: the paper's maxima, by gain alone)."""
+        """1 / (1 + d / travel_scale_m), d the robot's travel to ``xy``: the straight line,
+        or (``travel`` "path") the cheapest path through the cells the grid holds free (one
+        Dijkstra from the robot per state of the knowledge); 1 without a scale: the paper's
+        maxima, by gain alone."""
         scale = self.config.travel_scale_m
         if scale is None:
             return 1.0
-        return 1.0 / (1.0 + float(np.hypot(*(xy - self.k.robot_xy))) / scale)
+        if self.config.travel == "straight":
+            return 1.0 / (1.0 + float(np.hypot(*(xy - self.k.robot_xy))) / scale)
+        k = self.k
+        if self._travel is None or self._travel[0] != k.version:
+            self._T_standing()  # the grid's costmap of this state
+            self._travel = (k.version, path_length_map(self._grid_costmap[1], k.robot_xy))
+        (r,), (c,) = k.spec.cell_of(np.asarray(xy, dtype=float))
+        inside = k.spec.inside(np.array([r]), np.array([c]))[0]
+        d = float(self._travel[1][r, c]) if inside else np.inf
+        return 1.0 / (1.0 + d / scale)
 
     def nothing_to_propose(self) -> str:
         return "reachable entropy low"
@@ -513,7 +528,12 @@ class SonmapAgent(RepresentationAgent):
         """The grid's reviewer, built once per state of the knowledge (every proposal of a
         round is reviewed against the same grid and standing pose)."""
         if self._review is None or self._review[0] != self.k.version:
-            reviewer = SonmapReviewer(self.k.grid, self._T_standing(), self.k.planner)
+            reviewer = SonmapReviewer(
+                self.k.grid,
+                self._T_standing(),
+                self.k.planner,
+                clear_of_known=self.config.review_clear_of_known,
+            )
             self._review = (self.k.version, reviewer)
         return self._review[1]
 

@@ -78,7 +78,12 @@ log = logging.getLogger(__name__)
 class SonmapConfig:
     """The entropy targets (see the module docstring); ``travel_scale_m``: SONMAP weighs a
     target's information gain by ``1 / (1 + d / travel_scale_m)``, d the robot's straight-line
-    distance to it, in its proposals and reviews (None: by gain alone, as the paper's maxima).
+    distance to it, in its proposals and reviews (None: by gain alone, as the paper's maxima);
+    ``review_clear_of_known``: the review's clearance counts only the cells the grid has
+    observed (:meth:`SonmapReviewer.review`; False: every cell under the robot's disk, the
+    unknown at p 0.5). ``travel``: that d is the straight line (``"straight"``) or the
+    cheapest path through the cells the grid holds free, clear by PP's inflation
+    (``"path"``).
 
     ``sight_m`` (from where the robot can stand, through cells not held occupied) bounds the
     cells a visit can sense (the sonar's 6 m reach, less its beams' fading past a few metres);
@@ -100,6 +105,8 @@ class SonmapConfig:
     gain_radius_m: float = 1.5
     max_targets: int = 10
     travel_scale_m: float | None = None
+    travel: str = "straight"
+    review_clear_of_known: bool = False
     sight_m: float = 3.0
     settle_readings: int = 20
     min_gain_m2: float = 0.25
@@ -112,6 +119,8 @@ class SonmapConfig:
             raise ConfigError("sonmap: smooth_sigma_m >= 0, separation_m > 0, gain_radius_m > 0")
         if self.travel_scale_m is not None and not self.travel_scale_m > 0:
             raise ConfigError("sonmap: travel_scale_m must be > 0 (or None)")
+        if self.travel not in ("straight", "path"):
+            raise ConfigError(f"sonmap: travel is 'straight' or 'path', got {self.travel!r}")
         if self.max_targets < 0:
             raise ConfigError("sonmap: max_targets must be >= 0")
         if not (self.sight_m > 0 and self.settle_readings >= 1 and self.min_gain_m2 >= 0):
@@ -597,9 +606,11 @@ class SonmapReviewer:
         grid: OccupancyGrid,
         T_grid_robot: np.ndarray,
         planner: PlannerConfig = PlannerConfig(),
+        clear_of_known: bool = False,
     ) -> None:
         self.grid = grid
         self.planner = planner
+        self.clear_of_known = clear_of_known
         self.spec = grid.spec
         self.prob = grid.probability()
         self.costmap = build_costmap(
@@ -628,7 +639,10 @@ class SonmapReviewer:
         """Veto a target outside the grid, on or within the robot's radius of an occupied cell,
         or where the robot cannot get to (unknown cells allowed: SONMAP objects only to what it
         knows is in the way), with the nearest reachable cell as a counter-proposal; else
-        accept it with consensus 1 - the highest p(occupied) under the robot's disk there."""
+        accept it with consensus 1 - the highest p(occupied) under the robot's disk there
+        (``clear_of_known``: of the cells the grid has observed, ``observed()``, the unknown
+        no more in the way than for the veto; else of every cell: a target beside what is not
+        yet sensed — where an entropy target lies — scores 0.5 at most)."""
         spec = self.spec
         target = np.asarray(target_xy, dtype=float)[:2]
         if not np.all(np.isfinite(target)):
@@ -651,7 +665,10 @@ class SonmapReviewer:
         c0, c1 = max(c - k, 0), min(c + k + 1, spec.shape[1])
         rr, cc = np.mgrid[r0:r1, c0:c1]
         disk = (rr - r) ** 2 + (cc - c) ** 2 <= k * k
-        p_max = float(self.prob[r0:r1, c0:c1][disk].max())
+        p = self.prob[r0:r1, c0:c1][disk]
+        if self.clear_of_known:
+            p = p[self.grid.observed()[r0:r1, c0:c1][disk]]
+        p_max = float(p.max(initial=0.0))
         return SonmapReview(True, 1.0 - p_max, "reachable and clear in the occupancy grid")
 
 
