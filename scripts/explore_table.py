@@ -20,32 +20,26 @@ STRATEGIES = ("negotiated", "lasmap", "sonmap", "frontier")
 
 
 def one(job: tuple) -> dict:
-    world_name, strategy, seed, max_cycles, out, lasmap_nearness, sonmap_travel, known = job
+    world_name, strategy, seed, max_cycles, out, scoring = job
+    import dataclasses
     import logging
 
     logging.disable(logging.WARNING)
-    from diktiometric.agents.representation import LasmapAgentConfig
     from diktiometric.runners.explore import ExploreConfig, explore_run
-    from diktiometric.sonmap.strategy import SonmapConfig
     from sensors.world import resolve_world
 
     world = resolve_world(world_name)
     folder = Path(out) / f"{world_name}-{strategy}-{seed}"
-    r = explore_run(
-        world,
-        folder,
-        ExploreConfig(
-            strategy=strategy,
-            seed=seed,
-            max_cycles=max_cycles,
-            lasmap_agent=LasmapAgentConfig(nearness=lasmap_nearness),
-            sonmap=SonmapConfig(
-                travel_scale_m=sonmap_travel[1],
-                travel=sonmap_travel[0] or "straight",
-                review_clear_of_known=known,
-            ),
-        ),
-    )
+    config = ExploreConfig(strategy=strategy, seed=seed, max_cycles=max_cycles)
+    if "lasmap_nearness" in scoring:
+        agent = dataclasses.replace(config.lasmap_agent, nearness=scoring["lasmap_nearness"])
+        config = dataclasses.replace(config, lasmap_agent=agent)
+    sonmap = {
+        k: scoring[k] for k in ("travel", "travel_scale_m", "review_clear_of_known") if k in scoring
+    }
+    if sonmap:
+        config = dataclasses.replace(config, sonmap=dataclasses.replace(config.sonmap, **sonmap))
+    r = explore_run(world, folder, config)
     return {
         "world": world_name,
         "strategy": strategy,
@@ -103,14 +97,14 @@ def main() -> None:
     ap.add_argument("--strategies", nargs="+", default=list(STRATEGIES))
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--max-cycles", type=int, default=600)
-    ap.add_argument(
-        "--lasmap-nearness", choices=("straight", "path", "planner"), default="straight"
-    )
+    # The agents' scoring (default: ExploreConfig's); --before: as before nearness by path.
+    ap.add_argument("--before", action="store_true", help="LASMAP and SONMAP score as before")
+    ap.add_argument("--lasmap-nearness", choices=("straight", "path", "planner"))
     ap.add_argument(
         "--sonmap-travel",
         nargs=2,
-        metavar=("straight|path", "SCALE_M"),
-        help="SONMAP weighs a target's gain by its travel (default: by gain alone)",
+        metavar=("straight|path", "SCALE_M|none"),
+        help="SONMAP weighs a target's gain by its travel (none: by gain alone)",
     )
     ap.add_argument(
         "--sonmap-review-known",
@@ -120,24 +114,27 @@ def main() -> None:
     ap.add_argument("--render-only", action="store_true")
     args = ap.parse_args()
     out = Path(args.out)
-    travel = (None, None)
+    scoring = {}
+    if args.before:
+        scoring = dict(
+            lasmap_nearness="straight",
+            travel="straight",
+            travel_scale_m=None,
+            review_clear_of_known=False,
+        )
+    if args.lasmap_nearness:
+        scoring["lasmap_nearness"] = args.lasmap_nearness
     if args.sonmap_travel:
-        travel = (args.sonmap_travel[0], float(args.sonmap_travel[1]))
+        kind, scale = args.sonmap_travel
+        scoring.update(travel=kind, travel_scale_m=None if scale == "none" else float(scale))
+    if args.sonmap_review_known:
+        scoring["review_clear_of_known"] = True
     out.mkdir(parents=True, exist_ok=True)
     results = out / "results.jsonl"
     if not args.render_only:
         os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
         jobs = [
-            (
-                w,
-                s,
-                seed,
-                args.max_cycles,
-                str(out),
-                args.lasmap_nearness,
-                travel,
-                args.sonmap_review_known,
-            )
+            (w, s, seed, args.max_cycles, str(out), scoring)
             for w in args.worlds
             for s in args.strategies
             for seed in args.seeds

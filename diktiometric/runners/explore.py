@@ -144,8 +144,19 @@ class ExploreConfig:
     move: MoveConfig = field(default_factory=MoveConfig)
     negotiation: NegotiationConfig = field(default_factory=NegotiationConfig)
     lasmap: LasmapStrategyConfig = field(default_factory=LasmapStrategyConfig)
-    lasmap_agent: LasmapAgentConfig = field(default_factory=LasmapAgentConfig)
-    sonmap: SonmapConfig = field(default_factory=SonmapConfig)
+    # The agents weigh a target's nearness by the path to it through what each knows free,
+    # and SONMAP's review does not count the unknown beside a target against it (its own
+    # targets lie there); LasmapAgentConfig() and SonmapConfig(): the straight line, the
+    # paper's maxima by gain alone, and a review of every cell (docs/explore.md, "Nearness
+    # by path length through each agent's knowledge").
+    lasmap_agent: LasmapAgentConfig = field(
+        default_factory=lambda: LasmapAgentConfig(nearness="path")
+    )
+    sonmap: SonmapConfig = field(
+        default_factory=lambda: SonmapConfig(
+            travel_scale_m=5.0, travel="path", review_clear_of_known=True
+        )
+    )
     frontier: FrontierConfig = field(default_factory=FrontierConfig)
     coverage_every: int = 1
     # The map of places the cycle grows: "ours" — the network of places with registered arcs
