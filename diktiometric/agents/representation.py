@@ -151,9 +151,11 @@ class LasmapAgentConfig:
     """``sight_m``: how far LASMAP counts an ending as in sight of a target (under the laser's
     range); ``relax_factor``: how much a counter-proposal gives up of the preference;
     ``nearness``: how LASMAP measures a target's nearness to the robot, in its viewpoints'
-    preference and its reviews — ``"straight"`` (the straight line) or ``"path"`` (the
-    cheapest path through the cells the laser has seen free, clear of its obstacles by PP's
-    inflation: a viewpoint beyond a wall is as far as the way round it)."""
+    preference, the order of its endings and its reviews — ``"straight"`` (the straight
+    line), ``"path"`` (the cheapest path through the cells the laser has seen free, clear of
+    its obstacles by PP's inflation: a viewpoint beyond a wall is as far as the way round it)
+    or ``"planner"`` (the cheapest path on PP's costmap: the way the robot will drive, round
+    what the sonar has not yet vouched for too)."""
 
     sight_m: float = 5.0
     relax_factor: float = 0.8
@@ -211,9 +213,10 @@ class LasmapAgent(RepresentationAgent):
         self.k.version += 1
 
     def _travel_m(self, xys: np.ndarray) -> np.ndarray:
-        """The robot's travel [m] to each of ``xys`` (N, 2): the straight line, or (nearness
-        ``"path"``) the cheapest path through what the laser has seen free — one Dijkstra
-        from the robot per state of the knowledge; inf where LASMAP knows no way."""
+        """The robot's travel [m] to each of ``xys`` (N, 2): the straight line, or the
+        cheapest path through what the laser has seen free (nearness ``"path"``) or on PP's
+        costmap (``"planner"``) — one Dijkstra from the robot per state of the knowledge; inf
+        where there is no way."""
         xys = np.asarray(xys, dtype=float).reshape(-1, 2)
         if self.config.nearness == "straight":
             return np.hypot(*(xys - self.k.robot_xy).T)
@@ -243,7 +246,7 @@ class LasmapAgent(RepresentationAgent):
 
     def propose(self) -> list[dict]:
         """The best viewpoint of each of the ``max_proposals`` open endings nearest the
-        robot: in a straight line, or (nearness ``"path"``) by the travel to that viewpoint."""
+        robot: in a straight line, or (nearness by path) by the travel to that viewpoint."""
         robot = self.k.robot_xy
         pending = sorted(
             self.k.chains.pending(),

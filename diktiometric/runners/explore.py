@@ -144,19 +144,12 @@ class ExploreConfig:
     move: MoveConfig = field(default_factory=MoveConfig)
     negotiation: NegotiationConfig = field(default_factory=NegotiationConfig)
     lasmap: LasmapStrategyConfig = field(default_factory=LasmapStrategyConfig)
-    # The agents weigh a target's nearness by the path to it through what each knows free,
-    # and SONMAP's review does not count the unknown beside a target against it (its own
-    # targets lie there); LasmapAgentConfig() and SonmapConfig(): the straight line, the
-    # paper's maxima by gain alone, and a review of every cell (docs/explore.md, "Nearness
-    # by path length through each agent's knowledge").
-    lasmap_agent: LasmapAgentConfig = field(
-        default_factory=lambda: LasmapAgentConfig(nearness="path")
-    )
-    sonmap: SonmapConfig = field(
-        default_factory=lambda: SonmapConfig(
-            travel_scale_m=5.0, travel="path", review_clear_of_known=True
-        )
-    )
+    # The agents' scoring: LasmapAgentConfig(nearness="planner") and SonmapConfig(
+    # travel_scale_m=5.0, travel="path") weigh nearness by path length (docs/explore.md,
+    # "Nearness by path length in the agents' scoring": shorter on the office and the corridor,
+    # one fig3 target not reached, so not the default).
+    lasmap_agent: LasmapAgentConfig = field(default_factory=LasmapAgentConfig)
+    sonmap: SonmapConfig = field(default_factory=SonmapConfig)
     frontier: FrontierConfig = field(default_factory=FrontierConfig)
     coverage_every: int = 1
     # The map of places the cycle grows: "ours" — the network of places with registered arcs
