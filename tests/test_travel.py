@@ -100,3 +100,18 @@ def test_sonmap_review_beside_the_unknown_counts_what_it_knows():
     )
     grid.logodds[WALL] = 3.0
     assert not SonmapReviewer(grid, T, PLANNER, clear_of_known=True).review((4.1, 1.0)).accept
+
+
+def test_lasmap_planner_nearness_reads_the_way_pp_will_drive():
+    """The laser has seen the way round the wall's end free, the sonar has not: through the
+    laser's free cells the target behind the wall is about 6 m away, on PP's costmap (free
+    only where both saw free) there is no way, and its nearness is 0."""
+    k = _knowledge(frozenset({"LASMAP", "SONMAP"}))
+    k.grid.logodds[(YS[:, None] > 2.9) & (np.abs(XS[None, :] - 4.0) < 0.6)] = 0.0  # unknown
+    behind = Proposal(0, "SONMAP", (5.0, 1.0), 1.0)
+    by = {
+        mode: LasmapAgent(k, NegotiationConfig(), LasmapAgentConfig(nearness=mode)).review(behind)
+        for mode in ("path", "planner")
+    }
+    assert 5.0 < 8.0 * (0.2 / by["path"].consensus - 1.0) < 8.0
+    assert by["planner"].consensus == 0.0 and by["planner"].veto is None
