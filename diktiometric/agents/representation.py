@@ -163,7 +163,9 @@ class LasmapAgentConfig:
 
     def __post_init__(self) -> None:
         if self.nearness not in ("straight", "path", "planner"):
-            raise ConfigError(f"lasmap: nearness is 'straight' or 'path', got {self.nearness!r}")
+            raise ConfigError(
+                f"lasmap: nearness is 'straight', 'path' or 'planner', got {self.nearness!r}"
+            )
 
 
 class LasmapAgent(RepresentationAgent):
