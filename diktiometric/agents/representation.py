@@ -26,8 +26,9 @@ from diktiometric.agents.negotiation import NegotiationConfig, Proposal, Review
 from diktiometric.agents.queues import Message
 from diktiometric.agents.scheduler import Agent
 from diktiometric.lasmap.strategy import clearance_at_least, nearness, viewpoints
-from diktiometric.planner import build_costmap
+from diktiometric.planner import build_costmap, path_length_map
 from diktiometric.sonmap.strategy import Seen, SonmapConfig, SonmapReviewer, choose_stand
+from sensors.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -148,10 +149,23 @@ class RepresentationAgent(Agent):
 @dataclass(frozen=True)
 class LasmapAgentConfig:
     """``sight_m``: how far LASMAP counts an ending as in sight of a target (under the laser's
-    range); ``relax_factor``: how much a counter-proposal gives up of the preference."""
+    range); ``relax_factor``: how much a counter-proposal gives up of the preference;
+    ``nearness``: how LASMAP measures a target's nearness to the robot, in its viewpoints'
+    preference, the order of its endings and its reviews — ``"straight"`` (the straight
+    line), ``"path"`` (the cheapest path through the cells the laser has seen free, clear of
+    its obstacles by PP's inflation: a viewpoint beyond a wall is as far as the way round it)
+    or ``"planner"`` (the cheapest path on PP's costmap: the way the robot will drive, round
+    what the sonar has not yet vouched for too)."""
 
     sight_m: float = 5.0
     relax_factor: float = 0.8
+    nearness: str = "straight"
+
+    def __post_init__(self) -> None:
+        if self.nearness not in ("straight", "path", "planner"):
+            raise ConfigError(
+                f"lasmap: nearness is 'straight', 'path' or 'planner', got {self.nearness!r}"
+            )
 
 
 class LasmapAgent(RepresentationAgent):
@@ -166,6 +180,7 @@ class LasmapAgent(RepresentationAgent):
         super().__init__(knowledge, negotiation)
         self.config = config
         self.failed: dict[str, int] = {}
+        self._travel: tuple[int, np.ndarray] | None = None  # (knowledge version, metres)
 
     def attach(self, arch) -> None:
         super().attach(arch)
@@ -199,29 +214,65 @@ class LasmapAgent(RepresentationAgent):
         self.k.laser.invalidate()
         self.k.version += 1
 
+    def _travel_m(self, xys: np.ndarray) -> np.ndarray:
+        """The robot's travel [m] to each of ``xys`` (N, 2): the straight line, or the
+        cheapest path through what the laser has seen free (nearness ``"path"``) or on PP's
+        costmap (``"planner"``) — one Dijkstra from the robot per state of the knowledge; inf
+        where there is no way."""
+        xys = np.asarray(xys, dtype=float).reshape(-1, 2)
+        if self.config.nearness == "straight":
+            return np.hypot(*(xys - self.k.robot_xy).T)
+        k = self.k
+        if self._travel is None or self._travel[0] != k.version:
+            if self.config.nearness == "planner":
+                costmap = k.costmap()
+            else:
+                laser = k.laser
+                p = np.where(laser.occupied(), 1.0, 0.5)
+                p = np.where(laser.seen_free(k.laser_gap_cells or 0) & ~laser.occupied(), 0.0, p)
+                costmap = build_costmap(p, k.spec, k.planner)
+            self._travel = (k.version, path_length_map(costmap, k.robot_xy))
+        rows, cols = k.spec.cell_of(xys)
+        inside = k.spec.inside(rows, cols)
+        out = np.full(len(xys), np.inf)
+        out[inside] = self._travel[1][rows[inside], cols[inside]]
+        return out
+
     def _candidates(self, ending):
-        cands = viewpoints(ending, self.k.laser, self.k.robot_xy, self.k.chains.config)
+        travel = None if self.config.nearness == "straight" else self._travel_m
+        cands = viewpoints(ending, self.k.laser, self.k.robot_xy, self.k.chains.config, travel)
         if not cands:
             return []
         taboo = _near_mask(np.array([xy for xy, _ in cands]), self.tried, TABOO_M)
         return [c for c, t in zip(cands, taboo, strict=True) if not t]
 
     def propose(self) -> list[dict]:
+        """The best viewpoint of each of the ``max_proposals`` open endings nearest the
+        robot: in a straight line, or (nearness by path) by the travel to that viewpoint."""
         robot = self.k.robot_xy
         pending = sorted(
             self.k.chains.pending(),
             key=lambda e: (float(np.hypot(*(e.xy - robot))), e.view, e.corner_id),
         )
-        out = []
-        for e in pending:
+        n = self.negotiation.max_proposals
+        by_path = self.config.nearness != "straight"
+        # A viewpoint lies within the outer ring of its ending, and no path is shorter than
+        # the straight line: past this the endings cannot be nearer by path.
+        ring_m = max(self.k.chains.config.view_distances_m)
+        found = []  # (travel, order, body)
+        for i, e in enumerate(pending):
+            if len(found) >= n and (
+                not by_path or float(np.hypot(*(e.xy - robot))) - ring_m > found[n - 1][0]
+            ):
+                break
             cands = self._candidates(e)
             if not cands:
                 continue
             xy, score = cands[0]
-            out.append(_proposal_body(self.name, xy, score, e.key, f"{e.reason} ending"))
-            if len(out) >= self.negotiation.max_proposals:
-                break
-        return out
+            body = _proposal_body(self.name, xy, score, e.key, f"{e.reason} ending")
+            found.append((float(self._travel_m(xy)[0]) if by_path else 0.0, i, body))
+            found.sort(key=lambda f: f[:2])
+        return [body for _, _, body in found[:n]]
 
     def nothing_to_propose(self) -> str:
         if self.k.chains.n_corners_seen == 0:
@@ -249,7 +300,7 @@ class LasmapAgent(RepresentationAgent):
             if seen == 3:
                 break
         # As for its own viewpoints, LASMAP prefers what lies near the robot.
-        near_robot = nearness(float(np.hypot(*(xy - self.k.robot_xy))))
+        near_robot = nearness(float(self._travel_m(xy)[0]))
         return Review(
             proposal.proposal_id, self.name, (0.2 + 0.8 * min(1.0, seen / 3.0)) * near_robot
         )
@@ -327,6 +378,7 @@ class SonmapAgent(RepresentationAgent):
         self._stood = None
         self._review = None
         self._grid_costmap = None
+        self._travel: tuple[int, np.ndarray] | None = None  # (knowledge version, metres)
         self._peaks: dict[str, np.ndarray] = {}  # proposal key -> the maximum it serves
         self.readings = np.zeros(knowledge.spec.shape, dtype=np.int32)
         self._last_logodds = knowledge.grid.logodds.copy()
@@ -407,7 +459,7 @@ class SonmapAgent(RepresentationAgent):
         if not targets:
             return []
         worth = [t.gain_bits * self._travel_discount(np.asarray(t.xy)) for t in targets]
-        best = max(worth)
+        best = max(worth) or 1.0  # 0: no known way to any (travel "path")
         order = sorted(range(len(targets)), key=lambda i: -worth[i])  # stable: ties by gain
         bodies, self._peaks = [], {}
         for i in order:
@@ -429,12 +481,23 @@ class SonmapAgent(RepresentationAgent):
                 self.tried.append(self._peaks[item["key"]])
 
     def _travel_discount(self, xy: np.ndarray) -> float:
-        """1 / (1 + d / travel_scale_m), d the straight line from the robot to ``xy`` (1
-        without a scale: the paper's maxima, by gain alone)."""
+        """1 / (1 + d / travel_scale_m), d the robot's travel to ``xy``: the straight line,
+        or (``travel`` "path") the cheapest path through the cells the grid holds free (one
+        Dijkstra from the robot per state of the knowledge); 1 without a scale: the paper's
+        maxima, by gain alone."""
         scale = self.config.travel_scale_m
         if scale is None:
             return 1.0
-        return 1.0 / (1.0 + float(np.hypot(*(xy - self.k.robot_xy))) / scale)
+        if self.config.travel == "straight":
+            return 1.0 / (1.0 + float(np.hypot(*(xy - self.k.robot_xy))) / scale)
+        k = self.k
+        if self._travel is None or self._travel[0] != k.version:
+            self._T_standing()  # the grid's costmap of this state
+            self._travel = (k.version, path_length_map(self._grid_costmap[1], k.robot_xy))
+        (r,), (c,) = k.spec.cell_of(np.asarray(xy, dtype=float))
+        inside = k.spec.inside(np.array([r]), np.array([c]))[0]
+        d = float(self._travel[1][r, c]) if inside else np.inf
+        return 1.0 / (1.0 + d / scale)
 
     def nothing_to_propose(self) -> str:
         return "reachable entropy low"
@@ -470,7 +533,12 @@ class SonmapAgent(RepresentationAgent):
         """The grid's reviewer, built once per state of the knowledge (every proposal of a
         round is reviewed against the same grid and standing pose)."""
         if self._review is None or self._review[0] != self.k.version:
-            reviewer = SonmapReviewer(self.k.grid, self._T_standing(), self.k.planner)
+            reviewer = SonmapReviewer(
+                self.k.grid,
+                self._T_standing(),
+                self.k.planner,
+                clear_of_known=self.config.review_clear_of_known,
+            )
             self._review = (self.k.version, reviewer)
         return self._review[1]
 
