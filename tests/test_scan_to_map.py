@@ -202,3 +202,45 @@ def test_sealed_batches_read_late_give_the_cloud_of_a_flush_after_each():
     for b in batches:
         once.add(b)
     assert not np.array_equal(once.normals_xy, eager.normals_xy)
+
+
+def _stepped_corridor(rng, spacing_m: float) -> np.ndarray:
+    """Points of a corridor along x (walls y = −1 and y = 1, x in [−6, 6], 1 cm rough), its
+    upper wall stepping back to y = 1.5 beyond x = 1: only the step's face fixes x."""
+    x = np.arange(-6.0, 6.0, spacing_m) + rng.uniform(0.0, spacing_m)
+    lower = np.column_stack([x, -1.0 + rng.normal(0.0, 0.01, len(x))])
+    upper = np.column_stack([x, np.where(x < 1.0, 1.0, 1.5) + rng.normal(0.0, 0.01, len(x))])
+    y = np.arange(1.0, 1.5, spacing_m)
+    face = np.column_stack([1.0 + rng.normal(0.0, 0.01, len(y)), y])
+    return np.vstack([lower, upper, face])
+
+
+def _stepped_corridor_fits(config: ScanToMapConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Seeded fits in the stepped corridor (a dense place, a sparser scan 4 m round the robot):
+    each one's |error along x| over its reported σ along x, and its information ratio."""
+    T_true = np.array([0.3, 0.1, 0.02])
+    z, ratio = [], []
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        place = PlaceMap(0.05)
+        place.add(_stepped_corridor(rng, 0.01))
+        pts = _stepped_corridor(rng, 0.03)
+        pts = pts[np.hypot(*(pts - T_true[:2]).T) < 4.0]
+        scan = transform_points(between(T_true, np.zeros(3)), pts)
+        res = register_scan(scan, place, T_true + [0.04, -0.02, 0.01], config)
+        # the tangent's frame is the scan's, 0.02 rad from the corridor's: x is x
+        z.append((res.T_place_scan[0] - T_true[0]) / np.sqrt(res.cov[0, 0]))
+        ratio.append(res.information_ratio)
+    return np.abs(np.array(z)), np.array(ratio)
+
+
+def test_the_slide_covers_a_near_degenerate_corridor_fit_along_its_axis():
+    """Gauss–Newton's σ along the corridor counts the rough walls' normals as information and
+    is over-confident; the slide's (the cost re-matched ±L along the axis) covers the error."""
+    z_gn, ratio_gn = _stepped_corridor_fits(ScanToMapConfig(slide_steps_m=()))
+    z, ratio = _stepped_corridor_fits(ScanToMapConfig())
+    # calibrated: median |z| 0.67, 95 % within 2σ
+    assert np.median(z_gn) > 1.2 and np.mean(z_gn < 2) < 0.8, z_gn
+    assert np.median(z) < 0.9 and np.mean(z < 2) >= 0.85, z
+    # the honest ratio is lower: fits Gauss–Newton would accept (over 0.02) are degenerate
+    assert np.all(ratio <= ratio_gn + 1e-12) and np.min(ratio_gn) > 0.02 > np.max(ratio)

@@ -171,10 +171,11 @@ def test_a_fit_flipping_between_two_poses_has_converged(corridor, monkeypatch):
 
     pairs = []
 
-    def both(scan, cloud, T, config, prior_information=None):
-        res = scan_to_map.register_scan(scan, cloud, T, config, prior_information)
+    def both(scan, cloud, T, config, prior_information=None, **kw):
+        res = scan_to_map.register_scan(scan, cloud, T, config, prior_information, **kw)
         endless = dataclasses.replace(config, cycle_m=0.0, cycle_rad=0.0)
-        pairs.append((res, scan_to_map.register_scan(scan, cloud, T, endless, prior_information)))
+        again = scan_to_map.register_scan(scan, cloud, T, endless, prior_information, **kw)
+        pairs.append((res, again))
         return res
 
     m = _run(corridor[:16])

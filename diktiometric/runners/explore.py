@@ -61,7 +61,6 @@ from diktiometric.evaluation.coverage import (
     wall_coverage,
 )
 from diktiometric.lasmap.features import extract_local_view
-from diktiometric.lasmap.matching.scan_to_map import ScanToMapConfig
 from diktiometric.lasmap.strategy import LasmapStrategyConfig, closed_polygons
 from diktiometric.lasmap.views import LocalView
 from diktiometric.map.loop_closure import LoopConfig
@@ -87,15 +86,7 @@ RUN_LOG_NAME = "run.jsonl"
 FIGURE_NAME = "fig3.png"
 COVERAGE_FIGURE_NAME = "coverage.png"
 MAP_NAME = "map.json"
-# The map of places' scan registration while exploring (keyframes about 0.5 m apart): a fit
-# under information ratio 0.05 is degenerate, its weakest axis left to the prediction. Just
-# above the 0.02 that suffices for one scan, a fit against the tracking map slides along a
-# corridor far past its covariance (the office with seed 2: at ratio 0.02-0.03 the error along
-# that axis was 6.4 σ in the median, 19 σ at the 90th percentile, up to 0.2 m; from 0.05 on
-# about 2 σ). Not the mapping's default: a scan a metre apart, odometry holds that axis worse
-# than such a fit (docs/mapping.md, "Near-degenerate fits and loose frames").
-EXPLORE_REGISTRATION = ScanToMapConfig(min_information_ratio=0.05)
-# ... and a place such a fit opened is loose (diktiometric.map.tracking.TrackingConfig).
+# While exploring a place a degenerate fit opened is loose (map.tracking.TrackingConfig).
 EXPLORE_TRACKING = TrackingConfig(loose_places=True)
 # exit reasons: the work is done, a budget ran out, or the run could not start
 DONE = "done"
@@ -409,7 +400,6 @@ def explore_run(
                 MappingConfig(
                     features=features,
                     match=config.cycle.match,
-                    registration=EXPLORE_REGISTRATION,
                     tracking=EXPLORE_TRACKING,
                     loop=LoopConfig(),
                 )

@@ -67,6 +67,11 @@ class ScanToMapConfig:
     max_sigma_theta_rad: float = float(np.deg2rad(2.0))
     min_points: int = 20
     cov_inflation: float = 1.0  # see the module docstring
+    # The information along the weakest translation, from the cost's rise when the fit slides
+    # ±L along it, the correspondences found anew (module docstring), for fits whose
+    # Gauss–Newton ratio is under slide_below_ratio; () keeps the Gauss–Newton information.
+    slide_steps_m: tuple[float, ...] = (0.02, 0.04, 0.08)
+    slide_below_ratio: float = 0.25
     point_sigma_m: float = 0.02  # a residual's σ, to weigh the scan against a given prior
     # Correlative search around the prior: "never", "always" (before Gauss–Newton), or
     # "on-doubt" (again from the search's best pose when the plain fit is refused or has an
@@ -87,6 +92,8 @@ class ScanToMapConfig:
             raise ConfigError("ScanToMapConfig.search must be never, always or on-doubt")
         if self.search_xy_m < 0 or self.search_step_m <= 0 or self.search_step_rad <= 0:
             raise ConfigError("ScanToMapConfig: search widths must be >= 0 and steps > 0")
+        if any(not v > 0 for v in self.slide_steps_m):
+            raise ConfigError("ScanToMapConfig.slide_steps_m must be positive distances")
 
 
 @dataclass(frozen=True)
@@ -309,12 +316,15 @@ def register_scan(
     T_place_prior: np.ndarray,
     config: ScanToMapConfig = ScanToMapConfig(),
     prior_information: np.ndarray | None = None,
+    hold_free_axis: bool = False,
 ) -> ScanToMapResult:
     """Register scan points (M, 2, scan frame) onto ``place``, from the prior ``T_place_prior``.
 
     ``prior_information`` (3×3, on [x, y, theta] of the place frame) adds the prior as a
     Gaussian term, e.g. the inverse of the odometry's covariance; None registers on the scan
-    alone. See the module docstring for the steps and the verdict.
+    alone. ``hold_free_axis``: the scan's information along its weakest translation is removed
+    at every step whatever its ratio (a fit the verdict found degenerate, registered again
+    with the prior holding that axis). See the module docstring for the steps and the verdict.
     """
     c = config
     src = np.asarray(scan_xy, float).reshape(-1, 2)
@@ -325,13 +335,17 @@ def register_scan(
         )
     T_prior = np.asarray(T_place_prior, float)
     Lp = None if prior_information is None else np.asarray(prior_information, float)
+    if hold_free_axis and Lp is None:
+        raise ConfigError("register_scan: hold_free_axis needs a prior_information")
+    hold = math.inf if hold_free_axis else c.min_information_ratio
     if c.search == "always":
-        return _gauss_newton(src, place, _correlative(src, place, T, c), T_prior, Lp, c, True)
-    res = _gauss_newton(src, place, T, T_prior, Lp, c, False)
+        return _gauss_newton(src, place, _correlative(src, place, T, c), T_prior, Lp, hold, c, True)
+    res = _gauss_newton(src, place, T, T_prior, Lp, hold, c, False)
     if c.search == "on-doubt" and (
         not res.accepted or not res.converged or res.inlier_fraction < c.doubt_inlier_fraction
     ):
-        other = _gauss_newton(src, place, _correlative(src, place, T, c), T_prior, Lp, c, True)
+        T1 = _correlative(src, place, T, c)
+        other = _gauss_newton(src, place, T1, T_prior, Lp, hold, c, True)
 
         def rank(x: ScanToMapResult) -> tuple:
             return (x.accepted, x.converged, x.inlier_fraction)
@@ -347,10 +361,13 @@ def _gauss_newton(
     T: np.ndarray,
     T_prior: np.ndarray,
     Lp: np.ndarray | None,
+    hold_ratio: float,
     c: ScanToMapConfig,
     searched: bool,
 ) -> ScanToMapResult:
-    """Point-to-line Gauss–Newton from ``T``, coarse to fine, then the verdict."""
+    """Point-to-line Gauss–Newton from ``T``, coarse to fine, then the verdict; with a prior
+    the scan's weakest translation is removed where its information ratio is under
+    ``hold_ratio``."""
     tree, table = place.matching_view()
     tx, ty, th = (float(v) for v in T)
     # Coarse gates on every coarse_stride-th point (the pose is only roughed in there).
@@ -396,7 +413,7 @@ def _gauss_newton(
             e = np.array([tx, ty, th]) - T_prior
             e[2] = wrap_angle(e[2])
             k = 1.0 / (c.point_sigma_m**2 * c.cov_inflation)
-            H, g = _without_degenerate(H, g, c.min_information_ratio)
+            H, g = _without_degenerate(H, g, hold_ratio)
             H, g = k * H + Lp, k * g + Lp @ e
         dx, dy, dth = _solve3(H, g)
         converged = abs(dx) + abs(dy) < c.converged_m and abs(dth) < c.converged_rad
@@ -414,7 +431,8 @@ def _gauss_newton(
             stage += 1
             last_step = (math.inf, math.inf, math.inf)  # a cycle is one stage's
     T = np.array([tx, ty, th])
-    return replace(_verdict(src, last, T, c, iterations, searched), converged=converged)
+    verdict = _verdict(src, last, T, (tree, table), c, iterations, searched)
+    return replace(verdict, converged=converged)
 
 
 def _cycles(step, last_step, c: ScanToMapConfig) -> bool:
@@ -475,9 +493,59 @@ def _direction(v: np.ndarray) -> np.ndarray:
     return -v + 0.0 if v[0] < 0 or (v[0] == 0 and v[1] < 0) else v
 
 
-def _verdict(src, last, T, c: ScanToMapConfig, iterations, searched) -> ScanToMapResult:
+def _huber_cost(r: np.ndarray, huber_m: float) -> float:
+    """Σ ρ(r): r² within ``huber_m``, linear beyond (the weights Gauss–Newton uses)."""
+    a = np.abs(r)
+    return float(np.where(a <= huber_m, r * r, 2.0 * huber_m * a - huber_m**2).sum())
+
+
+def _slide_curvature(src, tree, table, T, u_xy, c: ScanToMapConfig) -> float:
+    """The cost's curvature along ``u_xy`` (unit, place frame) as the fit slides: the
+    smallest over ``slide_steps_m`` of (C(+L) + C(−L) − 2 C(0)) / 2L², C the Huber cost of the
+    scan's point-to-line residuals with every correspondence found anew at the finest gate (a
+    point left without a partner costs the gate). On the units of JᵀJ: a wall's curvature is
+    the same whatever the scale, while the normals' noise along a straight wall adds to JᵀJ
+    but not to C once the partners have moved on by a cell."""
+    gate = min(c.gates_m)
+    n_map = tree.n
+    cth, sth = math.cos(T[2]), math.sin(T[2])
+    base = np.column_stack(
+        [cth * src[:, 0] - sth * src[:, 1] + T[0], sth * src[:, 0] + cth * src[:, 1] + T[1]]
+    )
+
+    def cost(d: float) -> float:
+        moved = base + d * u_xy
+        _, idx = tree.query(moved, k=1, distance_upper_bound=gate)
+        G = table[idx]
+        r = G[:, 2] * (moved[:, 0] - G[:, 0]) + G[:, 3] * (moved[:, 1] - G[:, 1])
+        return _huber_cost(np.where(idx < n_map, r, gate), c.huber_m)
+
+    c0 = cost(0.0)
+    return min((cost(L) + cost(-L) - 2.0 * c0) / (2.0 * L * L) for L in c.slide_steps_m)
+
+
+def _honest_information(H: np.ndarray, src, tree, table, T, c: ScanToMapConfig) -> np.ndarray:
+    """``H`` (JᵀJ, place frame) with its curvature along the weakest translation ``u`` lowered
+    to the slide's (:func:`_slide_curvature`) where that is lower; kept positive definite (the
+    curvature at least what u's coupling to the other two coordinates holds, plus 1e-6 of the
+    largest eigenvalue: such a fit is then degenerate by its ratio)."""
+    w, V = np.linalg.eigh(H[:2, :2])
+    if not c.slide_steps_m or w[0] >= c.slide_below_ratio * max(w[1], 1e-300):
+        return H
+    u = np.array([V[0, 0], V[1, 0], 0.0])
+    P = np.array([[V[0, 1], 0.0], [V[1, 1], 0.0], [0.0, 1.0]])  # the other two coordinates
+    Hu = H @ u
+    coupled = float(Hu @ P @ np.linalg.solve(P.T @ H @ P, P.T @ Hu))
+    k_gn = float(u @ Hu)
+    k = min(k_gn, max(_slide_curvature(src, tree, table, T, u[:2], c), coupled + 1e-6 * w[1]))
+    return H - (k_gn - k) * np.outer(u, u)
+
+
+def _verdict(src, last, T, view, c: ScanToMapConfig, iterations, searched) -> ScanToMapResult:
     """Accept or refuse from the finest stage's last correspondences (``ok`` mask, Jacobian
-    and residuals of the scan alone, one step before the final pose: the step is converged)."""
+    and residuals of the scan alone, one step before the final pose: the step is converged),
+    the information along the weakest axis the slide's (``view``: the place's tree and table;
+    :func:`_honest_information`)."""
     gate = min(c.gates_m)
     frac = 0.0 if last is None else float(last[0].mean())
 
@@ -490,7 +558,7 @@ def _verdict(src, last, T, c: ScanToMapConfig, iterations, searched) -> ScanToMa
     G, r = G[ok], r[ok]
     J = np.column_stack([G[:, 2], G[:, 3], G[:, 3] * rx[ok] - G[:, 2] * ry[ok]])
     rmse = float(np.sqrt(np.mean(r**2)))
-    H = J.T @ J
+    H = _honest_information(J.T @ J, src, *view, T, c)
     wt = np.linalg.eigvalsh(H[:2, :2])
     ratio = float(wt[0] / max(wt[1], 1e-300))
     dof = max(len(r) - 3, 1)
