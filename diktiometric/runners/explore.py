@@ -61,6 +61,7 @@ from diktiometric.evaluation.coverage import (
     wall_coverage,
 )
 from diktiometric.lasmap.features import extract_local_view
+from diktiometric.lasmap.matching.scan_to_map import ScanToMapConfig
 from diktiometric.lasmap.strategy import LasmapStrategyConfig, closed_polygons
 from diktiometric.lasmap.views import LocalView
 from diktiometric.map.loop_closure import LoopConfig
@@ -86,7 +87,15 @@ RUN_LOG_NAME = "run.jsonl"
 FIGURE_NAME = "fig3.png"
 COVERAGE_FIGURE_NAME = "coverage.png"
 MAP_NAME = "map.json"
-# While exploring a place a degenerate fit opened is loose (map.tracking.TrackingConfig).
+# The map of places' scan registration while exploring (keyframes about 0.5 m apart): a fit
+# under information ratio 0.05 (its weakest axis measured by the slide, scan_to_map) is
+# degenerate, that axis left to the prediction. At the mapping's 0.02 the office with seed 6
+# tracked keyframes against points a chain of degenerate fits had left 3-4 cm off along the
+# corridor, and its map's wall coverage was 0.80 (0.93 at 0.05). Not the mapping's default: a
+# scan a metre apart, odometry holds that axis worse than such a fit (docs/mapping.md,
+# "Near-degenerate fits and loose frames").
+EXPLORE_REGISTRATION = ScanToMapConfig(min_information_ratio=0.05)
+# ... and a place such a fit opened is loose (diktiometric.map.tracking.TrackingConfig).
 EXPLORE_TRACKING = TrackingConfig(loose_places=True)
 # exit reasons: the work is done, a budget ran out, or the run could not start
 DONE = "done"
@@ -400,6 +409,7 @@ def explore_run(
                 MappingConfig(
                     features=features,
                     match=config.cycle.match,
+                    registration=EXPLORE_REGISTRATION,
                     tracking=EXPLORE_TRACKING,
                     loop=LoopConfig(),
                 )

@@ -16,13 +16,20 @@ scan points given in the scan's (robot's) frame, from a prior (the odometry):
    the nearest neighbours flipping between two sets), at the midpoint;
 3. a verdict: refused when too few scan points find a partner, the inlier residual is too
    high, or the geometry alone cannot fix the pose (smallest over largest eigenvalue of the
-   translational information, as in :mod:`~diktiometric.lasmap.matching.icp`).
+   translational information, as in :mod:`~diktiometric.lasmap.matching.icp`, its weakest
+   axis measured by the slide below).
 
 The covariance is ``s² H⁻¹`` from the final Gauss–Newton Hessian of the scan's residuals alone
 (not the prior), ``s²`` the inlier residual variance, times ``cov_inflation`` — the factor by
-which neighbouring residuals are not independent, measured in docs/registration.md. It is the
-covariance of ξ in ``T_place_scan · Exp(ξ)`` (gtsam's ``Pose2`` convention: translation in the
-scan's frame, then angle), ready for a ``BetweenFactorPose2``.
+which neighbouring residuals are not independent, measured in docs/registration.md. Along the
+weakest translation ``u`` of a fit whose ratio is under ``slide_below_ratio``, H's curvature is
+replaced by the *slide's* where that is lower: the cost's rise when the fit moves ±L along u
+(L = 2, 4, 8 cm), every correspondence found anew. Along a corridor ``JᵀJ`` counts each wall
+point's normal, a little off the wall's, as a pull along the axis; once the partners have moved
+on the cost does not rise for it, only for what truly stops the slide (a door frame, the
+corridor's end). The ratio and the verdict are on that information. It is the covariance of ξ
+in ``T_place_scan · Exp(ξ)`` (gtsam's ``Pose2`` convention: translation in the scan's frame,
+then angle), ready for a ``BetweenFactorPose2``.
 
 Units: metres and radians; poses ``[x, y, theta]``. scipy's cKDTree is used (faster than
 open3d's for 2D queries, TECH-NOTES).
@@ -102,7 +109,7 @@ class ScanToMapResult:
 
     ``T_place_scan`` and ``cov`` are filled even when refused (for diagnostics); use them only
     when ``accepted``. ``information_ratio`` is the smallest over largest eigenvalue of the
-    translational information of the scan's residuals.
+    translational information of the scan's residuals (the slide's along the weakest axis).
     """
 
     status: str  # ACCEPTED | REFUSED
