@@ -244,3 +244,22 @@ def test_the_slide_covers_a_near_degenerate_corridor_fit_along_its_axis():
     assert np.median(z) < 0.9 and np.mean(z < 2) >= 0.85, z
     # the honest ratio is lower: fits Gauss–Newton would accept (over 0.02) are degenerate
     assert np.all(ratio <= ratio_gn + 1e-12) and np.min(ratio_gn) > 0.02 > np.max(ratio)
+
+
+def test_a_held_free_axis_is_the_prior_s_whatever_the_ratio():
+    """Registered again with the prediction holding the axis the slide found free, the fit
+    stands where the prior put it along the corridor, though Gauss–Newton's ratio is over
+    0.02 (its walls' normals would pull it); across the corridor the walls still decide."""
+    rng = np.random.default_rng(3)
+    place = PlaceMap(0.05)
+    place.add(_stepped_corridor(rng, 0.01))
+    T_true = np.array([0.3, 0.1, 0.02])
+    pts = _stepped_corridor(rng, 0.03)
+    scan = transform_points(between(T_true, np.zeros(3)), pts[np.hypot(*(pts - T_true[:2]).T) < 4])
+    prior = T_true + [0.03, 0.04, 0.01]
+    info = np.diag([1 / 0.05**2, 1 / 0.05**2, 1 / 0.05**2])
+    held = register_scan(scan, place, prior, prior_information=info, hold_free_axis=True)
+    assert abs(held.T_place_scan[0] - prior[0]) < 0.003
+    assert abs(held.T_place_scan[1] - T_true[1]) < 0.005
+    with pytest.raises(ConfigError, match="hold_free_axis"):
+        register_scan(scan, place, prior, hold_free_axis=True)
