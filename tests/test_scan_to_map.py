@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from diktiometric.lasmap.matching.scan_to_map import (
+    SLIDE_STEPS_M,
     PlaceMap,
     ScanToMapConfig,
     normals_of,
@@ -237,8 +238,8 @@ def _stepped_corridor_fits(config: ScanToMapConfig) -> tuple[np.ndarray, np.ndar
 def test_the_slide_covers_a_near_degenerate_corridor_fit_along_its_axis():
     """Gauss–Newton's σ along the corridor counts the rough walls' normals as information and
     is over-confident; the slide's (the cost re-matched ±L along the axis) covers the error."""
-    z_gn, ratio_gn = _stepped_corridor_fits(ScanToMapConfig(slide_steps_m=()))
-    z, ratio = _stepped_corridor_fits(ScanToMapConfig())
+    z_gn, ratio_gn = _stepped_corridor_fits(ScanToMapConfig())
+    z, ratio = _stepped_corridor_fits(ScanToMapConfig(slide_steps_m=SLIDE_STEPS_M))
     # calibrated: median |z| 0.67, 95 % within 2σ
     assert np.median(z_gn) > 1.2 and np.mean(z_gn < 2) < 0.8, z_gn
     assert np.median(z) < 0.9 and np.mean(z < 2) >= 0.85, z

@@ -61,7 +61,7 @@ from diktiometric.evaluation.coverage import (
     wall_coverage,
 )
 from diktiometric.lasmap.features import extract_local_view
-from diktiometric.lasmap.matching.scan_to_map import ScanToMapConfig
+from diktiometric.lasmap.matching.scan_to_map import SLIDE_STEPS_M, ScanToMapConfig
 from diktiometric.lasmap.strategy import LasmapStrategyConfig, closed_polygons
 from diktiometric.lasmap.views import LocalView
 from diktiometric.map.loop_closure import LoopConfig
@@ -94,7 +94,7 @@ MAP_NAME = "map.json"
 # corridor, and its map's wall coverage was 0.80 (0.93 at 0.05). Not the mapping's default: a
 # scan a metre apart, odometry holds that axis worse than such a fit (docs/mapping.md,
 # "Near-degenerate fits and loose frames").
-EXPLORE_REGISTRATION = ScanToMapConfig(min_information_ratio=0.05)
+EXPLORE_REGISTRATION = ScanToMapConfig(min_information_ratio=0.05, slide_steps_m=SLIDE_STEPS_M)
 # ... and a place such a fit opened is loose (diktiometric.map.tracking.TrackingConfig).
 EXPLORE_TRACKING = TrackingConfig(loose_places=True)
 # exit reasons: the work is done, a budget ran out, or the run could not start

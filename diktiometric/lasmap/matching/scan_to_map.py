@@ -49,6 +49,8 @@ from sensors.geometry import wrap_angle
 
 ACCEPTED = "accepted"
 REFUSED = "refused"
+# The slide's steps (ScanToMapConfig.slide_steps_m): past a map cell (5 cm), within the gate.
+SLIDE_STEPS_M = (0.02, 0.04, 0.08)
 
 
 @dataclass(frozen=True)
@@ -75,9 +77,9 @@ class ScanToMapConfig:
     min_points: int = 20
     cov_inflation: float = 1.0  # see the module docstring
     # The information along the weakest translation, from the cost's rise when the fit slides
-    # ±L along it, the correspondences found anew (module docstring), for fits whose
-    # Gauss–Newton ratio is under slide_below_ratio; () keeps the Gauss–Newton information.
-    slide_steps_m: tuple[float, ...] = (0.02, 0.04, 0.08)
+    # ±L along it, the correspondences found anew (module docstring; SLIDE_STEPS_M), for fits
+    # whose Gauss–Newton ratio is under slide_below_ratio; () keeps Gauss–Newton's information.
+    slide_steps_m: tuple[float, ...] = ()
     slide_below_ratio: float = 0.25
     point_sigma_m: float = 0.02  # a residual's σ, to weigh the scan against a given prior
     # Correlative search around the prior: "never", "always" (before Gauss–Newton), or
@@ -612,6 +614,7 @@ __all__ = [
     "REFUSED",
     "PlaceMap",
     "ScanToMapConfig",
+    "SLIDE_STEPS_M",
     "ScanToMapResult",
     "normals_of",
     "register_scan",
