@@ -577,9 +577,11 @@ def _register(pts, cloud, T0a, P0a, reg: ScanToMapConfig, tc: TrackingConfig) ->
     prior = info_a if tc.odometry_prior else None
     res = register_scan(pts, cloud, T0a, reg, prior_information=prior)
     if tc.degenerate_prior and _only_degenerate(res, reg):
-        # The prediction holds the axis the verdict found free (by the slide's information,
-        # which Gauss–Newton's own ratio test may not see).
-        res = register_scan(pts, cloud, T0a, reg, prior_information=info_a, hold_free_axis=True)
+        # The prediction holds the axis the verdict found free; by the slide's information
+        # Gauss–Newton's own ratio test may not see it, so it is held at every step.
+        slide = bool(reg.slide_steps_m)
+        if prior is None or slide:
+            res = register_scan(pts, cloud, T0a, reg, info_a, hold_free_axis=slide)
         if res.converged and _only_degenerate(res, reg):
             info_t = np.linalg.inv(se2.to_tangent(res.T_place_scan, P0a))
             cov_t = np.linalg.inv(without_free_axis(np.linalg.inv(res.cov)) + info_t)
