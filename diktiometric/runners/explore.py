@@ -91,7 +91,7 @@ MAP_NAME = "map.json"
 # under information ratio 0.05 (its weakest axis measured by the slide, scan_to_map) is
 # degenerate, that axis left to the prediction. At the mapping's 0.02 the office with seed 6
 # tracked keyframes against points a chain of degenerate fits had left 3-4 cm off along the
-# corridor, and its map's wall coverage was 0.80 (0.93 at 0.05). Not the mapping's default: a
+# corridor, and its map's wall coverage was 0.80 (0.99 at 0.05). Not the mapping's default: a
 # scan a metre apart, odometry holds that axis worse than such a fit (docs/mapping.md,
 # "Near-degenerate fits and loose frames").
 EXPLORE_REGISTRATION = ScanToMapConfig(min_information_ratio=0.05, slide_steps_m=SLIDE_STEPS_M)
