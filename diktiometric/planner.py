@@ -690,16 +690,24 @@ def reachable_mask(costmap: Costmap, start_xy: np.ndarray) -> np.ndarray:
     return labels == labels[sr, sc]
 
 
-def path_length_map(costmap: Costmap, start_xy: np.ndarray, within_m: float = 0.3) -> np.ndarray:
+PATH_START_M = 0.6  # path_length_map starts from the open cell nearest the start within this
+PATH_WITHIN_M = 0.3  # ... and reads a cell's length at the open cell within this nearest by path
+
+
+def path_length_map(
+    costmap: Costmap, start_xy: np.ndarray, within_m: float = PATH_WITHIN_M
+) -> np.ndarray:
     """The length [m] (PP's costs: the step times the cell's factor) of the cheapest path
     from ``start_xy`` to every cell, read at the open cell within ``within_m`` of it nearest
     by path (a target inside the inflation is reached there; a square window): one scipy
-    Dijkstra from the open cell nearest the start (within 0.6 m), inf where there is none."""
+    Dijkstra from the open cell nearest the start (within ``PATH_START_M``), inf where there is
+    none. The length read can fall short of the straight line from the start by the slack of
+    both (:data:`PATH_WITHIN_M` × √2 + ``PATH_START_M``, and a cell)."""
     from scipy import ndimage
     from scipy.sparse.csgraph import dijkstra
 
     spec = costmap.spec
-    start = nearest_open(costmap, np.asarray(start_xy, dtype=float)[:2], 0.6)
+    start = nearest_open(costmap, np.asarray(start_xy, dtype=float)[:2], PATH_START_M)
     if start is None:
         return np.full(spec.shape, math.inf)
     (sr,), (sc,) = spec.cell_of(start)

@@ -5,7 +5,9 @@
 
 Runs ``explore_run`` for every (world, strategy, seed) in a process pool, writes each run's
 summary and coverage curve to ``OUT/results.jsonl`` as it finishes, then ``OUT/table.md``
-and one coverage plot per world (``OUT/coverage-WORLD.png``, seed = the first).
+and one coverage plot per world (``OUT/coverage-WORLD.png``, seed = the first). Runs into an
+``OUT`` that has results add to them (another strategy's rows, say); a (world, strategy, seed)
+run again replaces its row.
 """
 
 from __future__ import annotations
@@ -97,8 +99,7 @@ def main() -> None:
     ap.add_argument("--strategies", nargs="+", default=list(STRATEGIES))
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--max-cycles", type=int, default=600)
-    # The agents' scoring (default: ExploreConfig's); --before: as before nearness by path.
-    ap.add_argument("--before", action="store_true", help="LASMAP and SONMAP score as before")
+    # The agents' scoring (default: ExploreConfig's).
     ap.add_argument("--lasmap-nearness", choices=("straight", "path", "planner"))
     ap.add_argument(
         "--sonmap-travel",
@@ -115,13 +116,6 @@ def main() -> None:
     args = ap.parse_args()
     out = Path(args.out)
     scoring = {}
-    if args.before:
-        scoring = dict(
-            lasmap_nearness="straight",
-            travel="straight",
-            travel_scale_m=None,
-            review_clear_of_known=False,
-        )
     if args.lasmap_nearness:
         scoring["lasmap_nearness"] = args.lasmap_nearness
     if args.sonmap_travel:
@@ -153,6 +147,8 @@ def main() -> None:
                     flush=True,
                 )
     rows = [json.loads(line) for line in results.read_text().splitlines() if line.strip()]
+    latest = {(r["world"], r["strategy"], r["seed"]): r for r in rows}  # a rerun replaces
+    rows = list(latest.values())
     (out / "table.md").write_text(table(rows))
     from viz.figures import plot_coverage
 

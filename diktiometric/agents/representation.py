@@ -15,6 +15,7 @@ corner looked at ``max_attempts`` times is given up. Proposals travel as
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,7 +27,7 @@ from diktiometric.agents.negotiation import NegotiationConfig, Proposal, Review
 from diktiometric.agents.queues import Message
 from diktiometric.agents.scheduler import Agent
 from diktiometric.lasmap.strategy import clearance_at_least, nearness, viewpoints
-from diktiometric.planner import build_costmap, path_length_map
+from diktiometric.planner import PATH_START_M, PATH_WITHIN_M, build_costmap, path_length_map
 from diktiometric.sonmap.strategy import Seen, SonmapConfig, SonmapReviewer, choose_stand
 from sensors.errors import ConfigError
 
@@ -229,6 +230,8 @@ class LasmapAgent(RepresentationAgent):
             else:
                 laser = k.laser
                 p = np.where(laser.occupied(), 1.0, 0.5)
+                # What the laser saw free, its beams' gaps closed as PP closes them (none
+                # when PP does not use the laser: laser_gap_cells None).
                 p = np.where(laser.seen_free(k.laser_gap_cells or 0) & ~laser.occupied(), 0.0, p)
                 costmap = build_costmap(p, k.spec, k.planner)
             self._travel = (k.version, path_length_map(costmap, k.robot_xy))
@@ -256,9 +259,12 @@ class LasmapAgent(RepresentationAgent):
         )
         n = self.negotiation.max_proposals
         by_path = self.config.nearness != "straight"
-        # A viewpoint lies within the outer ring of its ending, and no path is shorter than
-        # the straight line: past this the endings cannot be nearer by path.
-        ring_m = max(self.k.chains.config.view_distances_m)
+        # A viewpoint lies within the outer ring of its ending, and a path's length is no
+        # shorter than the straight line less its slack (path_length_map reads it within
+        # PATH_WITHIN_M of the target, from an open cell within PATH_START_M of the robot):
+        # past this the endings cannot be nearer by path.
+        slack_m = PATH_WITHIN_M * math.sqrt(2) + PATH_START_M + self.k.spec.resolution_m
+        ring_m = max(self.k.chains.config.view_distances_m) + slack_m
         found = []  # (travel, order, body)
         for i, e in enumerate(pending):
             if len(found) >= n and (
@@ -407,7 +413,7 @@ class SonmapAgent(RepresentationAgent):
         """The robot's pose for the grid's reachability: moved to the nearest open cell when
         the grid's costmap holds its own cell blocked (else nothing would be reachable). The
         costmap is built once per state of the knowledge, unpriced: only its blocked cells
-        are read."""
+        are read here (SONMAP's travel by path prices it, once per state, for its Dijkstra)."""
         k = self.k
         if self._grid_costmap is None or self._grid_costmap[0] != k.version:
             cm = build_costmap(k.grid.probability(), k.spec, k.planner, priced=False)

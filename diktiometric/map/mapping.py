@@ -579,13 +579,17 @@ def _register(pts, cloud, T0a, P0a, reg: ScanToMapConfig, tc: TrackingConfig) ->
     if tc.degenerate_prior and _only_degenerate(res, reg):
         # The prediction holds the axis the verdict found free; by the slide's information
         # Gauss–Newton's own ratio test may not see it, so it is held at every step.
+        # Held, the fit did not decide that axis, whatever the slide says at the held pose
+        # (a door frame's edge can raise the cost there): it stays degenerate.
         slide = bool(reg.slide_steps_m)
         if prior is None or slide:
             res = register_scan(pts, cloud, T0a, reg, info_a, hold_free_axis=slide)
-        if res.converged and _only_degenerate(res, reg):
+        held = slide and res.accepted and res.cov is not None
+        if res.converged and (held or _only_degenerate(res, reg)):
             info_t = np.linalg.inv(se2.to_tangent(res.T_place_scan, P0a))
             cov_t = np.linalg.inv(without_free_axis(np.linalg.inv(res.cov)) + info_t)
-            return _Registered(res, cov_t, res.reason)
+            why = "held along its weakest translation" if held else res.reason
+            return _Registered(res, cov_t, why)
     return _Registered(res, res.cov)
 
 

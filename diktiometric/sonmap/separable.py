@@ -2,9 +2,9 @@
 
 SONMAP's smoothing (a Gaussian) and its maxima's window (a maximum filter) are separable:
 scipy filters the grid along axis 0, then the result along axis 1, each line on its own (a
-line's values depend on that line alone, the grid's edges padded as the mode says). Between
-two negotiation rounds the sonar changes a few metres of the grid, so most columns of the
-input, and most rows of the first pass, are what they were: :class:`Separable` keeps the last
+line's values depend on that line alone, the grid's edges padded as the mode says). Late in
+a run, between two negotiation rounds, the sonar changes a few metres of the grid (early on,
+most columns change, and the whole grid is filtered): :class:`Separable` keeps the last
 input and both passes, and recomputes the first pass on the columns where the input changed
 (each whole) and the second on the rows where the first pass changed, over the stretch of
 columns within the filter's reach of those — the same values, bit for bit, as the whole

@@ -126,6 +126,8 @@ class SonmapConfig:
             raise ConfigError("sonmap: travel_scale_m must be > 0 (or None)")
         if self.travel not in ("straight", "path"):
             raise ConfigError(f"sonmap: travel is 'straight' or 'path', got {self.travel!r}")
+        if self.travel == "path" and self.travel_scale_m is None:
+            raise ConfigError("sonmap: travel 'path' weighs by travel_scale_m, which is None")
         if self.max_targets < 0:
             raise ConfigError("sonmap: max_targets must be >= 0")
         if not (self.sight_m > 0 and self.settle_readings >= 1 and self.min_gain_m2 >= 0):
@@ -634,6 +636,7 @@ class SonmapReviewer:
         self.clear_of_known = clear_of_known
         self.spec = grid.spec
         self.prob = grid.probability()
+        self._observed = grid.observed() if clear_of_known else None  # of this state
         self.costmap = build_costmap(
             self.prob, self.spec, replace(planner, allow_unknown=True), priced=False
         )
@@ -688,7 +691,7 @@ class SonmapReviewer:
         disk = (rr - r) ** 2 + (cc - c) ** 2 <= k * k
         p = self.prob[r0:r1, c0:c1][disk]
         if self.clear_of_known:
-            p = p[self.grid.observed()[r0:r1, c0:c1][disk]]
+            p = p[self._observed[r0:r1, c0:c1][disk]]
         p_max = float(p.max(initial=0.0))
         return SonmapReview(True, 1.0 - p_max, "reachable and clear in the occupancy grid")
 

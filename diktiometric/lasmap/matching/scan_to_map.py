@@ -22,14 +22,15 @@ scan points given in the scan's (robot's) frame, from a prior (the odometry):
 The covariance is ``s² H⁻¹`` from the final Gauss–Newton Hessian of the scan's residuals alone
 (not the prior), ``s²`` the inlier residual variance, times ``cov_inflation`` — the factor by
 which neighbouring residuals are not independent, measured in docs/registration.md. Along the
-weakest translation ``u`` of a fit whose ratio is under ``slide_below_ratio``, H's curvature is
+weakest translation ``u`` of a fit whose ratio is under ``slide_below_ratio``, with
+``slide_steps_m`` given (off by default; exploration turns it on), H's curvature is
 replaced by the *slide's* where that is lower: the cost's rise when the fit moves ±L along u
-(L = 2, 4, 8 cm), every correspondence found anew. Along a corridor ``JᵀJ`` counts each wall
-point's normal, a little off the wall's, as a pull along the axis; once the partners have moved
-on the cost does not rise for it, only for what truly stops the slide (a door frame, the
-corridor's end). The ratio and the verdict are on that information. It is the covariance of ξ
-in ``T_place_scan · Exp(ξ)`` (gtsam's ``Pose2`` convention: translation in the scan's frame,
-then angle), ready for a ``BetweenFactorPose2``.
+(L the steps, ``SLIDE_STEPS_M``: 2, 4, 8 cm), every correspondence found anew. Along a
+corridor ``JᵀJ`` counts each wall point's normal, a little off the wall's, as a pull along the
+axis; once the partners have moved on the cost does not rise for it, only for what truly
+stops the slide (a door frame, the corridor's end). The ratio and the verdict are on that
+information. It is the covariance of ξ in ``T_place_scan · Exp(ξ)`` (gtsam's ``Pose2``
+convention: translation in the scan's frame, then angle), ready for a ``BetweenFactorPose2``.
 
 Units: metres and radians; poses ``[x, y, theta]``. scipy's cKDTree is used (faster than
 open3d's for 2D queries, TECH-NOTES).
@@ -101,8 +102,12 @@ class ScanToMapConfig:
             raise ConfigError("ScanToMapConfig.search must be never, always or on-doubt")
         if self.search_xy_m < 0 or self.search_step_m <= 0 or self.search_step_rad <= 0:
             raise ConfigError("ScanToMapConfig: search widths must be >= 0 and steps > 0")
-        if any(not v > 0 for v in self.slide_steps_m):
-            raise ConfigError("ScanToMapConfig.slide_steps_m must be positive distances")
+        if not isinstance(self.slide_steps_m, tuple) or any(
+            not isinstance(v, (int, float)) or not v > 0 for v in self.slide_steps_m
+        ):
+            raise ConfigError("ScanToMapConfig.slide_steps_m must be a tuple of distances > 0")
+        if not 0 < self.slide_below_ratio <= 1:
+            raise ConfigError("ScanToMapConfig.slide_below_ratio must lie in (0, 1]")
 
 
 @dataclass(frozen=True)
@@ -111,7 +116,8 @@ class ScanToMapResult:
 
     ``T_place_scan`` and ``cov`` are filled even when refused (for diagnostics); use them only
     when ``accepted``. ``information_ratio`` is the smallest over largest eigenvalue of the
-    translational information of the scan's residuals (the slide's along the weakest axis).
+    translational information of the scan's residuals (with ``slide_steps_m``, the slide's
+    along the weakest axis).
     """
 
     status: str  # ACCEPTED | REFUSED
@@ -544,7 +550,10 @@ def _honest_information(H: np.ndarray, src, tree, table, T, c: ScanToMapConfig) 
     u = np.array([V[0, 0], V[1, 0], 0.0])
     P = np.array([[V[0, 1], 0.0], [V[1, 1], 0.0], [0.0, 1.0]])  # the other two coordinates
     Hu = H @ u
-    coupled = float(Hu @ P @ np.linalg.solve(P.T @ H @ P, P.T @ Hu))
+    try:
+        coupled = float(Hu @ P @ np.linalg.solve(P.T @ H @ P, P.T @ Hu))
+    except np.linalg.LinAlgError:
+        return H  # singular: the verdict refuses it as such
     k_gn = float(u @ Hu)
     k = min(k_gn, max(_slide_curvature(src, tree, table, T, u[:2], c), coupled + 1e-6 * w[1]))
     return H - (k_gn - k) * np.outer(u, u)
