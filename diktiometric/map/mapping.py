@@ -579,17 +579,16 @@ def _register(pts, cloud, T0a, P0a, reg: ScanToMapConfig, tc: TrackingConfig) ->
     if tc.degenerate_prior and _only_degenerate(res, reg):
         # The prediction holds the axis the verdict found free; by the slide's information
         # Gauss–Newton's own ratio test may not see it, so it is held at every step.
-        # Held, the fit did not decide that axis, whatever the slide says at the held pose
-        # (a door frame's edge can raise the cost there): it stays degenerate.
+        # A held fit the slide finds fixed at its pose (a door frame's edge) is taken as
+        # accepted: counted degenerate still, the office's seed 6 and the corridor's seed 4
+        # lost wall coverage (docs/mapping.md, "The weak axis: the slide").
         slide = bool(reg.slide_steps_m)
         if prior is None or slide:
             res = register_scan(pts, cloud, T0a, reg, info_a, hold_free_axis=slide)
-        held = slide and res.accepted and res.cov is not None
-        if res.converged and (held or _only_degenerate(res, reg)):
+        if res.converged and _only_degenerate(res, reg):
             info_t = np.linalg.inv(se2.to_tangent(res.T_place_scan, P0a))
             cov_t = np.linalg.inv(without_free_axis(np.linalg.inv(res.cov)) + info_t)
-            why = "held along its weakest translation" if held else res.reason
-            return _Registered(res, cov_t, why)
+            return _Registered(res, cov_t, res.reason)
     return _Registered(res, res.cov)
 
 
