@@ -24,3 +24,25 @@ def wrap(
             record(time.process_time() - t0)
 
     setattr(owner, name, timed)
+
+
+def bench_exploration(description: str, instrument: Callable[[], None]):
+    """``diktiometric bench explore``'s exploration (fig3, seed 1, the default strategy;
+    ``--cycles``, 150 by default, from the command line) with ``instrument()``'s timers in;
+    its ``ExploreResult``."""
+    import argparse
+    import logging
+    import tempfile
+
+    from diktiometric.runners.explore import ExploreConfig, explore_run
+    from sensors.world import resolve_world
+
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--cycles", type=int, default=150)
+    args = parser.parse_args()
+    logging.getLogger("diktiometric.lasmap").setLevel(logging.ERROR)
+    instrument()
+    with tempfile.TemporaryDirectory() as tmp:
+        return explore_run(
+            resolve_world("fig3"), tmp, ExploreConfig(seed=1, max_cycles=args.cycles)
+        )

@@ -11,10 +11,7 @@ that ran it and the number of those steps, in ms.
 
 from __future__ import annotations
 
-import argparse
 import json
-import logging
-import tempfile
 import time
 from collections import defaultdict
 
@@ -28,7 +25,6 @@ import diktiometric.runners.explore as explore
 import diktiometric.sonmap.occupancy as occupancy
 import diktiometric.sonmap.sonar_model as sonar_model
 import sensors.logs.runlog as runlog
-from sensors.world import resolve_world
 
 _STEP: dict[str, float] = defaultdict(float)
 _STEPS: list[dict[str, float]] = []
@@ -72,15 +68,7 @@ def _instrument() -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--cycles", type=int, default=150)
-    args = parser.parse_args()
-    logging.getLogger("diktiometric.lasmap").setLevel(logging.ERROR)
-    _instrument()
-    with tempfile.TemporaryDirectory() as tmp:
-        r = explore.explore_run(
-            resolve_world("fig3"), tmp, explore.ExploreConfig(seed=1, max_cycles=args.cycles)
-        )
+    r = cpu_timers.bench_exploration(__doc__.splitlines()[0], _instrument)
     split = {}
     for part in sorted({k for got in _STEPS for k in got}):
         ms = np.array([got[part] for got in _STEPS if part in got]) * 1e3

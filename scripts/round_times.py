@@ -12,10 +12,7 @@ rounds in ms.
 
 from __future__ import annotations
 
-import argparse
 import json
-import logging
-import tempfile
 import time
 from collections import defaultdict
 
@@ -26,8 +23,6 @@ import diktiometric.agents.control as control
 import diktiometric.agents.representation as representation
 import diktiometric.sonmap.separable as separable
 import diktiometric.sonmap.strategy as strategy
-from diktiometric.runners.explore import ExploreConfig, explore_run
-from sensors.world import resolve_world
 
 _IN_ROUND = [False]
 _ROUND: dict[str, float] = defaultdict(float)
@@ -75,13 +70,7 @@ def _instrument() -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--cycles", type=int, default=150)
-    args = parser.parse_args()
-    logging.getLogger("diktiometric.lasmap").setLevel(logging.ERROR)
-    _instrument()
-    with tempfile.TemporaryDirectory() as tmp:
-        r = explore_run(resolve_world("fig3"), tmp, ExploreConfig(seed=1, max_cycles=args.cycles))
+    r = cpu_timers.bench_exploration(__doc__.splitlines()[0], _instrument)
     parts = sorted({k for got in _ROUNDS for k in got})
     split = {}
     for part in parts:

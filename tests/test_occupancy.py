@@ -878,3 +878,12 @@ def test_entropy_targets_stand_on_cells_observed_free():
     assert all(np.hypot(t.xy[0] - 1.0, t.xy[1] - 2.0) > 0.5 for t in targets)
     with pytest.raises(ConfigError):
         SonmapConfig(stand_logodds=-1.0)
+
+
+def test_gridspec_sample_reads_cells_and_marks_points_off_the_grid():
+    spec = GridSpec(origin_xy=(0.0, 0.0), resolution_m=0.5, shape=(2, 3))
+    values = np.arange(6, dtype=float).reshape(2, 3)
+    got = spec.sample(values, np.array([[0.1, 0.1], [1.2, 0.7], [-0.1, 0.2], [0.2, 1.01]]))
+    assert got[:2].tolist() == [0.0, 5.0]
+    assert np.isinf(got[2:]).all()
+    assert spec.sample(values, [1.2, 0.2], outside=-1.0).tolist() == [2.0]

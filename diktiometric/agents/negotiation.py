@@ -38,10 +38,7 @@ def path_lengths(
     cost = path_length_map(costmap, robot_xy, within_m)
 
     def distance_m(target_xy: tuple[float, float]) -> float:
-        rows, cols = spec.cell_of(np.asarray(target_xy, dtype=float).reshape(1, 2))
-        if not spec.inside(rows, cols)[0]:
-            return math.inf
-        return float(cost[rows[0], cols[0]])
+        return float(spec.sample(cost, target_xy)[0])
 
     return distance_m
 

@@ -235,11 +235,7 @@ class LasmapAgent(RepresentationAgent):
                 p = np.where(laser.seen_free(k.laser_gap_cells or 0) & ~laser.occupied(), 0.0, p)
                 costmap = build_costmap(p, k.spec, k.planner)
             self._travel = (k.version, path_length_map(costmap, k.robot_xy))
-        rows, cols = k.spec.cell_of(xys)
-        inside = k.spec.inside(rows, cols)
-        out = np.full(len(xys), np.inf)
-        out[inside] = self._travel[1][rows[inside], cols[inside]]
-        return out
+        return k.spec.sample(self._travel[1], xys)
 
     def _candidates(self, ending):
         travel = None if self.config.nearness == "straight" else self._travel_m
@@ -500,10 +496,8 @@ class SonmapAgent(RepresentationAgent):
         if self._travel is None or self._travel[0] != k.version:
             self._T_standing()  # the grid's costmap of this state
             self._travel = (k.version, path_length_map(self._grid_costmap[1], k.robot_xy))
-        (r,), (c,) = k.spec.cell_of(np.asarray(xy, dtype=float))
-        inside = k.spec.inside(np.array([r]), np.array([c]))[0]
-        d = float(self._travel[1][r, c]) if inside else np.inf
-        return 1.0 / (1.0 + d / scale)
+        (d,) = k.spec.sample(self._travel[1], xy)
+        return 1.0 / (1.0 + float(d) / scale)
 
     def nothing_to_propose(self) -> str:
         return "reachable entropy low"

@@ -150,10 +150,13 @@ def _pane_fit(
         return _box_sums(v, r, c, h)
 
     m0 = box_sum(g)  # >= 1: the cell itself
+
+    def cov(a: np.ndarray, ma: np.ndarray, b: np.ndarray, mb: np.ndarray) -> np.ndarray:
+        """The covariance of a and b over each glass cell's square, their means ma, mb."""
+        return box_sum(g * a * b) / m0 - ma * mb
+
     mx, my = box_sum(g * cols) / m0, box_sum(g * rows) / m0
-    sxx = box_sum(g * cols * cols) / m0 - mx * mx
-    syy = box_sum(g * rows * rows) / m0 - my * my
-    sxy = box_sum(g * cols * rows) / m0 - mx * my
+    sxx, syy, sxy = cov(cols, mx, cols, mx), cov(rows, my, rows, my), cov(cols, mx, rows, my)
     linearity = np.hypot(sxx - syy, 2.0 * sxy) / np.maximum(sxx + syy, 1e-12)
     fitted = 0.5 * np.arctan2(2.0 * sxy, sxx - syy) + 0.5 * math.pi  # major axis + 90°
     mem = grid.glass_memory.reshape(-1, n_rows, n_cols)
@@ -166,10 +169,6 @@ def _pane_fit(
     hc, hr = box_sum(g * heard_c) / m0, box_sum(g * heard_r) / m0
     major = fitted - 0.5 * math.pi
     ac, ar = np.cos(major), np.sin(major)  # along the line, in (cols, rows)
-
-    def cov(a: np.ndarray, ma: np.ndarray, b: np.ndarray, mb: np.ndarray) -> np.ndarray:
-        return box_sum(g * a * b) / m0 - ma * mb
-
     cov_along = ac * ac * cov(heard_c, hc, cols, mx) + ar * ar * cov(heard_r, hr, rows, my)
     cov_along += ac * ar * (cov(heard_c, hc, rows, my) + cov(heard_r, hr, cols, mx))
     var_along = ac * ac * sxx + ar * ar * syy + 2.0 * ac * ar * sxy

@@ -81,6 +81,17 @@ class GridSpec:
     def inside(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
         return (rows >= 0) & (rows < self.shape[0]) & (cols >= 0) & (cols < self.shape[1])
 
+    def sample(
+        self, values: np.ndarray, points_xy: np.ndarray, outside: float = np.inf
+    ) -> np.ndarray:
+        """``values`` (a grid of this shape) at the cells holding the points (N, 2), (N,);
+        ``outside`` for points off the grid."""
+        rows, cols = self.cell_of(points_xy)
+        inside = self.inside(rows, cols)
+        out = np.full(len(rows), outside, dtype=float)
+        out[inside] = values[rows[inside], cols[inside]]
+        return out
+
     def centre_of(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
         """Centres (N, 2) of the given cells, metres."""
         r = self.resolution_m
